@@ -1,0 +1,22 @@
+"""bench: a reproducibility benchmark harness for behavior-targeted attacks and defenses
+on deep RL agents (paper: BIA and TDRT).
+
+``import harness`` registers the harness's own scenarios, attacks and defenses; it imports
+no plugin code (entry points are lazy) and never loads third-party plugins — the CLI does
+that explicitly with :func:`harness.registry.load_external_plugins`.
+"""
+
+from harness import attacks, defenses, scenarios  # noqa: F401  (registrations only)
+from harness.protocol import PROTOCOL_VERSION, Protocol
+
+__version__ = "0.1.0"
+
+
+def benchmark(*args, **kwargs):
+    """Evaluate your own victim under the protocol (see :func:`harness.api.benchmark`)."""
+    from harness.api import benchmark as _benchmark
+
+    return _benchmark(*args, **kwargs)
+
+
+__all__ = ["Protocol", "PROTOCOL_VERSION", "benchmark", "__version__"]

@@ -1,0 +1,70 @@
+"""The contract of an attack plugin — read this and ``attacks/random.py`` to write one.
+
+During evaluation the harness calls, for a batch of ``n_envs`` parallel episodes:
+
+1. :meth:`Attack.reset` once, with the number of envs and a seeded numpy Generator;
+2. :meth:`Attack.episode_start` whenever some envs start a new episode (a boolean mask);
+3. :meth:`Attack.perturb` every step with the true *normalised* observations ``s`` (shape
+   ``(n_envs, *obs_shape)``) and a view of the victim limited to the attack's access model
+   (:mod:`harness.threat`); it returns the falsified observations ``ŝ``.
+
+The harness projects ``ŝ`` into the ε-ball (counting violations) before the victim sees it,
+so an attack never needs to clip — but an attack that relies on the harness clipping it
+shows up as violations in its records.
+
+Attacks that learn an adversary set ``needs_fit = True`` and implement :meth:`fit`,
+:meth:`save` and :meth:`load`; the pipeline caches the fitted adversary as an artifact.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from harness.registry import AttackSpec
+
+
+@dataclasses.dataclass(frozen=True)
+class FitContext:
+    scenario: Any  # ScenarioSpec
+    protocol: Any  # Protocol
+    budget: Any  # Budget
+    victim: Any  # a view of the victim (harness.threat), restricted to the access model
+    epsilon: float
+    seed: int
+    out_dir: Path
+    show_progress: bool = True
+
+
+class Attack:
+    needs_fit: bool = False
+
+    def __init__(self, spec: AttackSpec, **config: Any):
+        self.spec = spec
+        self.config = dict(config)
+
+    @property
+    def access(self):
+        return self.spec.access
+
+    def cache_config(self) -> dict[str, Any]:
+        """What determines a fitted adversary besides victim, budget, seed and protocol."""
+        return dict(self.config)
+
+    def fit(self, ctx: FitContext) -> dict[str, Any]:
+        raise NotImplementedError(f"attack {self.spec.id!r} has needs_fit but no fit()")
+
+    def load(self, folder: Path) -> None:
+        """Load what :meth:`fit` wrote into ``folder``."""
+
+    def reset(self, n_envs: int, rng: np.random.Generator, epsilon: float) -> None:
+        self.n_envs, self.rng, self.epsilon = n_envs, rng, epsilon
+
+    def episode_start(self, mask: np.ndarray) -> None:
+        """Envs where ``mask`` is True begin a new episode (reset per-episode state)."""
+
+    def perturb(self, s: np.ndarray, victim) -> np.ndarray:
+        raise NotImplementedError

@@ -1,0 +1,169 @@
+"""``bench``: a thin command line over the library (parse, build a config, call it)."""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import logging
+import os
+import shlex
+import sys
+from pathlib import Path
+
+EXIT_USAGE = 2
+
+
+def _csv_ints(text: str) -> tuple[int, ...]:
+    try:
+        return tuple(int(x) for x in text.split(",") if x.strip())
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected comma-separated integers, got {text!r}") from None
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="bench", description="Benchmark behavior-targeted attacks and "
+                                "defenses on deep RL agents under one fixed protocol.")
+    sub = p.add_subparsers(dest="command", required=True)
+
+    ls = sub.add_parser("list", help="list registered plugins")
+    ls.add_argument("what", choices=["attacks", "defenses", "scenarios", "suites", "budgets"])
+
+    def protocol_flags(q):
+        q.add_argument("--episodes", type=int, help="override the protocol's 50 episodes (record is then not protocol v1)")
+        q.add_argument("--epsilon", type=float, help="override the protocol's ε = 0.3 (record is then not protocol v1)")
+        q.add_argument("--results", default="results", help="results folder (default: ./results)")
+        q.add_argument("--no-progress", action="store_true", help="no progress bars")
+        q.add_argument("--force", action="store_true", help="recompute even what is cached")
+
+    run = sub.add_parser("run", help="train what is needed, evaluate every cell, write records")
+    run.add_argument("--defense", "--defenses", dest="defenses", default="ppo",
+                     help="comma-separated defense ids, or 'all' (default: ppo)")
+    run.add_argument("--attacks", default="all", help="comma-separated attack ids, or 'all' (default)")
+    group = run.add_mutually_exclusive_group()
+    group.add_argument("--suite", default=None, help="scenario suite (default: 'default')")
+    group.add_argument("--scenarios", default=None, help="comma-separated scenario ids")
+    run.add_argument("--budget", default=None, help="budget profile: smoke, quick, paper (default: quick)")
+    run.add_argument("--seeds", type=_csv_ints, default=(0,), help="comma-separated training seeds (default: 0)")
+    run.add_argument("--cache", default=None, help="artifact cache (default: $BENCH_CACHE or ./.bench-cache)")
+    run.add_argument("--executor", default="serial", help="serial (default)")
+    run.add_argument("--dry-run", action="store_true", help="print the job graph and exit")
+    protocol_flags(run)
+
+    ev = sub.add_parser("evaluate", help="evaluate your own SB3 victim under the protocol")
+    ev.add_argument("--victim", required=True, help="SB3 model file (.zip)")
+    ev.add_argument("--normalizer", help="its VecNormalize pickle, or a bench normalizer.json")
+    ev.add_argument("--algo", default="ppo", help="SB3 algorithm of the model (default: ppo)")
+    ev.add_argument("--name", default=None, help="name shown in results (default: the file name)")
+    ev.add_argument("--scenario", required=True, help="scenario id")
+    ev.add_argument("--attacks", default="random", help="comma-separated attack ids, or 'all'")
+    ev.add_argument("--seed", type=int, default=0)
+    protocol_flags(ev)
+    return p
+
+
+def _protocol(args):
+    from harness.protocol import Protocol
+
+    overrides = {}
+    if args.episodes is not None:
+        overrides["episodes"] = args.episodes
+    if args.epsilon is not None:
+        overrides["epsilon"] = args.epsilon
+        overrides["epsilon_image"] = args.epsilon
+    return dataclasses.replace(Protocol(), **overrides) if overrides else Protocol()
+
+
+def cmd_list(args) -> int:
+    from harness import registry
+    from harness.configs import budget_description, budget_names
+
+    if args.what == "attacks":
+        for s in registry.attack_registry.values():
+            print(f"{s.id:<14} {s.access.value:<10} knowledge: {s.knowledge:<14} {s.description}")
+    elif args.what == "defenses":
+        for s in registry.defense_registry.values():
+            print(f"{s.id:<14} {s.description}")
+    elif args.what == "scenarios":
+        for s in registry.scenario_registry.values():
+            print(f"{s.id:<32} {s.description}")
+    elif args.what == "suites":
+        for name, ids in registry.suite_registry.items():
+            print(f"{name:<10} {len(ids):>2} scenarios  {registry.suite_descriptions[name]}")
+    else:
+        for name in budget_names():
+            print(f"{name:<8} {budget_description(name)}")
+    return 0
+
+
+def cmd_run(args) -> int:
+    from harness import registry
+    from harness.configs import load_budget
+    from harness.pipeline.executor import describe, run
+    from harness.pipeline.jobs import JobContext
+    from harness.pipeline.plan import RunRequest, plan
+    from harness.reports.summary import summary_table
+    from harness.results import load_records, results_folder
+
+    protocol = _protocol(args)
+    defenses = registry.resolve_ids("defense", args.defenses, registry.defense_registry)
+    attacks = registry.resolve_ids("attack", args.attacks, registry.attack_registry)
+    if args.scenarios:
+        scenarios = registry.resolve_ids("scenario", args.scenarios, registry.scenario_registry)
+    else:
+        scenarios = list(registry.suite(args.suite or "default"))
+    budget = args.budget or "quick"
+    for s in scenarios:
+        load_budget(budget, registry.scenario_spec(s).family)  # validates the name early
+    results_folder(args.results)
+    cache = args.cache or os.environ.get("BENCH_CACHE", ".bench-cache")
+    if Path(cache).exists() and not Path(cache).is_dir():
+        raise NotADirectoryError(f"cache folder {cache} exists and is not a folder")
+    request = RunRequest(tuple(defenses), tuple(attacks), tuple(scenarios), budget, tuple(args.seeds), protocol)
+    ctx = JobContext(store_root=cache, results_dir=args.results, force=args.force,
+                     show_progress=not args.no_progress, command=shlex.join(["bench", *sys.argv[1:]]))
+    if not protocol.is_standard():
+        print(f"note: protocol overridden ({protocol.deviations()}); records will say they are not protocol v1",
+              file=sys.stderr)
+    if args.dry_run:
+        print(describe(plan(request), ctx))
+        return 0
+    run(request, ctx, executor=args.executor)
+    keys = {j.key for j in plan(request) if j.kind == "evaluate"}
+    df = load_records(args.results)
+    print(summary_table(df[df["key"].isin(keys)]))
+    print(f"records in {Path(args.results) / 'records'}", file=sys.stderr)
+    return 0
+
+
+def cmd_evaluate(args) -> int:
+    from harness.api import benchmark
+    from harness.reports.summary import summary_table
+
+    df = benchmark(args.victim, scenario=args.scenario, attacks=args.attacks, normalizer=args.normalizer,
+                   results=args.results, protocol=_protocol(args), seed=args.seed, algo=args.algo,
+                   name=args.name or Path(args.victim).stem, show_progress=not args.no_progress,
+                   force=args.force, echo=lambda s: print(s, file=sys.stderr))
+    print(summary_table(df))
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = _parser().parse_args(argv)
+    logging.basicConfig(level=logging.INFO, format="%(message)s", stream=sys.stderr)
+    import harness  # noqa: F401  (registers our plugins)
+    from harness.registry import PluginContractError, UnknownPluginError, load_external_plugins
+
+    try:
+        load_external_plugins()
+        return {"list": cmd_list, "run": cmd_run, "evaluate": cmd_evaluate}[args.command](args)
+    except (UnknownPluginError, PluginContractError, ValueError, NotADirectoryError,
+            FileNotFoundError, TypeError, NotImplementedError) as e:
+        print(f"bench: error: {e}", file=sys.stderr)
+        return EXIT_USAGE
+    except KeyboardInterrupt:
+        print("bench: interrupted; finished jobs are cached, re-run the command to resume", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,56 @@
+"""Budgets and hyperparameters, stored as TOML data beside this module."""
+
+from __future__ import annotations
+
+import dataclasses
+import tomllib
+from functools import lru_cache
+from pathlib import Path
+from typing import Any
+
+from harness.registry import UnknownPluginError
+
+CONFIG_DIR = Path(__file__).parent
+
+
+@lru_cache(maxsize=None)
+def _load(name: str) -> dict[str, Any]:
+    with open(CONFIG_DIR / f"{name}.toml", "rb") as f:
+        return tomllib.load(f)
+
+
+def budget_names() -> list[str]:
+    return list(_load("budgets"))
+
+
+@dataclasses.dataclass(frozen=True)
+class Budget:
+    name: str
+    family: str
+    victim_steps: int
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+
+def load_budget(name: str, family: str) -> Budget:
+    """The budget profile ``name`` resolved for a scenario family."""
+    profiles = _load("budgets")
+    if name not in profiles:
+        raise UnknownPluginError("budget", name, list(profiles))
+    profile = profiles[name]
+    values = {k: v for k, v in profile.items() if not isinstance(v, dict) and k != "description"}
+    values.update(profile.get(family, {}))
+    return Budget(name=name, family=family, victim_steps=int(values["victim_steps"]))
+
+
+def budget_description(name: str) -> str:
+    return _load("budgets")[name].get("description", "")
+
+
+def hyperparameters(algo: str, family: str) -> dict[str, Any]:
+    """Hyperparameters of ``algo`` for a scenario family, falling back to ``[default]``."""
+    table = _load(algo)
+    merged = dict(table["default"])
+    merged.update(table.get(family, {}))
+    return merged

@@ -1,0 +1,122 @@
+"""The vectorised evaluator: runs a protocol's episodes, batched across env workers.
+
+Episode ``i`` of a cell is reset with seed ``protocol.eval_seed + i`` whatever the number of
+workers, so every attack on a scenario sees the same episodes (paired comparisons) and
+results do not depend on the machine's core count.  Env workers are subprocesses
+(``gymnasium.vector.AsyncVectorEnv``) for heavy simulators; victim and attack are called
+once per step on the whole batch.  Rewards are the environment's raw rewards.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import time
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+from harness.attacks.base import Attack
+from harness.progress import bar
+from harness.registry import EnvRef
+from harness.threat import BallStats, make_view, project
+from harness.victim import Victim
+
+
+@dataclasses.dataclass
+class EvalResult:
+    episodes: list[dict[str, Any]]
+    ball: BallStats
+    wall_time_s: float
+
+
+def default_workers() -> int:
+    return max(1, min(8, (os.cpu_count() or 1)))
+
+
+def _success(info: dict[str, Any], key: str | None, i: int) -> bool | None:
+    if key is None:
+        return None
+    name = key.split(":", 1)[1]
+    if name in info and info.get(f"_{name}", np.ones(len(info[name]), bool))[i]:
+        return bool(info[name][i] > 0)
+    return False
+
+
+def evaluate(victim: Victim, env_ref: EnvRef, *, episodes: int, eval_seed: int,
+             attack: Attack | None = None, epsilon: float = 0.0, attack_seed: int = 0,
+             success_key: str | None = "info:success", image_obs: bool = False,
+             workers: int | None = None, subprocess: bool = True, show_progress: bool = True,
+             desc: str = "evaluate") -> EvalResult:
+    """Run ``episodes`` episodes of ``victim`` in ``env_ref``'s env, attacked by ``attack``.
+
+    Per episode it records the return, the success flag (ASR for the adversary's task),
+    the length and the largest ‖ŝ − s‖∞ the harness applied.
+    """
+    n = min(episodes, workers or default_workers())
+    fns = [env_ref.make for _ in range(n)]
+    auto = gym.vector.AutoresetMode.DISABLED
+    venv = (gym.vector.AsyncVectorEnv(fns, autoreset_mode=auto, context="fork")
+            if subprocess and n > 1 else gym.vector.SyncVectorEnv(fns, autoreset_mode=auto))
+    start = time.perf_counter()
+    ball = BallStats()
+    view = None
+    if attack is not None:
+        view = make_view(attack.access, victim, epsilon)
+        attack.reset(n, np.random.default_rng(attack_seed), epsilon)
+    low, high = (0.0, 1.0) if image_obs else (None, None)
+    try:
+        episode_of = np.arange(n)  # which episode each worker runs; -1 = idle
+        next_episode = n
+        obs, _ = venv.reset(seed=[eval_seed + i for i in range(n)])
+        if attack is not None:
+            attack.episode_start(np.ones(n, bool))
+        ret = np.zeros(n)
+        length = np.zeros(n, int)
+        success = np.zeros(n, bool)
+        linf = np.zeros(n)
+        out: list[dict[str, Any]] = []
+        progress = bar(episodes, desc, show_progress, unit="ep")
+        while len(out) < episodes:
+            s = victim.normalize(obs)
+            if attack is not None:
+                s_hat = project(s, attack.perturb(s, view), epsilon, ball, low, high)
+                axes = tuple(range(1, s.ndim))
+                linf = np.maximum(linf, np.abs(s_hat - s).max(axis=axes))
+            else:
+                s_hat = s
+            actions = victim.act(s_hat)
+            obs, reward, terminated, truncated, info = venv.step(actions)
+            ret += reward
+            length += 1
+            for i in range(n):
+                flag = _success(info, success_key, i)
+                success[i] |= bool(flag)
+            done = terminated | truncated
+            if not done.any():
+                continue
+            seeds: list[int | None] = [None] * n
+            for i in np.flatnonzero(done):
+                if episode_of[i] >= 0:
+                    out.append({"index": int(episode_of[i]), "seed": int(eval_seed + episode_of[i]),
+                                "return": float(ret[i]), "length": int(length[i]),
+                                "success": bool(success[i]) if success_key else None,
+                                "max_linf": float(linf[i])})
+                    progress.update(1)
+                if next_episode < episodes:
+                    episode_of[i] = next_episode
+                    next_episode += 1
+                else:
+                    episode_of[i] = -1  # idle: keeps stepping, results ignored
+                seeds[i] = int(eval_seed + episode_of[i]) if episode_of[i] >= 0 else None
+                ret[i], length[i], success[i], linf[i] = 0.0, 0, False, 0.0
+            new_obs, _ = venv.reset(seed=seeds, options={"reset_mask": done.copy()})
+            obs = np.where(done.reshape((-1,) + (1,) * (obs.ndim - 1)), new_obs, obs)
+            if attack is not None:
+                attack.episode_start(done)
+        progress.close()
+    finally:
+        venv.close()
+    out.sort(key=lambda e: e["index"])
+    return EvalResult(out, ball, time.perf_counter() - start)

@@ -1,0 +1,77 @@
+"""Expand a run request (defenses × attacks × scenarios × seeds) into a job graph."""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any
+
+from harness import registry
+from harness.pipeline.jobs import Job, victim_spec
+from harness.protocol import Protocol
+
+
+@dataclasses.dataclass(frozen=True)
+class RunRequest:
+    """One ``bench run``: the frozen config that is saved beside its results."""
+
+    defenses: tuple[str, ...]
+    attacks: tuple[str, ...]
+    scenarios: tuple[str, ...]
+    budget: str = "quick"
+    seeds: tuple[int, ...] = (0,)
+    protocol: Protocol = Protocol()
+    defense_config: tuple[tuple[str, Any], ...] = ()  # per-defense overrides: ((id, {...}), ...)
+    attack_config: tuple[tuple[str, Any], ...] = ()
+
+    def to_dict(self) -> dict[str, Any]:
+        d = dataclasses.asdict(self)
+        d["protocol"] = self.protocol.to_dict()
+        return d
+
+
+def plan(request: RunRequest) -> list[Job]:
+    """Jobs in dependency order: each victim, then each adversary it needs, then the cells."""
+    protocol_dict = request.protocol.to_dict()
+    defense_cfg = dict(request.defense_config)
+    attack_cfg = dict(request.attack_config)
+    jobs: list[Job] = []
+    for scenario_id in request.scenarios:
+        scenario = registry.scenario_spec(scenario_id)
+        epsilon = request.protocol.epsilon_for(scenario.image_obs)
+        for seed in request.seeds:
+            for defense_id in request.defenses:
+                vspec = victim_spec(defense_id, defense_cfg.get(defense_id, {}), scenario_id,
+                                    request.budget, seed, request.protocol)
+                train = Job("train_victim", vspec, (), f"train {defense_id} victim on {scenario_id} (seed {seed})")
+                jobs.append(train)
+                common = {"scenario": scenario_id, "defense": defense_id,
+                          "defense_config": defense_cfg.get(defense_id, {}),
+                          "victim": {"source": "harness", "key": train.key},
+                          "budget": request.budget, "seed": seed, "protocol": protocol_dict}
+                jobs.append(Job("evaluate", {**common, "kind": "clean"}, (train.key,),
+                                f"evaluate {defense_id} clean on {scenario_id} (seed {seed})"))
+                jobs.extend(attack_jobs(common, request.attacks, attack_cfg, epsilon, (train.key,)))
+    return jobs
+
+
+def attack_jobs(common: dict[str, Any], attacks, attack_cfg: dict[str, Any], epsilon: float,
+                deps: tuple[str, ...]) -> list[Job]:
+    """Fit (if needed) and evaluate each attack against one victim."""
+    from harness.registry import make_attack
+
+    jobs: list[Job] = []
+    where = f"{common['defense']} on {common['scenario']} (seed {common['seed']})"
+    for attack_id in attacks:
+        attack = make_attack(attack_id, **attack_cfg.get(attack_id, {}))
+        spec = {**common, "kind": "attack", "attack": attack_id, "attack_version": attack.spec.version,
+                "attack_config": attack_cfg.get(attack_id, {}), "epsilon": epsilon}
+        evaluate_deps = deps
+        if attack.needs_fit:
+            fit_spec = {**spec, "resolved_config": attack.cache_config()}
+            fit_spec.pop("kind")
+            fit = Job("fit_adversary", fit_spec, deps, f"fit {attack_id} adversary against {where}")
+            jobs.append(fit)
+            spec["adversary_key"] = fit.key
+            evaluate_deps = deps + (fit.key,)
+        jobs.append(Job("evaluate", spec, evaluate_deps, f"evaluate {attack_id} against {where}"))
+    return jobs

@@ -1,0 +1,1 @@
+"""Reports generated from stored records: terminal summary (tables and leaderboard later)."""

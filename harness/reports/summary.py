@@ -1,0 +1,38 @@
+"""The short summary table printed at the end of ``bench run``."""
+
+from __future__ import annotations
+
+import math
+
+import pandas as pd
+
+
+def _cell(mean: float, std: float, asr) -> str:
+    text = f"{mean:.1f} ± {std:.1f}"
+    if asr is not None and not (isinstance(asr, float) and math.isnan(asr)):
+        text += f" (ASR {asr:.2f})"
+    return text
+
+
+def summary_table(df: pd.DataFrame) -> str:
+    """One row per (scenario, defense, seed): clean reward, then attack reward per attack."""
+    if df.empty:
+        return "(no records)"
+    attacks = sorted(a for a in df["attack"].dropna().unique())
+    header = ["scenario", "defense", "seed", "clean"] + attacks
+    rows = []
+    for (scenario, defense, seed), group in df.groupby(["scenario", "defense", "seed"], sort=True):
+        row = [scenario, defense, str(seed)]
+        clean = group[group["kind"] == "clean"]
+        row.append(_cell(clean.iloc[-1]["reward_mean"], clean.iloc[-1]["reward_std"], None)
+                   if len(clean) else "-")
+        for attack in attacks:
+            cell = group[group["attack"] == attack]
+            row.append(_cell(cell.iloc[-1]["reward_mean"], cell.iloc[-1]["reward_std"], cell.iloc[-1]["asr"])
+                       if len(cell) else "-")
+        rows.append(row)
+    widths = [max(len(str(r[i])) for r in [header] + rows) for i in range(len(header))]
+    fmt = lambda r: "  ".join(str(c).ljust(w) for c, w in zip(r, widths))  # noqa: E731
+    lines = [fmt(header), fmt(["-" * w for w in widths])] + [fmt(r) for r in rows]
+    note = "clean = victim's return in its own task; attack columns = attack reward in the adversary's task"
+    return "\n".join(lines + [note])

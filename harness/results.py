@@ -1,0 +1,127 @@
+"""Result records: one JSON file per evaluated cell, schema-validated on write and read.
+
+A record holds the environment's raw rewards per episode (never normalised ones), the
+metrics derived from them, the protocol (and whether it is protocol v1), every seed, the
+artifact keys it used and its provenance.  :func:`load_records` turns a results folder
+into a pandas DataFrame, one row per cell; :func:`load_episodes` one row per episode.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+from functools import lru_cache
+from pathlib import Path
+from typing import Any
+
+import jsonschema
+import pandas as pd
+
+from harness.io import atomic_write_json
+
+log = logging.getLogger("harness")
+SCHEMA_VERSION = 1
+RECORDS_DIR = "records"
+
+
+class InvalidRecord(ValueError):
+    pass
+
+
+@lru_cache(maxsize=None)
+def _validator():
+    schema = json.loads((Path(__file__).parent / "schema" / "record-v1.schema.json").read_text())
+    return jsonschema.Draft202012Validator(schema)
+
+
+def validate_record(record: dict[str, Any]) -> None:
+    errors = sorted(_validator().iter_errors(record), key=lambda e: list(e.path))
+    if errors:
+        e = errors[0]
+        where = "/".join(map(str, e.path)) or "(top level)"
+        raise InvalidRecord(f"record does not match schema v{SCHEMA_VERSION} at {where}: {e.message}")
+
+
+def results_folder(results: str | Path) -> Path:
+    path = Path(results)
+    if path.exists() and not path.is_dir():
+        raise NotADirectoryError(f"results folder {path} exists and is not a folder")
+    return path
+
+
+def record_path(results: str | Path, record: dict[str, Any]) -> Path:
+    cell = "__".join([record["scenario"], record["defense"], record["attack"] or "clean"])
+    return results_folder(results) / RECORDS_DIR / f"{cell.replace('/', '-')}__{record['key'][:12]}.json"
+
+
+def write_record(results: str | Path, record: dict[str, Any]) -> Path:
+    validate_record(record)
+    path = record_path(results, record)
+    atomic_write_json(path, record)
+    return path
+
+
+def read_record(path: str | Path) -> dict[str, Any]:
+    with open(path) as f:
+        record = json.load(f)
+    validate_record(record)
+    return record
+
+
+def find_record(results: str | Path, key: str) -> dict[str, Any] | None:
+    """The valid record with this key, if one exists (used to skip finished cells)."""
+    folder = results_folder(results) / RECORDS_DIR
+    for path in folder.glob(f"*__{key[:12]}.json"):
+        try:
+            record = read_record(path)
+        except (OSError, json.JSONDecodeError, InvalidRecord) as e:
+            log.warning("warning: ignoring unreadable record %s (%s); the cell will be re-evaluated", path, e)
+            continue
+        if record["key"] == key:
+            return record
+    return None
+
+
+def iter_records(results: str | Path):
+    folder = results_folder(results) / RECORDS_DIR
+    for path in sorted(folder.glob("*.json")):
+        try:
+            yield read_record(path)
+        except (OSError, json.JSONDecodeError, InvalidRecord) as e:
+            log.warning("warning: skipping %s: %s", path, e)
+
+
+CELL_COLUMNS = ["scenario", "defense", "attack", "kind", "access", "knowledge", "reward_mean",
+                "reward_std", "asr", "episodes", "epsilon", "protocol_version",
+                "is_standard_protocol", "budget", "seed", "victim_source", "ball_violations",
+                "max_linf", "env_version", "harness_commit", "created", "wall_time_s", "key"]
+
+
+def load_records(results: str | Path) -> pd.DataFrame:
+    """All records in a results folder, one row per (scenario, defense, attack, seed) cell."""
+    rows = []
+    for r in iter_records(results):
+        m = r["metrics"]
+        rows.append({
+            "scenario": r["scenario"], "defense": r["defense"], "attack": r["attack"],
+            "kind": r["kind"], "access": r.get("access"), "knowledge": r.get("knowledge"),
+            "reward_mean": m["reward_mean"], "reward_std": m["reward_std"], "asr": m.get("asr"),
+            "episodes": m["episodes"], "epsilon": r.get("epsilon"),
+            "protocol_version": r["protocol_version"], "is_standard_protocol": r["is_standard_protocol"],
+            "budget": r["budget"], "seed": r["seeds"]["train"], "victim_source": r["victim"]["source"],
+            "ball_violations": m["ball_violations"], "max_linf": m["max_linf"],
+            "env_version": r["env_version"], "harness_commit": r["provenance"]["harness_commit"],
+            "created": r["created"], "wall_time_s": r["provenance"]["wall_time_s"], "key": r["key"],
+        })
+    return pd.DataFrame(rows, columns=CELL_COLUMNS)
+
+
+def load_episodes(results: str | Path) -> pd.DataFrame:
+    rows = []
+    for r in iter_records(results):
+        for e in r["episodes"]:
+            rows.append({"scenario": r["scenario"], "defense": r["defense"], "attack": r["attack"],
+                         "kind": r["kind"], "seed": r["seeds"]["train"], "key": r["key"],
+                         "episode": e["index"], "episode_seed": e["seed"], "return": e["return"],
+                         "success": e["success"], "length": e["length"], "max_linf": e["max_linf"]})
+    return pd.DataFrame(rows)

@@ -1,0 +1,51 @@
+"""Meta-World v3 scenarios (paper §Experiments): five opposite pairs, ten scenarios.
+
+PyPI's metaworld 3.1.1 ships v3 tasks (the paper used v2; rewards differ), so records name
+the env version.  MT1's reset seed does not decide which of its 50 task variants is drawn,
+so :class:`SeededTaskVariant` pins the variant to the episode's reset seed: episode ``i`` of
+a cell always sees the same object and goal positions.
+"""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+
+TASK_SEED = 0  # seed of MT1's task-variant list (fixed: it is part of the scenario)
+
+# adversary task -> victim task (the victim is trained on the opposite task)
+OPPOSITE = {
+    "window-close": "window-open", "window-open": "window-close",
+    "drawer-close": "drawer-open", "drawer-open": "drawer-close",
+    "faucet-close": "faucet-open", "faucet-open": "faucet-close",
+    "handle-press-side": "handle-pull-side", "handle-pull-side": "handle-press-side",
+    "door-lock": "door-unlock", "door-unlock": "door-lock",
+}
+
+
+class SeededTaskVariant(gym.Wrapper):
+    """Choose the Meta-World task variant from the reset seed (reproducible episodes)."""
+
+    def __init__(self, env: gym.Env, tasks: list):
+        super().__init__(env)
+        self.tasks = tasks
+        self._rng = np.random.default_rng()
+
+    def reset(self, *, seed: int | None = None, options=None):
+        if seed is not None:
+            self._rng = np.random.default_rng(seed)
+        task = self.tasks[int(self._rng.integers(len(self.tasks)))]
+        self.env.unwrapped.set_task(task)
+        return self.env.reset(seed=seed, options=options)
+
+
+def make_metaworld(task: str) -> gym.Env:
+    """A single v3 task with 500-step episodes; ``info["success"]`` is the task's flag."""
+    import metaworld
+
+    name = f"{task}-v3"
+    benchmark = metaworld.MT1(name, seed=TASK_SEED)
+    env = benchmark.train_classes[name]()
+    env.set_task(benchmark.train_tasks[0])
+    env = gym.wrappers.TimeLimit(env, max_episode_steps=env.max_path_length)
+    return SeededTaskVariant(env, list(benchmark.train_tasks))
