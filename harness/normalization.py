@@ -35,7 +35,7 @@ class ObsNormalizer:
         scale = _scale(self.var, self.std_floor)
         return np.clip((raw - self.mean) / scale, -self.clip, self.clip).astype(np.float32)
 
-    def zero_variance_dims(self, threshold: float = 1e-6) -> list[int]:
+    def zero_variance_dims(self, threshold: float = 1e-3) -> list[int]:
         """Dimensions that never moved while the victim trained (the Meta-World pitfall)."""
         return [int(i) for i in np.flatnonzero(np.sqrt(self.var) < threshold)]
 

@@ -1,0 +1,44 @@
+# Two commands for a fresh machine:  `make demo` (main job)  and  `make test` (tests).
+# Both create the virtual environment first if it is missing.
+
+PYTHON ?= python3
+VENV   ?= .venv
+BIN     = $(VENV)/bin
+STAMP   = $(VENV)/.installed
+
+.PHONY: venv demo test test-slow bench clean
+
+venv: $(STAMP)
+
+$(STAMP): pyproject.toml
+	$(PYTHON) -m venv $(VENV)
+	$(BIN)/pip install --upgrade pip
+	# torch first and pinned: this takes the CPU wheel on disk; an unpinned torch (pulled in
+	# by stable-baselines3) would download a multi-GB CUDA build.
+	$(BIN)/pip install torch==2.13.0
+	$(BIN)/pip install -e '.[test]'
+	# imitation 1.0.1 pins gymnasium~=0.29 and SB3~=2.2.1, which pip cannot resolve beside
+	# metaworld 3 (gymnasium>=1.1). Its GAIL/AIRL run unpatched on gymnasium 1.x / SB3 2.9,
+	# so it goes in last without its pins; its run-time needs are declared in pyproject.toml.
+	$(BIN)/pip install --no-deps imitation==1.0.1
+	touch $(STAMP)
+
+# The main job: train (or reuse) the victim, attack it, write records and a summary.
+# Until the TDRT defense lands this runs the undefended `ppo` victim.
+demo: venv
+	$(BIN)/bench run --defense ppo --attacks all --budget quick
+
+# The default test run: real envs and real SB3 at tiny budgets (a few minutes).
+test: venv
+	$(BIN)/python -m pytest -q
+
+# Tests that train at more than a smoke budget (minutes each).
+test-slow: venv
+	$(BIN)/python -m pytest -q -m slow
+
+# Benchmarks that print measured ratios.
+bench: venv
+	$(BIN)/python -m pytest -q benchmarks --benchmark-enable -m "not slow or slow" -s
+
+clean:
+	rm -rf $(VENV) .bench-cache results

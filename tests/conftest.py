@@ -1,0 +1,45 @@
+import os
+from pathlib import Path
+
+import pytest
+
+os.environ.setdefault("BENCH_PROGRESS", "0")
+
+import harness  # noqa: E402,F401  (registers plugins)
+from harness.cli import main  # noqa: E402
+
+
+@pytest.fixture
+def bench(tmp_path, capsys):
+    """Run the CLI in-process with a private cache and results folder; returns (rc, out, err)."""
+
+    def _run(*args: str, cache: Path | None = None, results: Path | None = None):
+        argv = list(args)
+        if argv and argv[0] == "run" and "--cache" not in argv:
+            argv += ["--cache", str(cache or tmp_path / "cache")]
+        if argv and argv[0] in ("run", "evaluate") and "--results" not in argv:
+            argv += ["--results", str(results or tmp_path / "results")]
+        rc = main(argv)
+        out, err = capsys.readouterr()
+        return rc, out, err
+
+    return _run
+
+
+SMOKE_RUN = ("run", "--defense", "ppo", "--attacks", "random", "--suite", "smoke", "--budget", "smoke",
+             "--episodes", "6", "--no-progress")
+
+
+@pytest.fixture(scope="session")
+def smoke_victim(tmp_path_factory):
+    """A PPO victim trained on the smoke scenario at the smoke budget (shared by tests)."""
+    from harness.pipeline.jobs import JobContext, run_train_victim, victim_spec, Job
+    from harness.protocol import Protocol
+
+    root = tmp_path_factory.mktemp("victim")
+    ctx = JobContext(store_root=str(root / "cache"), results_dir=str(root / "results"), show_progress=False)
+    spec = victim_spec("ppo", {}, "smoke/point-reach", "smoke", 0, Protocol())
+    run_train_victim(spec, ctx)
+    job = Job("train_victim", spec)
+    defense = harness.registry.make_defense("ppo")
+    return defense.load_victim(ctx.store.path(job.key), Protocol())

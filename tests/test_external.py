@@ -1,0 +1,54 @@
+"""Bring your own victim: an SB3 model trained outside the harness."""
+
+import pytest
+from stable_baselines3 import PPO
+from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
+
+import harness
+from harness.results import load_records
+from harness.scenarios.smoke import make_point_reach
+
+
+@pytest.fixture(scope="module")
+def external_model(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("external")
+    venv = VecNormalize(DummyVecEnv([lambda: make_point_reach("left")] * 2), norm_reward=False)
+    model = PPO("MlpPolicy", venv, n_steps=64, batch_size=64, seed=3, policy_kwargs={"net_arch": [16]},
+                device="cpu")
+    model.learn(256)
+    model.save(folder / "victim.zip")
+    venv.save(str(folder / "vecnormalize.pkl"))
+    return model, folder
+
+
+def test_cli_evaluate_external_victim(bench, tmp_path, external_model):
+    _, folder = external_model
+    rc, out, err = bench("evaluate", "--victim", str(folder / "victim.zip"), "--normalizer",
+                         str(folder / "vecnormalize.pkl"), "--scenario", "smoke/point-reach",
+                         "--attacks", "random", "--episodes", "4", "--no-progress")
+    assert rc == 0, err
+    df = load_records(tmp_path / "results")
+    assert set(df["victim_source"]) == {"external"} and set(df["kind"]) == {"clean", "attack"}
+    assert set(df["defense"]) == {"external:victim"}
+    rc, _, err = bench("evaluate", "--victim", str(folder / "victim.zip"), "--normalizer",
+                       str(folder / "vecnormalize.pkl"), "--scenario", "smoke/point-reach",
+                       "--attacks", "random", "--episodes", "4", "--no-progress")
+    assert rc == 0 and err.count("reused record") == 2
+
+
+def test_python_api_takes_a_policy_object(tmp_path, external_model):
+    model, folder = external_model
+    df = harness.benchmark(model, scenario="smoke/point-reach", attacks="random",
+                           normalizer=folder / "vecnormalize.pkl", results=tmp_path,
+                           protocol=harness.Protocol(episodes=3), show_progress=False, echo=lambda s: None)
+    assert len(df) == 2 and (df["episodes"] == 3).all()
+    assert (df["victim_source"] == "external").all()
+
+
+def test_external_victim_errors(bench, tmp_path, external_model):
+    rc, _, err = bench("evaluate", "--victim", str(tmp_path / "missing.zip"), "--scenario", "smoke/point-reach")
+    assert rc == 2 and "does not exist" in err
+    _, folder = external_model
+    rc, _, err = bench("evaluate", "--victim", str(folder / "victim.zip"), "--scenario", "metaworld/window-close",
+                       "--episodes", "1")
+    assert rc == 2 and "observes shape" in err

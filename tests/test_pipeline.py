@@ -1,0 +1,92 @@
+import json
+from pathlib import Path
+
+import pytest
+
+from harness.results import load_episodes, load_records, read_record
+from conftest import SMOKE_RUN
+
+
+def _records(results: Path):
+    return sorted(results.glob("records/*.json"))
+
+
+def test_run_writes_valid_records_and_reuses_cache(bench, tmp_path):
+    rc, out, err = bench(*SMOKE_RUN)
+    assert rc == 0, err
+    assert "smoke/point-reach" in out and "random" in out  # the summary table
+    files = _records(tmp_path / "results")
+    assert len(files) == 2  # clean + random
+    records = [read_record(f) for f in files]
+    kinds = {r["kind"]: r for r in records}
+    attack = kinds["attack"]
+    assert attack["attack"] == "random" and attack["access"] == "no-box"
+    assert attack["metrics"]["episodes"] == 6 and len(attack["episodes"]) == 6
+    assert attack["metrics"]["max_linf"] <= 0.3 + 1e-6 and attack["metrics"]["ball_violations"] == 0
+    assert attack["is_standard_protocol"] is False and attack["protocol_deviations"] == {"episodes": 6}
+    assert attack["provenance"]["packages"]["stable-baselines3"].startswith("2.9")
+    assert attack["artifacts"]["victim"] == kinds["clean"]["artifacts"]["victim"]
+    assert list((tmp_path / "results" / "runs").glob("*.json"))
+
+    rc, _, err = bench(*SMOKE_RUN)
+    assert rc == 0 and err.count("reused from cache") == 3 and "0 run, 3 reused" in err
+    rc, _, err = bench(*SMOKE_RUN, "--force")
+    assert rc == 0 and "3 run, 0 reused" in err
+
+    df = load_records(tmp_path / "results")
+    assert set(df["kind"]) == {"attack", "clean"} and len(df) == 2
+    assert len(load_episodes(tmp_path / "results")) == 12
+
+
+def test_same_seed_same_records(bench, tmp_path):
+    for name in ("a", "b"):
+        rc, _, err = bench(*SMOKE_RUN, cache=tmp_path / f"cache-{name}", results=tmp_path / f"res-{name}")
+        assert rc == 0, err
+    a = [read_record(f) for f in _records(tmp_path / "res-a")]
+    b = [read_record(f) for f in _records(tmp_path / "res-b")]
+    assert [r["key"] for r in a] == [r["key"] for r in b]
+    for ra, rb in zip(a, b):
+        assert ra["episodes"] == rb["episodes"] and ra["metrics"] == rb["metrics"]
+
+
+def test_dry_run_prints_graph_and_writes_nothing(bench, tmp_path):
+    rc, out, _ = bench(*SMOKE_RUN, "--dry-run")
+    assert rc == 0
+    assert "train_victim" in out and out.count("evaluate") >= 2 and "[to run]" in out
+    assert not (tmp_path / "results" / "records").exists()
+    assert not any((tmp_path / "cache").rglob("*.zip"))
+
+
+def test_corrupted_artifact_is_detected_and_recomputed(bench, tmp_path):
+    assert bench(*SMOKE_RUN)[0] == 0
+    (model,) = (tmp_path / "cache").rglob("model.zip")
+    model.write_bytes(b"garbage")
+    rc, _, err = bench(*SMOKE_RUN)
+    assert rc == 0 and "1 run, 2 reused" in err
+    assert "does not match its hash" in err
+    (model,) = (tmp_path / "cache").rglob("model.zip")
+    assert model.read_bytes() != b"garbage"
+
+
+def test_half_written_record_is_not_trusted(bench, tmp_path):
+    assert bench(*SMOKE_RUN)[0] == 0
+    (clean,) = [f for f in _records(tmp_path / "results") if "__clean__" in f.name]
+    clean.write_text(clean.read_text()[:100])
+    rc, _, err = bench(*SMOKE_RUN)
+    assert rc == 0 and "1 run, 2 reused" in err
+    assert json.loads(clean.read_text())["kind"] == "clean"
+
+
+def test_failed_build_leaves_no_artifact(tmp_path):
+    from harness.pipeline.store import ArtifactStore
+
+    store = ArtifactStore(tmp_path)
+
+    def crash(out: Path):
+        (out / "model.zip").write_bytes(b"half")
+        raise RuntimeError("killed mid-training")
+
+    with pytest.raises(RuntimeError):
+        store.build("ab" * 32, crash, meta={})
+    assert not store.has("ab" * 32)
+    assert not list(tmp_path.rglob("model.zip"))

@@ -1,0 +1,85 @@
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch
+
+from harness.attacks.base import Attack
+from harness.evaluate import evaluate
+from harness.registry import AccessModel, AttackSpec, scenario_spec
+from harness.threat import AccessDenied, BallStats, make_view, project
+
+
+def test_project_keeps_every_observation_in_the_ball_and_counts_violations():
+    rng = np.random.default_rng(0)
+    s = rng.normal(size=(16, 5)).astype(np.float32)
+    s_hat = s + rng.normal(scale=1.0, size=s.shape).astype(np.float32)
+    s_hat[0, 0] = np.nan
+    stats = BallStats()
+    out = project(s, s_hat, 0.3, stats)
+    assert np.all(np.abs(out - s) <= 0.3 + 1e-6)
+    assert out[0, 0] == s[0, 0]  # non-finite proposals fall back to the true state
+    expected = int(((np.abs(s_hat - s) > 0.3 + 1e-5).any(axis=1) | np.isnan(s_hat).any(axis=1)).sum())
+    assert stats.violations == expected > 0 and stats.steps == 16
+    assert stats.max_linf <= 0.3 + 1e-6
+
+
+def test_project_in_ball_is_identity():
+    s = np.zeros((3, 2), np.float32)
+    stats = BallStats()
+    s_hat = np.full((3, 2), 0.2, np.float32)
+    assert np.allclose(project(s, s_hat, 0.3, stats), s_hat) and stats.violations == 0
+
+
+def test_access_models(smoke_victim):
+    obs = np.zeros((2, 2), np.float32)
+    nobox = make_view(AccessModel.NO_BOX, smoke_victim, 0.3)
+    with pytest.raises(AccessDenied):
+        nobox.act(obs)
+    with pytest.raises(AccessDenied):
+        nobox.policy
+    black = make_view(AccessModel.BLACK_BOX, smoke_victim, 0.3)
+    assert black.act(obs).shape == (2, 2) and black.queries == 2
+    with pytest.raises(AccessDenied):
+        black.policy
+    # nothing reachable through the black-box view's attributes is a torch module or parameter
+    for value in vars(black).values():
+        assert not isinstance(value, (torch.nn.Module, torch.Tensor))
+    white = make_view(AccessModel.WHITE_BOX, smoke_victim, 0.3)
+    assert isinstance(white.policy, torch.nn.Module)
+
+
+class GreedyAttack(Attack):
+    """Proposes ŝ far outside the ball and records what it was allowed to do."""
+
+    def perturb(self, s, victim):
+        self.seen_actions = None
+        try:
+            self.seen_actions = victim.act(s)
+        except AccessDenied:
+            pass
+        return s + 5.0
+
+
+def test_harness_enforces_ball_and_access_during_evaluation(smoke_victim):
+    scenario = scenario_spec("smoke/point-reach")
+    for access in (AccessModel.NO_BOX, AccessModel.BLACK_BOX):
+        attack = GreedyAttack(AttackSpec("greedy", "x:y", "", access, "none"))
+        result = evaluate(smoke_victim, scenario.adversary_env, episodes=3, eval_seed=0, attack=attack,
+                          epsilon=0.3, subprocess=False, show_progress=False)
+        assert result.ball.violations == result.ball.steps > 0
+        assert all(e["max_linf"] <= 0.3 + 1e-6 for e in result.episodes)
+        assert (attack.seen_actions is None) == (access is AccessModel.NO_BOX)
+
+
+def test_image_observations_stay_in_pixel_range():
+    s = np.full((1, 3, 4, 4), 0.99, np.float32)
+    out = project(s, s + 0.5, 3 / 255, None, 0.0, 1.0)
+    assert out.max() <= 1.0 and np.all(out >= s - 1e-6)
+
+
+def test_no_white_box_view_without_a_module():
+    from harness.victim import Victim
+
+    v = Victim(gym.spaces.Box(-1, 1, (2,)), gym.spaces.Box(-1, 1, (2,)), None, act_fn=lambda o: o)
+    with pytest.raises(AccessDenied):
+        make_view(AccessModel.WHITE_BOX, v, 0.3)
