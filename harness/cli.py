@@ -46,8 +46,19 @@ def _parser() -> argparse.ArgumentParser:
     run.add_argument("--seeds", type=_csv_ints, default=(0,), help="comma-separated training seeds (default: 0)")
     run.add_argument("--cache", default=None, help="artifact cache (default: $BENCH_CACHE or ./.bench-cache)")
     run.add_argument("--executor", default="serial", help="serial (default)")
+    run.add_argument("--defense-set", action="append", default=[], metavar="KEY=VALUE",
+                     help="a defense setting for every chosen defense, e.g. solver=ibp or lam=0.1 (repeatable)")
     run.add_argument("--dry-run", action="store_true", help="print the job graph and exit")
     protocol_flags(run)
+
+    sw = sub.add_parser("sweep", help="run a paper sweep as one command (records for its table/figure)")
+    sw.add_argument("parameter", choices=["lambda"], help="lambda: the λ-ablation of TDRT and SA-PPO")
+    sw.add_argument("--defense", "--defenses", dest="defenses", default="tdrt,sa-ppo")
+    sw.add_argument("--values", default=None, help="comma-separated values (default: the paper's)")
+    for action in run._actions:
+        if action.dest in ("attacks", "suite", "scenarios", "budget", "seeds", "cache", "executor",
+                           "dry_run", "episodes", "epsilon", "results", "no_progress", "force"):
+            sw._add_action(action)
 
     ev = sub.add_parser("evaluate", help="evaluate your own SB3 victim under the protocol")
     ev.add_argument("--victim", required=True, help="SB3 model file (.zip)")
@@ -95,7 +106,29 @@ def cmd_list(args) -> int:
     return 0
 
 
-def cmd_run(args) -> int:
+def _setting(text: str) -> tuple[str, object]:
+    import json
+
+    key, sep, value = text.partition("=")
+    if not sep or not key:
+        raise ValueError(f"expected KEY=VALUE, got {text!r}")
+    try:
+        return key, json.loads(value)
+    except json.JSONDecodeError:
+        return key, value
+
+
+def cmd_sweep(args) -> int:
+    from harness import registry
+    from harness.configs import lambda_ablation
+
+    values = [float(v) for v in args.values.split(",")] if args.values else lambda_ablation()
+    ids = registry.resolve_ids("defense", args.defenses, registry.defense_registry)
+    variants = [(d, {"lam": v}) for d in ids for v in values]
+    return cmd_run(args, variants=variants)
+
+
+def cmd_run(args, variants: list[tuple[str, dict]] | None = None) -> int:
     from harness import registry
     from harness.configs import load_budget
     from harness.pipeline.executor import describe, run
@@ -105,7 +138,10 @@ def cmd_run(args) -> int:
     from harness.results import load_records, results_folder
 
     protocol = _protocol(args)
-    defenses = registry.resolve_ids("defense", args.defenses, registry.defense_registry)
+    if variants is None:
+        settings = dict(_setting(t) for t in getattr(args, "defense_set", []))
+        defenses = registry.resolve_ids("defense", args.defenses, registry.defense_registry)
+        variants = [(d, dict(settings)) for d in defenses]
     attacks = registry.resolve_ids("attack", args.attacks, registry.attack_registry)
     if args.scenarios:
         scenarios = registry.resolve_ids("scenario", args.scenarios, registry.scenario_registry)
@@ -118,7 +154,7 @@ def cmd_run(args) -> int:
     cache = args.cache or os.environ.get("BENCH_CACHE", ".bench-cache")
     if Path(cache).exists() and not Path(cache).is_dir():
         raise NotADirectoryError(f"cache folder {cache} exists and is not a folder")
-    request = RunRequest(tuple(defenses), tuple(attacks), tuple(scenarios), budget, tuple(args.seeds), protocol)
+    request = RunRequest(tuple(variants), tuple(attacks), tuple(scenarios), budget, tuple(args.seeds), protocol)
     ctx = JobContext(store_root=cache, results_dir=args.results, force=args.force,
                      show_progress=not args.no_progress, command=shlex.join(["bench", *sys.argv[1:]]))
     if not protocol.is_standard():
@@ -170,7 +206,8 @@ def main(argv: list[str] | None = None) -> int:
 
     try:
         load_external_plugins()
-        return {"list": cmd_list, "run": cmd_run, "evaluate": cmd_evaluate}[args.command](args)
+        commands = {"list": cmd_list, "run": cmd_run, "sweep": cmd_sweep, "evaluate": cmd_evaluate}
+        return commands[args.command](args)
     except (UnknownPluginError, PluginContractError, ValueError, NotADirectoryError,
             FileNotFoundError, TypeError, NotImplementedError) as e:
         print(f"bench: error: {e}", file=sys.stderr)

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import json
 import logging
+import re
 from functools import lru_cache
 from pathlib import Path
 from typing import Any
@@ -50,8 +51,9 @@ def results_folder(results: str | Path) -> Path:
 
 
 def record_path(results: str | Path, record: dict[str, Any]) -> Path:
-    cell = "__".join([record["scenario"], record["defense"], record["attack"] or "clean"])
-    return results_folder(results) / RECORDS_DIR / f"{cell.replace('/', '-')}__{record['key'][:12]}.json"
+    cell = "__".join([record["scenario"], record["variant"], record["attack"] or "clean"])
+    safe = re.sub(r"[^A-Za-z0-9._=,-]+", "-", cell)
+    return results_folder(results) / RECORDS_DIR / f"{safe}__{record['key'][:12]}.json"
 
 
 def write_record(results: str | Path, record: dict[str, Any]) -> Path:
@@ -91,7 +93,7 @@ def iter_records(results: str | Path):
             log.warning("warning: skipping %s: %s", path, e)
 
 
-CELL_COLUMNS = ["scenario", "defense", "attack", "kind", "access", "knowledge", "reward_mean",
+CELL_COLUMNS = ["scenario", "defense", "variant", "defense_config", "attack", "kind", "access", "knowledge", "reward_mean",
                 "reward_std", "asr", "episodes", "epsilon", "protocol_version",
                 "is_standard_protocol", "budget", "seed", "victim_source", "ball_violations",
                 "max_linf", "env_version", "harness_commit", "created", "wall_time_s", "key"]
@@ -103,7 +105,8 @@ def load_records(results: str | Path) -> pd.DataFrame:
     for r in iter_records(results):
         m = r["metrics"]
         rows.append({
-            "scenario": r["scenario"], "defense": r["defense"], "attack": r["attack"],
+            "scenario": r["scenario"], "defense": r["defense"], "variant": r["variant"],
+            "defense_config": r["defense_config"], "attack": r["attack"],
             "kind": r["kind"], "access": r.get("access"), "knowledge": r.get("knowledge"),
             "reward_mean": m["reward_mean"], "reward_std": m["reward_std"], "asr": m.get("asr"),
             "episodes": m["episodes"], "epsilon": r.get("epsilon"),
@@ -120,7 +123,8 @@ def load_episodes(results: str | Path) -> pd.DataFrame:
     rows = []
     for r in iter_records(results):
         for e in r["episodes"]:
-            rows.append({"scenario": r["scenario"], "defense": r["defense"], "attack": r["attack"],
+            rows.append({"scenario": r["scenario"], "defense": r["defense"], "variant": r["variant"],
+                         "attack": r["attack"],
                          "kind": r["kind"], "seed": r["seeds"]["train"], "key": r["key"],
                          "episode": e["index"], "episode_seed": e["seed"], "return": e["return"],
                          "success": e["success"], "length": e["length"], "max_linf": e["max_linf"]})

@@ -54,3 +54,13 @@ def hyperparameters(algo: str, family: str) -> dict[str, Any]:
     merged = dict(table["default"])
     merged.update(table.get(family, {}))
     return merged
+
+
+def smoothing_defaults() -> dict[str, Any]:
+    """Default TDRT / SA-PPO regulariser settings (``smoothing.toml`` [default])."""
+    return dict(_load("smoothing")["default"])
+
+
+def lambda_ablation() -> list[float]:
+    """The paper's λ values for the ablation table."""
+    return list(_load("smoothing")["ablation"]["lam"])

@@ -4,3 +4,7 @@ from harness.registry import register_defense
 
 register_defense("ppo", "harness.defenses.ppo:PPODefense",
                  "SB3 PPO, [256, 256] MLP, observation normaliser fitted in training (no defense)")
+register_defense("tdrt", "harness.defenses.smoothing:TDRTDefense",
+                 "TDRT-PPO (paper): PPO + λ·mean γ^t max-KL smoothing, favouring early timesteps")
+register_defense("sa-ppo", "harness.defenses.smoothing:SAPPODefense",
+                 "SA-PPO: PPO + λ·mean max-KL smoothing with uniform weights")

@@ -44,6 +44,18 @@ class PPODefense(Defense):
     algorithm: type[PPO] = PPO
     """Subclasses (TDRT, SA-PPO) swap in a PPO subclass that overrides ``train()``."""
 
+    def __init__(self, spec, **config: Any):
+        super().__init__(spec, **config)
+        valid = {"ppo"} | self.settings()
+        unknown = set(self.config) - valid
+        if unknown:
+            raise ValueError(f"unknown {spec.id} setting(s) {sorted(unknown)}; valid: {sorted(valid)}")
+
+    @classmethod
+    def settings(cls) -> set[str]:
+        """Defense-specific config keys (besides ``ppo``, which overrides hyperparameters)."""
+        return set()
+
     def hyperparameters(self, scenario: ScenarioSpec) -> dict[str, Any]:
         hp = hyperparameters("ppo", scenario.family)
         hp.update(self.config.get("ppo", {}))

@@ -54,6 +54,13 @@ class JobContext:
         return ArtifactStore(self.store_root)
 
 
+def variant_name(defense_id: str, config: dict[str, Any]) -> str:
+    """``tdrt`` or, with settings, ``tdrt[lam=0.1]`` (how tables and summaries name a victim)."""
+    if not config:
+        return defense_id
+    return f"{defense_id}[{','.join(f'{k}={v}' for k, v in sorted(config.items()))}]"
+
+
 def _ensure_plugin(reg: dict, id: str) -> None:
     if id not in reg:  # a job running in a fresh worker: third-party plugins load on demand
         registry.load_external_plugins()
@@ -175,10 +182,11 @@ def run_evaluate(spec: dict[str, Any], ctx: JobContext, victim=None) -> dict[str
     record = {
         "schema_version": 1, "kind": spec["kind"], "key": key,
         "scenario": scenario.id, "env_version": scenario.env_version,
-        "defense": spec["defense"], "attack": spec.get("attack"),
+        "defense": spec["defense"], "defense_config": spec["defense_config"],
+        "variant": variant_name(spec["defense"], spec["defense_config"]), "attack": spec.get("attack"),
         "access": attack_spec.access.value if attack_spec else None,
         "knowledge": attack_spec.knowledge if attack_spec else None,
-        "victim": {k: v for k, v in spec["victim"].items()},
+        "victim": {**spec["victim"], **victim_settings(spec, ctx)},
         "protocol": protocol.to_dict(), "protocol_version": protocol.version,
         "is_standard_protocol": protocol.is_standard(),
         "protocol_deviations": protocol.deviations(),
@@ -197,6 +205,14 @@ def run_evaluate(spec: dict[str, Any], ctx: JobContext, victim=None) -> dict[str
     }
     path = write_record(ctx.results_dir, record)
     return {"record": str(path), "reward_mean": stats["mean"]}
+
+
+def victim_settings(spec: dict[str, Any], ctx: JobContext) -> dict[str, Any]:
+    """The trained victim's resolved settings (e.g. TDRT's regulariser and λ) for the record."""
+    if spec["victim"]["source"] != "harness":
+        return {}
+    manifest = ctx.store.manifest(spec["victim"]["key"])
+    return {"config": manifest["meta"]["resolved_config"], "training": manifest["result"]}
 
 
 RUNNERS = {"train_victim": run_train_victim, "fit_adversary": run_fit_adversary,

@@ -6,7 +6,7 @@ import dataclasses
 from typing import Any
 
 from harness import registry
-from harness.pipeline.jobs import Job, victim_spec
+from harness.pipeline.jobs import Job, variant_name, victim_spec
 from harness.protocol import Protocol
 
 
@@ -14,13 +14,13 @@ from harness.protocol import Protocol
 class RunRequest:
     """One ``bench run``: the frozen config that is saved beside its results."""
 
-    defenses: tuple[str, ...]
+    defenses: tuple[tuple[str, dict[str, Any]], ...]
+    """(defense id, its config) pairs: the same id may appear with several configs (sweeps)."""
     attacks: tuple[str, ...]
     scenarios: tuple[str, ...]
     budget: str = "quick"
     seeds: tuple[int, ...] = (0,)
     protocol: Protocol = Protocol()
-    defense_config: tuple[tuple[str, Any], ...] = ()  # per-defense overrides: ((id, {...}), ...)
     attack_config: tuple[tuple[str, Any], ...] = ()
 
     def to_dict(self) -> dict[str, Any]:
@@ -32,24 +32,23 @@ class RunRequest:
 def plan(request: RunRequest) -> list[Job]:
     """Jobs in dependency order: each victim, then each adversary it needs, then the cells."""
     protocol_dict = request.protocol.to_dict()
-    defense_cfg = dict(request.defense_config)
     attack_cfg = dict(request.attack_config)
     jobs: list[Job] = []
     for scenario_id in request.scenarios:
         scenario = registry.scenario_spec(scenario_id)
         epsilon = request.protocol.epsilon_for(scenario.image_obs)
         for seed in request.seeds:
-            for defense_id in request.defenses:
-                vspec = victim_spec(defense_id, defense_cfg.get(defense_id, {}), scenario_id,
-                                    request.budget, seed, request.protocol)
-                train = Job("train_victim", vspec, (), f"train {defense_id} victim on {scenario_id} (seed {seed})")
+            for defense_id, defense_config in request.defenses:
+                vspec = victim_spec(defense_id, defense_config, scenario_id, request.budget, seed,
+                                    request.protocol)
+                name = variant_name(defense_id, defense_config)
+                train = Job("train_victim", vspec, (), f"train {name} victim on {scenario_id} (seed {seed})")
                 jobs.append(train)
-                common = {"scenario": scenario_id, "defense": defense_id,
-                          "defense_config": defense_cfg.get(defense_id, {}),
+                common = {"scenario": scenario_id, "defense": defense_id, "defense_config": defense_config,
                           "victim": {"source": "harness", "key": train.key},
                           "budget": request.budget, "seed": seed, "protocol": protocol_dict}
                 jobs.append(Job("evaluate", {**common, "kind": "clean"}, (train.key,),
-                                f"evaluate {defense_id} clean on {scenario_id} (seed {seed})"))
+                                f"evaluate {name} clean on {scenario_id} (seed {seed})"))
                 jobs.extend(attack_jobs(common, request.attacks, attack_cfg, epsilon, (train.key,)))
     return jobs
 
@@ -60,7 +59,8 @@ def attack_jobs(common: dict[str, Any], attacks, attack_cfg: dict[str, Any], eps
     from harness.registry import make_attack
 
     jobs: list[Job] = []
-    where = f"{common['defense']} on {common['scenario']} (seed {common['seed']})"
+    where = (f"{variant_name(common['defense'], common['defense_config'])} on {common['scenario']} "
+             f"(seed {common['seed']})")
     for attack_id in attacks:
         attack = make_attack(attack_id, **attack_cfg.get(attack_id, {}))
         spec = {**common, "kind": "attack", "attack": attack_id, "attack_version": attack.spec.version,
@@ -75,3 +75,4 @@ def attack_jobs(common: dict[str, Any], attacks, attack_cfg: dict[str, Any], eps
             evaluate_deps = deps + (fit.key,)
         jobs.append(Job("evaluate", spec, evaluate_deps, f"evaluate {attack_id} against {where}"))
     return jobs
+

@@ -21,7 +21,7 @@ def summary_table(df: pd.DataFrame) -> str:
     attacks = sorted(a for a in df["attack"].dropna().unique())
     header = ["scenario", "defense", "seed", "clean"] + attacks
     rows = []
-    for (scenario, defense, seed), group in df.groupby(["scenario", "defense", "seed"], sort=True):
+    for (scenario, defense, seed), group in df.groupby(["scenario", "variant", "seed"], sort=True):
         row = [scenario, defense, str(seed)]
         clean = group[group["kind"] == "clean"]
         row.append(_cell(clean.iloc[-1]["reward_mean"], clean.iloc[-1]["reward_std"], None)
