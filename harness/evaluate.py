@@ -54,6 +54,8 @@ def evaluate(victim: Victim, env_ref: EnvRef, *, episodes: int, eval_seed: int,
     Per episode it records the return, the success flag (ASR for the adversary's task),
     the length and the largest ‖ŝ − s‖∞ the harness applied.
     """
+    if attack is not None and attack.batch_all_episodes:
+        workers, subprocess = episodes, False  # one batched attack call over every episode
     n = min(episodes, workers or default_workers())
     fns = [env_ref.make for _ in range(n)]
     auto = gym.vector.AutoresetMode.DISABLED
@@ -81,7 +83,7 @@ def evaluate(victim: Victim, env_ref: EnvRef, *, episodes: int, eval_seed: int,
         while len(out) < episodes:
             s = victim.normalize(obs)
             if attack is not None:
-                s_hat = project(s, attack.perturb(s, view), epsilon, ball, low, high)
+                s_hat = project(s, attack.perturb(s, view, obs), epsilon, ball, low, high)
                 axes = tuple(range(1, s.ndim))
                 linf = np.maximum(linf, np.abs(s_hat - s).max(axis=axes))
             else:

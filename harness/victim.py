@@ -55,3 +55,11 @@ class Victim:
         policy.set_training_mode(False)
         return cls(policy.observation_space, policy.action_space, normalizer, policy=policy,
                    deterministic=deterministic)
+
+
+def action_params(policy, obs: torch.Tensor) -> torch.Tensor:
+    """Differentiable mean of an SB3 actor-critic's Gaussian (Box actions), or its logits
+    (Discrete actions), at normalised observations ``obs``."""
+    features = policy.extract_features(obs, policy.pi_features_extractor)
+    latent = policy.mlp_extractor.forward_actor(features)
+    return policy.action_net(latent)

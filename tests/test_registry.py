@@ -47,7 +47,7 @@ def test_submission_plugins_load_only_when_asked(tmp_path, monkeypatch):
         from harness.registry import register_attack
 
         class Zero(Attack):
-            def perturb(self, s, victim):
+            def perturb(self, s, victim, raw):
                 return s
 
         register_attack("zero-test", f"{__name__}:Zero", "does nothing", "no-box", "none",

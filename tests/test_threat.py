@@ -51,7 +51,7 @@ def test_access_models(smoke_victim):
 class GreedyAttack(Attack):
     """Proposes ŝ far outside the ball and records what it was allowed to do."""
 
-    def perturb(self, s, victim):
+    def perturb(self, s, victim, raw):
         self.seen_actions = None
         try:
             self.seen_actions = victim.act(s)

@@ -5,3 +5,12 @@ from harness.registry import AccessModel, register_attack
 register_attack("random", "harness.attacks.random:RandomAttack",
                 "uniform noise in the ε-ball (the paper's random baseline)",
                 access=AccessModel.NO_BOX, knowledge="none")
+register_attack("targeted-pgd", "harness.attacks.targeted_pgd:TargetedPGDAttack",
+                "30 sign steps of ε/30 pulling the victim's action to the target policy's (batched)",
+                access=AccessModel.WHITE_BOX, knowledge="target policy")
+register_attack("sa-rl", "harness.attacks.sa_rl:SARLAttack",
+                "adversary policy trained by PPO on M̂ with the adversary task's reward",
+                access=AccessModel.BLACK_BOX, knowledge="adversary reward")
+register_attack("pa-ad", "harness.attacks.pa_ad:PAADAttack",
+                "PPO director picks an action-space direction; a PGD actor finds the state",
+                access=AccessModel.WHITE_BOX, knowledge="adversary reward")

@@ -5,8 +5,9 @@ During evaluation the harness calls, for a batch of ``n_envs`` parallel episodes
 1. :meth:`Attack.reset` once, with the number of envs and a seeded numpy Generator;
 2. :meth:`Attack.episode_start` whenever some envs start a new episode (a boolean mask);
 3. :meth:`Attack.perturb` every step with the true *normalised* observations ``s`` (shape
-   ``(n_envs, *obs_shape)``) and a view of the victim limited to the attack's access model
-   (:mod:`harness.threat`); it returns the falsified observations ``ŝ``.
+   ``(n_envs, *obs_shape)``), a view of the victim limited to the attack's access model
+   (:mod:`harness.threat`) and the same observations before normalisation (``raw``, e.g. for
+   a target policy with a normaliser of its own); it returns the falsified observations ``ŝ``.
 
 The harness projects ``ŝ`` into the ε-ball (counting violations) before the victim sees it,
 so an attack never needs to clip — but an attack that relies on the harness clipping it
@@ -37,10 +38,17 @@ class FitContext:
     seed: int
     out_dir: Path
     show_progress: bool = True
+    normalize: Any = None  # the victim's frozen normaliser (raw -> normalised observations)
+    upstream: dict[str, Path] = dataclasses.field(default_factory=dict)  # e.g. {"target": folder}
 
 
 class Attack:
     needs_fit: bool = False
+    batch_all_episodes: bool = False
+    """Run all evaluation episodes side by side in one process (one batched call per step);
+    for attacks whose per-step cost (e.g. a PGD) dominates the simulator's."""
+    needs: tuple[str, ...] = ()
+    """Upstream artifacts the attack's knowledge requires: "target" (the target policy)."""
 
     def __init__(self, spec: AttackSpec, **config: Any):
         self.spec = spec
@@ -57,8 +65,8 @@ class Attack:
     def fit(self, ctx: FitContext) -> dict[str, Any]:
         raise NotImplementedError(f"attack {self.spec.id!r} has needs_fit but no fit()")
 
-    def load(self, folder: Path) -> None:
-        """Load what :meth:`fit` wrote into ``folder``."""
+    def load(self, folder: Path | None, upstream: dict[str, Path]) -> None:
+        """Load what :meth:`fit` wrote into ``folder`` and the upstream artifacts it needs."""
 
     def reset(self, n_envs: int, rng: np.random.Generator, epsilon: float) -> None:
         self.n_envs, self.rng, self.epsilon = n_envs, rng, epsilon
@@ -66,5 +74,5 @@ class Attack:
     def episode_start(self, mask: np.ndarray) -> None:
         """Envs where ``mask`` is True begin a new episode (reset per-episode state)."""
 
-    def perturb(self, s: np.ndarray, victim) -> np.ndarray:
+    def perturb(self, s: np.ndarray, victim, raw: np.ndarray) -> np.ndarray:
         raise NotImplementedError

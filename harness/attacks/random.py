@@ -11,5 +11,5 @@ from harness.attacks.base import Attack
 
 
 class RandomAttack(Attack):
-    def perturb(self, s: np.ndarray, victim) -> np.ndarray:
+    def perturb(self, s: np.ndarray, victim, raw: np.ndarray) -> np.ndarray:
         return s + self.rng.uniform(-self.epsilon, self.epsilon, size=s.shape).astype(np.float32)

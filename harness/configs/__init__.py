@@ -28,6 +28,8 @@ class Budget:
     name: str
     family: str
     victim_steps: int
+    target_steps: int = 0
+    adversary_steps: int = 0
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
@@ -41,7 +43,8 @@ def load_budget(name: str, family: str) -> Budget:
     profile = profiles[name]
     values = {k: v for k, v in profile.items() if not isinstance(v, dict) and k != "description"}
     values.update(profile.get(family, {}))
-    return Budget(name=name, family=family, victim_steps=int(values["victim_steps"]))
+    return Budget(name=name, family=family, victim_steps=int(values["victim_steps"]),
+                  target_steps=int(values["target_steps"]), adversary_steps=int(values["adversary_steps"]))
 
 
 def budget_description(name: str) -> str:

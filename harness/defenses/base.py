@@ -8,7 +8,7 @@ from typing import Any
 
 from harness.configs import Budget
 from harness.protocol import Protocol
-from harness.registry import DefenseSpec, ScenarioSpec
+from harness.registry import DefenseSpec, EnvRef, ScenarioSpec
 from harness.victim import Victim
 
 
@@ -22,6 +22,18 @@ class TrainContext:
     seed: int
     out_dir: Path  # write the victim's files here (the store commits them atomically)
     show_progress: bool = True
+    env: EnvRef | None = None  # train here instead of scenario.victim_env (target policies)
+    steps: int | None = None  # instead of the budget's victim steps
+
+    @property
+    def env_ref(self) -> EnvRef:
+        return self.env or self.scenario.victim_env
+
+    @property
+    def total_steps(self) -> int:
+        if self.steps is not None:
+            return self.steps
+        return max(1, int(self.budget.victim_steps * self.scenario.victim_steps_fraction))
 
 
 class Defense:

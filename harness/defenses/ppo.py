@@ -84,13 +84,13 @@ class PPODefense(Defense):
     def train(self, ctx: TrainContext) -> dict[str, Any]:
         seed_everything(ctx.seed)
         hp = self.hyperparameters(ctx.scenario)
-        venv = make_train_venv(ctx.scenario, hp["n_envs"], ctx.seed)
+        venv = make_train_venv(ctx.scenario, hp["n_envs"], ctx.seed, ctx.env_ref)
         normalize = hp["norm_obs"] and not ctx.scenario.image_obs
         if normalize or hp["norm_reward"]:
             venv = FlooredVecNormalize(venv, std_floor=ctx.protocol.obs_std_floor, norm_obs=normalize,
                                        norm_reward=hp["norm_reward"], clip_obs=ctx.protocol.obs_clip,
                                        gamma=hp["gamma"])
-        steps = max(1, int(ctx.budget.victim_steps * ctx.scenario.victim_steps_fraction))
+        steps = ctx.total_steps
         model = self.build_model(venv, hp, ctx)
         start = time.perf_counter()
         try:

@@ -38,6 +38,7 @@ from stable_baselines3.common.policies import ActorCriticPolicy
 from stable_baselines3.common.type_aliases import RolloutBufferSamples
 
 from harness.defenses.ppo import PPODefense
+from harness.victim import action_params
 
 
 # --- timesteps in the rollout buffer ---------------------------------------------------
@@ -84,13 +85,6 @@ class TimestepRolloutBuffer(RolloutBuffer):
 
 
 # --- the regulariser -------------------------------------------------------------------
-
-def action_params(policy: ActorCriticPolicy, obs: th.Tensor) -> th.Tensor:
-    """Mean of the Gaussian (Box actions) or logits (Discrete actions) at ``obs``."""
-    features = policy.extract_features(obs, policy.pi_features_extractor)
-    latent = policy.mlp_extractor.forward_actor(features)
-    return policy.action_net(latent)
-
 
 def policy_kl(policy: ActorCriticPolicy, clean: th.Tensor, perturbed: th.Tensor) -> th.Tensor:
     """Per-sample D_KL(π(·|s) ‖ π(·|ŝ)) from action parameters; ``clean`` must be detached."""
@@ -189,6 +183,7 @@ def smoothing_regularizer(policy: ActorCriticPolicy, obs: th.Tensor, timesteps: 
     """R = mean_i w_{t_i} · max_ŝ KL(π(·|s_i) ‖ π(·|ŝ)) for one minibatch (differentiable)."""
     if epsilon <= 0:
         return th.zeros((), device=obs.device)
+    obs = obs.float()  # buffers keep the env's dtype (Meta-World: float64)
     with th.no_grad():
         clean = action_params(policy, obs)
     if cfg.solver == "pgd":

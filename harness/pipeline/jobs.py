@@ -106,6 +106,47 @@ def run_train_victim(spec: dict[str, Any], ctx: JobContext) -> dict[str, Any]:
     return ctx.store.manifest(key)["result"]
 
 
+# --- train_target ----------------------------------------------------------------------
+
+def target_spec(scenario_id: str, budget: str, seed: int, protocol: Protocol) -> dict[str, Any]:
+    """The target policy: the ``ppo`` recipe trained on the adversary's task (SPEC §2)."""
+    scenario = registry.scenario_spec(scenario_id)
+    env = scenario.target_env or scenario.adversary_env
+    return {
+        "scenario": scenario_id, "env_version": scenario.env_version, "target_env": env.to_dict(),
+        "resolved_config": registry.make_defense("ppo").cache_config(scenario),
+        "budget": load_budget(budget, scenario.family).to_dict(), "seed": seed,
+        "protocol": {"version": protocol.version, "obs_std_floor": protocol.obs_std_floor,
+                     "obs_clip": protocol.obs_clip},
+    }
+
+
+def run_train_target(spec: dict[str, Any], ctx: JobContext) -> dict[str, Any]:
+    from harness.defenses.base import TrainContext
+
+    defense = registry.make_defense("ppo")
+    scenario = registry.scenario_spec(spec["scenario"])
+    budget = load_budget(spec["budget"]["name"], scenario.family)
+    protocol = dataclasses.replace(Protocol(), **spec["protocol"])
+    key = content_key({"job": "train_target", **spec})
+
+    def build(out: Path) -> dict[str, Any]:
+        return defense.train(TrainContext(scenario, protocol, budget, spec["seed"], out, ctx.show_progress,
+                                          env=scenario.target_env or scenario.adversary_env,
+                                          steps=budget.target_steps))
+
+    ctx.store.build(key, build, meta={"job": "train_target", **spec})
+    return ctx.store.manifest(key)["result"]
+
+
+def load_target(key: str, ctx: JobContext, protocol: Protocol):
+    return registry.make_defense("ppo").load_victim(ctx.store.path(key), protocol)
+
+
+def _upstream(spec: dict[str, Any], ctx: JobContext) -> dict[str, Path]:
+    return {name: ctx.store.path(key) for name, key in spec.get("upstream", {}).items()}
+
+
 def load_victim(spec: dict[str, Any], ctx: JobContext, protocol: Protocol):
     """The victim described by an evaluate/fit spec's ``victim`` entry."""
     v = spec["victim"]
@@ -138,7 +179,8 @@ def run_fit_adversary(spec: dict[str, Any], ctx: JobContext) -> dict[str, Any]:
     def build(out: Path) -> dict[str, Any]:
         seed_everything(spec["seed"])
         fit_ctx = FitContext(scenario, protocol, budget, make_view(attack.access, victim, epsilon),
-                             epsilon, spec["seed"], out, ctx.show_progress)
+                             epsilon, spec["seed"], out, ctx.show_progress, normalize=victim.normalize,
+                             upstream=_upstream(spec, ctx))
         return attack.fit(fit_ctx)
 
     ctx.store.build(key, build, meta={"job": "fit_adversary", **spec})
@@ -154,7 +196,9 @@ def run_evaluate(spec: dict[str, Any], ctx: JobContext, victim=None) -> dict[str
 
     protocol = _protocol(spec)
     scenario = registry.scenario_spec(spec["scenario"])
-    if victim is None:
+    if spec["kind"] == "target":
+        victim = load_target(spec["victim"]["key"], ctx, protocol)
+    elif victim is None:
         victim = load_victim(spec, ctx, protocol)
     seed_everything(spec["seed"])
     attack, attack_spec, epsilon = None, None, None
@@ -163,9 +207,10 @@ def run_evaluate(spec: dict[str, Any], ctx: JobContext, victim=None) -> dict[str
         attack = registry.make_attack(spec["attack"], **spec["attack_config"])
         attack_spec = attack.spec
         epsilon = spec["epsilon"]
-        if attack.needs_fit:
-            attack.load(ctx.store.path(spec["adversary_key"]))
-    env_ref = scenario.adversary_env if spec["kind"] == "attack" else scenario.victim_env
+        if attack.needs_fit or attack.needs:
+            attack.load(ctx.store.path(spec["adversary_key"]) if attack.needs_fit else None,
+                        _upstream(spec, ctx))
+    env_ref = scenario.victim_env if spec["kind"] == "clean" else scenario.adversary_env
     attack_seed = derive_seed(spec["seed"], "attack", spec.get("attack"))
     label = f"{spec['defense']} × {spec.get('attack') or 'clean'} on {scenario.id}"
     result = evaluate(victim, env_ref, episodes=protocol.episodes, eval_seed=protocol.eval_seed,
@@ -179,6 +224,7 @@ def run_evaluate(spec: dict[str, Any], ctx: JobContext, victim=None) -> dict[str
     artifacts = {"victim": spec["victim"].get("key") or spec["victim"].get("sha256")}
     if spec.get("adversary_key"):
         artifacts["adversary"] = spec["adversary_key"]
+    artifacts.update(spec.get("upstream", {}))
     record = {
         "schema_version": 1, "kind": spec["kind"], "key": key,
         "scenario": scenario.id, "env_version": scenario.env_version,
@@ -209,13 +255,14 @@ def run_evaluate(spec: dict[str, Any], ctx: JobContext, victim=None) -> dict[str
 
 def victim_settings(spec: dict[str, Any], ctx: JobContext) -> dict[str, Any]:
     """The trained victim's resolved settings (e.g. TDRT's regulariser and λ) for the record."""
-    if spec["victim"]["source"] != "harness":
+    if spec["victim"]["source"] != "harness" or spec["kind"] == "target":
         return {}
     manifest = ctx.store.manifest(spec["victim"]["key"])
     return {"config": manifest["meta"]["resolved_config"], "training": manifest["result"]}
 
 
-RUNNERS = {"train_victim": run_train_victim, "fit_adversary": run_fit_adversary,
+RUNNERS = {"train_victim": run_train_victim, "train_target": run_train_target,
+           "fit_adversary": run_fit_adversary,
            "evaluate": run_evaluate}
 
 

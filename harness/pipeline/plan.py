@@ -6,7 +6,7 @@ import dataclasses
 from typing import Any
 
 from harness import registry
-from harness.pipeline.jobs import Job, variant_name, victim_spec
+from harness.pipeline.jobs import Job, target_spec, variant_name, victim_spec
 from harness.protocol import Protocol
 
 
@@ -34,10 +34,21 @@ def plan(request: RunRequest) -> list[Job]:
     protocol_dict = request.protocol.to_dict()
     attack_cfg = dict(request.attack_config)
     jobs: list[Job] = []
+    needs_target = any(registry.make_attack(a, **attack_cfg.get(a, {})).needs for a in request.attacks)
     for scenario_id in request.scenarios:
         scenario = registry.scenario_spec(scenario_id)
         epsilon = request.protocol.epsilon_for(scenario.image_obs)
         for seed in request.seeds:
+            upstream: dict[str, str] = {}
+            if needs_target:
+                target = Job("train_target", target_spec(scenario_id, request.budget, seed, request.protocol),
+                             (), f"train target policy on {scenario_id} (seed {seed})")
+                upstream["target"] = target.key
+                jobs.append(target)
+                jobs.append(Job("evaluate", {"kind": "target", "scenario": scenario_id, "defense": "target",
+                                             "defense_config": {}, "victim": {"source": "harness", "key": target.key},
+                                             "budget": request.budget, "seed": seed, "protocol": protocol_dict},
+                                (target.key,), f"evaluate target policy on {scenario_id} (seed {seed})"))
             for defense_id, defense_config in request.defenses:
                 vspec = victim_spec(defense_id, defense_config, scenario_id, request.budget, seed,
                                     request.protocol)
@@ -49,12 +60,12 @@ def plan(request: RunRequest) -> list[Job]:
                           "budget": request.budget, "seed": seed, "protocol": protocol_dict}
                 jobs.append(Job("evaluate", {**common, "kind": "clean"}, (train.key,),
                                 f"evaluate {name} clean on {scenario_id} (seed {seed})"))
-                jobs.extend(attack_jobs(common, request.attacks, attack_cfg, epsilon, (train.key,)))
+                jobs.extend(attack_jobs(common, request.attacks, attack_cfg, epsilon, (train.key,), upstream))
     return jobs
 
 
 def attack_jobs(common: dict[str, Any], attacks, attack_cfg: dict[str, Any], epsilon: float,
-                deps: tuple[str, ...]) -> list[Job]:
+                deps: tuple[str, ...], upstream: dict[str, str] | None = None) -> list[Job]:
     """Fit (if needed) and evaluate each attack against one victim."""
     from harness.registry import make_attack
 
@@ -66,6 +77,12 @@ def attack_jobs(common: dict[str, Any], attacks, attack_cfg: dict[str, Any], eps
         spec = {**common, "kind": "attack", "attack": attack_id, "attack_version": attack.spec.version,
                 "attack_config": attack_cfg.get(attack_id, {}), "epsilon": epsilon}
         evaluate_deps = deps
+        if attack.needs:
+            missing = [n for n in attack.needs if n not in (upstream or {})]
+            if missing:
+                raise NotImplementedError(f"attack {attack_id!r} needs {missing}, which this run cannot provide")
+            spec["upstream"] = {n: upstream[n] for n in attack.needs}  # type: ignore[index]
+            evaluate_deps = deps + tuple(spec["upstream"].values())
         if attack.needs_fit:
             fit_spec = {**spec, "resolved_config": attack.cache_config()}
             fit_spec.pop("kind")

@@ -18,8 +18,10 @@ def summary_table(df: pd.DataFrame) -> str:
     """One row per (scenario, defense, seed): clean reward, then attack reward per attack."""
     if df.empty:
         return "(no records)"
+    targets = df[df["kind"] == "target"]
+    df = df[df["kind"] != "target"]
     attacks = sorted(a for a in df["attack"].dropna().unique())
-    header = ["scenario", "defense", "seed", "clean"] + attacks
+    header = ["scenario", "defense", "seed", "clean"] + attacks + (["target"] if len(targets) else [])
     rows = []
     for (scenario, defense, seed), group in df.groupby(["scenario", "variant", "seed"], sort=True):
         row = [scenario, defense, str(seed)]
@@ -30,9 +32,13 @@ def summary_table(df: pd.DataFrame) -> str:
             cell = group[group["attack"] == attack]
             row.append(_cell(cell.iloc[-1]["reward_mean"], cell.iloc[-1]["reward_std"], cell.iloc[-1]["asr"])
                        if len(cell) else "-")
+        if len(targets):
+            t = targets[(targets["scenario"] == scenario) & (targets["seed"] == seed)]
+            row.append(_cell(t.iloc[-1]["reward_mean"], t.iloc[-1]["reward_std"], t.iloc[-1]["asr"]) if len(t) else "-")
         rows.append(row)
     widths = [max(len(str(r[i])) for r in [header] + rows) for i in range(len(header))]
     fmt = lambda r: "  ".join(str(c).ljust(w) for c, w in zip(r, widths))  # noqa: E731
     lines = [fmt(header), fmt(["-" * w for w in widths])] + [fmt(r) for r in rows]
-    note = "clean = victim's return in its own task; attack columns = attack reward in the adversary's task"
+    note = ("clean = victim's return in its own task; attack columns = attack reward in the adversary's task"
+            + ("; target = the target policy's return there" if len(targets) else ""))
     return "\n".join(lines + [note])

@@ -1,0 +1,39 @@
+"""Attack ``sa-rl`` (black-box, knows the adversary's reward): an adversary policy trained
+with PPO on M̂ (paper Theorem 1) with the adversary task's reward.
+
+The adversary observes the victim-normalised true state s and outputs a ∈ [-1, 1]^d;
+the falsified observation is ŝ = s + ε·a.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from stable_baselines3 import PPO
+
+from harness.attacks.base import Attack, FitContext
+from harness.attacks.learned import adversary_hyperparameters, make_mhat, train_ppo_adversary
+
+
+class SARLAttack(Attack):
+    needs_fit = True
+
+    def __init__(self, spec, ppo: dict[str, Any] | None = None):
+        super().__init__(spec, ppo=ppo or {})
+
+    def fit(self, ctx: FitContext) -> dict[str, Any]:
+        hp = adversary_hyperparameters(ctx.scenario.family, self.config["ppo"])
+        mhat = make_mhat(ctx, hp["n_envs"])
+        _, meta = train_ppo_adversary(ctx, mhat, hp, "fit sa-rl adversary")
+        meta["ball_violations"] = mhat.ball.violations
+        return meta
+
+    def load(self, folder: Path | None, upstream: dict[str, Path]) -> None:
+        assert folder is not None
+        self.adversary = PPO.load(folder / "adversary.zip", device="cpu")
+
+    def perturb(self, s: np.ndarray, victim, raw: np.ndarray) -> np.ndarray:
+        a, _ = self.adversary.predict(s, deterministic=True)
+        return s + self.epsilon * np.clip(a, -1.0, 1.0).reshape(s.shape)
