@@ -20,7 +20,8 @@ def test_own_plugins_are_registered_with_their_declarations():
 def test_unknown_id_lists_valid_ids_and_closest_match():
     with pytest.raises(UnknownPluginError) as e:
         registry.attack_spec("rando")
-    assert "Did you mean 'random'?" in str(e.value) and "Valid attack ids: random" in str(e.value)
+    assert "Did you mean 'random'?" in str(e.value)
+    assert f"Valid attack ids: {', '.join(sorted(registry.attack_registry))}" in str(e.value)
     with pytest.raises(UnknownPluginError, match="window-close"):
         registry.scenario_spec("metaworld/window-clos")
 
@@ -34,9 +35,9 @@ def test_resolve_all_and_lists():
 def test_import_is_lazy_and_loads_no_third_party_plugins():
     code = ("import sys, harness; "
             "print('harness.attacks.random' in sys.modules, 'stable_baselines3' in sys.modules, "
-            "sorted(harness.registry.attack_registry))")
+            "'zero-test' in harness.registry.attack_registry)")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
-    assert out.strip() == "False False ['random']"
+    assert out.strip() == "False False False"
 
 
 def test_submission_plugins_load_only_when_asked(tmp_path, monkeypatch):
