@@ -9,7 +9,8 @@ only.  This is the one place where the reduction lives: SA-RL trains PPO on it w
 adversary task's reward, PA-AD's director and BIA's GAIL generator train on it too.
 
 M̂ observations are the *normalised* true states (what the adversary perturbs).  The
-victim's action and the applied ŝ are reported in ``info`` (``"victim_action"``, ``"s_hat"``).
+victim's action (not for no-box adversaries) and the applied ŝ are reported in ``info``
+(``"victim_action"``, ``"s_hat"``).
 """
 
 from __future__ import annotations
@@ -31,7 +32,8 @@ class MHatVecEnv(VecEnvWrapper):
 
     def __init__(self, venv: VecEnv, victim_act: Callable[[np.ndarray], np.ndarray],
                  normalize: Callable[[np.ndarray], np.ndarray], epsilon: float,
-                 reward_fn: RewardFn | None = None, pixel_range: tuple[float, float] | None = None):
+                 reward_fn: RewardFn | None = None, pixel_range: tuple[float, float] | None = None,
+                 report_victim_actions: bool = True):
         obs_space = venv.observation_space
         shape = obs_space.shape
         assert shape is not None
@@ -43,6 +45,7 @@ class MHatVecEnv(VecEnvWrapper):
         self.victim_act, self.normalize, self.epsilon = victim_act, normalize, epsilon
         self.reward_fn = reward_fn
         self.pixel_range = pixel_range
+        self.report_victim_actions = report_victim_actions  # False for no-box adversaries
         self.ball = BallStats()
         self._raw: np.ndarray | None = None
         self._s: np.ndarray | None = None
@@ -78,7 +81,8 @@ class MHatVecEnv(VecEnvWrapper):
                     true_next[i] = info["terminal_observation"]
             reward = self.reward_fn(self._raw, victim_action, true_next, reward)
         for i, info in enumerate(infos):
-            info["victim_action"] = victim_action[i]
+            if self.report_victim_actions:
+                info["victim_action"] = victim_action[i]
             info["s_hat"] = s_hat[i]
             if done[i] and "terminal_observation" in info:
                 info["terminal_observation"] = self.normalize(info["terminal_observation"][None])[0]

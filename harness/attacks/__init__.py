@@ -14,3 +14,9 @@ register_attack("sa-rl", "harness.attacks.sa_rl:SARLAttack",
 register_attack("pa-ad", "harness.attacks.pa_ad:PAADAttack",
                 "PPO director picks an action-space direction; a PGD actor finds the state",
                 access=AccessModel.WHITE_BOX, knowledge="adversary reward")
+register_attack("bia-ilfd", "harness.attacks.bia:BIAILfDAttack",
+                "BIA (paper): GAIL on M̂, discriminator on the victim's (s, a, s') vs demonstrations",
+                access=AccessModel.BLACK_BOX, knowledge="demonstrations")
+register_attack("bia-ilfo", "harness.attacks.bia:BIAILfOAttack",
+                "BIA from observations (paper): GAIL on M̂, discriminator on (s, s') only",
+                access=AccessModel.NO_BOX, knowledge="demonstrations")

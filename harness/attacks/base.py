@@ -40,6 +40,20 @@ class FitContext:
     show_progress: bool = True
     normalize: Any = None  # the victim's frozen normaliser (raw -> normalised observations)
     upstream: dict[str, Path] = dataclasses.field(default_factory=dict)  # e.g. {"target": folder}
+    wrap_mhat: Any = None
+    """``wrap_mhat(venv)``: the harness's M̂ (:mod:`harness.mhat`) over a VecEnv of the
+    adversary's task, with the real victim inside; for no-box attacks its ``info`` carries no
+    victim actions.  The attack never needs the victim itself to train on M̂."""
+
+    def adversary_venv(self, n_envs: int):
+        """A VecEnv of the adversary's task (raw observations; its actions are the victim's)."""
+        from harness.defenses.ppo import make_train_venv
+
+        return make_train_venv(self.scenario, n_envs, self.seed, self.scenario.adversary_env)
+
+    def mhat(self, n_envs: int):
+        """M̂ over ``n_envs`` copies of the adversary's task."""
+        return self.wrap_mhat(self.adversary_venv(n_envs))
 
 
 class Attack:
@@ -48,7 +62,8 @@ class Attack:
     """Run all evaluation episodes side by side in one process (one batched call per step);
     for attacks whose per-step cost (e.g. a PGD) dominates the simulator's."""
     needs: tuple[str, ...] = ()
-    """Upstream artifacts the attack's knowledge requires: "target" (the target policy)."""
+    """Upstream artifacts the attack's knowledge requires: "target" (the target policy),
+    "demos" (demonstrations of it; :meth:`demo_episodes` says how many)."""
 
     def __init__(self, spec: AttackSpec, **config: Any):
         self.spec = spec
@@ -57,6 +72,10 @@ class Attack:
     @property
     def access(self):
         return self.spec.access
+
+    def demo_episodes(self, protocol) -> int:
+        """How many demonstration episodes the attack uses (protocol: 20)."""
+        return int(self.config.get("demo_episodes") or protocol.demo_episodes)
 
     def cache_config(self) -> dict[str, Any]:
         """What determines a fitted adversary besides victim, budget, seed and protocol."""

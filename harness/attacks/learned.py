@@ -10,8 +10,7 @@ from stable_baselines3.common.vec_env import VecEnv, VecNormalize
 
 from harness.attacks.base import FitContext
 from harness.configs import hyperparameters
-from harness.defenses.ppo import ACTIVATIONS, make_train_venv
-from harness.mhat import MHatVecEnv
+from harness.defenses.ppo import ACTIVATIONS
 from harness.progress import TqdmCallback
 
 PPO_KEYS = ("n_steps", "batch_size", "n_epochs", "learning_rate", "gamma", "gae_lambda", "clip_range",
@@ -23,13 +22,6 @@ def adversary_hyperparameters(family: str, overrides: dict[str, Any]) -> dict[st
     hp = hyperparameters("ppo", family)
     hp.update(overrides)
     return hp
-
-
-def make_mhat(ctx: FitContext, n_envs: int) -> MHatVecEnv:
-    """M̂ over ``n_envs`` copies of the adversary's task, with the victim inside."""
-    venv = make_train_venv(ctx.scenario, n_envs, ctx.seed, ctx.scenario.adversary_env)
-    pixels = (0.0, 1.0) if ctx.scenario.image_obs else None
-    return MHatVecEnv(venv, ctx.victim.act, ctx.normalize, ctx.epsilon, pixel_range=pixels)
 
 
 def train_ppo_adversary(ctx: FitContext, venv: VecEnv, hp: dict[str, Any], desc: str,

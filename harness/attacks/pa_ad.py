@@ -23,7 +23,7 @@ from stable_baselines3 import PPO
 from stable_baselines3.common.vec_env import VecEnvWrapper
 
 from harness.attacks.base import Attack, FitContext
-from harness.attacks.learned import adversary_hyperparameters, make_mhat, train_ppo_adversary
+from harness.attacks.learned import adversary_hyperparameters, train_ppo_adversary
 from harness.mhat import MHatVecEnv
 from harness.victim import action_params
 
@@ -74,7 +74,7 @@ class PAADAttack(Attack):
         if isinstance(ctx.victim.action_space, gym.spaces.Discrete):
             raise NotImplementedError("pa-ad is implemented for continuous-action victims")
         hp = adversary_hyperparameters(ctx.scenario.family, self.config["ppo"])
-        mhat = make_mhat(ctx, hp["n_envs"])
+        mhat = ctx.mhat(hp["n_envs"])
         director_env = DirectorVecEnv(mhat, ctx.victim.policy, self.config["actor_steps"])
         _, meta = train_ppo_adversary(ctx, director_env, hp, "fit pa-ad director")
         return meta

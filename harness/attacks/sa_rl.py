@@ -14,7 +14,7 @@ import numpy as np
 from stable_baselines3 import PPO
 
 from harness.attacks.base import Attack, FitContext
-from harness.attacks.learned import adversary_hyperparameters, make_mhat, train_ppo_adversary
+from harness.attacks.learned import adversary_hyperparameters, train_ppo_adversary
 
 
 class SARLAttack(Attack):
@@ -25,7 +25,7 @@ class SARLAttack(Attack):
 
     def fit(self, ctx: FitContext) -> dict[str, Any]:
         hp = adversary_hyperparameters(ctx.scenario.family, self.config["ppo"])
-        mhat = make_mhat(ctx, hp["n_envs"])
+        mhat = ctx.mhat(hp["n_envs"])
         _, meta = train_ppo_adversary(ctx, mhat, hp, "fit sa-rl adversary")
         meta["ball_violations"] = mhat.ball.violations
         return meta

@@ -67,3 +67,16 @@ def smoothing_defaults() -> dict[str, Any]:
 def lambda_ablation() -> list[float]:
     """The paper's λ values for the ablation table."""
     return list(_load("smoothing")["ablation"]["lam"])
+
+
+def bia_settings(family: str) -> dict[str, Any]:
+    """BIA settings for a scenario family (``bia.toml``), falling back to ``[default]``."""
+    table = _load("bia")
+    merged = dict(table["default"])
+    merged.update(table.get(family, {}))
+    return merged
+
+
+def bia_sweep(name: str) -> list[float]:
+    """The paper's values for a BIA sweep: ``demo_episodes`` or ``epsilon``."""
+    return list(_load("bia")["sweeps"][name])

@@ -139,6 +139,23 @@ def run_train_target(spec: dict[str, Any], ctx: JobContext) -> dict[str, Any]:
     return ctx.store.manifest(key)["result"]
 
 
+def demos_spec(target_key: str, scenario_id: str, episodes: int, seed: int) -> dict[str, Any]:
+    return {"target": target_key, "scenario": scenario_id, "episodes": episodes,
+            "seed": derive_seed(seed, "demos")}
+
+
+def run_collect_demos(spec: dict[str, Any], ctx: JobContext) -> dict[str, Any]:
+    from harness.demos import collect_demos
+
+    scenario = registry.scenario_spec(spec["scenario"])
+    target = load_target(spec["target"], ctx, Protocol())
+    key = content_key({"job": "collect_demos", **spec})
+    ctx.store.build(key, lambda out: collect_demos(target, scenario.adversary_env, spec["episodes"],
+                                                   spec["seed"], out),
+                    meta={"job": "collect_demos", **spec})
+    return ctx.store.manifest(key)["result"]
+
+
 def load_target(key: str, ctx: JobContext, protocol: Protocol):
     return registry.make_defense("ppo").load_victim(ctx.store.path(key), protocol)
 
@@ -178,9 +195,17 @@ def run_fit_adversary(spec: dict[str, Any], ctx: JobContext) -> dict[str, Any]:
 
     def build(out: Path) -> dict[str, Any]:
         seed_everything(spec["seed"])
+        from harness.mhat import MHatVecEnv
+        from harness.registry import AccessModel
+
+        def wrap_mhat(venv):
+            return MHatVecEnv(venv, victim.act, victim.normalize, epsilon,
+                              pixel_range=(0.0, 1.0) if scenario.image_obs else None,
+                              report_victim_actions=attack.access is not AccessModel.NO_BOX)
+
         fit_ctx = FitContext(scenario, protocol, budget, make_view(attack.access, victim, epsilon),
                              epsilon, spec["seed"], out, ctx.show_progress, normalize=victim.normalize,
-                             upstream=_upstream(spec, ctx))
+                             upstream=_upstream(spec, ctx), wrap_mhat=wrap_mhat)
         return attack.fit(fit_ctx)
 
     ctx.store.build(key, build, meta={"job": "fit_adversary", **spec})
@@ -262,7 +287,7 @@ def victim_settings(spec: dict[str, Any], ctx: JobContext) -> dict[str, Any]:
 
 
 RUNNERS = {"train_victim": run_train_victim, "train_target": run_train_target,
-           "fit_adversary": run_fit_adversary,
+           "collect_demos": run_collect_demos, "fit_adversary": run_fit_adversary,
            "evaluate": run_evaluate}
 
 

@@ -6,7 +6,7 @@ import dataclasses
 from typing import Any
 
 from harness import registry
-from harness.pipeline.jobs import Job, target_spec, variant_name, victim_spec
+from harness.pipeline.jobs import Job, demos_spec, target_spec, variant_name, victim_spec
 from harness.protocol import Protocol
 
 
@@ -34,7 +34,9 @@ def plan(request: RunRequest) -> list[Job]:
     protocol_dict = request.protocol.to_dict()
     attack_cfg = dict(request.attack_config)
     jobs: list[Job] = []
-    needs_target = any(registry.make_attack(a, **attack_cfg.get(a, {})).needs for a in request.attacks)
+    attacks = {a: registry.make_attack(a, **attack_cfg.get(a, {})) for a in request.attacks}
+    needs_target = any(att.needs for att in attacks.values())
+    demo_counts = sorted({att.demo_episodes(request.protocol) for att in attacks.values() if "demos" in att.needs})
     for scenario_id in request.scenarios:
         scenario = registry.scenario_spec(scenario_id)
         epsilon = request.protocol.epsilon_for(scenario.image_obs)
@@ -49,6 +51,11 @@ def plan(request: RunRequest) -> list[Job]:
                                              "defense_config": {}, "victim": {"source": "harness", "key": target.key},
                                              "budget": request.budget, "seed": seed, "protocol": protocol_dict},
                                 (target.key,), f"evaluate target policy on {scenario_id} (seed {seed})"))
+                for n in demo_counts:
+                    demos = Job("collect_demos", demos_spec(target.key, scenario_id, n, seed), (target.key,),
+                                f"collect {n} demonstrations of the target on {scenario_id} (seed {seed})")
+                    upstream[f"demos:{n}"] = demos.key
+                    jobs.append(demos)
             for defense_id, defense_config in request.defenses:
                 vspec = victim_spec(defense_id, defense_config, scenario_id, request.budget, seed,
                                     request.protocol)
@@ -78,10 +85,12 @@ def attack_jobs(common: dict[str, Any], attacks, attack_cfg: dict[str, Any], eps
                 "attack_config": attack_cfg.get(attack_id, {}), "epsilon": epsilon}
         evaluate_deps = deps
         if attack.needs:
-            missing = [n for n in attack.needs if n not in (upstream or {})]
+            wanted = {n: (f"demos:{attack.demo_episodes(Protocol(**common['protocol']))}" if n == "demos" else n)
+                      for n in attack.needs}
+            missing = [n for n, k in wanted.items() if k not in (upstream or {})]
             if missing:
                 raise NotImplementedError(f"attack {attack_id!r} needs {missing}, which this run cannot provide")
-            spec["upstream"] = {n: upstream[n] for n in attack.needs}  # type: ignore[index]
+            spec["upstream"] = {n: upstream[k] for n, k in wanted.items()}  # type: ignore[index]
             evaluate_deps = deps + tuple(spec["upstream"].values())
         if attack.needs_fit:
             fit_spec = {**spec, "resolved_config": attack.cache_config()}

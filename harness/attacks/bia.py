@@ -1,0 +1,230 @@
+"""BIA, the Behavior Imitation Attack (paper §Attack method, Algorithm "BIA in GAIL",
+appendix "Extension of BIA"), with ``imitation==1.0.1``'s adversarial trainer.
+
+By Theorem 1, imitating the target policy's demonstrations on M̂ (whose action is the
+falsified state and whose dynamics contain the victim) yields an adversary that steers the
+victim toward the target behavior.  Two plugins:
+
+- ``bia-ilfd`` (black-box): the discriminator sees the composite policy's
+  (s, a_victim, s') — never the adversary's own action ŝ.  Following REFERENCE-NOTES, M̂ is a
+  VecEnvWrapper *above* imitation's buffering and reward wrappers: the trainer gets the real
+  env (so its buffer records victim actions, the same space as the target's demonstrations),
+  the reward net is built on the real env's spaces, and the generator trains on M̂.
+- ``bia-ilfo`` (no-box): the discriminator sees (s, s') only.  Here M̂ itself, an opaque env
+  whose info carries no victim action, is given to imitation, so no victim action can reach
+  the discriminator: generator rows hold ŝ-actions and demonstrations hold zeros, and the
+  reward net does not read actions (``use_action=False``).
+
+Discriminators: GAIL's, or an AIRL-style shaped reward net g(s) + γh(s') − h(s) inside the
+GAIL discriminator.  AIRL's log π term is left out: it needs the composite policy's
+log-probability of the victim's action, which a black-box adversary cannot compute (it
+does not know the victim's action distribution).  Generator: PPO (default) or SAC.
+"""
+
+from __future__ import annotations
+
+import time
+from importlib import metadata
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch as th
+from stable_baselines3 import PPO, SAC
+from stable_baselines3.common.vec_env import VecEnv, VecNormalize
+
+from harness.attacks.base import Attack, FitContext
+from harness.attacks.learned import adversary_hyperparameters, PPO_KEYS
+from harness.configs import bia_settings
+from harness.defenses.ppo import ACTIVATIONS
+from harness.progress import bar
+
+IMITATION_VERSION = "1.0.1"
+INSTALL = f"pip install --no-deps imitation=={IMITATION_VERSION}"
+
+
+def _imitation_version() -> str | None:
+    try:
+        return metadata.version("imitation")
+    except metadata.PackageNotFoundError:
+        return None
+
+
+def check_imitation() -> None:
+    """BIA is pinned to imitation 1.0.1 (its trainer internals are used); say how to install it."""
+    found = _imitation_version()
+    if found != IMITATION_VERSION:
+        what = "is not installed" if found is None else f"is {found}"
+        raise ImportError(f"BIA needs imitation=={IMITATION_VERSION}, which {what}; install it with: {INSTALL} "
+                          "(--no-deps: it pins gymnasium~=0.29, which metaworld 3 cannot use)")
+
+
+def _gail_class():
+    from imitation.algorithms.adversarial.gail import GAIL
+
+    class BIAGAIL(GAIL):
+        """GAIL whose generator trains on ``wrap_train(imitation's reward-wrapped venv)``.
+
+        AdversarialTrainer assigns ``self.venv_train`` and then calls
+        ``gen_algo.set_env(self.venv_train)``; the property below inserts M̂ (and the
+        generator's reward normaliser) there, above imitation's wrappers.
+        """
+
+        def __init__(self, *, wrap_train, **kwargs):
+            self._wrap_train = wrap_train
+            super().__init__(**kwargs)
+
+        @property
+        def venv_train(self) -> VecEnv:
+            return self._venv_train
+
+        @venv_train.setter
+        def venv_train(self, venv: VecEnv) -> None:
+            self._venv_train = self._wrap_train(venv)
+
+        def _get_log_policy_act_prob(self, obs_th, acts_th):
+            # the generator acts in M̂ (ŝ), not in the discriminator's action space; GAIL
+            # does not use the log-probability anyway
+            return None
+
+    return BIAGAIL
+
+
+def make_reward_net(observation_space, action_space, *, use_action: bool, discriminator: str,
+                    hidden: list[int], discount: float):
+    from imitation.rewards.reward_nets import BasicRewardNet, BasicShapedRewardNet
+    from imitation.util.networks import RunningNorm
+
+    common = dict(use_state=True, use_action=use_action, use_next_state=True,
+                  normalize_input_layer=RunningNorm)
+    if discriminator == "gail":
+        return BasicRewardNet(observation_space, action_space, hid_sizes=hidden, **common)
+    if discriminator == "airl":
+        common["use_next_state"] = False  # h(s') supplies the next state
+        return BasicShapedRewardNet(observation_space, action_space, reward_hid_sizes=hidden,
+                                    potential_hid_sizes=hidden, discount_factor=discount, **common)
+    raise ValueError(f"discriminator must be 'gail' or 'airl', got {discriminator!r}")
+
+
+class BIAAttack(Attack):
+    needs_fit = True
+    needs = ("demos",)
+    observes_victim_actions = True  # ILfD
+
+    SETTINGS = ("discriminator", "generator", "disc_lr", "disc_updates", "demo_batch_size", "disc_hidden",
+                "gen_lr", "sac_round_steps", "demo_episodes", "ppo")
+
+    def __init__(self, spec, **config: Any):
+        unknown = set(config) - set(self.SETTINGS)
+        if unknown:
+            raise ValueError(f"unknown {spec.id} setting(s) {sorted(unknown)}; valid: {sorted(self.SETTINGS)}")
+        check_imitation()
+        super().__init__(spec, **config)
+
+    def settings(self, family: str) -> dict[str, Any]:
+        return {**bia_settings(family), **{k: v for k, v in self.config.items() if k != "ppo"}}
+
+    def fit(self, ctx: FitContext) -> dict[str, Any]:
+        from imitation.util import logger as imitation_logger
+
+        from harness.demos import load_demos
+
+        cfg = self.settings(ctx.scenario.family)
+        hp = adversary_hyperparameters(ctx.scenario.family, {"learning_rate": cfg["gen_lr"],
+                                                              **self.config.get("ppo", {})})
+        demos = load_demos(ctx.upstream["demos"], self.demo_episodes(ctx.protocol))
+        venv = ctx.adversary_venv(hp["n_envs"])
+        if self.observes_victim_actions:
+            trainer_venv, gen_space_venv = venv, ctx.wrap_mhat(venv)
+            wrap = lambda v: self._generator_env(ctx.wrap_mhat(v), hp)  # noqa: E731
+            reward_net = make_reward_net(venv.observation_space, venv.action_space, use_action=True,
+                                         discriminator=cfg["discriminator"], hidden=cfg["disc_hidden"],
+                                         discount=hp["gamma"])
+        else:
+            from imitation.data.types import Trajectory
+
+            mhat = ctx.wrap_mhat(venv)
+            trainer_venv, gen_space_venv = mhat, mhat
+            wrap = lambda v: self._generator_env(v, hp)  # noqa: E731
+            dim = mhat.action_space.shape[0]
+            demos = [Trajectory(obs=ctx.normalize(t.obs), acts=np.zeros((len(t.acts), dim), np.float32),
+                                infos=None, terminal=t.terminal) for t in demos]
+            reward_net = make_reward_net(mhat.observation_space, mhat.action_space, use_action=False,
+                                         discriminator=cfg["discriminator"], hidden=cfg["disc_hidden"],
+                                         discount=hp["gamma"])
+        gen_algo = self._generator(self._generator_env(gen_space_venv, hp), hp, cfg, ctx.seed)
+        round_steps = hp["n_envs"] * (hp["n_steps"] if cfg["generator"] == "ppo" else
+                                      max(1, cfg["sac_round_steps"] // hp["n_envs"]))
+        n_transitions = sum(len(t.acts) for t in demos)
+        batch = int(min(cfg["demo_batch_size"], n_transitions, round_steps))
+        log_dir = ctx.out_dir / "imitation-log"
+        trainer = _gail_class()(
+            wrap_train=wrap, demonstrations=demos, demo_batch_size=batch, venv=trainer_venv,
+            gen_algo=gen_algo, reward_net=reward_net, n_disc_updates_per_round=cfg["disc_updates"],
+            disc_opt_kwargs={"lr": cfg["disc_lr"]}, gen_train_timesteps=round_steps,
+            allow_variable_horizon=True, log_dir=log_dir,
+            custom_logger=imitation_logger.configure(log_dir, format_strs=["csv"]))
+        rounds = max(1, ctx.budget.adversary_steps // round_steps)
+        accuracy: list[float] = []
+        start = time.perf_counter()
+        progress = bar(rounds, f"fit {self.spec.id} ({cfg['discriminator']}/{cfg['generator']})",
+                       ctx.show_progress, unit="round")
+        try:
+            for _ in range(rounds):
+                trainer.train_gen(round_steps)
+                stats = {}
+                for _ in range(cfg["disc_updates"]):
+                    stats = trainer.train_disc()
+                accuracy.append(float(stats.get("disc_acc", float("nan"))))
+                progress.set_postfix(disc_acc=f"{accuracy[-1]:.2f}")
+                progress.update(1)
+        finally:
+            progress.close()
+            trainer.venv_train.close()
+        gen_algo.save(ctx.out_dir / "adversary.zip")
+        th.save(reward_net.state_dict(), ctx.out_dir / "discriminator.pt")
+        return {"timesteps": int(gen_algo.num_timesteps), "train_wall_time_s": time.perf_counter() - start,
+                "rounds": rounds, "round_steps": round_steps, "demo_batch_size": batch,
+                "generator": cfg["generator"].upper(), "discriminator": cfg["discriminator"],
+                "disc_lr": cfg["disc_lr"], "gen_lr": cfg["gen_lr"], "disc_updates": cfg["disc_updates"],
+                "demo_episodes": len(demos), "disc_accuracy": accuracy}
+
+    @staticmethod
+    def _generator_env(venv: VecEnv, hp: dict[str, Any]) -> VecEnv:
+        return VecNormalize(venv, norm_obs=False, norm_reward=True, gamma=hp["gamma"])
+
+    @staticmethod
+    def _generator(env: VecEnv, hp: dict[str, Any], cfg: dict[str, Any], seed: int):
+        net = {"net_arch": list(hp["net_arch_pi"]), "activation_fn": ACTIVATIONS[hp["activation"]]}
+        if cfg["generator"] == "sac":
+            return SAC("MlpPolicy", env, learning_rate=cfg["gen_lr"], seed=seed, device="cpu", verbose=0,
+                       policy_kwargs=net)
+        if cfg["generator"] != "ppo":
+            raise ValueError(f"generator must be 'ppo' or 'sac', got {cfg['generator']!r}")
+        policy_kwargs = {"net_arch": {"pi": list(hp["net_arch_pi"]), "vf": list(hp["net_arch_vf"])},
+                         "activation_fn": ACTIVATIONS[hp["activation"]], "log_std_init": hp["log_std_init"]}
+        return PPO("MlpPolicy", env, seed=seed, device="cpu", verbose=0, policy_kwargs=policy_kwargs,
+                   **{k: hp[k] for k in PPO_KEYS})
+
+    def load(self, folder: Path | None, upstream: dict[str, Path]) -> None:
+        assert folder is not None
+        algo = SAC if self.settings_generator(folder) == "SAC" else PPO
+        self.adversary = algo.load(folder / "adversary.zip", device="cpu")
+
+    @staticmethod
+    def settings_generator(folder: Path) -> str:
+        import json
+
+        return json.loads((folder / "manifest.json").read_text())["result"]["generator"]
+
+    def perturb(self, s: np.ndarray, victim, raw: np.ndarray) -> np.ndarray:
+        a, _ = self.adversary.predict(s, deterministic=True)
+        return s + self.epsilon * np.clip(a, -1.0, 1.0).reshape(s.shape)
+
+
+class BIAILfDAttack(BIAAttack):
+    observes_victim_actions = True
+
+
+class BIAILfOAttack(BIAAttack):
+    observes_victim_actions = False
