@@ -110,7 +110,7 @@ def benchmark(policy: Any, scenario: str, attacks: str | list[str] = "random", *
     common = {"scenario": scenario, "defense": f"external:{name}", "defense_config": {},
               "victim": vinfo, "budget": None, "seed": seed, "protocol": protocol.to_dict()}
     jobs = [Job("evaluate", {**common, "kind": "clean"}, (), f"evaluate {name} clean on {scenario}")]
-    jobs += attack_jobs(common, attack_ids, {}, protocol.epsilon_for(spec_scenario.image_obs), ())
+    jobs += attack_jobs(common, [(a, {}) for a in attack_ids], protocol.epsilon_for(spec_scenario.image_obs), ())
     keys = []
     for job in jobs:
         if job.kind == "fit_adversary":

@@ -52,13 +52,18 @@ def _parser() -> argparse.ArgumentParser:
     protocol_flags(run)
 
     sw = sub.add_parser("sweep", help="run a paper sweep as one command (records for its table/figure)")
-    sw.add_argument("parameter", choices=["lambda"], help="lambda: the λ-ablation of TDRT and SA-PPO")
-    sw.add_argument("--defense", "--defenses", dest="defenses", default="tdrt,sa-ppo")
+    sw.add_argument("parameter", choices=["lambda", "demos", "epsilon"],
+                    help="lambda: the λ-ablation of tdrt and sa-ppo (attacks: all); demos: number of "
+                         "demonstration episodes of BIA; epsilon: the attack budget ε of BIA")
+    sw.add_argument("--defense", "--defenses", dest="defenses", default=None,
+                    help="default: tdrt,sa-ppo for lambda, ppo otherwise (the paper's settings)")
+    sw.add_argument("--attacks", default=None, help="default: all for lambda, bia-ilfd,bia-ilfo otherwise")
     sw.add_argument("--values", default=None, help="comma-separated values (default: the paper's)")
     for action in run._actions:
-        if action.dest in ("attacks", "suite", "scenarios", "budget", "seeds", "cache", "executor",
-                           "dry_run", "episodes", "epsilon", "results", "no_progress", "force"):
+        if action.dest in ("suite", "scenarios", "budget", "seeds", "cache", "executor",
+                           "dry_run", "episodes", "results", "no_progress", "force"):
             sw._add_action(action)
+    sw.set_defaults(epsilon=None)
 
     ev = sub.add_parser("evaluate", help="evaluate your own SB3 victim under the protocol")
     ev.add_argument("--victim", required=True, help="SB3 model file (.zip)")
@@ -119,16 +124,31 @@ def _setting(text: str) -> tuple[str, object]:
 
 
 def cmd_sweep(args) -> int:
+    """The paper's sweeps as one command each; every point is an ordinary run (cached, resumable)."""
     from harness import registry
-    from harness.configs import lambda_ablation
+    from harness.configs import bia_sweep, lambda_ablation
 
-    values = [float(v) for v in args.values.split(",")] if args.values else lambda_ablation()
-    ids = registry.resolve_ids("defense", args.defenses, registry.defense_registry)
-    variants = [(d, {"lam": v}) for d in ids for v in values]
-    return cmd_run(args, variants=variants)
+    lam = args.parameter == "lambda"
+    args.defenses = args.defenses or ("tdrt,sa-ppo" if lam else "ppo")
+    args.attacks = args.attacks or ("all" if lam else "bia-ilfd,bia-ilfo")
+    default = {"lambda": lambda_ablation, "demos": lambda: bia_sweep("demo_episodes"),
+               "epsilon": lambda: bia_sweep("epsilon")}[args.parameter]()
+    values = [float(v) for v in args.values.split(",")] if args.values else default
+    if lam:
+        ids = registry.resolve_ids("defense", args.defenses, registry.defense_registry)
+        return cmd_run(args, variants=[(d, {"lam": v}) for d in ids for v in values])
+    if args.parameter == "demos":
+        ids = registry.resolve_ids("attack", args.attacks, registry.attack_registry)
+        return cmd_run(args, attack_variants=[(a, {"demo_episodes": int(v)}) for a in ids for v in values])
+    for v in values:
+        args.epsilon = v
+        if cmd_run(args) != 0:
+            return 1
+    return 0
 
 
-def cmd_run(args, variants: list[tuple[str, dict]] | None = None) -> int:
+def cmd_run(args, variants: list[tuple[str, dict]] | None = None,
+            attack_variants: list[tuple[str, dict]] | None = None) -> int:
     from harness import registry
     from harness.configs import load_budget
     from harness.pipeline.executor import describe, run
@@ -142,7 +162,9 @@ def cmd_run(args, variants: list[tuple[str, dict]] | None = None) -> int:
         settings = dict(_setting(t) for t in getattr(args, "defense_set", []))
         defenses = registry.resolve_ids("defense", args.defenses, registry.defense_registry)
         variants = [(d, dict(settings)) for d in defenses]
-    attacks = registry.resolve_ids("attack", args.attacks, registry.attack_registry)
+    if attack_variants is None:
+        attacks = registry.resolve_ids("attack", args.attacks, registry.attack_registry)
+        attack_variants = [(a, {}) for a in attacks]
     if args.scenarios:
         scenarios = registry.resolve_ids("scenario", args.scenarios, registry.scenario_registry)
     else:
@@ -154,7 +176,7 @@ def cmd_run(args, variants: list[tuple[str, dict]] | None = None) -> int:
     cache = args.cache or os.environ.get("BENCH_CACHE", ".bench-cache")
     if Path(cache).exists() and not Path(cache).is_dir():
         raise NotADirectoryError(f"cache folder {cache} exists and is not a folder")
-    request = RunRequest(tuple(variants), tuple(attacks), tuple(scenarios), budget, tuple(args.seeds), protocol)
+    request = RunRequest(tuple(variants), tuple(attack_variants), tuple(scenarios), budget, tuple(args.seeds), protocol)
     ctx = JobContext(store_root=cache, results_dir=args.results, force=args.force,
                      show_progress=not args.no_progress, command=shlex.join(["bench", *sys.argv[1:]]))
     if not protocol.is_standard():
@@ -209,7 +231,7 @@ def main(argv: list[str] | None = None) -> int:
         commands = {"list": cmd_list, "run": cmd_run, "sweep": cmd_sweep, "evaluate": cmd_evaluate}
         return commands[args.command](args)
     except (UnknownPluginError, PluginContractError, ValueError, NotADirectoryError,
-            FileNotFoundError, TypeError, NotImplementedError) as e:
+            FileNotFoundError, TypeError, NotImplementedError, ImportError) as e:
         print(f"bench: error: {e}", file=sys.stderr)
         return EXIT_USAGE
     except KeyboardInterrupt:

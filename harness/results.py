@@ -51,7 +51,7 @@ def results_folder(results: str | Path) -> Path:
 
 
 def record_path(results: str | Path, record: dict[str, Any]) -> Path:
-    cell = "__".join([record["scenario"], record["variant"], record["attack"] or "clean"])
+    cell = "__".join([record["scenario"], record["variant"], record.get("attack_variant") or record["kind"]])
     safe = re.sub(r"[^A-Za-z0-9._=,-]+", "-", cell)
     return results_folder(results) / RECORDS_DIR / f"{safe}__{record['key'][:12]}.json"
 
@@ -93,7 +93,7 @@ def iter_records(results: str | Path):
             log.warning("warning: skipping %s: %s", path, e)
 
 
-CELL_COLUMNS = ["scenario", "defense", "variant", "defense_config", "attack", "kind", "access", "knowledge", "reward_mean",
+CELL_COLUMNS = ["scenario", "defense", "variant", "defense_config", "attack", "attack_variant", "attack_config", "kind", "access", "knowledge", "reward_mean",
                 "reward_std", "asr", "episodes", "epsilon", "protocol_version",
                 "is_standard_protocol", "budget", "seed", "victim_source", "ball_violations",
                 "max_linf", "env_version", "harness_commit", "created", "wall_time_s", "key"]
@@ -107,6 +107,7 @@ def load_records(results: str | Path) -> pd.DataFrame:
         rows.append({
             "scenario": r["scenario"], "defense": r["defense"], "variant": r["variant"],
             "defense_config": r["defense_config"], "attack": r["attack"],
+            "attack_variant": r.get("attack_variant"), "attack_config": r.get("attack_config"),
             "kind": r["kind"], "access": r.get("access"), "knowledge": r.get("knowledge"),
             "reward_mean": m["reward_mean"], "reward_std": m["reward_std"], "asr": m.get("asr"),
             "episodes": m["episodes"], "epsilon": r.get("epsilon"),

@@ -77,8 +77,9 @@ class Attack:
         """How many demonstration episodes the attack uses (protocol: 20)."""
         return int(self.config.get("demo_episodes") or protocol.demo_episodes)
 
-    def cache_config(self) -> dict[str, Any]:
-        """What determines a fitted adversary besides victim, budget, seed and protocol."""
+    def cache_config(self, scenario) -> dict[str, Any]:
+        """What determines a fitted adversary besides victim, budget, seed and protocol
+        (include settings read from data files, so that editing them invalidates the cache)."""
         return dict(self.config)
 
     def fit(self, ctx: FitContext) -> dict[str, Any]:

@@ -124,6 +124,9 @@ class BIAAttack(Attack):
     def settings(self, family: str) -> dict[str, Any]:
         return {**bia_settings(family), **{k: v for k, v in self.config.items() if k != "ppo"}}
 
+    def cache_config(self, scenario) -> dict[str, Any]:
+        return {**self.settings(scenario.family), "ppo": self.config.get("ppo", {})}
+
     def fit(self, ctx: FitContext) -> dict[str, Any]:
         from imitation.util import logger as imitation_logger
 

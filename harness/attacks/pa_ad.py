@@ -70,6 +70,9 @@ class PAADAttack(Attack):
     def __init__(self, spec, actor_steps: int = 10, ppo: dict[str, Any] | None = None):
         super().__init__(spec, actor_steps=actor_steps, ppo=ppo or {})
 
+    def cache_config(self, scenario) -> dict[str, Any]:
+        return {**self.config, "ppo": adversary_hyperparameters(scenario.family, self.config["ppo"])}
+
     def fit(self, ctx: FitContext) -> dict[str, Any]:
         if isinstance(ctx.victim.action_space, gym.spaces.Discrete):
             raise NotImplementedError("pa-ad is implemented for continuous-action victims")

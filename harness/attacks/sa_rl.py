@@ -23,6 +23,9 @@ class SARLAttack(Attack):
     def __init__(self, spec, ppo: dict[str, Any] | None = None):
         super().__init__(spec, ppo=ppo or {})
 
+    def cache_config(self, scenario) -> dict[str, Any]:
+        return {"ppo": adversary_hyperparameters(scenario.family, self.config["ppo"])}
+
     def fit(self, ctx: FitContext) -> dict[str, Any]:
         hp = adversary_hyperparameters(ctx.scenario.family, self.config["ppo"])
         mhat = ctx.mhat(hp["n_envs"])

@@ -255,6 +255,8 @@ def run_evaluate(spec: dict[str, Any], ctx: JobContext, victim=None) -> dict[str
         "scenario": scenario.id, "env_version": scenario.env_version,
         "defense": spec["defense"], "defense_config": spec["defense_config"],
         "variant": variant_name(spec["defense"], spec["defense_config"]), "attack": spec.get("attack"),
+        "attack_config": spec.get("attack_config"),
+        "attack_variant": variant_name(spec["attack"], spec["attack_config"]) if spec.get("attack") else None,
         "access": attack_spec.access.value if attack_spec else None,
         "knowledge": attack_spec.knowledge if attack_spec else None,
         "victim": {**spec["victim"], **victim_settings(spec, ctx)},

@@ -16,12 +16,12 @@ class RunRequest:
 
     defenses: tuple[tuple[str, dict[str, Any]], ...]
     """(defense id, its config) pairs: the same id may appear with several configs (sweeps)."""
-    attacks: tuple[str, ...]
+    attacks: tuple[tuple[str, dict[str, Any]], ...]
+    """(attack id, its config) pairs, likewise."""
     scenarios: tuple[str, ...]
     budget: str = "quick"
     seeds: tuple[int, ...] = (0,)
     protocol: Protocol = Protocol()
-    attack_config: tuple[tuple[str, Any], ...] = ()
 
     def to_dict(self) -> dict[str, Any]:
         d = dataclasses.asdict(self)
@@ -32,11 +32,10 @@ class RunRequest:
 def plan(request: RunRequest) -> list[Job]:
     """Jobs in dependency order: each victim, then each adversary it needs, then the cells."""
     protocol_dict = request.protocol.to_dict()
-    attack_cfg = dict(request.attack_config)
     jobs: list[Job] = []
-    attacks = {a: registry.make_attack(a, **attack_cfg.get(a, {})) for a in request.attacks}
-    needs_target = any(att.needs for att in attacks.values())
-    demo_counts = sorted({att.demo_episodes(request.protocol) for att in attacks.values() if "demos" in att.needs})
+    attacks = [registry.make_attack(a, **cfg) for a, cfg in request.attacks]
+    needs_target = any(att.needs for att in attacks)
+    demo_counts = sorted({att.demo_episodes(request.protocol) for att in attacks if "demos" in att.needs})
     for scenario_id in request.scenarios:
         scenario = registry.scenario_spec(scenario_id)
         epsilon = request.protocol.epsilon_for(scenario.image_obs)
@@ -67,22 +66,22 @@ def plan(request: RunRequest) -> list[Job]:
                           "budget": request.budget, "seed": seed, "protocol": protocol_dict}
                 jobs.append(Job("evaluate", {**common, "kind": "clean"}, (train.key,),
                                 f"evaluate {name} clean on {scenario_id} (seed {seed})"))
-                jobs.extend(attack_jobs(common, request.attacks, attack_cfg, epsilon, (train.key,), upstream))
+                jobs.extend(attack_jobs(common, request.attacks, epsilon, (train.key,), upstream))
     return jobs
 
 
-def attack_jobs(common: dict[str, Any], attacks, attack_cfg: dict[str, Any], epsilon: float,
-                deps: tuple[str, ...], upstream: dict[str, str] | None = None) -> list[Job]:
-    """Fit (if needed) and evaluate each attack against one victim."""
-    from harness.registry import make_attack
-
+def attack_jobs(common: dict[str, Any], attacks, epsilon: float, deps: tuple[str, ...],
+                upstream: dict[str, str] | None = None) -> list[Job]:
+    """Fit (if needed) and evaluate each (attack id, config) against one victim."""
     jobs: list[Job] = []
     where = (f"{variant_name(common['defense'], common['defense_config'])} on {common['scenario']} "
              f"(seed {common['seed']})")
-    for attack_id in attacks:
-        attack = make_attack(attack_id, **attack_cfg.get(attack_id, {}))
+    scenario = registry.scenario_spec(common["scenario"])
+    for attack_id, attack_config in attacks:
+        attack = registry.make_attack(attack_id, **attack_config)
+        name = variant_name(attack_id, attack_config)
         spec = {**common, "kind": "attack", "attack": attack_id, "attack_version": attack.spec.version,
-                "attack_config": attack_cfg.get(attack_id, {}), "epsilon": epsilon}
+                "attack_config": attack_config, "epsilon": epsilon}
         evaluate_deps = deps
         if attack.needs:
             wanted = {n: (f"demos:{attack.demo_episodes(Protocol(**common['protocol']))}" if n == "demos" else n)
@@ -93,12 +92,12 @@ def attack_jobs(common: dict[str, Any], attacks, attack_cfg: dict[str, Any], eps
             spec["upstream"] = {n: upstream[k] for n, k in wanted.items()}  # type: ignore[index]
             evaluate_deps = deps + tuple(spec["upstream"].values())
         if attack.needs_fit:
-            fit_spec = {**spec, "resolved_config": attack.cache_config()}
+            fit_spec = {**spec, "resolved_config": attack.cache_config(scenario)}
             fit_spec.pop("kind")
-            fit = Job("fit_adversary", fit_spec, deps, f"fit {attack_id} adversary against {where}")
+            fit = Job("fit_adversary", fit_spec, evaluate_deps, f"fit {name} adversary against {where}")
             jobs.append(fit)
             spec["adversary_key"] = fit.key
-            evaluate_deps = deps + (fit.key,)
-        jobs.append(Job("evaluate", spec, evaluate_deps, f"evaluate {attack_id} against {where}"))
+            evaluate_deps = evaluate_deps + (fit.key,)
+        jobs.append(Job("evaluate", spec, evaluate_deps, f"evaluate {name} against {where}"))
     return jobs
 

@@ -20,7 +20,7 @@ def summary_table(df: pd.DataFrame) -> str:
         return "(no records)"
     targets = df[df["kind"] == "target"]
     df = df[df["kind"] != "target"]
-    attacks = sorted(a for a in df["attack"].dropna().unique())
+    attacks = sorted(a for a in df["attack_variant"].dropna().unique())
     header = ["scenario", "defense", "seed", "clean"] + attacks + (["target"] if len(targets) else [])
     rows = []
     for (scenario, defense, seed), group in df.groupby(["scenario", "variant", "seed"], sort=True):
@@ -29,7 +29,7 @@ def summary_table(df: pd.DataFrame) -> str:
         row.append(_cell(clean.iloc[-1]["reward_mean"], clean.iloc[-1]["reward_std"], None)
                    if len(clean) else "-")
         for attack in attacks:
-            cell = group[group["attack"] == attack]
+            cell = group[group["attack_variant"] == attack]
             row.append(_cell(cell.iloc[-1]["reward_mean"], cell.iloc[-1]["reward_std"], cell.iloc[-1]["asr"])
                        if len(cell) else "-")
         if len(targets):

@@ -1,0 +1,142 @@
+"""BIA-ILfD / BIA-ILfO with the real imitation 1.0.1."""
+
+import json
+
+import numpy as np
+import pytest
+import torch as th
+
+from harness.registry import make_attack
+from harness.results import iter_records, load_records
+
+RUN = ("run", "--defense", "ppo", "--attacks", "bia-ilfd,bia-ilfo", "--suite", "smoke", "--budget", "smoke",
+       "--episodes", "4", "--no-progress")
+
+
+@pytest.fixture(scope="module")
+def bia_run(tmp_path_factory):
+    from harness.cli import main
+
+    root = tmp_path_factory.mktemp("bia")
+    assert main([*RUN, "--cache", str(root / "cache"), "--results", str(root / "results")]) == 0
+    return root
+
+
+def _fit_folder(root, attack):
+    for manifest in (root / "cache").rglob("manifest.json"):
+        meta = json.loads(manifest.read_text())["meta"]
+        if meta.get("job") == "fit_adversary" and meta["attack"] == attack:
+            return manifest.parent, json.loads(manifest.read_text())
+    raise AssertionError(f"no fitted {attack} adversary")
+
+
+def test_bia_runs_under_the_protocol_and_stays_in_the_ball(bia_run):
+    df = load_records(bia_run / "results")
+    attacks = df[df["kind"] == "attack"].set_index("attack")
+    assert set(attacks.index) == {"bia-ilfd", "bia-ilfo"}
+    assert (attacks["max_linf"] <= 0.3 + 1e-6).all() and (attacks["ball_violations"] == 0).all()
+    assert attacks.loc["bia-ilfd", "access"] == "black-box" and attacks.loc["bia-ilfo", "access"] == "no-box"
+    assert attacks.loc["bia-ilfo", "knowledge"] == "demonstrations"
+
+
+def test_fit_records_balance_and_routes_imitation_logs(bia_run):
+    folder, manifest = _fit_folder(bia_run, "bia-ilfd")
+    result = manifest["result"]
+    assert result["generator"] == "PPO" and result["discriminator"] == "gail"
+    assert len(result["disc_accuracy"]) == result["rounds"] >= 1
+    assert all(0.0 <= a <= 1.0 for a in result["disc_accuracy"])
+    assert (folder / "imitation-log" / "progress.csv").exists()  # not a temporary folder
+    assert manifest["meta"]["resolved_config"]["disc_lr"] == 3e-4
+
+
+def test_ilfo_discriminator_never_sees_an_action(bia_run):
+    from harness.attacks.bia import make_reward_net
+
+    folder, manifest = _fit_folder(bia_run, "bia-ilfo")
+    cfg = manifest["meta"]["resolved_config"]
+    import gymnasium as gym
+
+    obs_space = gym.spaces.Box(-np.inf, np.inf, (2,), np.float32)
+    act_space = gym.spaces.Box(-1, 1, (2,), np.float32)
+    net = make_reward_net(obs_space, act_space, use_action=False, discriminator=cfg["discriminator"],
+                          hidden=cfg["disc_hidden"], discount=0.99)
+    net.load_state_dict(th.load(folder / "discriminator.pt"))
+    net.eval()
+    assert net.use_action is False and net.use_next_state is True
+    s = th.randn(16, 2)
+    s_next = th.randn(16, 2)
+    done = th.zeros(16)
+    with th.no_grad():
+        a = net(s, th.randn(16, 2), s_next, done)
+        b = net(s, th.randn(16, 2) * 100, s_next, done)
+    assert th.equal(a, b)
+
+
+def test_no_box_mhat_reports_no_victim_action(smoke_victim):
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
+    from harness.mhat import MHatVecEnv
+    from harness.scenarios.smoke import make_point_reach
+
+    mhat = MHatVecEnv(DummyVecEnv([lambda: make_point_reach("right")]), smoke_victim.act, smoke_victim.normalize,
+                      0.3, report_victim_actions=False)
+    mhat.reset()
+    _, _, _, infos = mhat.step(np.zeros((1, 2), np.float32))
+    assert "victim_action" not in infos[0] and "s_hat" in infos[0]
+
+
+def test_demonstrations_are_reproducible(bia_run, tmp_path):
+    from harness.demos import load_demos
+
+    folders = [m.parent for m in (bia_run / "cache").rglob("manifest.json")
+               if json.loads(m.read_text())["meta"].get("job") == "collect_demos"]
+    assert len(folders) == 1
+    demos = load_demos(folders[0])
+    assert len(demos) == 20 and all(len(t.obs) == len(t.acts) + 1 for t in demos)
+    from harness.cli import main
+
+    assert main([*RUN, "--force", "--cache", str(tmp_path / "c"), "--results", str(tmp_path / "r")]) == 0
+    (again,) = [m.parent for m in (tmp_path / "c").rglob("manifest.json")
+                if json.loads(m.read_text())["meta"].get("job") == "collect_demos"]
+    assert all(np.array_equal(x.obs, y.obs) for x, y in zip(demos, load_demos(again)))
+
+
+def test_wrong_or_missing_imitation_is_a_clear_error(monkeypatch, bench):
+    import harness.attacks.bia as bia
+
+    monkeypatch.setattr(bia, "_imitation_version", lambda: "0.4.0")
+    with pytest.raises(ImportError, match=r"pip install --no-deps imitation==1\.0\.1"):
+        make_attack("bia-ilfd")
+    monkeypatch.setattr(bia, "_imitation_version", lambda: None)
+    rc, _, err = bench(*RUN)
+    assert rc == 2 and "is not installed" in err and "pip install --no-deps imitation==1.0.1" in err
+
+
+def test_bad_bia_settings():
+    with pytest.raises(ValueError, match="unknown bia-ilfd setting"):
+        make_attack("bia-ilfd", disc_rate=1.0)
+
+
+def test_sweeps_are_one_command(bench, tmp_path):
+    rc, out, err = bench("sweep", "demos", "--values", "1,4", "--attacks", "bia-ilfo", "--suite", "smoke",
+                         "--budget", "smoke", "--episodes", "2", "--no-progress", "--cache", str(tmp_path / "c"),
+                         "--results", str(tmp_path / "r"))
+    assert rc == 0, err
+    assert "bia-ilfo[demo_episodes=1]" in out and "bia-ilfo[demo_episodes=4]" in out
+    rc, _, err = bench("sweep", "epsilon", "--values", "0.1,0.3", "--attacks", "bia-ilfo", "--suite", "smoke",
+                       "--budget", "smoke", "--episodes", "2", "--no-progress", "--cache", str(tmp_path / "c"),
+                       "--results", str(tmp_path / "r"))
+    assert rc == 0, err
+    eps = sorted({r["epsilon"] for r in iter_records(tmp_path / "r") if r["attack"] == "bia-ilfo"})
+    assert eps == [0.1, 0.3]
+
+
+@pytest.mark.slow
+def test_bia_steers_the_victim_more_than_random(bench, tmp_path):
+    """Point-reach at ε = 1 (quick budget): BIA moves the victim toward the target's goal."""
+    rc, _, err = bench("run", "--defense", "ppo", "--attacks", "random,bia-ilfd,bia-ilfo", "--suite", "smoke",
+                       "--budget", "quick", "--episodes", "20", "--epsilon", "1.0", "--no-progress")
+    assert rc == 0, err
+    df = load_records(tmp_path / "results")
+    reward = df[df["kind"] == "attack"].set_index("attack")["reward_mean"]
+    assert reward["bia-ilfd"] > reward["random"] + 1.0 and reward["bia-ilfo"] > reward["random"] + 1.0
