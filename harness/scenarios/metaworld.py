@@ -8,6 +8,8 @@ a cell always sees the same object and goal positions.
 
 from __future__ import annotations
 
+from functools import lru_cache
+
 import gymnasium as gym
 import numpy as np
 
@@ -39,13 +41,21 @@ class SeededTaskVariant(gym.Wrapper):
         return self.env.reset(seed=seed, options=options)
 
 
-def make_metaworld(task: str) -> gym.Env:
-    """A single v3 task with 500-step episodes; ``info["success"]`` is the task's flag."""
+@lru_cache(maxsize=None)
+def _task_variants(name: str) -> tuple:
+    """MT1's 50 task variants (building them costs ~0.65 s: an env and 50 resets), once per process."""
     import metaworld
 
+    return tuple(metaworld.MT1(name, seed=TASK_SEED).train_tasks)
+
+
+def make_metaworld(task: str) -> gym.Env:
+    """A single v3 task with 500-step episodes; ``info["success"]`` is the task's flag."""
+    from metaworld.env_dict import ALL_V3_ENVIRONMENTS
+
     name = f"{task}-v3"
-    benchmark = metaworld.MT1(name, seed=TASK_SEED)
-    env = benchmark.train_classes[name]()
-    env.set_task(benchmark.train_tasks[0])
+    tasks = _task_variants(name)
+    env = ALL_V3_ENVIRONMENTS[name]()
+    env.set_task(tasks[0])
     env = gym.wrappers.TimeLimit(env, max_episode_steps=env.max_path_length)
-    return SeededTaskVariant(env, list(benchmark.train_tasks))
+    return SeededTaskVariant(env, list(tasks))
