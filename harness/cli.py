@@ -74,7 +74,58 @@ def _parser() -> argparse.ArgumentParser:
     ev.add_argument("--attacks", default="random", help="comma-separated attack ids, or 'all'")
     ev.add_argument("--seed", type=int, default=0)
     protocol_flags(ev)
+    tb = sub.add_parser("tables", help="render the paper's tables (LaTeX) and figures from records")
+    tb.add_argument("--results", default="results")
+    tb.add_argument("--out", default="tables/generated", help="output folder (default: tables/generated)")
+    tb.add_argument("--show", choices=["reproduced", "reported", "both"], default="both")
+    tb.add_argument("--any-protocol", action="store_true", help="also use records not under protocol v1")
+
+    lb = sub.add_parser("leaderboard", help="build the static leaderboard site from records")
+    lb.add_argument("--results", default="results")
+    lb.add_argument("--out", default="leaderboard", help="output folder (default: leaderboard)")
+    lb.add_argument("--any-protocol", action="store_true", help="also show records not under protocol v1")
+
+    ex = sub.add_parser("export", help="write records as CSV or Parquet (cells and episodes)")
+    ex.add_argument("--results", default="results")
+    ex.add_argument("--out", default="export")
+    ex.add_argument("--format", default="csv", choices=["csv", "parquet"])
     return p
+
+
+def _existing_results(path: str) -> Path:
+    from harness.results import results_folder
+
+    folder = results_folder(path)
+    if not (folder / "records").is_dir():
+        raise FileNotFoundError(f"no records in {folder} (run `bench run` first, or pass --results DIR)")
+    return folder
+
+
+def cmd_tables(args) -> int:
+    from harness.reports.plots import write_plots
+    from harness.reports.tables import write_tables
+
+    results = _existing_results(args.results)
+    tables = write_tables(results, args.out, args.show, standard_only=not args.any_protocol)
+    figures = write_plots(results, Path(args.out) / "figures")
+    for path in tables + figures:
+        print(path)
+    return 0
+
+
+def cmd_leaderboard(args) -> int:
+    from harness.reports.leaderboard import write_leaderboard
+
+    print(write_leaderboard(_existing_results(args.results), args.out, args.any_protocol))
+    return 0
+
+
+def cmd_export(args) -> int:
+    from harness.reports.export import export
+
+    for path in export(_existing_results(args.results), args.out, args.format):
+        print(path)
+    return 0
 
 
 def _protocol(args):
@@ -228,7 +279,8 @@ def main(argv: list[str] | None = None) -> int:
 
     try:
         load_external_plugins()
-        commands = {"list": cmd_list, "run": cmd_run, "sweep": cmd_sweep, "evaluate": cmd_evaluate}
+        commands = {"list": cmd_list, "run": cmd_run, "sweep": cmd_sweep, "evaluate": cmd_evaluate,
+                    "tables": cmd_tables, "leaderboard": cmd_leaderboard, "export": cmd_export}
         return commands[args.command](args)
     except (UnknownPluginError, PluginContractError, ValueError, NotADirectoryError,
             FileNotFoundError, TypeError, NotImplementedError, ImportError) as e:

@@ -66,6 +66,7 @@ class DirectorVecEnv(VecEnvWrapper):
 
 class PAADAttack(Attack):
     needs_fit = True
+    batch_all_episodes = True  # the actor's PGD runs every step: batch it over all episodes
 
     def __init__(self, spec, actor_steps: int = 10, ppo: dict[str, Any] | None = None):
         super().__init__(spec, actor_steps=actor_steps, ppo=ppo or {})

@@ -1,0 +1,203 @@
+"""Tables, statistics, plots, export and the leaderboard (in a real headless Chromium)."""
+
+import json
+import shutil
+import subprocess
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from harness.reports.paper import REPORTED, load_reported, transcribe
+from harness.reports.stats import bootstrap_ci, iqm, iqm_ci
+from harness.reports.tables import latex_escape
+
+PAPER = Path(__file__).resolve().parents[2] / "shared" / "paper" / "000_4b3271b711e0cea2.txt"
+
+
+# --- reported numbers ------------------------------------------------------------------
+
+def test_transcription_has_the_papers_shape():
+    rep = load_reported()["tables"]
+    assert len(rep["attack"]["entries"]) == 10 * 7 and len(rep["best_attack"]["entries"]) == 10 * 7
+    assert len(rep["asr"]["entries"]) == 10 * 6 and len(rep["clean"]["entries"]) == 10 * 2
+    assert len(rep["defense_complete"]["entries"]) == 10 * 7 * 8
+    assert len(rep["lambda"]["entries"]) == 4 * 5 * 4
+    assert rep["clean"]["average_improvement_percent"] == pytest.approx(28.2)
+    wc = {e["column"]: e for e in rep["attack"]["entries"] if e["scenario_id"] == "metaworld/window-close"}
+    assert wc["sa-rl"]["bold"] and wc["target"]["std"] is not None
+    assert {e["defense"] for e in rep["defense_complete"]["entries"]} == {
+        "ppo", "atla-ppo", "pa-atla-ppo", "rad-ppo", "wocar-ppo", "sa-ppo", "tdrt"}
+    assert all(e["unit"] == "hours" for e in rep["training_time"]["entries"])
+
+
+@pytest.mark.skipif(not PAPER.exists(), reason="the paper's LaTeX source is not beside this checkout")
+def test_transcription_matches_the_paper_source():
+    assert transcribe(PAPER)["tables"] == json.loads(REPORTED.read_text())["tables"]
+
+
+# --- statistics ------------------------------------------------------------------------
+
+def test_bootstrap_interval_brackets_the_mean_and_shrinks_with_data():
+    rng = np.random.default_rng(0)
+    small, large = rng.normal(10, 2, 20), rng.normal(10, 2, 2000)
+    lo, hi = bootstrap_ci([small])
+    assert lo < small.mean() < hi
+    lo2, hi2 = bootstrap_ci([large])
+    assert hi2 - lo2 < hi - lo
+    assert bootstrap_ci([small, large], seed=1) == bootstrap_ci([small, large], seed=1)
+
+
+def test_iqm():
+    assert iqm(np.array([0, 1, 2, 3, 4, 5, 6, 100.0])) == pytest.approx(np.mean([2, 3, 4, 5]))
+    per_scenario = [[np.full(10, v)] for v in (1.0, 2.0, 3.0, 4.0)]
+    point, lo, hi = iqm_ci(per_scenario)
+    assert point == pytest.approx(2.5) and lo <= point <= hi
+
+
+def test_latex_escape_of_untrusted_text():
+    assert latex_escape("a_b & 50% #1 $x$ {y} ~^\\") == (
+        r"a\_b \& 50\% \#1 \$x\$ \{y\} \textasciitilde{}\textasciicircum{}\textbackslash{}")
+
+
+# --- from records ----------------------------------------------------------------------
+
+@pytest.fixture(scope="module")
+def mw_results(tmp_path_factory):
+    """Real Meta-World records at the smoke budget (2 episodes per cell, so not protocol v1)."""
+    from harness.cli import main
+
+    root = tmp_path_factory.mktemp("reports")
+    args = ["--scenarios", "metaworld/window-close", "--budget", "smoke", "--episodes", "2", "--no-progress",
+            "--cache", str(root / "cache"), "--results", str(root / "results")]
+    assert main(["run", "--defense", "ppo,tdrt,sa-ppo", "--attacks", "random,targeted-pgd", *args]) == 0
+    return root / "results"
+
+
+def test_tables_from_records(bench, mw_results, tmp_path):
+    rc, out, err = bench("tables", "--results", str(mw_results), "--out", str(tmp_path), "--any-protocol")
+    assert rc == 0, err
+    attack = (tmp_path / "attack.tex").read_text()
+    row = next(line for line in attack.splitlines() if line.startswith("window-close"))
+    cells = [c.strip() for c in row.rstrip("\\ ").split("&")]
+    assert cells[0] == "window-close" and len(cells) == 8
+    assert "$\\pm$" in cells[1] and "\\textit{4543}" in cells[1]  # reproduced target / reported
+    assert cells[5].startswith("-- /")  # BIA-ILfD was not run: a dash, never a guess
+    drawer = next(line for line in attack.splitlines() if line.startswith("drawer-close"))
+    assert drawer.count("-- /") == 7
+    clean = (tmp_path / "clean.tex").read_text()
+    assert "\\%" in next(line for line in clean.splitlines() if line.startswith("window-close"))
+    rc, _, _ = bench("tables", "--results", str(mw_results), "--out", str(tmp_path / "strict"))
+    strict = (tmp_path / "strict" / "attack.tex").read_text()
+    assert "\\textit{4543}" in strict and "$\\pm$" not in strict.split("\\midrule")[1]  # 2-episode records excluded
+
+
+def test_bolding_follows_the_papers_rule(mw_results, tmp_path):
+    from harness.reports.tables import Results, render_table, table_attack
+    from harness.results import load_episodes, load_records
+
+    results = Results(load_records(mw_results), load_episodes(mw_results), standard_only=False)
+    table = table_attack(results, load_reported())
+    render_table(table, "reproduced", 0)
+    row = table.rows[0].cells
+    attack_means = {i: c.mean for i, c in enumerate(row) if i >= 1 and c.mean is not None}
+    best = max(attack_means, key=attack_means.get)
+    assert row[best].bold and not row[0].bold  # the target column is not compared
+    render_table(table, "reported", 0)
+    assert row[3].bold  # SA-RL is bold in the paper's window-close row
+
+
+@pytest.mark.skipif(shutil.which("pdflatex") is None, reason="pdflatex missing: .ci/run installs texlive")
+def test_generated_latex_compiles(bench, mw_results, tmp_path):
+    assert bench("tables", "--results", str(mw_results), "--out", str(tmp_path), "--any-protocol")[0] == 0
+    names = sorted(p.stem for p in tmp_path.glob("*.tex"))
+    (tmp_path / "doc.tex").write_text(
+        "\\documentclass{article}\n\\usepackage{booktabs,multirow,graphicx}\n\\begin{document}\n"
+        + "".join(f"\\input{{{n}}}\\clearpage\n" for n in names) + "\\end{document}\n")
+    proc = subprocess.run(["pdflatex", "-interaction=nonstopmode", "-halt-on-error", "doc.tex"], cwd=tmp_path,
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stdout[-2000:]
+    assert (tmp_path / "doc.pdf").stat().st_size > 1000
+
+
+def test_export(bench, mw_results, tmp_path):
+    import pandas as pd
+
+    rc, out, _ = bench("export", "--results", str(mw_results), "--out", str(tmp_path), "--format", "csv")
+    assert rc == 0
+    cells, episodes = pd.read_csv(tmp_path / "cells.csv"), pd.read_csv(tmp_path / "episodes.csv")
+    assert len(cells) == 1 + 3 + 3 * 2 and len(episodes) == 2 * len(cells)
+    assert bench("export", "--results", str(mw_results), "--out", str(tmp_path), "--format", "parquet")[0] == 0
+    assert len(pd.read_parquet(tmp_path / "episodes.parquet")) == len(episodes)
+
+
+def test_plots_from_sweep_records(bench, tmp_path):
+    from harness.reports.plots import write_plots
+
+    rc, _, err = bench("sweep", "epsilon", "--values", "0.1,0.3", "--attacks", "bia-ilfo", "--suite", "smoke",
+                       "--budget", "smoke", "--episodes", "2", "--no-progress")
+    assert rc == 0, err
+    paths = write_plots(tmp_path / "results", tmp_path / "figures")
+    assert {p.name for p in paths} >= {"bia_vs_epsilon.png", "bia_vs_epsilon.pdf"}
+
+
+def test_tables_without_records_is_a_clear_error(bench, tmp_path):
+    rc, _, err = bench("tables", "--results", str(tmp_path / "none"))
+    assert rc == 2 and "no records" in err
+
+
+# --- the leaderboard in a real browser -------------------------------------------------
+
+CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
+
+
+@pytest.fixture(scope="module")
+def site(mw_results, tmp_path_factory):
+    """The leaderboard built from the records, plus one hostile submission name."""
+    from harness.reports.leaderboard import write_leaderboard
+
+    results = tmp_path_factory.mktemp("lb-results")
+    shutil.copytree(mw_results, results, dirs_exist_ok=True)
+    src = next((results / "records").glob("*__clean__*.json"))
+    hostile = json.loads(src.read_text())
+    hostile["defense"] = hostile["variant"] = "<script>window.__pwned = 1</script>evil"
+    hostile["key"] = "f" * 64
+    (results / "records" / "hostile.json").write_text(json.dumps(hostile))
+    out = tmp_path_factory.mktemp("site")
+    write_leaderboard(results, out, any_protocol=True)
+    return out
+
+
+def test_leaderboard_is_static_and_offline(site):
+    html = (site / "index.html").read_text()
+    assert "http://" not in html and "https://" not in html  # no CDN
+    assert "&lt;script&gt;" in html and "<script>window" not in html
+
+
+@pytest.mark.skipif(CHROMIUM is None, reason="Debian's chromium is not installed (.ci/run installs it)")
+def test_leaderboard_in_headless_chromium(site):
+    from playwright.sync_api import sync_playwright
+
+    with sync_playwright() as p:
+        browser = p.chromium.launch(executable_path=CHROMIUM, args=[
+            "--no-sandbox", "--disable-gpu", "--disable-background-networking", "--disable-component-update",
+            "--disable-sync", "--no-first-run"])
+        page = browser.new_page()
+        page.goto((site / "index.html").as_uri())
+        names = page.locator("#defenses tbody td.name").all_inner_texts()
+        assert set(names) == {"ppo", "sa-ppo", "tdrt", "<script>window.__pwned = 1</script>evil"}
+        assert page.evaluate("window.__pwned") is None  # the submission's script did not run
+        attacks = page.locator("#attacks tbody td.name").all_inner_texts()
+        assert set(attacks) == {"random", "targeted-pgd"}
+
+        header = page.locator("#defenses th", has_text="defense")
+        header.click()
+        ascending = page.locator("#defenses tbody td.name").all_inner_texts()
+        assert ascending == sorted(ascending, key=str.lower)
+        header.click()
+        assert page.locator("#defenses tbody td.name").all_inner_texts() == ascending[::-1]
+
+        page.click("text=metaworld/window-close")
+        assert page.locator("#matrix tbody tr").count() == 4
+        assert "white-box" in page.locator("#matrix thead").inner_text()
+        browser.close()
