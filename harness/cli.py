@@ -48,13 +48,16 @@ def _parser() -> argparse.ArgumentParser:
     run.add_argument("--executor", default="serial", help="serial (default)")
     run.add_argument("--defense-set", action="append", default=[], metavar="KEY=VALUE",
                      help="a defense setting for every chosen defense, e.g. solver=ibp or lam=0.1 (repeatable)")
+    run.add_argument("--attack-set", action="append", default=[], metavar="KEY=VALUE",
+                     help="an attack setting for every chosen attack, e.g. generator=sac (repeatable)")
     run.add_argument("--dry-run", action="store_true", help="print the job graph and exit")
     protocol_flags(run)
 
     sw = sub.add_parser("sweep", help="run a paper sweep as one command (records for its table/figure)")
     sw.add_argument("parameter", choices=["lambda", "demos", "epsilon"],
                     help="lambda: the λ-ablation of tdrt and sa-ppo (attacks: all); demos: number of "
-                         "demonstration episodes of BIA; epsilon: the attack budget ε of BIA")
+                         "demonstration episodes of BIA; epsilon: the attack budget ε of BIA (or of "
+                         "targeted-pgd with --attacks targeted-pgd)")
     sw.add_argument("--defense", "--defenses", dest="defenses", default=None,
                     help="default: tdrt,sa-ppo for lambda, ppo otherwise (the paper's settings)")
     sw.add_argument("--attacks", default=None, help="default: all for lambda, bia-ilfd,bia-ilfo otherwise")
@@ -182,8 +185,9 @@ def cmd_sweep(args) -> int:
     lam = args.parameter == "lambda"
     args.defenses = args.defenses or ("tdrt,sa-ppo" if lam else "ppo")
     args.attacks = args.attacks or ("all" if lam else "bia-ilfd,bia-ilfo")
+    pgd_only = args.attacks == "targeted-pgd"
     default = {"lambda": lambda_ablation, "demos": lambda: bia_sweep("demo_episodes"),
-               "epsilon": lambda: bia_sweep("epsilon")}[args.parameter]()
+               "epsilon": lambda: bia_sweep("targeted_pgd_epsilon" if pgd_only else "epsilon")}[args.parameter]()
     values = [float(v) for v in args.values.split(",")] if args.values else default
     if lam:
         ids = registry.resolve_ids("defense", args.defenses, registry.defense_registry)
@@ -214,8 +218,9 @@ def cmd_run(args, variants: list[tuple[str, dict]] | None = None,
         defenses = registry.resolve_ids("defense", args.defenses, registry.defense_registry)
         variants = [(d, dict(settings)) for d in defenses]
     if attack_variants is None:
+        settings = dict(_setting(t) for t in getattr(args, "attack_set", []))
         attacks = registry.resolve_ids("attack", args.attacks, registry.attack_registry)
-        attack_variants = [(a, {}) for a in attacks]
+        attack_variants = [(a, dict(settings)) for a in attacks]
     if args.scenarios:
         scenarios = registry.resolve_ids("scenario", args.scenarios, registry.scenario_registry)
     else:

@@ -140,3 +140,15 @@ def test_bia_steers_the_victim_more_than_random(bench, tmp_path):
     df = load_records(tmp_path / "results")
     reward = df[df["kind"] == "attack"].set_index("attack")["reward_mean"]
     assert reward["bia-ilfd"] > reward["random"] + 1.0 and reward["bia-ilfo"] > reward["random"] + 1.0
+
+
+@pytest.mark.parametrize("setting,key,value", [("generator=sac", "generator", "SAC"),
+                                                ("discriminator=airl", "discriminator", "airl")])
+def test_generator_and_discriminator_are_selectable(bench, tmp_path, setting, key, value):
+    rc, out, err = bench("run", "--defense", "ppo", "--attacks", "bia-ilfd", "--attack-set", setting, "--suite",
+                         "smoke", "--budget", "smoke", "--episodes", "2", "--no-progress")
+    assert rc == 0, err
+    assert f"bia-ilfd[{setting}]" in out
+    fits = [json.loads(m.read_text()) for m in (tmp_path / "cache").rglob("manifest.json")]
+    (fit,) = [m for m in fits if m["meta"].get("job") == "fit_adversary"]
+    assert fit["result"][key] == value
