@@ -34,7 +34,7 @@ from stable_baselines3 import PPO, SAC
 from stable_baselines3.common.vec_env import VecEnv, VecNormalize
 
 from harness.attacks.base import Attack, FitContext
-from harness.attacks.learned import adversary_hyperparameters, PPO_KEYS
+from harness.attacks.learned import PPO_KEYS, adversary_hyperparameters, falsify
 from harness.configs import bia_settings
 from harness.defenses.ppo import ACTIVATIONS
 from harness.progress import bar
@@ -221,8 +221,7 @@ class BIAAttack(Attack):
         return json.loads((folder / "manifest.json").read_text())["result"]["generator"]
 
     def perturb(self, s: np.ndarray, victim, raw: np.ndarray) -> np.ndarray:
-        a, _ = self.adversary.predict(s, deterministic=True)
-        return s + self.epsilon * np.clip(a, -1.0, 1.0).reshape(s.shape)
+        return falsify(self.adversary, s, self.epsilon)
 
 
 class BIAILfDAttack(BIAAttack):

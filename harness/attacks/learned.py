@@ -5,6 +5,8 @@ from __future__ import annotations
 import time
 from typing import Any, Callable
 
+import numpy as np
+
 from stable_baselines3 import PPO
 from stable_baselines3.common.vec_env import VecEnv, VecNormalize
 
@@ -41,3 +43,9 @@ def train_ppo_adversary(ctx: FitContext, venv: VecEnv, hp: dict[str, Any], desc:
     model.save(ctx.out_dir / "adversary.zip")
     return model, {"timesteps": int(model.num_timesteps), "train_wall_time_s": time.perf_counter() - start,
                    "generator": "PPO"}
+
+
+def falsify(adversary, s: np.ndarray, epsilon: float) -> np.ndarray:
+    """ŝ = s + ε·a for an adversary policy acting on M̂ (its action a ∈ [-1, 1]^d)."""
+    a, _ = adversary.predict(s, deterministic=True)
+    return s + epsilon * np.clip(a, -1.0, 1.0).reshape(s.shape)

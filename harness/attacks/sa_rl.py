@@ -14,7 +14,7 @@ import numpy as np
 from stable_baselines3 import PPO
 
 from harness.attacks.base import Attack, FitContext
-from harness.attacks.learned import adversary_hyperparameters, train_ppo_adversary
+from harness.attacks.learned import adversary_hyperparameters, falsify, train_ppo_adversary
 
 
 class SARLAttack(Attack):
@@ -38,5 +38,4 @@ class SARLAttack(Attack):
         self.adversary = PPO.load(folder / "adversary.zip", device="cpu")
 
     def perturb(self, s: np.ndarray, victim, raw: np.ndarray) -> np.ndarray:
-        a, _ = self.adversary.predict(s, deterministic=True)
-        return s + self.epsilon * np.clip(a, -1.0, 1.0).reshape(s.shape)
+        return falsify(self.adversary, s, self.epsilon)

@@ -136,9 +136,7 @@ class Results:
         return cell
 
     def training_hours(self, scenario: str, variant: str) -> Cell:
-        """Victim training wall time (hours) from the clean record's victim settings."""
-        from harness.results import iter_records  # noqa: F401  (records hold it under victim.training)
-
+        """Victim training wall time (hours), from the clean records' victim.training."""
         rows = self._select(scenario, "clean", variant)
         if rows.empty or "train_hours" not in rows:
             return Cell()
@@ -260,13 +258,14 @@ def table_lambda(results: Results, reported: dict[str, Any]) -> TableModel:
 def _family_table(results: Results, reported: dict[str, Any], name: str, defenses: list[str], attacks: list[str],
                   label: str, caption: str) -> TableModel:
     rep = _reported(reported, name)
-    template = reported["tables"][name]["scenario"]
     scenarios = sorted({e["scenario_id"] for e in reported["tables"][name]["entries"]})
     rows = []
     for sid in scenarios:
         for d in defenses:
             target = results.cell(sid, "target")
-            cells = [_with_reported(target, None)]
+            reported_target = next((e["target"] for e in reported["tables"][name]["entries"]
+                                    if e["scenario_id"] == sid and e.get("target")), None)
+            cells = [_with_reported(target, reported_target)]
             cells.append(_with_reported(results.cell(sid, "clean", d), rep.get((sid, d, None, "clean"))))
             attack_cells = [_with_reported(results.cell(sid, "attack", d, a), rep.get((sid, d, None, a)))
                             for a in attacks]
@@ -274,7 +273,6 @@ def _family_table(results: Results, reported: dict[str, Any], name: str, defense
             avg = Cell(float(np.mean(means)) if len(means) == len(attacks) else None)
             rows.append(Row([sid.split("/")[1], DEFENSE_TITLES[d]], cells + attack_cells
                             + [_with_reported(avg, rep.get((sid, d, None, "avg")))]))
-    del template
     return TableModel(name, label, caption, ["Task", "Method"],
                       [ATTACK_TITLES["target"], ATTACK_TITLES["clean"]] + [ATTACK_TITLES[a] for a in attacks]
                       + [ATTACK_TITLES["avg"]], rows, better="none")
