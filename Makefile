@@ -23,10 +23,13 @@ $(STAMP): pyproject.toml
 	$(BIN)/pip install --no-deps imitation==1.0.1
 	touch $(STAMP)
 
-# The main job: train (or reuse) the victim, attack it, write records and a summary.
-# Until the TDRT defense lands this runs the undefended `ppo` victim.
+# The main job: train (or reuse) a TDRT-PPO victim on Meta-World window-open, attack it with
+# every attack in window-close, write records, then the tables and the leaderboard.
+DEFENSE ?= tdrt
 demo: venv
-	$(BIN)/bench run --defense ppo --attacks all --budget quick
+	$(BIN)/bench run --defense $(DEFENSE) --attacks all --budget quick
+	$(BIN)/bench tables
+	$(BIN)/bench leaderboard
 
 # The default test run: real envs and real SB3 at tiny budgets (a few minutes).
 test: venv
