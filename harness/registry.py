@@ -157,13 +157,13 @@ def resolve_ids(kind: str, value: str | list[str], registry: dict[str, Any]) -> 
 def load_external_plugins(submissions_dir: str | Path | None = "submissions") -> list[str]:
     """Load plugins from installed entry points and from ``submissions/*/plugin.py``.
 
-    Called explicitly by the CLI (never on ``import harness``).  A submission module
-    registers its plugins with :func:`register_attack` / :func:`register_defense`; it is
-    imported under a private module name so that two submissions cannot collide.
-    Returns the ids that were added.
+    Called explicitly by the CLI (never on ``import harness``).  An entry point names a
+    function that registers the distribution's plugins; a submission module registers its
+    plugins with :func:`register_attack` / :func:`register_defense` when imported, under a
+    private module name so that two submissions cannot collide.  Returns the ids added.
     """
     before = set(attack_registry) | {f"defense:{d}" for d in defense_registry}
-    for group, registrar in (("harness.attacks", attack_registry), ("harness.defenses", defense_registry)):
+    for group in ("harness.attacks", "harness.defenses"):
         for ep in metadata.entry_points(group=group):
             register_fn: Callable[[], None] = ep.load()
             register_fn()
