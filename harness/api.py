@@ -26,8 +26,8 @@ import torch
 from harness import registry
 from harness.defenses.ppo import load_normalizer
 from harness.io import file_sha256
-from harness.pipeline.jobs import Job, JobContext, is_done, run_evaluate
-from harness.pipeline.plan import attack_jobs
+from harness.pipeline.jobs import Job, JobContext, execute, is_done, run_evaluate
+from harness.pipeline.plan import attack_jobs, upstream_jobs
 from harness.protocol import Protocol
 from harness.victim import Victim
 
@@ -76,11 +76,14 @@ def _victim_from_object(policy: Any, normalizer, protocol: Protocol) -> tuple[Vi
 def benchmark(policy: Any, scenario: str, attacks: str | list[str] = "random", *,
               normalizer: str | Path | None = None, results: str | Path = "results",
               protocol: Protocol | None = None, seed: int = 0, name: str = "external",
-              algo: str = "ppo", show_progress: bool = True, force: bool = False,
+              algo: str = "ppo", budget: str = "quick", cache: str | Path | None = None,
+              show_progress: bool = True, force: bool = False,
               echo: Callable[[str], None] = print) -> pd.DataFrame:
     """Evaluate ``policy`` (an SB3 model or policy, a :class:`Victim`, or a path to an SB3
     ``.zip``) on ``scenario``: a clean cell plus one cell per attack, under ``protocol``
-    (default: protocol v1).  Returns the records as a DataFrame, one row per cell.
+    (default: protocol v1).  Target policies, demonstrations and adversaries the attacks
+    need are trained at ``budget`` and cached in ``cache``.  Returns the records as a
+    DataFrame, one row per cell.
     """
     from harness.results import load_records
 
@@ -105,22 +108,33 @@ def benchmark(policy: Any, scenario: str, attacks: str | list[str] = "random", *
     if victim.observation_space.shape != expected:
         raise ValueError(f"victim observes shape {victim.observation_space.shape} but scenario "
                          f"{scenario} has observations of shape {expected}")
-    ctx = JobContext(store_root=str(Path(results) / ".external-cache"), results_dir=str(results),
-                     force=force, show_progress=show_progress, command=f"harness.benchmark({name!r})")
+    import os
+
+    store = cache or os.environ.get("BENCH_CACHE", ".bench-cache")
+    ctx = JobContext(store_root=str(store), results_dir=str(results), force=force, show_progress=show_progress,
+                     command=f"harness.benchmark({name!r})")
     common = {"scenario": scenario, "defense": f"external:{name}", "defense_config": {},
-              "victim": vinfo, "budget": None, "seed": seed, "protocol": protocol.to_dict()}
-    jobs = [Job("evaluate", {**common, "kind": "clean"}, (), f"evaluate {name} clean on {scenario}")]
-    jobs += attack_jobs(common, [(a, {}) for a in attack_ids], protocol.epsilon_for(spec_scenario.image_obs), ())
+              "victim": vinfo, "budget": budget, "seed": seed, "protocol": protocol.to_dict()}
+    attack_objs = [registry.make_attack(a) for a in attack_ids]
+    jobs, upstream = upstream_jobs(scenario, seed, budget, protocol, attack_objs)
+    jobs.append(Job("evaluate", {**common, "kind": "clean"}, (), f"evaluate {name} clean on {scenario}"))
+    jobs += attack_jobs(common, [(a, {}) for a in attack_ids], protocol.epsilon_for(spec_scenario.image_obs), (),
+                        upstream)
     keys = []
     for job in jobs:
-        if job.kind == "fit_adversary":
-            raise NotImplementedError("attacks that fit an adversary are not yet supported for external victims")
-        keys.append(job.key)
+        if job.kind == "fit_adversary" and "path" not in vinfo:
+            raise NotImplementedError(f"{job.spec['attack']} fits an adversary, which needs the victim as a file: "
+                                      "save it and pass its path (bench evaluate --victim PATH)")
+        if job.kind == "evaluate":
+            keys.append(job.key)
         if not force and is_done(job, ctx):
-            echo(f"{job.label}: reused record (key {job.key[:12]})")
+            echo(f"{job.label}: reused (key {job.key[:12]})")
             continue
         start = time.perf_counter()
-        run_evaluate(job.spec, ctx, victim=victim)
+        if job.kind == "evaluate" and job.spec["kind"] != "target":
+            run_evaluate(job.spec, ctx, victim=victim)
+        else:
+            execute(job, ctx)
         echo(f"{job.label}: done in {time.perf_counter() - start:.1f}s")
     df = load_records(results)
     return df[df["key"].isin(keys)].reset_index(drop=True)

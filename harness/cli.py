@@ -76,6 +76,8 @@ def _parser() -> argparse.ArgumentParser:
     ev.add_argument("--scenario", required=True, help="scenario id")
     ev.add_argument("--attacks", default="random", help="comma-separated attack ids, or 'all'")
     ev.add_argument("--seed", type=int, default=0)
+    ev.add_argument("--budget", default="quick", help="for the target policy and adversaries the attacks need")
+    ev.add_argument("--cache", default=None, help="artifact cache (default: $BENCH_CACHE or ./.bench-cache)")
     protocol_flags(ev)
     tb = sub.add_parser("tables", help="render the paper's tables (LaTeX) and figures from records")
     tb.add_argument("--results", default="results")
@@ -255,7 +257,8 @@ def cmd_evaluate(args) -> int:
 
     df = benchmark(args.victim, scenario=args.scenario, attacks=args.attacks, normalizer=args.normalizer,
                    results=args.results, protocol=_protocol(args), seed=args.seed, algo=args.algo,
-                   name=args.name or Path(args.victim).stem, show_progress=not args.no_progress,
+                   name=args.name or Path(args.victim).stem, budget=args.budget, cache=args.cache,
+                   show_progress=not args.no_progress,
                    force=args.force, echo=lambda s: print(s, file=sys.stderr))
     print(summary_table(df))
     return 0

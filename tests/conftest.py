@@ -15,7 +15,7 @@ def bench(tmp_path, capsys):
 
     def _run(*args: str, cache: Path | None = None, results: Path | None = None):
         argv = list(args)
-        if argv and argv[0] in ("run", "sweep") and "--cache" not in argv:
+        if argv and argv[0] in ("run", "sweep", "evaluate") and "--cache" not in argv:
             argv += ["--cache", str(cache or tmp_path / "cache")]
         if argv and argv[0] in ("run", "sweep", "evaluate") and "--results" not in argv:
             argv += ["--results", str(results or tmp_path / "results")]

@@ -33,13 +33,24 @@ def test_cli_evaluate_external_victim(bench, tmp_path, external_model):
     rc, _, err = bench("evaluate", "--victim", str(folder / "victim.zip"), "--normalizer",
                        str(folder / "vecnormalize.pkl"), "--scenario", "smoke/point-reach",
                        "--attacks", "random", "--episodes", "4", "--no-progress")
-    assert rc == 0 and err.count("reused record") == 2
+    assert rc == 0 and err.count("reused") == 2
+
+
+def test_external_victim_with_learned_and_target_attacks(bench, tmp_path, external_model):
+    _, folder = external_model
+    rc, out, err = bench("evaluate", "--victim", str(folder / "victim.zip"), "--normalizer",
+                         str(folder / "vecnormalize.pkl"), "--scenario", "smoke/point-reach",
+                         "--attacks", "targeted-pgd,sa-rl", "--budget", "smoke", "--episodes", "2", "--no-progress")
+    assert rc == 0, err
+    df = load_records(tmp_path / "results")
+    assert set(df["kind"]) == {"clean", "attack", "target"}
+    assert set(df[df["kind"] == "attack"]["attack"]) == {"targeted-pgd", "sa-rl"}
 
 
 def test_python_api_takes_a_policy_object(tmp_path, external_model):
     model, folder = external_model
     df = harness.benchmark(model, scenario="smoke/point-reach", attacks="random",
-                           normalizer=folder / "vecnormalize.pkl", results=tmp_path,
+                           normalizer=folder / "vecnormalize.pkl", results=tmp_path, cache=tmp_path / "cache",
                            protocol=harness.Protocol(episodes=3), show_progress=False, echo=lambda s: None)
     assert len(df) == 2 and (df["episodes"] == 3).all()
     assert (df["victim_source"] == "external").all()

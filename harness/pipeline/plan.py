@@ -34,27 +34,12 @@ def plan(request: RunRequest) -> list[Job]:
     protocol_dict = request.protocol.to_dict()
     jobs: list[Job] = []
     attacks = [registry.make_attack(a, **cfg) for a, cfg in request.attacks]
-    needs_target = any(att.needs for att in attacks)
-    demo_counts = sorted({att.demo_episodes(request.protocol) for att in attacks if "demos" in att.needs})
     for scenario_id in request.scenarios:
         scenario = registry.scenario_spec(scenario_id)
         epsilon = request.protocol.epsilon_for(scenario.image_obs)
         for seed in request.seeds:
-            upstream: dict[str, str] = {}
-            if needs_target:
-                target = Job("train_target", target_spec(scenario_id, request.budget, seed, request.protocol),
-                             (), f"train target policy on {scenario_id} (seed {seed})")
-                upstream["target"] = target.key
-                jobs.append(target)
-                jobs.append(Job("evaluate", {"kind": "target", "scenario": scenario_id, "defense": "target",
-                                             "defense_config": {}, "victim": {"source": "harness", "key": target.key},
-                                             "budget": request.budget, "seed": seed, "protocol": protocol_dict},
-                                (target.key,), f"evaluate target policy on {scenario_id} (seed {seed})"))
-                for n in demo_counts:
-                    demos = Job("collect_demos", demos_spec(target.key, scenario_id, n, seed), (target.key,),
-                                f"collect {n} demonstrations of the target on {scenario_id} (seed {seed})")
-                    upstream[f"demos:{n}"] = demos.key
-                    jobs.append(demos)
+            target_jobs, upstream = upstream_jobs(scenario_id, seed, request.budget, request.protocol, attacks)
+            jobs.extend(target_jobs)
             for defense_id, defense_config in request.defenses:
                 vspec = victim_spec(defense_id, defense_config, scenario_id, request.budget, seed,
                                     request.protocol)
@@ -68,6 +53,29 @@ def plan(request: RunRequest) -> list[Job]:
                                 f"evaluate {name} clean on {scenario_id} (seed {seed})"))
                 jobs.extend(attack_jobs(common, request.attacks, epsilon, (train.key,), upstream))
     return jobs
+
+
+def upstream_jobs(scenario_id: str, seed: int, budget: str, protocol: Protocol,
+                  attacks: list) -> tuple[list[Job], dict[str, str]]:
+    """The target policy, its evaluation and its demonstrations, if any attack needs them."""
+    jobs: list[Job] = []
+    upstream: dict[str, str] = {}
+    if not any(att.needs for att in attacks):
+        return jobs, upstream
+    target = Job("train_target", target_spec(scenario_id, budget, seed, protocol), (),
+                 f"train target policy on {scenario_id} (seed {seed})")
+    upstream["target"] = target.key
+    jobs.append(target)
+    jobs.append(Job("evaluate", {"kind": "target", "scenario": scenario_id, "defense": "target",
+                                 "defense_config": {}, "victim": {"source": "harness", "key": target.key},
+                                 "budget": budget, "seed": seed, "protocol": protocol.to_dict()},
+                    (target.key,), f"evaluate target policy on {scenario_id} (seed {seed})"))
+    for n in sorted({att.demo_episodes(protocol) for att in attacks if "demos" in att.needs}):
+        demos = Job("collect_demos", demos_spec(target.key, scenario_id, n, seed), (target.key,),
+                    f"collect {n} demonstrations of the target on {scenario_id} (seed {seed})")
+        upstream[f"demos:{n}"] = demos.key
+        jobs.append(demos)
+    return jobs, upstream
 
 
 def attack_jobs(common: dict[str, Any], attacks, epsilon: float, deps: tuple[str, ...],
