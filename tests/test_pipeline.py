@@ -90,3 +90,25 @@ def test_failed_build_leaves_no_artifact(tmp_path):
         store.build("ab" * 32, crash, meta={})
     assert not store.has("ab" * 32)
     assert not list(tmp_path.rglob("model.zip"))
+
+
+def test_cache_keys_depend_only_on_the_budget_that_matters(monkeypatch):
+    import dataclasses
+
+    import harness.pipeline.jobs as jobs
+    import harness.pipeline.plan as plan_mod
+    from harness.configs import load_budget
+    from harness.pipeline.plan import RunRequest, plan
+
+    request = RunRequest((("ppo", {}),), (("sa-rl", {}), ("targeted-pgd", {})), ("smoke/point-reach",), "smoke")
+    before = {j.kind: j.key for j in plan(request)}
+
+    def more_adversary_steps(name, family):
+        b = load_budget(name, family)
+        return dataclasses.replace(b, adversary_steps=b.adversary_steps * 2)
+
+    monkeypatch.setattr(jobs, "load_budget", more_adversary_steps)
+    monkeypatch.setattr(plan_mod, "load_budget", more_adversary_steps)
+    after = {j.kind: j.key for j in plan(request)}
+    assert before["train_victim"] == after["train_victim"] and before["train_target"] == after["train_target"]
+    assert before["fit_adversary"] != after["fit_adversary"]

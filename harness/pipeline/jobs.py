@@ -81,8 +81,10 @@ def victim_spec(defense_id: str, defense_config: dict[str, Any], scenario_id: st
         "defense": defense_id, "defense_version": defense.spec.version,
         "defense_config": defense_config, "resolved_config": defense.cache_config(scenario),
         "scenario": scenario_id, "env_version": scenario.env_version,
-        "budget": load_budget(budget, scenario.family).to_dict(), "seed": seed,
-        # only the protocol fields that change training enter the victim's key
+        # only what changes the victim enters its key: its steps, not the other budgets
+        "budget": {"name": budget, "victim_steps": load_budget(budget, scenario.family).victim_steps},
+        "seed": seed,
+        # likewise only the protocol fields that change training
         "protocol": {"version": protocol.version, "obs_std_floor": protocol.obs_std_floor,
                      "obs_clip": protocol.obs_clip},
     }
@@ -115,7 +117,8 @@ def target_spec(scenario_id: str, budget: str, seed: int, protocol: Protocol) ->
     return {
         "scenario": scenario_id, "env_version": scenario.env_version, "target_env": env.to_dict(),
         "resolved_config": registry.make_defense("ppo").cache_config(scenario),
-        "budget": load_budget(budget, scenario.family).to_dict(), "seed": seed,
+        "budget": {"name": budget, "target_steps": load_budget(budget, scenario.family).target_steps},
+        "seed": seed,
         "protocol": {"version": protocol.version, "obs_std_floor": protocol.obs_std_floor,
                      "obs_clip": protocol.obs_clip},
     }

@@ -6,6 +6,7 @@ import dataclasses
 from typing import Any
 
 from harness import registry
+from harness.configs import load_budget
 from harness.pipeline.jobs import Job, demos_spec, target_spec, variant_name, victim_spec
 from harness.protocol import Protocol
 
@@ -100,7 +101,8 @@ def attack_jobs(common: dict[str, Any], attacks, epsilon: float, deps: tuple[str
             spec["upstream"] = {n: upstream[k] for n, k in wanted.items()}  # type: ignore[index]
             evaluate_deps = deps + tuple(spec["upstream"].values())
         if attack.needs_fit:
-            fit_spec = {**spec, "resolved_config": attack.cache_config(scenario)}
+            steps = load_budget(common["budget"], scenario.family).adversary_steps if common["budget"] else None
+            fit_spec = {**spec, "resolved_config": attack.cache_config(scenario), "adversary_steps": steps}
             fit_spec.pop("kind")
             fit = Job("fit_adversary", fit_spec, evaluate_deps, f"fit {name} adversary against {where}")
             jobs.append(fit)
