@@ -185,6 +185,7 @@ def load_victim(spec: dict[str, Any], ctx: JobContext, protocol: Protocol):
 
 def run_fit_adversary(spec: dict[str, Any], ctx: JobContext) -> dict[str, Any]:
     from harness.attacks.base import FitContext
+    from harness.mhat import MHatVecEnv
     from harness.threat import make_view
 
     _ensure_plugin(registry.attack_registry, spec["attack"])
@@ -196,15 +197,14 @@ def run_fit_adversary(spec: dict[str, Any], ctx: JobContext) -> dict[str, Any]:
     key = content_key({"job": "fit_adversary", **spec})
     budget = load_budget(spec["budget"], scenario.family)
 
+    def wrap_mhat(venv):
+        """The harness's M̂ with the real victim inside (no victim actions for no-box)."""
+        return MHatVecEnv(venv, victim.act, victim.normalize, epsilon,
+                          pixel_range=(0.0, 1.0) if scenario.image_obs else None,
+                          report_victim_actions=attack.access is not registry.AccessModel.NO_BOX)
+
     def build(out: Path) -> dict[str, Any]:
         seed_everything(spec["seed"])
-        from harness.mhat import MHatVecEnv
-        from harness.registry import AccessModel
-
-        def wrap_mhat(venv):
-            return MHatVecEnv(venv, victim.act, victim.normalize, epsilon,
-                              pixel_range=(0.0, 1.0) if scenario.image_obs else None,
-                              report_victim_actions=attack.access is not AccessModel.NO_BOX)
 
         fit_ctx = FitContext(scenario, protocol, budget, make_view(attack.access, victim, epsilon),
                              epsilon, spec["seed"], out, ctx.show_progress, normalize=victim.normalize,
