@@ -19,7 +19,8 @@ from harness.defenses.base import TrainContext
 from harness.protocol import Protocol
 from harness.registry import make_defense, scenario_spec
 
-VARIANTS = [("ppo", {}), ("tdrt", {"solver": "pgd"}), ("tdrt", {"solver": "ibp"}), ("sa-ppo", {"solver": "pgd"})]
+VARIANTS = [("ppo", {}), ("tdrt", {"solver": "pgd"}), ("tdrt", {"solver": "ibp"}), ("tdrt", {"solver": "crown-ibp"}),
+            ("sa-ppo", {"solver": "pgd"})]
 
 
 def main() -> None:

@@ -176,3 +176,25 @@ def test_lambda_sweep_is_one_command(bench, tmp_path):
                          "--cache", str(tmp_path / "cache"), "--results", str(tmp_path / "results"))
     assert rc == 0, err
     assert "tdrt[lam=0.1]" in out and "tdrt[lam=0.5]" in out
+
+
+def test_crown_ibp_bounds_are_sound_and_tighter_than_ibp():
+    from harness.defenses.smoothing import bound_kl, crown_ibp_action_bounds, ibp_action_bounds
+
+    policy = _model().policy
+    obs = _states(128)
+    eps = 0.3
+    with th.no_grad():
+        clean = action_params(policy, obs)
+        lo, hi = crown_ibp_action_bounds(policy, obs, eps)
+        for _ in range(64):  # every sampled point of the ball maps inside the bounds
+            x = obs + eps * (2 * th.rand_like(obs) - 1)
+            mu = action_params(policy, x)
+            assert th.all(mu >= lo - 1e-5) and th.all(mu <= hi + 1e-5)
+        i_lo, i_hi = ibp_action_bounds(policy, obs, eps)
+        assert (hi - lo).mean() < (i_hi - i_lo).mean()
+    s_hat = pgd_max_kl(policy, obs, clean, eps, 50)
+    with th.no_grad():
+        pgd_kl = policy_kl(policy, clean, action_params(policy, s_hat))
+        for beta in (0.0, 0.5, 1.0):
+            assert th.all(bound_kl(policy, obs, clean, eps, "crown-ibp", beta) >= pgd_kl - 1e-7)

@@ -17,9 +17,10 @@ and gradient clipping (max_grad_norm) serve policy and value; the reference PPO 
 optimisers and no clipping.
 
 The inner maximisation is selectable: ``pgd`` (SA-PPO's "SGLD": a random corner start, then
-K sign-gradient steps of ε/K inside the ball) or ``ibp`` (a differentiable upper bound by
-interval bound propagation through the policy MLP, written natively because auto_LiRPA
-cannot be installed beside torch 2.13).  The defender's ε ramps linearly from 0 over the
+K sign-gradient steps of ε/K inside the ball), ``ibp`` (a differentiable upper bound by
+interval bound propagation through the policy MLP) or ``crown-ibp`` (IBP intermediate bounds
+and a CROWN backward pass, mixed with IBP by β ramped 0 → 1), written natively because
+auto_LiRPA cannot be installed beside torch 2.13.  The defender's ε ramps linearly from 0 over the
 first ``eps_ramp`` fraction of training.
 """
 
@@ -144,13 +145,70 @@ def ibp_action_bounds(policy: ActorCriticPolicy, obs: th.Tensor, epsilon: float)
     return lo, hi
 
 
-def ibp_kl_bound(policy: ActorCriticPolicy, obs: th.Tensor, clean: th.Tensor, epsilon: float) -> th.Tensor:
-    """Per-sample upper bound on max_ŝ KL: Σ max(|lb − μ|, |ub − μ|)² / (2σ²)."""
+def _tanh_relaxation(lo: th.Tensor, hi: th.Tensor) -> tuple[th.Tensor, th.Tensor, th.Tensor]:
+    """Sound linear bounds a·z + b_lo ≤ tanh(z) ≤ a·z + b_hi on [lo, hi] (chord slope a).
+
+    The intercepts are the extremes of tanh(z) − a·z over the interval: at its ends or
+    where tanh'(z) = a, i.e. z = ±atanh(√(1 − a)).
+    """
+    width = (hi - lo).clamp_min(1e-9)
+    a = ((th.tanh(hi) - th.tanh(lo)) / width).clamp(1e-9, 1.0)
+    z_star = th.atanh(th.sqrt((1 - a).clamp(0, 1 - 1e-7)))
+    candidates = [lo, hi]
+    for z in (z_star, -z_star):
+        candidates.append(th.where((z >= lo) & (z <= hi), z, lo))  # outside: a duplicate of an end
+    g = th.stack([th.tanh(z) - a * z for z in candidates])
+    return a, g.min(0).values, g.max(0).values
+
+
+def crown_ibp_action_bounds(policy: ActorCriticPolicy, obs: th.Tensor, epsilon: float) -> tuple[th.Tensor, th.Tensor]:
+    """CROWN-IBP: IBP bounds for the hidden pre-activations, then one backward linear pass
+    from the action mean to the input, concretised over the ε-ball (tanh MLPs)."""
+    linears = [m for m in [*policy.mlp_extractor.policy_net, policy.action_net] if isinstance(m, th.nn.Linear)]
+    acts = [m for m in policy.mlp_extractor.policy_net if not isinstance(m, th.nn.Linear)]
+    if not all(isinstance(m, th.nn.Tanh) for m in acts) or len(acts) != len(linears) - 1:
+        raise NotImplementedError("CROWN-IBP is implemented for Linear/Tanh policy networks; use solver='ibp'")
+    x0 = obs.flatten(1)
+    lo, hi = x0 - epsilon, x0 + epsilon
+    relax = []
+    for layer in linears[:-1]:  # IBP through the hidden layers, keeping pre-activation bounds
+        lo, hi = _ibp_linear(layer, lo, hi)
+        relax.append(_tanh_relaxation(lo, hi))
+        lo, hi = th.tanh(lo), th.tanh(hi)
+    out = []
+    for sign in (1.0, -1.0):  # upper bound of sign·μ
+        lam = sign * linears[-1].weight.unsqueeze(0).expand(len(x0), -1, -1)  # B × out × hidden
+        offset = sign * linears[-1].bias.unsqueeze(0).expand(len(x0), -1)
+        for layer, (a, b_lo, b_hi) in zip(reversed(linears[:-1]), reversed(relax)):
+            pos, neg = lam.clamp_min(0), lam.clamp_max(0)
+            offset = offset + (pos * b_hi.unsqueeze(1) + neg * b_lo.unsqueeze(1)).sum(-1)
+            lam = lam * a.unsqueeze(1)  # same slope for both lines
+            offset = offset + lam @ layer.bias
+            lam = lam @ layer.weight
+        upper = (lam @ x0.unsqueeze(-1)).squeeze(-1) + epsilon * lam.abs().sum(-1) + offset
+        out.append(sign * upper)
+    return out[1], out[0]
+
+
+def bound_kl(policy: ActorCriticPolicy, obs: th.Tensor, clean: th.Tensor, epsilon: float,
+             method: str = "ibp", beta: float = 1.0) -> th.Tensor:
+    """Per-sample upper bound on max_ŝ KL: Σ max(|lb − μ|, |ub − μ|)² / (2σ²).
+
+    ``method``: "ibp", or "crown-ibp" (bounds β·IBP + (1 − β)·CROWN-IBP, a convex combination
+    of two sound bounds, hence sound).
+    """
     if isinstance(policy.action_space, spaces.Discrete):
-        raise NotImplementedError("the IBP regulariser is implemented for Gaussian policies; use solver='pgd'")
+        raise NotImplementedError("bound-based regularisers are implemented for Gaussian policies; use solver='pgd'")
     lo, hi = ibp_action_bounds(policy, obs, epsilon)
+    if method == "crown-ibp":
+        c_lo, c_hi = crown_ibp_action_bounds(policy, obs, epsilon)
+        lo, hi = beta * lo + (1 - beta) * c_lo, beta * hi + (1 - beta) * c_hi
     gap = th.max((lo - clean).abs(), (hi - clean).abs())
     return (gap ** 2 / (2 * th.exp(2 * policy.log_std.detach()))).sum(-1)
+
+
+def ibp_kl_bound(policy: ActorCriticPolicy, obs: th.Tensor, clean: th.Tensor, epsilon: float) -> th.Tensor:
+    return bound_kl(policy, obs, clean, epsilon, "ibp")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -159,15 +217,15 @@ class SmoothingConfig:
     lam: float = 0.3  # λ, the regulariser's coefficient (paper: 0.3 on Meta-World)
     epsilon: float = 0.3  # the defender's ball radius (normalised observation units)
     eps_ramp: float = 0.75  # ε grows linearly from 0 over this fraction of training
-    solver: str = "pgd"  # "pgd" or "ibp"
+    solver: str = "pgd"  # "pgd", "ibp" or "crown-ibp"
     pgd_steps: int = 10  # K
     discount: float | None = None  # γ in w_t; None = the PPO discount
 
     def __post_init__(self):
         if self.weighting not in ("discounted", "uniform"):
             raise ValueError(f"weighting must be 'discounted' or 'uniform', got {self.weighting!r}")
-        if self.solver not in ("pgd", "ibp"):
-            raise ValueError(f"solver must be 'pgd' or 'ibp', got {self.solver!r}")
+        if self.solver not in ("pgd", "ibp", "crown-ibp"):
+            raise ValueError(f"solver must be 'pgd', 'ibp' or 'crown-ibp', got {self.solver!r}")
         if self.lam < 0 or self.epsilon < 0 or self.pgd_steps < 1:
             raise ValueError("lam and epsilon must be >= 0 and pgd_steps >= 1")
 
@@ -179,8 +237,11 @@ def smoothing_weights(timesteps: th.Tensor, weighting: str, discount: float) -> 
 
 
 def smoothing_regularizer(policy: ActorCriticPolicy, obs: th.Tensor, timesteps: th.Tensor,
-                          cfg: SmoothingConfig, epsilon: float, discount: float) -> th.Tensor:
-    """R = mean_i w_{t_i} · max_ŝ KL(π(·|s_i) ‖ π(·|ŝ)) for one minibatch (differentiable)."""
+                          cfg: SmoothingConfig, epsilon: float, discount: float, beta: float = 1.0) -> th.Tensor:
+    """R = mean_i w_{t_i} · max_ŝ KL(π(·|s_i) ‖ π(·|ŝ)) for one minibatch (differentiable).
+
+    ``beta`` mixes IBP into CROWN-IBP for ``solver="crown-ibp"`` (ramped 0 → 1 in training).
+    """
     if epsilon <= 0:
         return th.zeros((), device=obs.device)
     obs = obs.float()  # buffers keep the env's dtype (Meta-World: float64)
@@ -190,7 +251,7 @@ def smoothing_regularizer(policy: ActorCriticPolicy, obs: th.Tensor, timesteps: 
         s_hat = pgd_max_kl(policy, obs, clean, epsilon, cfg.pgd_steps)
         kl = policy_kl(policy, clean, action_params(policy, s_hat))
     else:
-        kl = ibp_kl_bound(policy, obs, clean, epsilon)
+        kl = bound_kl(policy, obs, clean, epsilon, cfg.solver, beta)
     return (smoothing_weights(timesteps, cfg.weighting, discount) * kl).mean()
 
 
@@ -204,10 +265,13 @@ class SmoothedPPO(PPO):
         kwargs.setdefault("rollout_buffer_class", TimestepRolloutBuffer)
         super().__init__(*args, **kwargs)
 
-    def current_epsilon(self) -> float:
+    def _ramp(self) -> float:
         progress = 1.0 - self._current_progress_remaining
         ramp = self.smoothing.eps_ramp
-        return self.smoothing.epsilon * (min(1.0, progress / ramp) if ramp > 0 else 1.0)
+        return min(1.0, progress / ramp) if ramp > 0 else 1.0
+
+    def current_epsilon(self) -> float:
+        return self.smoothing.epsilon * self._ramp()
 
     def train(self) -> None:
         self.policy.set_training_mode(True)
@@ -216,6 +280,7 @@ class SmoothedPPO(PPO):
         cfg = self.smoothing
         discount = self.gamma if cfg.discount is None else cfg.discount
         epsilon = self.current_epsilon()
+        beta = self._ramp()  # CROWN-IBP → IBP, as in the SA-PPO reference
         pg_losses, value_losses, reg_values, clip_fractions = [], [], [], []
         for _ in range(self.n_epochs):
             for batch in self.rollout_buffer.get(self.batch_size):
@@ -232,7 +297,7 @@ class SmoothedPPO(PPO):
                 value_loss = F.mse_loss(batch.returns, values.flatten())
                 entropy_loss = -th.mean(-log_prob) if entropy is None else -th.mean(entropy)
                 reg = smoothing_regularizer(self.policy, batch.observations, batch.timesteps, cfg,
-                                            epsilon, discount)
+                                            epsilon, discount, beta)
                 loss = policy_loss + self.ent_coef * entropy_loss + self.vf_coef * value_loss + cfg.lam * reg
                 self.policy.optimizer.zero_grad()
                 loss.backward()
