@@ -1,7 +1,7 @@
 """Benchmark: wall time of ``tdrt`` (and ``sa-ppo``) training vs ``ppo`` at equal steps.
 
 Prints the ratios measured in this one run, on this machine (issue goal: ≤ 1.5× with the
-PGD regulariser, ≤ 1.3× with IBP; the paper reports 4.5 h vs 2.2 h = 2.05× on an H100).
+PGD regulariser, ≤ 1.3× with the bound-based ones; the paper reports 4.5 h vs 2.2 h = 2.05× on an H100).
 
     python benchmarks/training_time.py --scenario metaworld/window-close --steps 40000
 """
