@@ -151,7 +151,7 @@ def cmd_list(args) -> int:
 
     if args.what == "attacks":
         for s in registry.attack_registry.values():
-            print(f"{s.id:<14} {s.access.value:<10} knowledge: {s.knowledge:<14} {s.description}")
+            print(f"{s.id:<14} {s.access.value:<10} knowledge: {s.knowledge:<17} {s.description}")
     elif args.what == "defenses":
         for s in registry.defense_registry.values():
             print(f"{s.id:<14} {s.description}")
