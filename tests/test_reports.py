@@ -201,3 +201,19 @@ def test_leaderboard_in_headless_chromium(site):
         assert page.locator("#matrix tbody tr").count() == 4
         assert "white-box" in page.locator("#matrix thead").inner_text()
         browser.close()
+
+
+def test_leaderboard_keeps_the_newest_record_per_cell(mw_results, tmp_path):
+    from harness.reports.leaderboard import build_model
+    from harness.results import load_episodes, load_records
+
+    cells, episodes = load_records(mw_results), load_episodes(mw_results)
+    row = cells[(cells["kind"] == "attack") & (cells["variant"] == "ppo")].iloc[0]
+    stale = row.copy()
+    stale["key"], stale["created"], stale["reward_mean"] = "0" * 64, "2000-01-01T00:00:00+00:00", 1e9
+    import pandas as pd
+
+    model = build_model(pd.concat([cells, stale.to_frame().T], ignore_index=True), episodes, any_protocol=True)
+    (scenario,) = model["scenarios"]
+    ppo = next(r for r in scenario["rows"] if r["name"] == "ppo")
+    assert ppo["cells"][row["attack"]]["mean"] == pytest.approx(row["reward_mean"])

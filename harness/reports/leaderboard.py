@@ -44,7 +44,9 @@ def build_model(cells: pd.DataFrame, episodes: pd.DataFrame, any_protocol: bool 
         keep = cells["attack_config"].apply(lambda c: not c)
         if not any_protocol:
             keep &= cells["is_standard_protocol"]
-        cells = cells[keep]
+        # one entry per cell and seed: the newest record (a re-run with other settings replaces it)
+        cells = (cells[keep].sort_values("created")
+                 .drop_duplicates(["scenario", "variant", "kind", "attack_variant", "seed"], keep="last"))
     returns = {k: g["return"].to_numpy() for k, g in episodes.groupby("key")} if len(episodes) else {}
     attacks_meta = {a: registry.attack_registry.get(a) for a in cells["attack"].dropna().unique()}
 
