@@ -200,7 +200,7 @@ def bound_kl(policy: ActorCriticPolicy, obs: th.Tensor, clean: th.Tensor, epsilo
     if isinstance(policy.action_space, spaces.Discrete):
         raise NotImplementedError("bound-based regularisers are implemented for Gaussian policies; use solver='pgd'")
     lo, hi = ibp_action_bounds(policy, obs, epsilon)
-    if method == "crown-ibp":
+    if method == "crown-ibp" and beta < 1:  # at β = 1 (end of the ramp) it is IBP: skip the backward pass
         c_lo, c_hi = crown_ibp_action_bounds(policy, obs, epsilon)
         lo, hi = beta * lo + (1 - beta) * c_lo, beta * hi + (1 - beta) * c_hi
     gap = th.max((lo - clean).abs(), (hi - clean).abs())
