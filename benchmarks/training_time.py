@@ -27,11 +27,15 @@ def main() -> None:
     p = argparse.ArgumentParser(description=__doc__)
     p.add_argument("--scenario", default="metaworld/window-close")
     p.add_argument("--steps", type=int, default=40_000)
+    p.add_argument("--solvers", default="pgd,ibp,crown-ibp", help="tdrt solvers to time (sa-ppo: pgd)")
     args = p.parse_args()
+    solvers = args.solvers.split(",")
     scenario = scenario_spec(args.scenario)
     budget = Budget("benchmark", scenario.family, args.steps)
     times = {}
     for defense_id, config in VARIANTS:
+        if defense_id != "ppo" and config["solver"] not in solvers:
+            continue
         defense = make_defense(defense_id, **config)
         with tempfile.TemporaryDirectory() as tmp:
             start = time.perf_counter()
