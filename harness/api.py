@@ -15,6 +15,7 @@ Records are the same as for harness-trained victims, marked ``victim.source = "e
 from __future__ import annotations
 
 import hashlib
+import os
 import time
 import uuid
 from pathlib import Path
@@ -108,8 +109,6 @@ def benchmark(policy: Any, scenario: str, attacks: str | list[str] = "random", *
     if victim.observation_space.shape != expected:
         raise ValueError(f"victim observes shape {victim.observation_space.shape} but scenario "
                          f"{scenario} has observations of shape {expected}")
-    import os
-
     store = cache or os.environ.get("BENCH_CACHE", ".bench-cache")
     ctx = JobContext(store_root=str(store), results_dir=str(results), force=force, show_progress=show_progress,
                      command=f"harness.benchmark({name!r})")

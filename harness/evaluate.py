@@ -35,13 +35,12 @@ def default_workers() -> int:
     return max(1, min(8, (os.cpu_count() or 1)))
 
 
-def _success(info: dict[str, Any], key: str | None, i: int) -> bool | None:
-    if key is None:
-        return None
-    name = key.split(":", 1)[1]
-    if name in info and info.get(f"_{name}", np.ones(len(info[name]), bool))[i]:
-        return bool(info[name][i] > 0)
-    return False
+def _success_flags(info: dict[str, Any], key: str | None, n: int) -> np.ndarray:
+    """This step's success flag per env (vector-env info: values plus a ``_name`` mask)."""
+    name = key.split(":", 1)[1] if key else None
+    if name is None or name not in info:
+        return np.zeros(n, bool)
+    return (np.asarray(info[name]) > 0) & np.asarray(info.get(f"_{name}", np.ones(n, bool)), bool)
 
 
 def evaluate(victim: Victim, env_ref: EnvRef, *, episodes: int, eval_seed: int,
@@ -92,9 +91,7 @@ def evaluate(victim: Victim, env_ref: EnvRef, *, episodes: int, eval_seed: int,
             obs, reward, terminated, truncated, info = venv.step(actions)
             ret += reward
             length += 1
-            for i in range(n):
-                flag = _success(info, success_key, i)
-                success[i] |= bool(flag)
+            success |= _success_flags(info, success_key, n)
             done = terminated | truncated
             if not done.any():
                 continue
