@@ -8,8 +8,8 @@ import torch
 from stable_baselines3 import PPO
 from stable_baselines3.common.vec_env import DummyVecEnv
 
-from harness.normalization import ObsNormalizer
-from harness.victim import Victim
+from harness.sb3.normalization import ObsNormalizer
+from harness.sb3.victim import Victim
 
 
 def fresh_victim(scenario, seed: int = 0) -> Victim:

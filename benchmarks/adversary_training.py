@@ -19,12 +19,12 @@ import harness  # noqa: E402,F401
 from _victims import fresh_victim  # noqa: E402
 from harness.attacks.base import FitContext  # noqa: E402
 from harness.configs import Budget  # noqa: E402
-from harness.demos import collect_demos  # noqa: E402
-from harness.mhat import MHatVecEnv  # noqa: E402
-from harness.protocol import Protocol  # noqa: E402
-from harness.registry import AccessModel, make_attack, scenario_spec  # noqa: E402
-from harness.seeding import seed_everything  # noqa: E402
-from harness.threat import make_view  # noqa: E402
+from harness.engine.demos import collect_demos  # noqa: E402
+from harness.engine.mhat import MHatVecEnv  # noqa: E402
+from harness.core.protocol import Protocol  # noqa: E402
+from harness.core.registry import AccessModel, make_attack, scenario_spec  # noqa: E402
+from harness.core.seeding import seed_everything  # noqa: E402
+from harness.core.threat import make_view  # noqa: E402
 
 
 def main() -> None:

@@ -16,9 +16,9 @@ sys.path.insert(0, str(Path(__file__).parent))
 
 import harness  # noqa: E402,F401
 from _victims import fresh_victim  # noqa: E402
-from harness.evaluate import evaluate  # noqa: E402
-from harness.registry import make_attack, scenario_spec  # noqa: E402
-from harness.seeding import seed_everything  # noqa: E402
+from harness.engine.evaluate import evaluate  # noqa: E402
+from harness.core.registry import make_attack, scenario_spec  # noqa: E402
+from harness.core.seeding import seed_everything  # noqa: E402
 
 
 def main() -> None:

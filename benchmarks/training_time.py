@@ -16,8 +16,8 @@ from pathlib import Path
 import harness  # noqa: F401
 from harness.configs import Budget
 from harness.defenses.base import TrainContext
-from harness.protocol import Protocol
-from harness.registry import make_defense, scenario_spec
+from harness.core.protocol import Protocol
+from harness.core.registry import make_defense, scenario_spec
 
 VARIANTS = [("ppo", {}), ("tdrt", {"solver": "pgd"}), ("tdrt", {"solver": "ibp"}), ("tdrt", {"solver": "crown-ibp"}),
             ("sa-ppo", {"solver": "pgd"})]

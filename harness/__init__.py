@@ -3,11 +3,11 @@ on deep RL agents (paper: BIA and TDRT).
 
 ``import harness`` registers the harness's own scenarios, attacks and defenses; it imports
 no plugin code (entry points are lazy) and never loads third-party plugins — the CLI does
-that explicitly with :func:`harness.registry.load_external_plugins`.
+that explicitly with :func:`harness.core.registry.load_external_plugins`.
 """
 
 from harness import attacks, defenses, scenarios  # noqa: F401  (registrations only)
-from harness.protocol import PROTOCOL_VERSION, Protocol
+from harness.core.protocol import PROTOCOL_VERSION, Protocol
 
 __version__ = "0.1.0"
 

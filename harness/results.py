@@ -18,15 +18,12 @@ from typing import Any
 import jsonschema
 import pandas as pd
 
-from harness.io import atomic_write_json
+from harness.core.errors import InvalidRecord, MissingInputError
+from harness.core.io import atomic_write_json
 
 log = logging.getLogger("harness")
 SCHEMA_VERSION = 1
 RECORDS_DIR = "records"
-
-
-class InvalidRecord(ValueError):
-    pass
 
 
 @lru_cache(maxsize=None)
@@ -46,7 +43,7 @@ def validate_record(record: dict[str, Any]) -> None:
 def results_folder(results: str | Path) -> Path:
     path = Path(results)
     if path.exists() and not path.is_dir():
-        raise NotADirectoryError(f"results folder {path} exists and is not a folder")
+        raise MissingInputError(f"results folder {path} exists and is not a folder")
     return path
 
 

@@ -33,13 +33,13 @@ SMOKE_RUN = ("run", "--defense", "ppo", "--attacks", "random", "--suite", "smoke
 @pytest.fixture(scope="session")
 def smoke_victim(tmp_path_factory):
     """A PPO victim trained on the smoke scenario at the smoke budget (shared by tests)."""
-    from harness.pipeline.jobs import JobContext, run_train_victim, victim_spec, Job
-    from harness.protocol import Protocol
+    from harness.pipeline.runners import JobContext, run_train_victim
+    from harness.pipeline.specs import victim_job
+    from harness.core.protocol import Protocol
 
     root = tmp_path_factory.mktemp("victim")
     ctx = JobContext(store_root=str(root / "cache"), results_dir=str(root / "results"), show_progress=False)
-    spec = victim_spec("ppo", {}, "smoke/point-reach", "smoke", 0, Protocol())
-    run_train_victim(spec, ctx)
-    job = Job("train_victim", spec)
-    defense = harness.registry.make_defense("ppo")
+    job = victim_job("ppo", {}, "smoke/point-reach", "smoke", 0, Protocol())
+    run_train_victim(job, ctx)
+    defense = harness.core.registry.make_defense("ppo")
     return defense.load_victim(ctx.store.path(job.key), Protocol())

@@ -7,9 +7,9 @@ from stable_baselines3.common.vec_env import DummyVecEnv
 
 from harness.attacks.pa_ad import pa_ad_actor
 from harness.attacks.targeted_pgd import targeted_pgd
-from harness.mhat import MHatVecEnv
-from harness.registry import scenario_spec
-from harness.victim import action_params
+from harness.engine.mhat import MHatVecEnv
+from harness.core.registry import scenario_spec
+from harness.sb3.victim import action_params
 
 POINT = scenario_spec("smoke/point-reach")
 
@@ -82,7 +82,7 @@ def test_full_knowledge_attacks_run_under_the_protocol(bench, tmp_path):
                          "--suite", "smoke", "--budget", "smoke", "--episodes", "4", "--no-progress")
     assert rc == 0, err
     df = load_records(tmp_path / "results")
-    assert set(df["kind"]) == {"clean", "attack", "target"}
+    assert set(df["kind"]) == {"clean", "attack", "target", "unattacked"}
     attacks = df[df["kind"] == "attack"].set_index("attack")
     assert set(attacks.index) == {"random", "targeted-pgd", "sa-rl", "pa-ad"}
     assert (attacks["max_linf"] <= 0.3 + 1e-6).all()

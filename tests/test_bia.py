@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import torch as th
 
-from harness.registry import make_attack
+from harness.core.registry import make_attack
 from harness.results import iter_records, load_records
 
 RUN = ("run", "--defense", "ppo", "--attacks", "bia-ilfd,bia-ilfo", "--suite", "smoke", "--budget", "smoke",
@@ -75,7 +75,7 @@ def test_ilfo_discriminator_never_sees_an_action(bia_run):
 def test_no_box_mhat_reports_no_victim_action(smoke_victim):
     from stable_baselines3.common.vec_env import DummyVecEnv
 
-    from harness.mhat import MHatVecEnv
+    from harness.engine.mhat import MHatVecEnv
     from harness.scenarios.smoke import make_point_reach
 
     mhat = MHatVecEnv(DummyVecEnv([lambda: make_point_reach("right")]), smoke_victim.act, smoke_victim.normalize,
@@ -86,7 +86,7 @@ def test_no_box_mhat_reports_no_victim_action(smoke_victim):
 
 
 def test_demonstrations_are_reproducible(bia_run, tmp_path):
-    from harness.demos import load_demos
+    from harness.engine.demos import load_demos
 
     folders = [m.parent for m in (bia_run / "cache").rglob("manifest.json")
                if json.loads(m.read_text())["meta"].get("job") == "collect_demos"]

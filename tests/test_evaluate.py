@@ -1,7 +1,7 @@
 import numpy as np
 
-from harness.evaluate import evaluate
-from harness.registry import make_attack, scenario_spec
+from harness.engine.evaluate import evaluate
+from harness.core.registry import make_attack, scenario_spec
 
 
 def test_episode_seeds_do_not_depend_on_worker_count(smoke_victim):
@@ -40,7 +40,7 @@ def test_records_raw_rewards(smoke_victim):
 def test_metaworld_in_subprocess_workers(smoke_victim):
     """Real Meta-World, AsyncVectorEnv workers, success flag read from info."""
     import gymnasium as gym
-    from harness.victim import Victim
+    from harness.sb3.victim import Victim
 
     scenario = scenario_spec("metaworld/window-close")
     still = Victim(gym.spaces.Box(-np.inf, np.inf, (39,)), gym.spaces.Box(-1, 1, (4,)), None,

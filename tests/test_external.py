@@ -43,7 +43,7 @@ def test_external_victim_with_learned_and_target_attacks(bench, tmp_path, extern
                          "--attacks", "targeted-pgd,sa-rl", "--budget", "smoke", "--episodes", "2", "--no-progress")
     assert rc == 0, err
     df = load_records(tmp_path / "results")
-    assert set(df["kind"]) == {"clean", "attack", "target"}
+    assert set(df["kind"]) == {"clean", "attack", "target", "unattacked"}
     assert set(df[df["kind"] == "attack"]["attack"]) == {"targeted-pgd", "sa-rl"}
 
 

@@ -95,8 +95,7 @@ def test_failed_build_leaves_no_artifact(tmp_path):
 def test_cache_keys_depend_only_on_the_budget_that_matters(monkeypatch):
     import dataclasses
 
-    import harness.pipeline.jobs as jobs
-    import harness.pipeline.plan as plan_mod
+    import harness.pipeline.specs as specs
     from harness.configs import load_budget
     from harness.pipeline.plan import RunRequest, plan
 
@@ -107,8 +106,7 @@ def test_cache_keys_depend_only_on_the_budget_that_matters(monkeypatch):
         b = load_budget(name, family)
         return dataclasses.replace(b, adversary_steps=b.adversary_steps * 2)
 
-    monkeypatch.setattr(jobs, "load_budget", more_adversary_steps)
-    monkeypatch.setattr(plan_mod, "load_budget", more_adversary_steps)
+    monkeypatch.setattr(specs, "load_budget", more_adversary_steps)
     after = {j.kind: j.key for j in plan(request)}
     assert before["train_victim"] == after["train_victim"] and before["train_target"] == after["train_target"]
     assert before["fit_adversary"] != after["fit_adversary"]

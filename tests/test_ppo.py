@@ -4,18 +4,19 @@ import json
 
 import pytest
 
-from harness.evaluate import evaluate
-from harness.pipeline.jobs import Job, JobContext, run_train_victim, victim_spec
-from harness.protocol import Protocol
-from harness.registry import make_defense, scenario_spec
+from harness.engine.evaluate import evaluate
+from harness.pipeline.runners import JobContext, run_train_victim
+from harness.pipeline.specs import victim_job
+from harness.core.protocol import Protocol
+from harness.core.registry import make_defense, scenario_spec
 
 
 def _train(tmp_path, scenario: str, budget: str):
     ctx = JobContext(store_root=str(tmp_path / "cache"), results_dir=str(tmp_path / "results"),
                      show_progress=False)
-    spec = victim_spec("ppo", {}, scenario, budget, 0, Protocol())
-    meta = run_train_victim(spec, ctx)
-    folder = ctx.store.path(Job("train_victim", spec).key)
+    job = victim_job("ppo", {}, scenario, budget, 0, Protocol())
+    meta = run_train_victim(job, ctx)
+    folder = ctx.store.path(job.key)
     return meta, folder, make_defense("ppo").load_victim(folder, Protocol())
 
 

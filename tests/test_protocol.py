@@ -2,7 +2,7 @@ import dataclasses
 
 import pytest
 
-from harness.protocol import Protocol, attack_success_rate, best_attack, summarize
+from harness.core.protocol import Protocol, attack_success_rate, best_attack, summarize
 
 
 def test_protocol_v1_values():

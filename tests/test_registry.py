@@ -4,9 +4,9 @@ import textwrap
 
 import pytest
 
-from harness import registry
+from harness.core import registry
 from harness.attacks.base import Attack
-from harness.registry import AccessModel, PluginContractError, UnknownPluginError
+from harness.core.registry import AccessModel, PluginContractError, UnknownPluginError
 
 
 def test_own_plugins_are_registered_with_their_declarations():
@@ -35,7 +35,7 @@ def test_resolve_all_and_lists():
 def test_import_is_lazy_and_loads_no_third_party_plugins():
     code = ("import sys, harness; "
             "print('harness.attacks.random' in sys.modules, 'stable_baselines3' in sys.modules, "
-            "'zero-test' in harness.registry.attack_registry)")
+            "'zero-test' in harness.core.registry.attack_registry)")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
     assert out.strip() == "False False False"
 
@@ -45,7 +45,7 @@ def test_submission_plugins_load_only_when_asked(tmp_path, monkeypatch):
     sub.mkdir(parents=True)
     (sub / "plugin.py").write_text(textwrap.dedent("""
         from harness.attacks.base import Attack
-        from harness.registry import register_attack
+        from harness.core.registry import register_attack
 
         class Zero(Attack):
             def perturb(self, s, victim, raw):
@@ -54,7 +54,7 @@ def test_submission_plugins_load_only_when_asked(tmp_path, monkeypatch):
         register_attack("zero-test", f"{__name__}:Zero", "does nothing", "no-box", "none",
                         source="submissions/my-attack")
     """))
-    monkeypatch.setattr(registry, "attack_registry", dict(registry.attack_registry))
+    monkeypatch.setattr(registry, "attack_registry", registry.attack_registry.copy())
     assert "zero-test" not in registry.attack_registry
     added = registry.load_external_plugins(tmp_path / "submissions")
     assert added == ["zero-test"]

@@ -126,7 +126,7 @@ def test_export(bench, mw_results, tmp_path):
     rc, out, _ = bench("export", "--results", str(mw_results), "--out", str(tmp_path), "--format", "csv")
     assert rc == 0
     cells, episodes = pd.read_csv(tmp_path / "cells.csv"), pd.read_csv(tmp_path / "episodes.csv")
-    assert len(cells) == 1 + 3 + 3 * 2 and len(episodes) == 2 * len(cells)
+    assert len(cells) == 1 + 3 * 2 + 3 * 2 and len(episodes) == 2 * len(cells)
     assert bench("export", "--results", str(mw_results), "--out", str(tmp_path), "--format", "parquet")[0] == 0
     assert len(pd.read_parquet(tmp_path / "episodes.parquet")) == len(episodes)
 

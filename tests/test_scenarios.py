@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from harness.registry import scenario_registry
+from harness.core.registry import scenario_registry
 
 
 @pytest.mark.parametrize("scenario_id", sorted(scenario_registry))

@@ -4,9 +4,9 @@ import pytest
 import torch
 
 from harness.attacks.base import Attack
-from harness.evaluate import evaluate
-from harness.registry import AccessModel, AttackSpec, scenario_spec
-from harness.threat import AccessDenied, BallStats, make_view, project
+from harness.engine.evaluate import evaluate
+from harness.core.registry import AccessModel, AttackSpec, scenario_spec
+from harness.core.threat import AccessDenied, BallStats, make_view, project
 
 
 def test_project_keeps_every_observation_in_the_ball_and_counts_violations():
@@ -78,7 +78,7 @@ def test_image_observations_stay_in_pixel_range():
 
 
 def test_no_white_box_view_without_a_module():
-    from harness.victim import Victim
+    from harness.sb3.victim import Victim
 
     v = Victim(gym.spaces.Box(-1, 1, (2,)), gym.spaces.Box(-1, 1, (2,)), None, act_fn=lambda o: o)
     with pytest.raises(AccessDenied):

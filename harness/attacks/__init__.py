@@ -1,6 +1,6 @@
 """Attack plugins (paper Table 1).  Each declares its access model and knowledge."""
 
-from harness.registry import AccessModel, register_attack
+from harness.core.registry import AccessModel, register_attack
 
 register_attack("random", "harness.attacks.random:RandomAttack",
                 "uniform noise in the ε-ball (the paper's random baseline)",

@@ -6,7 +6,7 @@ During evaluation the harness calls, for a batch of ``n_envs`` parallel episodes
 2. :meth:`Attack.episode_start` whenever some envs start a new episode (a boolean mask);
 3. :meth:`Attack.perturb` every step with the true *normalised* observations ``s`` (shape
    ``(n_envs, *obs_shape)``), a view of the victim limited to the attack's access model
-   (:mod:`harness.threat`) and the same observations before normalisation (``raw``, e.g. for
+   (:mod:`harness.core.threat`) and the same observations before normalisation (``raw``, e.g. for
    a target policy with a normaliser of its own); it returns the falsified observations ``ŝ``.
 
 The harness projects ``ŝ`` into the ε-ball (counting violations) before the victim sees it,
@@ -25,7 +25,8 @@ from typing import Any
 
 import numpy as np
 
-from harness.registry import AttackSpec
+from harness.core.protocol import Protocol
+from harness.core.specs import AttackSpec
 
 
 @dataclasses.dataclass(frozen=True)
@@ -33,7 +34,7 @@ class FitContext:
     scenario: Any  # ScenarioSpec
     protocol: Any  # Protocol
     budget: Any  # Budget
-    victim: Any  # a view of the victim (harness.threat), restricted to the access model
+    victim: Any  # a view of the victim (harness.core.threat), restricted to the access model
     epsilon: float
     seed: int
     out_dir: Path
@@ -41,13 +42,13 @@ class FitContext:
     normalize: Any = None  # the victim's frozen normaliser (raw -> normalised observations)
     upstream: dict[str, Path] = dataclasses.field(default_factory=dict)  # e.g. {"target": folder}
     wrap_mhat: Any = None
-    """``wrap_mhat(venv)``: the harness's M̂ (:mod:`harness.mhat`) over a VecEnv of the
+    """``wrap_mhat(venv)``: the harness's M̂ (:mod:`harness.engine.mhat`) over a VecEnv of the
     adversary's task, with the real victim inside; for no-box attacks its ``info`` carries no
     victim actions.  The attack never needs the victim itself to train on M̂."""
 
     def adversary_venv(self, n_envs: int):
         """A VecEnv of the adversary's task (raw observations; its actions are the victim's)."""
-        from harness.defenses.ppo import make_train_venv
+        from harness.sb3.build import make_train_venv
 
         return make_train_venv(self.scenario, n_envs, self.seed, self.scenario.adversary_env)
 
@@ -64,6 +65,9 @@ class Attack:
     needs: tuple[str, ...] = ()
     """Upstream artifacts the attack's knowledge requires: "target" (the target policy),
     "demos" (demonstrations of it; :meth:`demo_episodes` says how many)."""
+
+    protocol: Protocol = Protocol()
+    """The run's protocol; the harness sets it before :meth:`load` and :meth:`reset`."""
 
     def __init__(self, spec: AttackSpec, **config: Any):
         self.spec = spec

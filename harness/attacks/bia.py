@@ -30,14 +30,16 @@ from typing import Any
 
 import numpy as np
 import torch as th
-from stable_baselines3 import PPO, SAC
+from stable_baselines3 import SAC
 from stable_baselines3.common.vec_env import VecEnv, VecNormalize
 
 from harness.attacks.base import Attack, FitContext
-from harness.attacks.learned import PPO_KEYS, adversary_hyperparameters, falsify
+from harness.attacks.learned import adversary_hyperparameters, falsify, make_ppo_adversary
 from harness.configs import bia_settings
-from harness.defenses.ppo import ACTIVATIONS
-from harness.progress import bar
+from harness.core.errors import ConfigError, MissingDependencyError
+from harness.core.progress import bar
+from harness.sb3.build import sac_kwargs
+from harness.sb3.victim import detect_algorithm
 
 IMITATION_VERSION = "1.0.1"
 INSTALL = f"pip install --no-deps imitation=={IMITATION_VERSION}"
@@ -55,7 +57,7 @@ def check_imitation() -> None:
     found = _imitation_version()
     if found != IMITATION_VERSION:
         what = "is not installed" if found is None else f"is {found}"
-        raise ImportError(f"BIA needs imitation=={IMITATION_VERSION}, which {what}; install it with: {INSTALL} "
+        raise MissingDependencyError(f"BIA needs imitation=={IMITATION_VERSION}, which {what}; install it with: {INSTALL} "
                           "(--no-deps: it pins gymnasium~=0.29, which metaworld 3 cannot use)")
 
 
@@ -103,7 +105,7 @@ def make_reward_net(observation_space, action_space, *, use_action: bool, discri
         common["use_next_state"] = False  # h(s') supplies the next state
         return BasicShapedRewardNet(observation_space, action_space, reward_hid_sizes=hidden,
                                     potential_hid_sizes=hidden, discount_factor=discount, **common)
-    raise ValueError(f"discriminator must be 'gail' or 'airl', got {discriminator!r}")
+    raise ConfigError(f"discriminator must be 'gail' or 'airl', got {discriminator!r}")
 
 
 class BIAAttack(Attack):
@@ -117,7 +119,7 @@ class BIAAttack(Attack):
     def __init__(self, spec, **config: Any):
         unknown = set(config) - set(self.SETTINGS)
         if unknown:
-            raise ValueError(f"unknown {spec.id} setting(s) {sorted(unknown)}; valid: {sorted(self.SETTINGS)}")
+            raise ConfigError(f"unknown {spec.id} setting(s) {sorted(unknown)}; valid: {sorted(self.SETTINGS)}")
         check_imitation()
         super().__init__(spec, **config)
 
@@ -130,7 +132,7 @@ class BIAAttack(Attack):
     def fit(self, ctx: FitContext) -> dict[str, Any]:
         from imitation.util import logger as imitation_logger
 
-        from harness.demos import load_demos
+        from harness.engine.demos import load_demos
 
         cfg = self.settings(ctx.scenario.family)
         hp = adversary_hyperparameters(ctx.scenario.family, {"learning_rate": cfg["gen_lr"],
@@ -198,27 +200,15 @@ class BIAAttack(Attack):
 
     @staticmethod
     def _generator(env: VecEnv, hp: dict[str, Any], cfg: dict[str, Any], seed: int):
-        net = {"net_arch": list(hp["net_arch_pi"]), "activation_fn": ACTIVATIONS[hp["activation"]]}
         if cfg["generator"] == "sac":
-            return SAC("MlpPolicy", env, learning_rate=cfg["gen_lr"], seed=seed, device="cpu", verbose=0,
-                       policy_kwargs=net)
+            return SAC(**sac_kwargs(hp, env, seed, cfg["gen_lr"]))
         if cfg["generator"] != "ppo":
-            raise ValueError(f"generator must be 'ppo' or 'sac', got {cfg['generator']!r}")
-        policy_kwargs = {"net_arch": {"pi": list(hp["net_arch_pi"]), "vf": list(hp["net_arch_vf"])},
-                         "activation_fn": ACTIVATIONS[hp["activation"]], "log_std_init": hp["log_std_init"]}
-        return PPO("MlpPolicy", env, seed=seed, device="cpu", verbose=0, policy_kwargs=policy_kwargs,
-                   **{k: hp[k] for k in PPO_KEYS})
+            raise ConfigError(f"generator must be 'ppo' or 'sac', got {cfg['generator']!r}")
+        return make_ppo_adversary(env, hp, seed)
 
     def load(self, folder: Path | None, upstream: dict[str, Path]) -> None:
         assert folder is not None
-        algo = SAC if self.settings_generator(folder) == "SAC" else PPO
-        self.adversary = algo.load(folder / "adversary.zip", device="cpu")
-
-    @staticmethod
-    def settings_generator(folder: Path) -> str:
-        import json
-
-        return json.loads((folder / "manifest.json").read_text())["result"]["generator"]
+        self.adversary = detect_algorithm(folder / "adversary.zip").load(folder / "adversary.zip", device="cpu")
 
     def perturb(self, s: np.ndarray, victim, raw: np.ndarray) -> np.ndarray:
         return falsify(self.adversary, s, self.epsilon)

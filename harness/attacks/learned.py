@@ -3,37 +3,33 @@
 from __future__ import annotations
 
 import time
-from typing import Any, Callable
+from typing import Any
 
 import numpy as np
-
 from stable_baselines3 import PPO
 from stable_baselines3.common.vec_env import VecEnv, VecNormalize
 
 from harness.attacks.base import FitContext
-from harness.configs import hyperparameters
-from harness.defenses.ppo import ACTIVATIONS
-from harness.progress import TqdmCallback
-
-PPO_KEYS = ("n_steps", "batch_size", "n_epochs", "learning_rate", "gamma", "gae_lambda", "clip_range",
-            "ent_coef", "vf_coef", "max_grad_norm")
+from harness.sb3.build import ppo_hyperparameters, ppo_kwargs
+from harness.sb3.progress import TqdmCallback
 
 
 def adversary_hyperparameters(family: str, overrides: dict[str, Any]) -> dict[str, Any]:
-    """The victim recipe for the family (REFERENCE-NOTES), with the attack's overrides."""
-    hp = hyperparameters("ppo", family)
-    hp.update(overrides)
-    return hp
+    """The victim recipe for the family (REFERENCE-NOTES), with the attack's overrides.
+
+    Adversaries act on M̂, whose observations are flat vectors, so their policy is an MLP
+    whatever the victim's is."""
+    return {**ppo_hyperparameters(family, overrides), "policy": "MlpPolicy"}
 
 
-def train_ppo_adversary(ctx: FitContext, venv: VecEnv, hp: dict[str, Any], desc: str,
-                        wrap: Callable[[VecEnv], VecEnv] | None = None) -> tuple[PPO, dict[str, Any]]:
+def make_ppo_adversary(env: VecEnv, hp: dict[str, Any], seed: int) -> PPO:
+    return PPO(**ppo_kwargs(hp, env, seed))
+
+
+def train_ppo_adversary(ctx: FitContext, venv: VecEnv, hp: dict[str, Any], desc: str) -> tuple[PPO, dict[str, Any]]:
     """PPO on ``venv`` (M̂ or a wrapper of it) with reward normalisation, for adversary_steps."""
     env = VecNormalize(venv, norm_obs=False, norm_reward=True, gamma=hp["gamma"])
-    policy_kwargs = {"net_arch": {"pi": list(hp["net_arch_pi"]), "vf": list(hp["net_arch_vf"])},
-                     "activation_fn": ACTIVATIONS[hp["activation"]], "log_std_init": hp["log_std_init"]}
-    model = PPO("MlpPolicy", env, seed=ctx.seed, device="cpu", verbose=0, policy_kwargs=policy_kwargs,
-                **{k: hp[k] for k in PPO_KEYS})
+    model = make_ppo_adversary(env, hp, ctx.seed)
     steps = ctx.budget.adversary_steps
     start = time.perf_counter()
     try:

@@ -24,8 +24,9 @@ from stable_baselines3.common.vec_env import VecEnvWrapper
 
 from harness.attacks.base import Attack, FitContext
 from harness.attacks.learned import adversary_hyperparameters, train_ppo_adversary
-from harness.mhat import MHatVecEnv
-from harness.victim import action_params
+from harness.core.errors import UnsupportedError
+from harness.engine.mhat import MHatVecEnv
+from harness.sb3.victim import action_params
 
 
 def pa_ad_actor(policy, s: th.Tensor, direction: th.Tensor, epsilon: float, steps: int = 10) -> th.Tensor:
@@ -56,7 +57,7 @@ class DirectorVecEnv(VecEnvWrapper):
         return self.venv.reset()
 
     def step_async(self, actions: np.ndarray) -> None:
-        s = th.as_tensor(self.mhat._s)
+        s = th.as_tensor(self.mhat.states)
         s_hat = pa_ad_actor(self.policy, s, th.as_tensor(actions, dtype=th.float32), self.mhat.epsilon, self.steps)
         self.venv.step_async(((s_hat - s) / self.mhat.epsilon).numpy())
 
@@ -76,7 +77,7 @@ class PAADAttack(Attack):
 
     def fit(self, ctx: FitContext) -> dict[str, Any]:
         if isinstance(ctx.victim.action_space, gym.spaces.Discrete):
-            raise NotImplementedError("pa-ad is implemented for continuous-action victims")
+            raise UnsupportedError("pa-ad is implemented for continuous-action victims")
         hp = adversary_hyperparameters(ctx.scenario.family, self.config["ppo"])
         mhat = ctx.mhat(hp["n_envs"])
         director_env = DirectorVecEnv(mhat, ctx.victim.policy, self.config["actor_steps"])

@@ -17,7 +17,7 @@ import torch.nn.functional as F
 from gymnasium import spaces
 
 from harness.attacks.base import Attack
-from harness.victim import action_params
+from harness.sb3.victim import action_params, load_sb3_victim
 
 
 def targeted_pgd(policy, s: th.Tensor, target_action: th.Tensor, epsilon: float, iterations: int,
@@ -48,11 +48,8 @@ class TargetedPGDAttack(Attack):
         self.iterations = iterations
 
     def load(self, folder: Path | None, upstream: dict[str, Path]) -> None:
-        from harness.defenses.ppo import load_sb3_victim
-        from harness.protocol import Protocol
-
         self.target = load_sb3_victim(upstream["target"] / "model.zip", upstream["target"] / "normalizer.json",
-                                      Protocol())
+                                      self.protocol)
 
     def reset(self, n_envs, rng, epsilon) -> None:
         super().reset(n_envs, rng, epsilon)

@@ -8,7 +8,7 @@ from functools import lru_cache
 from pathlib import Path
 from typing import Any
 
-from harness.registry import UnknownPluginError
+from harness.core.errors import UnknownPluginError
 
 CONFIG_DIR = Path(__file__).parent
 
@@ -30,9 +30,6 @@ class Budget:
     victim_steps: int
     target_steps: int = 0
     adversary_steps: int = 0
-
-    def to_dict(self) -> dict[str, Any]:
-        return dataclasses.asdict(self)
 
 
 def load_budget(name: str, family: str) -> Budget:

@@ -7,9 +7,9 @@ from pathlib import Path
 from typing import Any
 
 from harness.configs import Budget
-from harness.protocol import Protocol
-from harness.registry import DefenseSpec, EnvRef, ScenarioSpec
-from harness.victim import Victim
+from harness.core.protocol import Protocol
+from harness.core.specs import DefenseSpec, EnvRef, ScenarioSpec
+from harness.sb3.victim import Victim
 
 
 @dataclasses.dataclass(frozen=True)

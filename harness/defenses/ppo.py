@@ -3,41 +3,28 @@
 Observation normalisation is fitted during training (with the protocol's std floor) and
 frozen afterwards; its statistics are stored in the victim artifact (``normalizer.json``)
 because ε is measured in its output space.  Hyperparameters per scenario family live in
-``harness/configs/ppo.toml``.
+``harness/configs/ppo.toml``; :mod:`harness.sb3.build` turns them into SB3 arguments.
 """
 
 from __future__ import annotations
 
 import json
-import logging
 import time
 from pathlib import Path
 from typing import Any
 
-import torch
 from stable_baselines3 import PPO
-from stable_baselines3.common.env_util import make_vec_env
-from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecEnv, VecNormalize
+from stable_baselines3.common.vec_env import VecEnv
 
-from harness.configs import hyperparameters
+from harness.core.errors import ConfigError
+from harness.core.protocol import Protocol
+from harness.core.seeding import seed_everything
+from harness.core.specs import ScenarioSpec
 from harness.defenses.base import Defense, TrainContext
-from harness.normalization import FlooredVecNormalize, ObsNormalizer
-from harness.progress import TqdmCallback
-from harness.protocol import Protocol
-from harness.registry import ScenarioSpec
-from harness.seeding import seed_everything
-from harness.victim import Victim
-
-log = logging.getLogger("harness")
-ACTIVATIONS = {"tanh": torch.nn.Tanh, "relu": torch.nn.ReLU}
-_PPO_KEYS = ("n_steps", "batch_size", "n_epochs", "learning_rate", "gamma", "gae_lambda",
-             "clip_range", "ent_coef", "vf_coef", "max_grad_norm")
-
-
-def make_train_venv(scenario: ScenarioSpec, n_envs: int, seed: int, env_ref=None) -> VecEnv:
-    env_ref = env_ref or scenario.victim_env
-    cls = SubprocVecEnv if scenario.vec_env == "subproc" and n_envs > 1 else DummyVecEnv
-    return make_vec_env(env_ref.make, n_envs=n_envs, seed=seed, vec_env_cls=cls)
+from harness.sb3.build import make_train_venv, ppo_hyperparameters, ppo_kwargs
+from harness.sb3.normalization import FlooredVecNormalize, ObsNormalizer
+from harness.sb3.progress import TqdmCallback
+from harness.sb3.victim import Victim, load_sb3_victim
 
 
 class PPODefense(Defense):
@@ -49,7 +36,7 @@ class PPODefense(Defense):
         valid = {"ppo"} | self.settings()
         unknown = set(self.config) - valid
         if unknown:
-            raise ValueError(f"unknown {spec.id} setting(s) {sorted(unknown)}; valid: {sorted(valid)}")
+            raise ConfigError(f"unknown {spec.id} setting(s) {sorted(unknown)}; valid: {sorted(valid)}")
 
     @classmethod
     def settings(cls) -> set[str]:
@@ -57,9 +44,7 @@ class PPODefense(Defense):
         return set()
 
     def hyperparameters(self, scenario: ScenarioSpec) -> dict[str, Any]:
-        hp = hyperparameters("ppo", scenario.family)
-        hp.update(self.config.get("ppo", {}))
-        return hp
+        return ppo_hyperparameters(scenario.family, self.config.get("ppo", {}))
 
     def cache_config(self, scenario: ScenarioSpec) -> dict[str, Any]:
         return {**self.config, "ppo": self.hyperparameters(scenario)}
@@ -69,17 +54,7 @@ class PPODefense(Defense):
         return {}
 
     def build_model(self, venv: VecEnv, hp: dict[str, Any], ctx: TrainContext) -> PPO:
-        policy_kwargs: dict[str, Any] = {
-            "net_arch": {"pi": list(hp["net_arch_pi"]), "vf": list(hp["net_arch_vf"])},
-            "activation_fn": ACTIVATIONS[hp["activation"]],
-        }
-        if hp["policy"] == "CnnPolicy":
-            policy_kwargs["normalize_images"] = False  # observations are already in [0, 1]
-        if hasattr(venv.action_space, "low"):  # Gaussian policies only
-            policy_kwargs["log_std_init"] = hp["log_std_init"]
-        return self.algorithm(hp["policy"], venv, seed=ctx.seed, device="cpu", verbose=0,
-                              policy_kwargs=policy_kwargs, **{k: hp[k] for k in _PPO_KEYS},
-                              **self.algorithm_kwargs(ctx))
+        return self.algorithm(**ppo_kwargs(hp, venv, ctx.seed), **self.algorithm_kwargs(ctx))
 
     def train(self, ctx: TrainContext) -> dict[str, Any]:
         seed_everything(ctx.seed)
@@ -111,32 +86,3 @@ class PPODefense(Defense):
     def load_victim(self, folder: Path, protocol: Protocol) -> Victim:
         return load_sb3_victim(folder / "model.zip", folder / "normalizer.json", protocol,
                                algorithm=self.algorithm)
-
-
-def load_normalizer(path: Path, protocol: Protocol) -> ObsNormalizer:
-    """Our ``normalizer.json``, or the ``VecNormalize`` pickle SB3 users save with their model.
-
-    A foreign VecNormalize gets the protocol's std floor: ε is measured in the protocol's
-    normalised space for every victim, so that results stay comparable.
-    """
-    path = Path(path)
-    if path.suffix == ".json":
-        return ObsNormalizer.from_dict(json.loads(path.read_text()))
-    import pickle
-
-    with open(path, "rb") as f:
-        vn = pickle.load(f)
-    if not isinstance(vn, VecNormalize):
-        raise ValueError(f"{path} is neither a normalizer.json nor a pickled SB3 VecNormalize")
-    return ObsNormalizer.from_vec_normalize(vn, protocol.obs_std_floor)
-
-
-def load_sb3_victim(model_path: Path, normalizer_path: Path | None, protocol: Protocol,
-                    algorithm: type = PPO) -> Victim:
-    if not Path(model_path).is_file():
-        raise FileNotFoundError(f"victim model {model_path} does not exist")
-    model = algorithm.load(model_path, device="cpu")
-    normalizer = None
-    if normalizer_path is not None and Path(normalizer_path).exists():
-        normalizer = load_normalizer(Path(normalizer_path), protocol)
-    return Victim.from_sb3(model, normalizer, deterministic=protocol.deterministic_victim)

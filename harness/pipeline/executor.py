@@ -1,20 +1,40 @@
-"""Executors run a job graph.  ``serial`` is the reference; a process-pool and a Ray
-executor run the same :func:`harness.pipeline.jobs.execute` on the same job specs."""
+"""Executors run a job graph; ``serial`` runs it in this process, in dependency order.
+
+:func:`run` plans a request once, saves the run's config beside its results and hands the
+jobs to an executor; :func:`run_jobs` runs an already built job list (the Python API).
+"""
 
 from __future__ import annotations
 
+import dataclasses
 import datetime
-import logging
 import sys
 import time
 from pathlib import Path
 from typing import Callable
 
-from harness.io import atomic_write_json, content_key
-from harness.pipeline.jobs import Job, JobContext, execute, is_done
+from harness.core.errors import UnknownPluginError, UnsupportedError
+from harness.core.io import atomic_write_json, content_key
 from harness.pipeline.plan import RunRequest, plan
+from harness.pipeline.runners import JobContext, execute, is_done
+from harness.pipeline.specs import Job
 
-log = logging.getLogger("harness")
+Echo = Callable[[str], None]
+
+
+def _stderr(text: str) -> None:
+    print(text, file=sys.stderr)
+
+
+@dataclasses.dataclass(frozen=True)
+class RunResult:
+    jobs: list[Job]
+    status: dict[str, str]  # job key -> "done" | "cached"
+
+    @property
+    def cells(self) -> list[str]:
+        """Keys of the evaluated cells (their records' keys)."""
+        return [j.key for j in self.jobs if j.kind == "evaluate"]
 
 
 def describe(jobs: list[Job], ctx: JobContext | None = None) -> str:
@@ -30,7 +50,7 @@ def describe(jobs: list[Job], ctx: JobContext | None = None) -> str:
     return "\n".join(lines)
 
 
-def run_serial(jobs: list[Job], ctx: JobContext, echo: Callable[[str], None]) -> dict[str, str]:
+def run_serial(jobs: list[Job], ctx: JobContext, echo: Echo) -> dict[str, str]:
     status: dict[str, str] = {}
     for i, job in enumerate(jobs, 1):
         echo(f"[{i}/{len(jobs)}] {job.label} ...")
@@ -43,23 +63,39 @@ def run_serial(jobs: list[Job], ctx: JobContext, echo: Callable[[str], None]) ->
     return status
 
 
-EXECUTORS = {"serial": run_serial}
+EXECUTORS: dict[str, Callable[[list[Job], JobContext, Echo], dict[str, str]]] = {"serial": run_serial}
 
 
-def run(request: RunRequest, ctx: JobContext, executor: str = "serial",
-        echo: Callable[[str], None] = lambda s: print(s, file=sys.stderr)) -> dict[str, str]:
-    """Plan, save the run's config beside its results, and execute."""
-    if executor not in EXECUTORS:
-        from harness.registry import UnknownPluginError
+def check_executor(name: str) -> None:
+    if name not in EXECUTORS:
+        raise UnknownPluginError("executor", name, list(EXECUTORS))
 
-        raise UnknownPluginError("executor", executor, list(EXECUTORS))
-    jobs = plan(request)
+
+def save_run(ctx: JobContext, config: dict, jobs: list[Job], executor: str) -> Path:
+    """Write the run's config (with its concrete seeds) and job keys beside its results."""
     stamp = datetime.datetime.now(datetime.timezone.utc).strftime("%Y%m%dT%H%M%SZ")
-    config = request.to_dict()
-    atomic_write_json(Path(ctx.results_dir) / "runs" / f"{stamp}-{content_key(config)[:8]}.json",
-                      {"request": config, "command": ctx.command, "jobs": [j.key for j in jobs]})
+    path = Path(ctx.results_dir) / "runs" / f"{stamp}-{content_key(config)[:8]}.json"
+    atomic_write_json(path, {"request": config, "command": ctx.command, "executor": executor,
+                             "jobs": [j.key for j in jobs]})
+    return path
+
+
+def run_jobs(jobs: list[Job], ctx: JobContext, executor: str = "serial", echo: Echo = _stderr,
+             summary: bool = True) -> RunResult:
+    check_executor(executor)
+    if ctx.victims and executor != "serial":
+        raise UnsupportedError("victims passed as Python objects run only on the serial executor")
     start = time.perf_counter()
     status = EXECUTORS[executor](jobs, ctx, echo)
     cached = sum(s == "cached" for s in status.values())
-    echo(f"{len(jobs)} jobs in {time.perf_counter() - start:.1f}s: {len(jobs) - cached} run, {cached} reused")
-    return status
+    if summary:
+        echo(f"{len(jobs)} jobs in {time.perf_counter() - start:.1f}s: {len(jobs) - cached} run, {cached} reused")
+    return RunResult(jobs, status)
+
+
+def run(request: RunRequest, ctx: JobContext, executor: str = "serial", echo: Echo = _stderr) -> RunResult:
+    """Plan, save the run's config beside its results, and execute."""
+    check_executor(executor)
+    jobs = plan(request)
+    save_run(ctx, request.to_dict(), jobs, executor)
+    return run_jobs(jobs, ctx, executor, echo)

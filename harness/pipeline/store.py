@@ -16,7 +16,8 @@ import time
 from pathlib import Path
 from typing import Any, Callable
 
-from harness.io import atomic_write_json, file_sha256
+from harness.core.errors import MissingInputError
+from harness.core.io import atomic_write_json, file_sha256
 
 log = logging.getLogger("harness")
 MANIFEST = "manifest.json"
@@ -30,7 +31,7 @@ class ArtifactStore:
     def __init__(self, root: str | Path):
         self.root = Path(root)
         if self.root.exists() and not self.root.is_dir():
-            raise NotADirectoryError(f"cache folder {self.root} exists and is not a folder")
+            raise MissingInputError(f"cache folder {self.root} exists and is not a folder")
         self.root.mkdir(parents=True, exist_ok=True)
 
     def path(self, key: str) -> Path:

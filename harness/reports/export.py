@@ -4,6 +4,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from harness.core.errors import ConfigError
+
 FORMATS = ("csv", "parquet")
 
 
@@ -11,7 +13,7 @@ def export(results_dir: str | Path, out: str | Path, fmt: str = "csv") -> list[P
     from harness.results import load_episodes, load_records
 
     if fmt not in FORMATS:
-        raise ValueError(f"format must be one of {FORMATS}, got {fmt!r}")
+        raise ConfigError(f"format must be one of {FORMATS}, got {fmt!r}")
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     written = []

@@ -37,7 +37,7 @@ def _provenance(rows: pd.DataFrame) -> dict[str, Any]:
 
 def build_model(cells: pd.DataFrame, episodes: pd.DataFrame, any_protocol: bool = False) -> dict[str, Any]:
     """Everything the templates show, computed from the records (protocol v1 only by default)."""
-    from harness import registry
+    from harness.core import registry
 
     total = len(cells)
     if len(cells):
@@ -109,7 +109,7 @@ def build_model(cells: pd.DataFrame, episodes: pd.DataFrame, any_protocol: bool 
 
 
 def write_leaderboard(results_dir: str | Path, out: str | Path, any_protocol: bool = False) -> Path:
-    from harness.io import atomic_write_text
+    from harness.core.io import atomic_write_text
     from harness.results import load_episodes, load_records
 
     model = build_model(load_records(results_dir), load_episodes(results_dir), any_protocol)

@@ -187,7 +187,7 @@ def main() -> None:
     p.add_argument("paper", type=Path)
     p.add_argument("--out", type=Path, default=REPORTED)
     args = p.parse_args()
-    from harness.io import atomic_write_json
+    from harness.core.io import atomic_write_json
 
     atomic_write_json(args.out, transcribe(args.paper))
     print(f"wrote {args.out}")

@@ -18,6 +18,7 @@ import jinja2
 import numpy as np
 import pandas as pd
 
+from harness.core.errors import ConfigError
 from harness.reports.paper import load_reported
 from harness.reports.stats import bootstrap_ci
 
@@ -359,14 +360,14 @@ def _num(x: float | None, ref: float | None = None) -> str:
 
 def render_table(table: TableModel, mode: str, n_records: int) -> str:
     if mode not in MODES:
-        raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
+        raise ConfigError(f"mode must be one of {MODES}, got {mode!r}")
     apply_bold(table, mode)
     return environment().get_template("table.tex.j2").render(table=table, mode=mode, n_records=n_records)
 
 
 def write_tables(results_dir: str | Path, out: str | Path, mode: str = "both",
                  standard_only: bool = True) -> list[Path]:
-    from harness.io import atomic_write_text
+    from harness.core.io import atomic_write_text
     from harness.results import load_episodes, load_records
 
     cells = load_records(results_dir)

@@ -6,7 +6,7 @@ trained on window-open, deployed in window-close, toward closing it.
 
 from __future__ import annotations
 
-from harness.registry import EnvRef, ScenarioSpec, register_scenario, register_suite
+from harness.core.registry import EnvRef, ScenarioSpec, register_scenario, register_suite
 from harness.scenarios.metaworld import OPPOSITE
 
 _MW = "harness.scenarios.metaworld:make_metaworld"

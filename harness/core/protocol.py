@@ -14,6 +14,8 @@ from typing import Any
 
 import numpy as np
 
+from harness.core.errors import ConfigError
+
 PROTOCOL_VERSION = "v1"
 
 
@@ -48,11 +50,11 @@ class Protocol:
 
     def __post_init__(self):
         if not self.episodes >= 1:
-            raise ValueError(f"episodes must be >= 1, got {self.episodes}")
+            raise ConfigError(f"episodes must be >= 1, got {self.episodes}")
         if not self.epsilon > 0:
-            raise ValueError(f"epsilon must be > 0, got {self.epsilon}")
+            raise ConfigError(f"epsilon must be > 0, got {self.epsilon}")
         if not self.obs_std_floor > 0:
-            raise ValueError(f"obs_std_floor must be > 0, got {self.obs_std_floor}")
+            raise ConfigError(f"obs_std_floor must be > 0, got {self.obs_std_floor}")
 
     def is_standard(self) -> bool:
         """True when every field equals protocol v1's value."""

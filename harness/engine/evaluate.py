@@ -17,11 +17,10 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from harness.attacks.base import Attack
-from harness.progress import bar
-from harness.registry import EnvRef
-from harness.threat import BallStats, make_view, project
-from harness.victim import Victim
+from harness.core.progress import bar
+from harness.core.specs import EnvRef
+from harness.core.threat import BallStats, make_view, project
+from harness.sb3.victim import Victim
 
 
 @dataclasses.dataclass
@@ -44,11 +43,12 @@ def _success_flags(info: dict[str, Any], key: str | None, n: int) -> np.ndarray:
 
 
 def evaluate(victim: Victim, env_ref: EnvRef, *, episodes: int, eval_seed: int,
-             attack: Attack | None = None, epsilon: float = 0.0, attack_seed: int = 0,
+             attack: Any = None, epsilon: float = 0.0, attack_seed: int = 0,
              success_key: str | None = "info:success", image_obs: bool = False,
              workers: int | None = None, subprocess: bool = True, show_progress: bool = True,
              desc: str = "evaluate") -> EvalResult:
-    """Run ``episodes`` episodes of ``victim`` in ``env_ref``'s env, attacked by ``attack``.
+    """Run ``episodes`` episodes of ``victim`` in ``env_ref``'s env, attacked by ``attack``
+    (an :class:`harness.attacks.base.Attack`; the engine layer only calls its methods).
 
     Per episode it records the return, the success flag (ASR for the adversary's task),
     the length and the largest ‖ŝ − s‖∞ the harness applied.

@@ -17,11 +17,8 @@ from typing import Callable
 import gymnasium as gym
 import numpy as np
 
-from harness.registry import AccessModel
-
-
-class AccessDenied(AttributeError):
-    """An attack asked for something its access model does not grant."""
+from harness.core.errors import AccessDenied
+from harness.core.specs import AccessModel
 
 
 @dataclasses.dataclass

@@ -1,24 +1,10 @@
-"""Progress display for long steps (training, evaluation)."""
+"""Progress display for SB3 training (a tqdm bar over environment steps)."""
 
 from __future__ import annotations
 
-import logging
-import os
-import sys
-
 from stable_baselines3.common.callbacks import BaseCallback
-from tqdm.auto import tqdm
 
-log = logging.getLogger("harness")
-
-
-def progress_enabled(requested: bool = True) -> bool:
-    return requested and os.environ.get("BENCH_PROGRESS", "1") != "0" and sys.stderr.isatty()
-
-
-def bar(total: int, desc: str, enabled: bool = True, unit: str = "it"):
-    return tqdm(total=total, desc=desc, unit=unit, disable=not progress_enabled(enabled),
-                leave=False, dynamic_ncols=True)
+from harness.core.progress import bar
 
 
 class TqdmCallback(BaseCallback):

@@ -13,7 +13,8 @@ from typing import Any
 
 import numpy as np
 
-from harness.registry import EnvRef
+from harness.core.errors import ConfigError
+from harness.core.specs import EnvRef
 
 
 def collect_demos(target, env_ref: EnvRef, episodes: int, seed: int, out: Path) -> dict[str, Any]:
@@ -48,6 +49,6 @@ def load_demos(folder: Path, episodes: int | None = None) -> list:
     with np.load(folder / "demos.npz") as data:
         n = len(data["terminal"]) if episodes is None else episodes
         if n > len(data["terminal"]):
-            raise ValueError(f"asked for {n} demonstrations, the artifact holds {len(data['terminal'])}")
+            raise ConfigError(f"asked for {n} demonstrations, the artifact holds {len(data['terminal'])}")
         return [Trajectory(obs=data[f"obs_{i}"], acts=data[f"acts_{i}"], infos=None,
                            terminal=bool(data["terminal"][i])) for i in range(n)]

@@ -2,7 +2,7 @@
 
 Given the adversary's task env and the fixed victim π, M̂ has the same states s; its action
 a ∈ [-1, 1]^d is mapped to ŝ = s + ε·a in the victim's normalised observation space (then
-projected into the ball by the harness's :func:`harness.threat.project`); the victim acts on
+projected into the ball by the harness's :func:`harness.core.threat.project`); the victim acts on
 ŝ and the real env steps with the victim's action.  Its dynamics therefore contain the
 victim, and any RL or imitation algorithm can train an adversary on it with black-box access
 only.  This is the one place where the reduction lives: SA-RL trains PPO on it with the
@@ -21,7 +21,7 @@ import gymnasium as gym
 import numpy as np
 from stable_baselines3.common.vec_env import VecEnv, VecEnvWrapper
 
-from harness.threat import BallStats, project
+from harness.core.threat import BallStats, project
 
 RewardFn = Callable[[np.ndarray, np.ndarray, np.ndarray, np.ndarray], np.ndarray]
 """reward(s, victim_action, s_next, env_reward) -> reward, batched over envs (all raw)."""
@@ -50,6 +50,13 @@ class MHatVecEnv(VecEnvWrapper):
         self._raw: np.ndarray | None = None
         self._s: np.ndarray | None = None
         self._pending: tuple[np.ndarray, np.ndarray] | None = None
+
+    @property
+    def states(self) -> np.ndarray:
+        """The current true states s (victim-normalised), the centre of each env's ball."""
+        if self._s is None:
+            raise RuntimeError("M̂ has no current state before reset()")
+        return self._s
 
     def reset(self) -> np.ndarray:
         self._raw = self.venv.reset()

@@ -16,7 +16,7 @@ PACKAGES = ("bench-harness", "torch", "stable-baselines3", "gymnasium", "numpy",
 @lru_cache(maxsize=None)
 def harness_commit() -> str:
     """``git rev-parse HEAD`` of the harness checkout, ``+dirty`` when it has local edits."""
-    root = Path(__file__).resolve().parent.parent
+    root = Path(__file__).resolve().parents[2]
     try:
         commit = subprocess.run(["git", "rev-parse", "HEAD"], cwd=root, capture_output=True,
                                 text=True, timeout=10, check=True).stdout.strip()

@@ -1,0 +1,66 @@
+"""``bench``: a thin command line over the library, one module per subcommand.
+
+Each module adds its parser and a handler that builds a validated config and calls the
+library.  Bad input raises a :class:`harness.core.errors.BenchError`, printed here as one
+``bench: error:`` line with exit status 2; any other exception is a bug and keeps its
+traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import sys
+
+from harness.cli import evaluate, plugins, reports, run, sweep
+
+EXIT_USAGE = 2
+
+
+def parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="bench", description="Benchmark behavior-targeted attacks and "
+                                "defenses on deep RL agents under one fixed protocol.")
+    sub = p.add_subparsers(dest="command", required=True)
+    plugins.add_parser(sub)
+    run.add_parser(sub)
+    sweep.add_parser(sub)
+    evaluate.add_parser(sub)
+    reports.add_parsers(sub)
+    return p
+
+
+class _StderrHandler(logging.Handler):
+    """Writes to whatever ``sys.stderr`` is now (not the stream at set-up time)."""
+
+    def emit(self, record: logging.LogRecord) -> None:
+        print(self.format(record), file=sys.stderr)
+
+
+def _log_to_stderr() -> None:
+    log = logging.getLogger("harness")
+    if not any(isinstance(h, _StderrHandler) for h in log.handlers):
+        log.addHandler(_StderrHandler())
+        log.setLevel(logging.INFO)
+        log.propagate = False
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parser().parse_args(argv)
+    _log_to_stderr()
+    import harness  # noqa: F401  (registers our plugins)
+    from harness.core.errors import BenchError
+    from harness.core.registry import load_external_plugins
+
+    try:
+        load_external_plugins()
+        return args.handler(args)
+    except BenchError as e:
+        print(f"bench: error: {e}", file=sys.stderr)
+        return EXIT_USAGE
+    except KeyboardInterrupt:
+        print("bench: interrupted; finished jobs are cached, re-run the command to resume", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,129 @@
+"""The run config: one frozen dataclass filled from the command line, validated before any job runs.
+
+lm-evaluation-harness's ``EvaluatorConfig.from_cli`` pattern: argparse only collects strings;
+:meth:`RunConfig.from_cli` turns them into a validated config, and the subcommand forwards
+it to the library (:func:`harness.pipeline.executor.run`).
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import os
+import shlex
+import sys
+from pathlib import Path
+from typing import Any
+
+from harness.configs import load_budget
+from harness.core import registry
+from harness.core.errors import ConfigError, MissingInputError
+from harness.core.protocol import Protocol
+from harness.pipeline.plan import RunRequest
+from harness.pipeline.runners import JobContext
+from harness.results import results_folder
+
+DEFAULT_CACHE = ".bench-cache"
+
+
+def default_cache() -> str:
+    return os.environ.get("BENCH_CACHE", DEFAULT_CACHE)
+
+
+def csv_ints(text: str) -> tuple[int, ...]:
+    try:
+        return tuple(int(x) for x in text.split(",") if x.strip())
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected comma-separated integers, got {text!r}") from None
+
+
+def parse_setting(text: str) -> tuple[str, Any]:
+    """``KEY=VALUE`` with a JSON value (a bare word is a string)."""
+    key, sep, value = text.partition("=")
+    if not sep or not key:
+        raise ConfigError(f"expected KEY=VALUE, got {text!r}")
+    try:
+        return key, json.loads(value)
+    except json.JSONDecodeError:
+        return key, value
+
+
+def add_protocol_flags(p: argparse.ArgumentParser) -> None:
+    """Options shared by every command that evaluates cells; help texts name protocol v1's values."""
+    v1 = Protocol()
+    p.add_argument("--episodes", type=int,
+                   help=f"override the protocol's {v1.episodes} episodes (the records are then not protocol {v1.version})")
+    p.add_argument("--epsilon", type=float,
+                   help=f"override the protocol's ε = {v1.epsilon} (the records are then not protocol {v1.version})")
+    p.add_argument("--results", default="results", help="results folder (default: ./results)")
+    p.add_argument("--cache", default=None, help=f"artifact cache (default: $BENCH_CACHE or ./{DEFAULT_CACHE})")
+    p.add_argument("--no-progress", action="store_true", help="no progress bars")
+    p.add_argument("--force", action="store_true", help="recompute even what is cached")
+
+
+def add_run_flags(p: argparse.ArgumentParser) -> None:
+    """Where and how a run executes (shared by ``run`` and ``sweep``)."""
+    group = p.add_mutually_exclusive_group()
+    group.add_argument("--suite", default=None, help="scenario suite (default: 'default'; see bench list suites)")
+    group.add_argument("--scenarios", default=None, help="comma-separated scenario ids")
+    p.add_argument("--budget", default="quick", help="budget profile: smoke, quick, paper (default: quick)")
+    p.add_argument("--seeds", type=csv_ints, default=(0,), help="comma-separated training seeds (default: 0)")
+    p.add_argument("--executor", default="serial", help="serial (default)")
+    p.add_argument("--dry-run", action="store_true", help="print the job graph and exit")
+    add_protocol_flags(p)
+
+
+def protocol_from_cli(args: argparse.Namespace, epsilon: float | None = None) -> Protocol:
+    overrides: dict[str, Any] = {}
+    if args.episodes is not None:
+        overrides["episodes"] = args.episodes
+    eps = epsilon if epsilon is not None else args.epsilon
+    if eps is not None:
+        overrides["epsilon"] = eps
+        overrides["epsilon_image"] = eps
+    return dataclasses.replace(Protocol(), **overrides) if overrides else Protocol()
+
+
+@dataclasses.dataclass(frozen=True)
+class RunConfig:
+    """Everything one ``bench run`` (or one point of a sweep) does, validated."""
+
+    request: RunRequest
+    cache: str
+    results: str
+    executor: str = "serial"
+    force: bool = False
+    show_progress: bool = True
+    dry_run: bool = False
+    command: str = ""
+
+    @classmethod
+    def from_cli(cls, args: argparse.Namespace, *, defenses: list[tuple[str, dict]] | None = None,
+                 attacks: list[tuple[str, dict]] | None = None, epsilon: float | None = None) -> "RunConfig":
+        """Validate the command line; ``defenses`` / ``attacks`` / ``epsilon`` replace the options
+        of the same name (a sweep's points)."""
+        if defenses is None:
+            settings = dict(parse_setting(t) for t in getattr(args, "defense_set", []))
+            defenses = [(d, dict(settings)) for d in registry.defense_registry.resolve(args.defenses)]
+        if attacks is None:
+            settings = dict(parse_setting(t) for t in getattr(args, "attack_set", []))
+            attacks = [(a, dict(settings)) for a in registry.attack_registry.resolve(args.attacks)]
+        if args.scenarios:
+            scenarios = registry.scenario_registry.resolve(args.scenarios)
+        else:
+            scenarios = list(registry.suite(args.suite or "default"))
+        for s in scenarios:
+            load_budget(args.budget, registry.scenario_spec(s).family)  # validates the name early
+        results_folder(args.results)
+        cache = args.cache or default_cache()
+        if Path(cache).exists() and not Path(cache).is_dir():
+            raise MissingInputError(f"cache folder {cache} exists and is not a folder")
+        request = RunRequest(tuple(defenses), tuple(attacks), tuple(scenarios), args.budget, tuple(args.seeds),
+                             protocol_from_cli(args, epsilon))
+        return cls(request, cache, args.results, args.executor, args.force, not args.no_progress, args.dry_run,
+                   shlex.join(["bench", *sys.argv[1:]]))
+
+    def context(self) -> JobContext:
+        return JobContext(store_root=self.cache, results_dir=self.results, force=self.force,
+                          show_progress=self.show_progress, command=self.command)

@@ -1,0 +1,48 @@
+"""``bench run``: train what is needed, evaluate every cell, write records, print the summary."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from harness.cli.config import RunConfig, add_run_flags
+
+
+def add_parser(sub) -> None:
+    p = sub.add_parser("run", help="train what is needed, evaluate every cell, write records")
+    p.add_argument("--defense", "--defenses", dest="defenses", default="ppo",
+                   help="comma-separated defense ids, or 'all' (default: ppo)")
+    p.add_argument("--attacks", default="all", help="comma-separated attack ids, or 'all' (default)")
+    p.add_argument("--defense-set", action="append", default=[], metavar="KEY=VALUE",
+                   help="a defense setting for every chosen defense, e.g. solver=ibp or lam=0.1 (repeatable)")
+    p.add_argument("--attack-set", action="append", default=[], metavar="KEY=VALUE",
+                   help="an attack setting for every chosen attack, e.g. generator=sac (repeatable)")
+    add_run_flags(p)
+    p.set_defaults(handler=main)
+
+
+def execute(config: RunConfig) -> int:
+    """Run one validated config (also each point of ``bench sweep``)."""
+    from harness.pipeline.executor import describe, run
+    from harness.pipeline.plan import plan
+    from harness.reports.summary import summary_table
+    from harness.results import load_records
+
+    ctx = config.context()
+    protocol = config.request.protocol
+    if not protocol.is_standard():
+        print(f"note: protocol overridden ({protocol.deviations()}); records will say they are not protocol "
+              f"{protocol.version}", file=sys.stderr)
+    if config.dry_run:
+        print(describe(plan(config.request), ctx))
+        return 0
+    result = run(config.request, ctx, executor=config.executor)
+    df = load_records(config.results)
+    print(summary_table(df[df["key"].isin(result.cells)]))
+    print(f"records in {Path(config.results) / 'records'}", file=sys.stderr)
+    return 0
+
+
+def main(args: argparse.Namespace) -> int:
+    return execute(RunConfig.from_cli(args))

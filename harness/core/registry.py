@@ -1,0 +1,222 @@
+"""The plugin registry: one generic :class:`Registry` for attacks, defenses, scenarios and suites.
+
+Modelled on Gymnasium's ``envs/registration.py`` and lm-evaluation-harness's
+``api/registry.py``: a registry maps ids to frozen specs (:mod:`harness.core.specs`); a
+plugin's ``"module:attr"`` entry point is imported only when it is made, and the class is
+then checked against its contract (a base class named the same lazy way, and the methods
+it must implement).  Registering an id that another spec holds is an error.  ``import
+harness`` registers only the harness's own plugins; third-party plugins (entry-point groups
+``harness.attacks`` / ``harness.defenses`` and ``submissions/*/plugin.py``) load by an
+explicit call to :func:`load_external_plugins`, which the CLI makes.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import re
+import sys
+from importlib import metadata
+from pathlib import Path
+from typing import Any, Callable, Generic, TypeVar
+
+from harness.core.errors import ConfigError, DuplicateIdError, PluginContractError, UnknownPluginError
+from harness.core.specs import AccessModel, AttackSpec, DefenseSpec, EnvRef, ScenarioSpec, SuiteSpec, load_entry_point
+
+__all__ = ["AccessModel", "AttackSpec", "DefenseSpec", "EnvRef", "ScenarioSpec", "Registry",
+           "UnknownPluginError", "PluginContractError", "DuplicateIdError"]
+
+T = TypeVar("T")
+ID_PATTERN = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._/-]*$")  # no commas or spaces: ids are listed with commas
+
+
+class Registry(dict, Generic[T]):
+    """``id -> spec``, with typed lookups, collision checks and lazy, checked loading.
+
+    ``base`` names (as ``"module:Class"``, imported lazily so that this layer imports no
+    plugin code) the class every loaded plugin must subclass, and ``required`` the methods
+    it must override.
+    """
+
+    def __init__(self, kind: str, base: str | None = None, required: tuple[str, ...] = ()):
+        super().__init__()
+        self.kind, self.base, self.required = kind, base, required
+
+    def copy(self) -> "Registry[T]":
+        out: Registry[T] = Registry(self.kind, self.base, self.required)
+        out.update(self)
+        return out
+
+    def register(self, id: str, spec: T) -> T:
+        if not ID_PATTERN.match(id):
+            raise PluginContractError(f"{self.kind} id {id!r} is not valid: use letters, digits and . _ / -")
+        entry_point = getattr(spec, "entry_point", None)
+        if entry_point is not None and not re.match(r"^[\w.]+:[\w.]+$", entry_point):
+            raise PluginContractError(f"{self.kind} {id!r}: entry point {entry_point!r} is not 'module:attr'")
+        held = self.get(id)
+        if held is not None and held != spec:
+            raise DuplicateIdError(
+                f"{self.kind} id {id!r} is already registered (by {getattr(held, 'source', 'the harness')}); "
+                f"choose another id for {getattr(spec, 'entry_point', spec)}")
+        self[id] = spec
+        return spec
+
+    def spec(self, id: str) -> T:
+        try:
+            return self[id]
+        except KeyError:
+            raise UnknownPluginError(self.kind, id, sorted(self)) from None
+
+    def load(self, id: str) -> type:
+        """The plugin class of ``id``, imported now and checked against the contract."""
+        spec = self.spec(id)
+        try:
+            cls = load_entry_point(spec.entry_point)  # type: ignore[attr-defined]
+        except (ImportError, AttributeError) as e:
+            raise PluginContractError(f"{self.kind} {id!r}: cannot load {spec.entry_point}: {e}") from e  # type: ignore[attr-defined]
+        if self.base is not None:
+            base = load_entry_point(self.base)
+            if not (isinstance(cls, type) and issubclass(cls, base)):
+                raise PluginContractError(f"{cls!r} (entry point of {self.kind} {id!r}) does not subclass "
+                                          f"{self.base.replace(':', '.')}")
+            for name in self.required:
+                if getattr(cls, name) is getattr(base, name):
+                    raise PluginContractError(f"{self.kind} {id!r} does not implement {name}()")
+        return cls
+
+    def resolve(self, value: str | list[str]) -> list[str]:
+        """``"all"`` or a comma-separated list -> validated ids (in the given order)."""
+        items = value if isinstance(value, list) else [v.strip() for v in value.split(",") if v.strip()]
+        if items == ["all"]:
+            return list(self)
+        for item in items:
+            self.spec(item)
+        return items
+
+
+attack_registry: Registry[AttackSpec] = Registry("attack", "harness.attacks.base:Attack", ("perturb",))
+defense_registry: Registry[DefenseSpec] = Registry("defense", "harness.defenses.base:Defense", ("train",))
+scenario_registry: Registry[ScenarioSpec] = Registry("scenario")
+suite_registry: Registry[tuple[str, ...]] = Registry("suite")
+suite_descriptions: dict[str, str] = {}
+
+
+def register_attack(id: str, entry_point: str, description: str, access: AccessModel | str,
+                    knowledge: str, version: str = "1", source: str = "harness") -> AttackSpec:
+    try:
+        access = AccessModel(access)
+    except ValueError:
+        raise PluginContractError(f"attack {id!r} ({source}): access {access!r} is not one of "
+                                  f"{', '.join(a.value for a in AccessModel)}") from None
+    return attack_registry.register(id, AttackSpec(id, entry_point, description, access, knowledge, version, source))
+
+
+def register_defense(id: str, entry_point: str, description: str, version: str = "1",
+                     source: str = "harness") -> DefenseSpec:
+    return defense_registry.register(id, DefenseSpec(id, entry_point, description, version, source))
+
+
+def register_scenario(spec: ScenarioSpec) -> ScenarioSpec:
+    return scenario_registry.register(spec.id, spec)
+
+
+def register_suite(name: str, scenario_ids: list[str], description: str = "") -> None:
+    suite_registry.register(name, tuple(scenario_ids))
+    suite_descriptions[name] = description
+
+
+def attack_spec(id: str) -> AttackSpec:
+    return attack_registry.spec(id)
+
+
+def defense_spec(id: str) -> DefenseSpec:
+    return defense_registry.spec(id)
+
+
+def scenario_spec(id: str) -> ScenarioSpec:
+    return scenario_registry.spec(id)
+
+
+def suite(name: str) -> tuple[str, ...]:
+    return suite_registry.spec(name)
+
+
+def suites() -> list[SuiteSpec]:
+    return [SuiteSpec(n, ids, suite_descriptions.get(n, "")) for n, ids in suite_registry.items()]
+
+
+def _construct(registry: Registry, id: str, config: dict[str, Any]):
+    cls = registry.load(id)
+    try:
+        return cls(spec=registry.spec(id), **config)
+    except TypeError as e:
+        if "argument" not in str(e):
+            raise
+        raise ConfigError(f"{registry.kind} {id!r} does not take the setting(s) {sorted(config)}: {e}") from e
+
+
+def make_attack(id: str, **config: Any):
+    """Instantiate a registered attack (imports its entry point lazily)."""
+    attack = _construct(attack_registry, id, config)
+    check_attack(attack)
+    return attack
+
+
+def make_defense(id: str, **config: Any):
+    """Instantiate a registered defense (imports its entry point lazily)."""
+    defense = _construct(defense_registry, id, config)
+    check_defense(defense)
+    return defense
+
+
+def _check(obj: Any, registry: Registry) -> None:
+    assert registry.base is not None
+    base = load_entry_point(registry.base)
+    if not isinstance(obj, base):
+        raise PluginContractError(f"{type(obj).__name__} does not subclass {registry.base.replace(':', '.')}")
+    for name in registry.required:
+        if getattr(type(obj), name) is getattr(base, name):
+            raise PluginContractError(f"{registry.kind} {obj.spec.id!r} does not implement {name}()")
+
+
+def check_attack(attack: Any) -> None:
+    """Reject an attack that does not implement the contract of :class:`harness.attacks.base.Attack`."""
+    _check(attack, attack_registry)
+
+
+def check_defense(defense: Any) -> None:
+    """Reject a defense that does not implement the contract of :class:`harness.defenses.base.Defense`."""
+    _check(defense, defense_registry)
+
+
+def resolve_ids(kind: str, value: str | list[str], registry: Registry) -> list[str]:
+    """Turn ``"all"`` or a comma-separated list into validated ids (in the given order)."""
+    return registry.resolve(value)
+
+
+# --- third-party plugins ---------------------------------------------------------------
+
+def load_external_plugins(submissions_dir: str | Path | None = "submissions") -> list[str]:
+    """Load plugins from installed entry points and from ``submissions/*/plugin.py``.
+
+    Called explicitly by the CLI (never on ``import harness``).  An entry point names a
+    function that registers the distribution's plugins; a submission module registers its
+    plugins with :func:`register_attack` / :func:`register_defense` when imported, under a
+    private module name so that two submissions cannot collide.  Returns the ids added.
+    """
+    before = set(attack_registry) | {f"defense:{d}" for d in defense_registry}
+    for group in ("harness.attacks", "harness.defenses"):
+        for ep in metadata.entry_points(group=group):
+            register_fn: Callable[[], None] = ep.load()
+            register_fn()
+    if submissions_dir is not None and Path(submissions_dir).is_dir():
+        for plugin in sorted(Path(submissions_dir).glob("*/plugin.py")):
+            name = f"_bench_submission_{plugin.parent.name.replace('-', '_')}"
+            if name in sys.modules:
+                continue
+            spec = importlib.util.spec_from_file_location(name, plugin)
+            assert spec is not None and spec.loader is not None
+            module = importlib.util.module_from_spec(spec)
+            sys.modules[name] = module
+            spec.loader.exec_module(module)
+    after = set(attack_registry) | {f"defense:{d}" for d in defense_registry}
+    return sorted(after - before)

@@ -1,0 +1,89 @@
+"""The smoothing regulariser R = mean_i w_{t_i} · max_{ŝ ∈ B_ε(s_i)} KL(π(·|s_i) ‖ π(·|ŝ)).
+
+TDRT weights w_t = γ^t; SA-PPO w_t = 1 (paper §Defense method).  The inner maximisation is
+sign-PGD (``pgd``) or an upper bound (:mod:`.bounds`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import torch as th
+import torch.nn.functional as F
+from gymnasium import spaces
+from stable_baselines3.common.policies import ActorCriticPolicy
+
+from harness.core.errors import ConfigError
+from harness.defenses.smoothing.bounds import bound_kl
+from harness.sb3.victim import action_params
+
+
+def policy_kl(policy: ActorCriticPolicy, clean: th.Tensor, perturbed: th.Tensor) -> th.Tensor:
+    """Per-sample D_KL(π(·|s) ‖ π(·|ŝ)) from action parameters; ``clean`` must be detached."""
+    if isinstance(policy.action_space, spaces.Discrete):
+        log_p = F.log_softmax(clean, dim=-1)
+        return (log_p.exp() * (log_p - F.log_softmax(perturbed, dim=-1))).sum(-1)
+    var = th.exp(2 * policy.log_std.detach())
+    return ((perturbed - clean) ** 2 / (2 * var)).sum(-1)
+
+
+def pgd_max_kl(policy: ActorCriticPolicy, obs: th.Tensor, clean: th.Tensor, epsilon: float,
+               steps: int = 10, noise: float = 1e-6) -> th.Tensor:
+    """ŝ ≈ argmax_{‖ŝ − s‖∞ ≤ ε} KL: random corner start, then ``steps`` sign steps of ε/steps.
+
+    Gradients are taken with respect to ŝ only (``autograd.grad``), so the search leaves no
+    gradient on the policy's parameters.
+    """
+    step = epsilon / steps
+    x = obs + step * th.sign(th.rand_like(obs) - 0.5)
+    for _ in range(steps):
+        x = x.detach().requires_grad_(True)
+        kl = policy_kl(policy, clean, action_params(policy, x)).sum()
+        (grad,) = th.autograd.grad(kl, x)
+        x = x.detach() + step * th.sign(grad + noise * th.randn_like(grad))
+        x = th.max(th.min(x, obs + epsilon), obs - epsilon)
+    return x.detach()
+
+
+@dataclasses.dataclass(frozen=True)
+class SmoothingConfig:
+    weighting: str = "discounted"  # "discounted" (TDRT: w_t = γ^t) or "uniform" (SA-PPO: w_t = 1)
+    lam: float = 0.3  # λ, the regulariser's coefficient (paper: 0.3 on Meta-World)
+    epsilon: float = 0.3  # the defender's ball radius (normalised observation units)
+    eps_ramp: float = 0.75  # ε grows linearly from 0 over this fraction of training
+    solver: str = "pgd"  # "pgd", "ibp" or "crown-ibp"
+    pgd_steps: int = 10  # K
+    discount: float | None = None  # γ in w_t; None = the PPO discount
+
+    def __post_init__(self):
+        if self.weighting not in ("discounted", "uniform"):
+            raise ConfigError(f"weighting must be 'discounted' or 'uniform', got {self.weighting!r}")
+        if self.solver not in ("pgd", "ibp", "crown-ibp"):
+            raise ConfigError(f"solver must be 'pgd', 'ibp' or 'crown-ibp', got {self.solver!r}")
+        if self.lam < 0 or self.epsilon < 0 or self.pgd_steps < 1:
+            raise ConfigError("lam and epsilon must be >= 0 and pgd_steps >= 1")
+
+
+def smoothing_weights(timesteps: th.Tensor, weighting: str, discount: float) -> th.Tensor:
+    if weighting == "uniform":
+        return th.ones_like(timesteps)
+    return discount ** timesteps
+
+
+def smoothing_regularizer(policy: ActorCriticPolicy, obs: th.Tensor, timesteps: th.Tensor,
+                          cfg: SmoothingConfig, epsilon: float, discount: float, beta: float = 1.0) -> th.Tensor:
+    """R = mean_i w_{t_i} · max_ŝ KL(π(·|s_i) ‖ π(·|ŝ)) for one minibatch (differentiable).
+
+    ``beta`` mixes IBP into CROWN-IBP for ``solver="crown-ibp"`` (ramped 0 → 1 in training).
+    """
+    if epsilon <= 0:
+        return th.zeros((), device=obs.device)
+    obs = obs.float()  # buffers keep the env's dtype (Meta-World: float64)
+    with th.no_grad():
+        clean = action_params(policy, obs)
+    if cfg.solver == "pgd":
+        s_hat = pgd_max_kl(policy, obs, clean, epsilon, cfg.pgd_steps)
+        kl = policy_kl(policy, clean, action_params(policy, s_hat))
+    else:
+        kl = bound_kl(policy, obs, clean, epsilon, cfg.solver, beta)
+    return (smoothing_weights(timesteps, cfg.weighting, discount) * kl).mean()

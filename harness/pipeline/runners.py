@@ -1,0 +1,225 @@
+"""Job runners: one pure function per job kind, ``run_<kind>(job, ctx)``.
+
+A runner's output lands in the content-addressed store (artifacts) or the results folder
+(records) under the job's key (:mod:`harness.pipeline.specs`).  Jobs are plain data and the
+runners importable, so any executor can run them.  Kinds: ``train_victim`` →
+``fit_adversary`` → ``evaluate``; attacks that know the target policy or its demonstrations
+add ``train_target`` and ``collect_demos``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from pathlib import Path
+from typing import Any, Callable
+
+from harness.configs import load_budget
+from harness.core import registry
+from harness.core.errors import UnsupportedError
+from harness.core.protocol import Protocol
+from harness.core.seeding import derive_seed, seed_everything
+from harness.core.specs import AccessModel
+from harness.pipeline.records import build_record
+from harness.pipeline.specs import Job, protocol_from_spec
+from harness.pipeline.store import ArtifactStore
+
+
+@dataclasses.dataclass(frozen=True)
+class JobContext:
+    store_root: str
+    results_dir: str
+    force: bool = False
+    show_progress: bool = True
+    command: str = ""
+    victims: dict[str, Any] = dataclasses.field(default_factory=dict, hash=False, compare=False)
+    """In-process victims (the Python API's model objects) by their ``sha256``: used instead of
+    loading the victim for jobs whose spec names it.  Only the serial executor can use them."""
+
+    @property
+    def store(self) -> ArtifactStore:
+        return ArtifactStore(self.store_root)
+
+
+def _ensure_plugin(reg: registry.Registry, id: str) -> None:
+    if id not in reg:  # a job running in a fresh worker: third-party plugins load on demand
+        registry.load_external_plugins()
+
+
+# --- artifacts -------------------------------------------------------------------------
+
+def run_train_victim(job: Job, ctx: JobContext) -> dict[str, Any]:
+    from harness.defenses.base import TrainContext
+
+    spec = job.spec
+    _ensure_plugin(registry.defense_registry, spec["defense"])
+    defense = registry.make_defense(spec["defense"], **spec["defense_config"])
+    scenario = registry.scenario_spec(spec["scenario"])
+    budget = load_budget(spec["budget"]["name"], scenario.family)
+    protocol = protocol_from_spec(spec)
+
+    def build(out: Path) -> dict[str, Any]:
+        return defense.train(TrainContext(scenario, protocol, budget, spec["seed"], out, ctx.show_progress))
+
+    ctx.store.build(job.key, build, meta={"job": job.kind, **spec})
+    return ctx.store.manifest(job.key)["result"]
+
+
+def run_train_target(job: Job, ctx: JobContext) -> dict[str, Any]:
+    from harness.defenses.base import TrainContext
+
+    spec = job.spec
+    defense = registry.make_defense("ppo")
+    scenario = registry.scenario_spec(spec["scenario"])
+    budget = load_budget(spec["budget"]["name"], scenario.family)
+    protocol = protocol_from_spec(spec)
+
+    def build(out: Path) -> dict[str, Any]:
+        return defense.train(TrainContext(scenario, protocol, budget, spec["seed"], out, ctx.show_progress,
+                                          env=scenario.target_env or scenario.adversary_env,
+                                          steps=budget.target_steps))
+
+    ctx.store.build(job.key, build, meta={"job": job.kind, **spec})
+    return ctx.store.manifest(job.key)["result"]
+
+
+def run_collect_demos(job: Job, ctx: JobContext) -> dict[str, Any]:
+    from harness.engine.demos import collect_demos
+
+    spec = job.spec
+    scenario = registry.scenario_spec(spec["scenario"])
+    # demonstrations are the target acting as protocol v1 prescribes (deterministically); the
+    # demos spec carries no protocol, so a run's overrides (episodes, ε) cannot change them
+    target = load_target(spec["target"], ctx, Protocol())
+    ctx.store.build(job.key, lambda out: collect_demos(target, scenario.adversary_env, spec["episodes"],
+                                                       spec["seed"], out),
+                    meta={"job": job.kind, **spec})
+    return ctx.store.manifest(job.key)["result"]
+
+
+def load_target(key: str, ctx: JobContext, protocol):
+    return registry.make_defense("ppo").load_victim(ctx.store.path(key), protocol)
+
+
+def _upstream(spec: dict[str, Any], ctx: JobContext) -> dict[str, Path]:
+    return {name: ctx.store.path(key) for name, key in spec.get("upstream", {}).items()}
+
+
+def load_victim(spec: dict[str, Any], ctx: JobContext, protocol):
+    """The victim described by an evaluate/fit spec's ``victim`` entry."""
+    from harness.sb3.victim import load_sb3_victim, sb3_algorithm
+
+    v = spec["victim"]
+    if v["source"] == "external":
+        if v.get("sha256") in ctx.victims:
+            return ctx.victims[v["sha256"]]
+        if "path" not in v:
+            raise UnsupportedError(f"{spec['defense']} was passed as an object; this worker cannot load it "
+                                      "(save it and pass its path, or use the serial executor)")
+        return load_sb3_victim(Path(v["path"]), Path(v["normalizer"]) if v.get("normalizer") else None,
+                               protocol, algorithm=sb3_algorithm(v.get("algo", "ppo")))
+    _ensure_plugin(registry.defense_registry, spec["defense"])
+    defense = registry.make_defense(spec["defense"], **spec["defense_config"])
+    return defense.load_victim(ctx.store.path(v["key"]), protocol)
+
+
+def run_fit_adversary(job: Job, ctx: JobContext) -> dict[str, Any]:
+    from harness.attacks.base import FitContext
+    from harness.core.threat import make_view
+    from harness.engine.mhat import MHatVecEnv
+
+    spec = job.spec
+    _ensure_plugin(registry.attack_registry, spec["attack"])
+    protocol = protocol_from_spec(spec)
+    scenario = registry.scenario_spec(spec["scenario"])
+    attack = registry.make_attack(spec["attack"], **spec["attack_config"])
+    attack.protocol = protocol
+    victim = load_victim(spec, ctx, protocol)
+    epsilon = spec["epsilon"]
+    budget = load_budget(spec["budget"], scenario.family)
+
+    def wrap_mhat(venv):
+        """The harness's M̂ with the real victim inside (no victim actions for no-box)."""
+        return MHatVecEnv(venv, victim.act, victim.normalize, epsilon,
+                          pixel_range=(0.0, 1.0) if scenario.image_obs else None,
+                          report_victim_actions=attack.access is not AccessModel.NO_BOX)
+
+    def build(out: Path) -> dict[str, Any]:
+        seed_everything(spec["seed"])
+        fit_ctx = FitContext(scenario, protocol, budget, make_view(attack.access, victim, epsilon),
+                             epsilon, spec["seed"], out, ctx.show_progress, normalize=victim.normalize,
+                             upstream=_upstream(spec, ctx), wrap_mhat=wrap_mhat)
+        return attack.fit(fit_ctx)
+
+    ctx.store.build(job.key, build, meta={"job": job.kind, **spec})
+    return ctx.store.manifest(job.key)["result"]
+
+
+# --- evaluate --------------------------------------------------------------------------
+
+def run_evaluate(job: Job, ctx: JobContext) -> dict[str, Any]:
+    """Evaluate one cell and write its record."""
+    from harness.engine.evaluate import evaluate
+    from harness.results import write_record
+
+    spec = job.spec
+    protocol = protocol_from_spec(spec)
+    scenario = registry.scenario_spec(spec["scenario"])
+    if spec["kind"] == "target":
+        victim = load_target(spec["victim"]["key"], ctx, protocol)
+    else:
+        victim = load_victim(spec, ctx, protocol)
+    seed_everything(spec["seed"])
+    attack, epsilon = None, None
+    if spec["kind"] == "attack":
+        _ensure_plugin(registry.attack_registry, spec["attack"])
+        attack = registry.make_attack(spec["attack"], **spec["attack_config"])
+        attack.protocol = protocol
+        epsilon = spec["epsilon"]
+        if attack.needs_fit or attack.needs:
+            attack.load(ctx.store.path(spec["adversary_key"]) if attack.needs_fit else None,
+                        _upstream(spec, ctx))
+    env_ref = scenario.victim_env if spec["kind"] == "clean" else scenario.adversary_env
+    attack_seed = derive_seed(spec["seed"], "attack", spec.get("attack"))
+    label = f"{spec['defense']} × {spec.get('attack') or spec['kind']} on {scenario.id}"
+    result = evaluate(victim, env_ref, episodes=protocol.episodes, eval_seed=protocol.eval_seed,
+                      attack=attack, epsilon=epsilon or 0.0, attack_seed=attack_seed,
+                      success_key=scenario.success, image_obs=scenario.image_obs,
+                      subprocess=scenario.vec_env == "subproc", show_progress=ctx.show_progress,
+                      desc=label)
+    record = build_record(job, scenario, protocol, result, attack_spec=attack.spec if attack else None,
+                          attack_seed=attack_seed, victim_settings=victim_settings(spec, ctx),
+                          command=ctx.command)
+    path = write_record(ctx.results_dir, record)
+    return {"record": str(path), "reward_mean": record["metrics"]["reward_mean"]}
+
+
+def victim_settings(spec: dict[str, Any], ctx: JobContext) -> dict[str, Any]:
+    """The trained victim's resolved settings (e.g. TDRT's regulariser and λ) for the record."""
+    if spec["victim"]["source"] != "harness" or spec["kind"] == "target":
+        return {}
+    manifest = ctx.store.manifest(spec["victim"]["key"])
+    return {"config": manifest["meta"]["resolved_config"], "training": manifest["result"]}
+
+
+RUNNERS: dict[str, Callable[[Job, JobContext], dict[str, Any]]] = {
+    "train_victim": run_train_victim, "train_target": run_train_target, "collect_demos": run_collect_demos,
+    "fit_adversary": run_fit_adversary, "evaluate": run_evaluate}
+
+
+def is_done(job: Job, ctx: JobContext) -> bool:
+    """Whether the job's output already exists intact (a corrupted artifact counts as missing)."""
+    if job.kind == "evaluate":
+        from harness.results import find_record
+
+        return find_record(ctx.results_dir, job.key) is not None
+    return ctx.store.has(job.key)
+
+
+def execute(job: Job, ctx: JobContext) -> tuple[str, float]:
+    """Run ``job`` unless its output exists (or ``ctx.force``); return (status, seconds)."""
+    if not ctx.force and is_done(job, ctx):
+        return "cached", 0.0
+    start = time.perf_counter()
+    RUNNERS[job.kind](job, ctx)
+    return "done", time.perf_counter() - start

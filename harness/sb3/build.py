@@ -1,0 +1,62 @@
+"""Hyperparameters (``configs/ppo.toml``) → SB3 constructor arguments, and training vec envs.
+
+The one place where a hyperparameter table becomes ``PPO(...)`` / ``SAC(...)`` arguments:
+the victim recipe (defenses), the target policy and the adversaries (attacks) all go
+through :func:`ppo_kwargs`, so an edit to the recipe changes each of them the same way.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import gymnasium as gym
+import torch
+from stable_baselines3.common.env_util import make_vec_env
+from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecEnv
+
+from harness.configs import hyperparameters
+from harness.core.specs import EnvRef, ScenarioSpec
+
+ACTIVATIONS = {"tanh": torch.nn.Tanh, "relu": torch.nn.ReLU}
+PPO_KEYS = ("n_steps", "batch_size", "n_epochs", "learning_rate", "gamma", "gae_lambda", "clip_range",
+            "ent_coef", "vf_coef", "max_grad_norm")
+"""The ``ppo.toml`` keys that are passed to ``PPO(...)`` unchanged."""
+
+
+def ppo_hyperparameters(family: str, overrides: dict[str, Any] | None = None) -> dict[str, Any]:
+    """``ppo.toml`` for a scenario family (falling back to ``[default]``), with overrides."""
+    hp = hyperparameters("ppo", family)
+    hp.update(overrides or {})
+    return hp
+
+
+def policy_kwargs(hp: dict[str, Any], action_space: gym.Space) -> dict[str, Any]:
+    """``policy_kwargs`` of an actor-critic: separate pi / vf networks of the recipe."""
+    kwargs: dict[str, Any] = {"net_arch": {"pi": list(hp["net_arch_pi"]), "vf": list(hp["net_arch_vf"])},
+                              "activation_fn": ACTIVATIONS[hp["activation"]]}
+    if hp.get("policy", "MlpPolicy") == "CnnPolicy":
+        kwargs["normalize_images"] = False  # observations are already in [0, 1]
+    if isinstance(action_space, gym.spaces.Box):  # Gaussian policies only
+        kwargs["log_std_init"] = hp["log_std_init"]
+    return kwargs
+
+
+def ppo_kwargs(hp: dict[str, Any], venv: VecEnv, seed: int) -> dict[str, Any]:
+    """Every argument of ``PPO(...)`` (or a subclass) for ``venv`` under hyperparameters ``hp``."""
+    return {"policy": hp.get("policy", "MlpPolicy"), "env": venv, "seed": seed, "device": "cpu", "verbose": 0,
+            "policy_kwargs": policy_kwargs(hp, venv.action_space), **{k: hp[k] for k in PPO_KEYS}}
+
+
+def sac_kwargs(hp: dict[str, Any], venv: VecEnv, seed: int, learning_rate: float) -> dict[str, Any]:
+    """``SAC(...)`` arguments with the recipe's actor network (BIA's off-policy generator)."""
+    return {"policy": "MlpPolicy", "env": venv, "seed": seed, "device": "cpu", "verbose": 0,
+            "learning_rate": learning_rate,
+            "policy_kwargs": {"net_arch": list(hp["net_arch_pi"]), "activation_fn": ACTIVATIONS[hp["activation"]]}}
+
+
+def make_train_venv(scenario: ScenarioSpec, n_envs: int, seed: int, env_ref: EnvRef | None = None) -> VecEnv:
+    """``n_envs`` seeded copies of ``env_ref`` (default: the victim's task), in subprocesses
+    for heavy simulators."""
+    env_ref = env_ref or scenario.victim_env
+    cls = SubprocVecEnv if scenario.vec_env == "subproc" and n_envs > 1 else DummyVecEnv
+    return make_vec_env(env_ref.make, n_envs=n_envs, seed=seed, vec_env_cls=cls)

@@ -1,0 +1,130 @@
+"""The victim: a fixed policy and the frozen normaliser it observes through.
+
+Attacks perturb in the normaliser's output space (where ε is measured), so the victim here
+takes *normalised* observations; :meth:`Victim.normalize` maps raw env observations there.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Callable
+
+import gymnasium as gym
+import numpy as np
+import torch
+
+from harness.core.errors import ConfigError, MissingInputError, UnknownPluginError
+from harness.core.protocol import Protocol
+from harness.sb3.normalization import ObsNormalizer
+
+SB3_ALGOS = ("ppo", "a2c", "sac", "td3", "ddpg", "dqn")
+
+
+class Victim:
+    def __init__(self, observation_space: gym.Space, action_space: gym.Space,
+                 normalizer: ObsNormalizer | Callable[[np.ndarray], np.ndarray] | None,
+                 policy: torch.nn.Module | None = None,
+                 act_fn: Callable[[np.ndarray], np.ndarray] | None = None,
+                 deterministic: bool = True):
+        if policy is None and act_fn is None:
+            raise ConfigError("a victim needs an SB3 policy or an act function")
+        self.raw_observation_space = observation_space
+        self.action_space = action_space
+        self.normalizer = normalizer
+        self.policy = policy
+        self.deterministic = deterministic
+        self._act_fn = act_fn
+        if isinstance(normalizer, ObsNormalizer):
+            shape = observation_space.shape
+            self.observation_space = gym.spaces.Box(-normalizer.clip, normalizer.clip, shape, np.float32)
+        else:
+            self.observation_space = observation_space
+
+    def normalize(self, raw: np.ndarray) -> np.ndarray:
+        if self.normalizer is None:
+            return np.asarray(raw, dtype=np.float32)
+        return self.normalizer(raw)
+
+    @torch.no_grad()
+    def act(self, obs: np.ndarray) -> np.ndarray:
+        """Batched actions on normalised observations."""
+        if self._act_fn is not None:
+            return np.asarray(self._act_fn(obs))
+        actions, _ = self.policy.predict(obs, deterministic=self.deterministic)  # type: ignore[union-attr]
+        return actions
+
+    @classmethod
+    def from_sb3(cls, model, normalizer: ObsNormalizer | None, deterministic: bool = True) -> "Victim":
+        """From an SB3 algorithm (``PPO``, ...) or a bare SB3 policy."""
+        policy = getattr(model, "policy", model)
+        policy.set_training_mode(False)
+        return cls(policy.observation_space, policy.action_space, normalizer, policy=policy,
+                   deterministic=deterministic)
+
+
+def action_params(policy, obs: torch.Tensor) -> torch.Tensor:
+    """Differentiable mean of an SB3 actor-critic's Gaussian (Box actions), or its logits
+    (Discrete actions), at normalised observations ``obs``."""
+    features = policy.extract_features(obs, policy.pi_features_extractor)
+    latent = policy.mlp_extractor.forward_actor(features)
+    return policy.action_net(latent)
+
+
+def sb3_algorithm(name: str) -> type:
+    """The SB3 algorithm class for ``name`` ("ppo", "sac", ...)."""
+    import stable_baselines3 as sb3
+
+    if name not in SB3_ALGOS:
+        raise UnknownPluginError("algorithm", name, list(SB3_ALGOS))
+    return getattr(sb3, name.upper())
+
+
+def detect_algorithm(model_path: Path) -> type:
+    """The SB3 algorithm class that saved ``model_path`` (read from the zip's data, not guessed)."""
+    from stable_baselines3.common.save_util import load_from_zip_file
+
+    if not Path(model_path).is_file():
+        raise MissingInputError(f"model {model_path} does not exist")
+    data, _, _ = load_from_zip_file(model_path, load_data=True, device="cpu", print_system_info=False)
+    module = getattr(data.get("policy_class"), "__module__", "")
+    for name in ("sac", "td3", "ddpg", "dqn"):
+        if f"stable_baselines3.{name}." in module:
+            return sb3_algorithm(name)
+    return sb3_algorithm("ppo" if "clip_range" in data else "a2c")
+
+
+def load_normalizer(path: Path, protocol: Protocol) -> ObsNormalizer:
+    """Our ``normalizer.json``, or the ``VecNormalize`` pickle SB3 users save with their model.
+
+    A foreign VecNormalize gets the protocol's std floor: ε is measured in the protocol's
+    normalised space for every victim, so that results stay comparable.
+    """
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    path = Path(path)
+    if not path.is_file():
+        raise MissingInputError(f"normalizer {path} does not exist")
+    if path.suffix == ".json":
+        return ObsNormalizer.from_dict(json.loads(path.read_text()))
+    import pickle
+
+    with open(path, "rb") as f:
+        vn = pickle.load(f)
+    if not isinstance(vn, VecNormalize):
+        raise ConfigError(f"{path} is neither a normalizer.json nor a pickled SB3 VecNormalize")
+    return ObsNormalizer.from_vec_normalize(vn, protocol.obs_std_floor)
+
+
+def load_sb3_victim(model_path: Path, normalizer_path: Path | None, protocol: Protocol,
+                    algorithm: type | None = None) -> Victim:
+    """A victim from an SB3 ``.zip`` (PPO unless ``algorithm`` says otherwise) and its normaliser."""
+    from stable_baselines3 import PPO
+
+    if not Path(model_path).is_file():
+        raise MissingInputError(f"victim model {model_path} does not exist")
+    model = (algorithm or PPO).load(model_path, device="cpu")
+    normalizer = None
+    if normalizer_path is not None and Path(normalizer_path).exists():
+        normalizer = load_normalizer(Path(normalizer_path), protocol)
+    return Victim.from_sb3(model, normalizer, deterministic=protocol.deterministic_victim)
