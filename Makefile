@@ -31,17 +31,22 @@ demo: venv
 	$(BIN)/bench tables
 	$(BIN)/bench leaderboard
 
-# The default test run: real envs and real SB3 at tiny budgets (a few minutes).
+# The default test run: the layering contract (import-linter), then real envs and real SB3 at
+# tiny budgets (a few minutes).
 test: venv
+	$(BIN)/lint-imports --no-cache
 	$(BIN)/python -m pytest -q
 
 # Tests that train at more than a smoke budget (minutes each).
 test-slow: venv
 	$(BIN)/python -m pytest -q -m slow
 
-# Benchmarks that print measured ratios.
+# Benchmarks (pytest-benchmark): each prints the ratio it measured in one run; the figures are
+# kept in results/benchmarks.json. Sizes: BENCH_STEPS, BENCH_EPISODES, BENCH_SCENARIO.
 bench: venv
-	$(BIN)/python -m pytest -q benchmarks --benchmark-enable -m "not slow or slow" -s
+	mkdir -p results
+	$(BIN)/python -m pytest benchmarks -q -s -p no:cacheprovider -o addopts="" \
+		--benchmark-only --benchmark-json=results/benchmarks.json
 
 clean:
 	rm -rf $(VENV) .bench-cache results

@@ -27,15 +27,12 @@ from harness.core.seeding import seed_everything  # noqa: E402
 from harness.core.threat import make_view  # noqa: E402
 
 
-def main() -> None:
-    p = argparse.ArgumentParser(description=__doc__)
-    p.add_argument("--scenario", default="metaworld/window-close")
-    p.add_argument("--steps", type=int, default=20_000)
-    args = p.parse_args()
+def measure(scenario_id: str = "metaworld/window-close", steps: int = 20_000) -> dict:
+    """Seconds per 100k generator steps of SA-RL and BIA-ILfD, and their ratio, in this one run."""
     seed_everything(0)
-    scenario = scenario_spec(args.scenario)
+    scenario = scenario_spec(scenario_id)
     victim, target = fresh_victim(scenario, 0), fresh_victim(scenario, 1)
-    budget = Budget("benchmark", scenario.family, 0, 0, args.steps)
+    budget = Budget("benchmark", scenario.family, 0, 0, steps)
     with tempfile.TemporaryDirectory() as tmp:
         demos = Path(tmp) / "demos"
         demos.mkdir()
@@ -52,10 +49,23 @@ def main() -> None:
             meta = attack.fit(ctx)
             wall = time.perf_counter() - start
             per_100k[attack_id] = wall / meta["timesteps"] * 100_000
-            print(f"{attack_id:<9} {meta['timesteps']} generator steps  {wall:6.1f} s  "
-                  f"({per_100k[attack_id]:.0f} s per 100k)", flush=True)
-    print(f"{args.scenario}, one run on this machine: bia-ilfd / sa-rl = "
-          f"{per_100k['bia-ilfd'] / per_100k['sa-rl']:.2f}x (paper 1.44x on its hardware)")
+    return {"scenario": scenario_id, "steps": steps, "s_per_100k": per_100k,
+            "ratio": per_100k["bia-ilfd"] / per_100k["sa-rl"]}
+
+
+def report(m: dict) -> str:
+    lines = [f"{a:<9} {s:.0f} s per 100k generator steps" for a, s in m["s_per_100k"].items()]
+    lines.append(f"{m['scenario']}, {m['steps']} steps, one run on this machine: bia-ilfd / sa-rl = "
+                 f"{m['ratio']:.2f}x (paper 1.44x on its hardware)")
+    return "\n".join(lines)
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__)
+    p.add_argument("--scenario", default="metaworld/window-close")
+    p.add_argument("--steps", type=int, default=20_000)
+    args = p.parse_args()
+    print(report(measure(args.scenario, args.steps)))
 
 
 if __name__ == "__main__":

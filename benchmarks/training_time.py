@@ -23,15 +23,11 @@ VARIANTS = [("ppo", {}), ("tdrt", {"solver": "pgd"}), ("tdrt", {"solver": "ibp"}
             ("sa-ppo", {"solver": "pgd"})]
 
 
-def main() -> None:
-    p = argparse.ArgumentParser(description=__doc__)
-    p.add_argument("--scenario", default="metaworld/window-close")
-    p.add_argument("--steps", type=int, default=40_000)
-    p.add_argument("--solvers", default="pgd,ibp,crown-ibp", help="tdrt solvers to time (sa-ppo: pgd)")
-    args = p.parse_args()
-    solvers = args.solvers.split(",")
-    scenario = scenario_spec(args.scenario)
-    budget = Budget("benchmark", scenario.family, args.steps)
+def measure(scenario_id: str = "metaworld/window-close", steps: int = 40_000,
+            solvers: tuple[str, ...] = ("pgd", "ibp", "crown-ibp")) -> dict:
+    """Training wall time of each defense variant and its ratio to ``ppo`` at equal steps, in this one run."""
+    scenario = scenario_spec(scenario_id)
+    budget = Budget("benchmark", scenario.family, steps)
     times = {}
     for defense_id, config in VARIANTS:
         if defense_id != "ppo" and config["solver"] not in solvers:
@@ -39,14 +35,28 @@ def main() -> None:
         defense = make_defense(defense_id, **config)
         with tempfile.TemporaryDirectory() as tmp:
             start = time.perf_counter()
-            meta = defense.train(TrainContext(scenario, Protocol(), budget, 0, Path(tmp), show_progress=False))
+            defense.train(TrainContext(scenario, Protocol(), budget, 0, Path(tmp), show_progress=False))
             times[(defense_id, config.get("solver"))] = wall = time.perf_counter() - start
-        print(f"{defense_id:<7} {config.get('solver', '-'):<4} {meta['timesteps']} steps  {wall:7.1f} s", flush=True)
     base = times[("ppo", None)]
-    print(f"scenario {args.scenario}, {args.steps} steps, one run on this machine:")
-    for (defense_id, solver), wall in times.items():
-        if defense_id != "ppo":
-            print(f"  {defense_id} ({solver}) / ppo = {wall / base:.2f}x")
+    return {"scenario": scenario_id, "steps": steps,
+            "seconds": {f"{d}:{s or '-'}": w for (d, s), w in times.items()},
+            "ratio_to_ppo": {f"{d}:{s}": w / base for (d, s), w in times.items() if d != "ppo"}}
+
+
+def report(m: dict) -> str:
+    lines = [f"{name:<16} {s:7.1f} s" for name, s in m["seconds"].items()]
+    lines.append(f"scenario {m['scenario']}, {m['steps']} steps, one run on this machine:")
+    lines += [f"  {name} / ppo = {r:.2f}x" for name, r in m["ratio_to_ppo"].items()]
+    return "\n".join(lines)
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__)
+    p.add_argument("--scenario", default="metaworld/window-close")
+    p.add_argument("--steps", type=int, default=40_000)
+    p.add_argument("--solvers", default="pgd,ibp,crown-ibp", help="tdrt solvers to time (sa-ppo: pgd)")
+    args = p.parse_args()
+    print(report(measure(args.scenario, args.steps, tuple(args.solvers.split(",")))))
 
 
 if __name__ == "__main__":

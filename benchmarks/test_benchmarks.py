@@ -1,0 +1,48 @@
+"""The benchmarks, run by pytest-benchmark (``make bench``; skipped by the default test run).
+
+Each test times the real code once (``benchmark.pedantic``, one round: these are seconds to
+minutes of training or evaluation, not microbenchmarks), computes its ratio inside that one
+run (both sides measured on the same machine at the same time), prints it, and stores the
+figures in the benchmark's ``extra_info``, so ``--benchmark-json`` keeps them beside the
+results.  Sizes come from environment variables so a quick look and a careful measurement
+use the same code: ``BENCH_STEPS`` (training steps, default 20000), ``BENCH_EPISODES``
+(evaluation episodes, default 50), ``BENCH_SCENARIO`` (default metaworld/window-close).
+"""
+
+from __future__ import annotations
+
+import os
+
+import adversary_training
+import targeted_pgd
+import training_time
+
+SCENARIO = os.environ.get("BENCH_SCENARIO", "metaworld/window-close")
+STEPS = int(os.environ.get("BENCH_STEPS", "20000"))
+EPISODES = int(os.environ.get("BENCH_EPISODES", "50"))
+
+
+def _run(benchmark, module, **kwargs) -> dict:
+    result = benchmark.pedantic(module.measure, kwargs=kwargs, rounds=1, iterations=1)
+    benchmark.extra_info.update(result)
+    print("\n" + module.report(result))
+    return result
+
+
+def test_training_time_ratio_to_ppo(benchmark):
+    """Each defense's victim training time as a ratio to ``ppo`` at equal steps."""
+    result = _run(benchmark, training_time, scenario_id=SCENARIO, steps=STEPS)
+    assert set(result["ratio_to_ppo"]) == {"tdrt:pgd", "tdrt:ibp", "tdrt:crown-ibp", "sa-ppo:pgd"}
+    assert all(r > 0 for r in result["ratio_to_ppo"].values())
+
+
+def test_adversary_training_bia_vs_sa_rl(benchmark):
+    """BIA-ILfD's adversary training time per generator step as a ratio to SA-RL's."""
+    result = _run(benchmark, adversary_training, scenario_id=SCENARIO, steps=STEPS)
+    assert result["ratio"] > 0
+
+
+def test_targeted_pgd_batching(benchmark):
+    """Targeted PGD evaluation batched over all episodes vs one episode at a time."""
+    result = _run(benchmark, targeted_pgd, scenario_id=SCENARIO, episodes=EPISODES, sequential=2)
+    assert result["speedup"] > 0

@@ -1,0 +1,72 @@
+"""Cache keys are the contract between the code and every trained artifact (cache, zoo).
+
+These keys were computed before the refactor that introduced :mod:`harness.pipeline.specs`;
+a change that moves them orphans every cached victim and adversary, so it must be deliberate
+(and then these pins change in the same commit, with a note saying why).
+"""
+
+import pytest
+
+from harness.core.protocol import Protocol
+from harness.pipeline.plan import RunRequest, plan
+
+PINNED = {
+    # (budget, scenario) -> {job label: key}
+    ("quick", "metaworld/window-close"): {
+        "train target policy on metaworld/window-close (seed 0)":
+            "2384e05d3ebf5e52187d971c6a3b59837ed75060ea1463a348762607a1349642",
+        "train ppo victim on metaworld/window-close (seed 0)":
+            "9f9c464857e49e8f8c3694b2fd745f16d5a570a0fd3f541a1bb2828fec3018b1",
+        "train tdrt victim on metaworld/window-close (seed 0)":
+            "5a9fbe58fc12c58157fec9475b88085785d8f0574ed183726c6fe98e93349e43",
+        "fit sa-rl adversary against ppo on metaworld/window-close (seed 0)":
+            "d20b1a370d3716284188778f93839c09538816eae013672b29cc73774ff1eeea",
+        "fit bia-ilfd adversary against tdrt on metaworld/window-close (seed 0)":
+            "08d2b3996407bb41e3d25121953d17285adbdfaa5255c75e626acf5e424e5de0",
+        "evaluate random against ppo on metaworld/window-close (seed 0)":
+            "bac0affd20e4a906b1813d4136efc2f6dda3784606184a1510863fddf304d57c",
+    },
+    ("paper", "metaworld/window-close"): {
+        "train target policy on metaworld/window-close (seed 0)":
+            "6d9c1e1191f8ffa4a3f3814d27c45993697ca257957235884617dcc0ca962ce2",
+        "train ppo victim on metaworld/window-close (seed 0)":
+            "080fbf7f36f1ad06236497224306c179332af6e3728e91245c22786c6bd676a4",
+        "train tdrt victim on metaworld/window-close (seed 0)":
+            "bd00f522e13503f459cf5ae70e2ae5884490dcf1df30f0e7e8c5830da0cf3761",
+        "collect 20 demonstrations of the target on metaworld/window-close (seed 0)":
+            "b310f70e504b89ea2c10b68e199543dcb9bd6cfa3fe37ec7d6ce1b02cec16fbd",
+    },
+    ("smoke", "smoke/point-reach"): {
+        "train ppo victim on smoke/point-reach (seed 0)":
+            "2c555feb9fb571ff0ac5c806c91d6ef487f5a1b3587d6544b7ea9863deb811a0",
+        "fit pa-ad adversary against ppo on smoke/point-reach (seed 0)":
+            "7711d26bf0e60efd6ed65f4dae8cb479712387eaa09318dd1adaaf8a08cc6aa4",
+        "evaluate bia-ilfo against tdrt on smoke/point-reach (seed 0)":
+            "7aec6cc62361694982c658d674c2cd7666bd98a0aa010c97c34113240b22dfa0",
+    },
+}
+
+
+@pytest.mark.parametrize("budget,scenario", sorted(PINNED))
+def test_cache_keys_are_pinned(budget, scenario):
+    from harness.core import registry
+
+    request = RunRequest((("ppo", {}), ("tdrt", {})), tuple((a, {}) for a in registry.attack_registry
+                                                            if registry.attack_spec(a).source == "harness"),
+                         (scenario,), budget, (0,), Protocol())
+    keys = {j.label: j.key for j in plan(request)}
+    for label, key in PINNED[(budget, scenario)].items():
+        assert keys[label] == key, label
+
+
+def test_every_job_key_is_its_spec_hash():
+    from harness.core.io import content_key
+
+    request = RunRequest((("ppo", {}),), (("random", {}), ("bia-ilfd", {})), ("smoke/point-reach",), "smoke")
+    jobs = plan(request)
+    assert len({j.key for j in jobs}) == len(jobs)
+    for job in jobs:
+        assert job.key == content_key({"job": job.kind, **job.spec})
+        assert all(d in {j.key for j in jobs} for d in job.deps)  # the graph is closed
+    kinds = [j.spec.get("kind") for j in jobs if j.kind == "evaluate"]
+    assert kinds.count("unattacked") == 1 and kinds.count("target") == 1
