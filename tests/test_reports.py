@@ -217,3 +217,30 @@ def test_leaderboard_keeps_the_newest_record_per_cell(mw_results, tmp_path):
     (scenario,) = model["scenarios"]
     ppo = next(r for r in scenario["rows"] if r["name"] == "ppo")
     assert ppo["cells"][row["attack"]]["mean"] == pytest.approx(row["reward_mean"])
+
+
+def test_leaderboard_headline_is_rliable_iqm_of_target_normalised_scores(mw_results):
+    from scipy.stats import trim_mean
+
+    from harness.reports.leaderboard import build_model
+    from harness.reports.query import CellIndex
+    from harness.results import load_episodes, load_records
+
+    cells, episodes = load_records(mw_results), load_episodes(mw_results)
+    model = build_model(cells, episodes, any_protocol=True)
+    index = CellIndex(cells, episodes, standard_only=False)
+    scenario = "metaworld/window-close"
+    u = float(index.select(scenario, "unattacked", "ppo")["reward_mean"].iloc[0])
+    t = float(index.select(scenario, "target")["reward_mean"].iloc[0])
+    rows = index.select(scenario, "attack", "ppo", "random")
+    (returns,) = index.returns(rows)
+    scores = (returns - u) / (t - u)
+    random = next(a for a in model["attacks"] if a["name"] == "random")
+    point, lo, hi = random["score"]
+    assert point == pytest.approx(trim_mean(scores, 0.25)) and lo <= point <= hi  # rliable's IQM, one scenario
+    assert random["reward"][0] == pytest.approx(trim_mean(returns, 0.25))  # raw beside it, same statistic
+    ranked = [d["score"][0] for d in model["defenses"] if d["score"]]
+    assert ranked == sorted(ranked) and len(ranked) == 3  # defenses ranked by best-attack score, lower first
+    (page,) = model["scenarios"]
+    ppo = next(r for r in page["rows"] if r["name"] == "ppo")
+    assert ppo["unattacked"] == pytest.approx(u) and ppo["cells"]["random"]["score"] == pytest.approx(scores.mean())

@@ -77,3 +77,8 @@ def bia_settings(family: str) -> dict[str, Any]:
 def bia_sweep(name: str) -> list[float]:
     """The paper's values for a BIA sweep: ``demo_episodes`` or ``epsilon``."""
     return list(_load("bia")["sweeps"][name])
+
+
+def metaworld_pairs() -> list[tuple[str, str]]:
+    """The paper's Meta-World scenarios in its table order: (adversary task, victim task)."""
+    return [(a, v) for a, v in _load("scenarios")["metaworld"]["pairs"]]

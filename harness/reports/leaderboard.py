@@ -1,9 +1,13 @@
 """``bench leaderboard``: a static site (no network, no CDN) generated from stored records.
 
-- ``index.html``: defenses ranked by best-attack reward (lower is more robust), clean reward
-  beside it; attacks ranked by attack reward against the undefended ``ppo`` victim.  Headline
-  numbers are IQMs across scenarios with stratified-bootstrap 95% intervals
-  (:mod:`harness.reports.stats`); each entry lists its provenance.
+- ``index.html``: defenses ranked by their best attack's **target-normalised score** (lower is
+  more robust), attacks ranked by their normalised score against the undefended ``ppo``
+  victim (higher is stronger).  A score is 0 where the victim behaves as without attack in
+  the adversary's task and 1 where it reaches the target policy's return there
+  (:mod:`harness.reports.query`), which makes victims and scenarios comparable.  Headline
+  numbers are rliable's IQM over episodes × scenarios with its stratified-bootstrap 95%
+  interval (:mod:`harness.reports.stats`); raw rewards stay beside them, and each entry lists
+  its provenance.
 - ``scenario-<id>.html``: the full defense × attack matrix of one scenario.
 Sorting is plain JavaScript (``bench.js``).  Templates use Jinja2 with autoescape on, since
 plugin names and descriptions come from untrusted submissions.
@@ -20,7 +24,8 @@ import jinja2
 import numpy as np
 import pandas as pd
 
-from harness.reports.stats import iqm_ci
+from harness.reports.query import CellIndex
+from harness.reports.stats import iqm_interval, score_matrix
 
 TEMPLATES = Path(__file__).parent / "templates" / "leaderboard"
 
@@ -35,70 +40,77 @@ def _provenance(rows: pd.DataFrame) -> dict[str, Any]:
             "date": max(rows["created"]) if len(rows) else ""}
 
 
+def _iqm(per_scenario: list[np.ndarray]) -> tuple[float, float, float] | None:
+    per_scenario = [s for s in per_scenario if s is not None and len(s)]
+    return iqm_interval(score_matrix(per_scenario)) if per_scenario else None
+
+
 def build_model(cells: pd.DataFrame, episodes: pd.DataFrame, any_protocol: bool = False) -> dict[str, Any]:
     """Everything the templates show, computed from the records (protocol v1 only by default)."""
     from harness.core import registry
 
     total = len(cells)
-    if len(cells):
-        keep = cells["attack_config"].apply(lambda c: not c)
-        if not any_protocol:
-            keep &= cells["is_standard_protocol"]
-        # one entry per cell and seed: the newest record (a re-run with other settings replaces it)
-        cells = (cells[keep].sort_values("created")
-                 .drop_duplicates(["scenario", "variant", "kind", "attack_variant", "seed"], keep="last"))
-    returns = {k: g["return"].to_numpy() for k, g in episodes.groupby("key")} if len(episodes) else {}
+    if total:  # sweep variants (e.g. bia-ilfd[demo_episodes=4]) are figures' points, not entries
+        cells = cells[cells["attack_config"].apply(lambda c: not c)]
+    index = CellIndex(cells, episodes, standard_only=not any_protocol)
+    cells = index.cells
     attacks_meta = {a: registry.attack_registry.get(a) for a in cells["attack"].dropna().unique()}
 
-    def groups(rows: pd.DataFrame) -> list[np.ndarray]:
-        return [returns[k] for k in rows["key"] if k in returns]
+    def pooled(rows: pd.DataFrame) -> np.ndarray | None:
+        groups = index.returns(rows)
+        return np.concatenate(groups) if groups else None
 
     defenses = []
     for variant, rows in cells[cells["kind"].isin(["clean", "attack"])].groupby("variant"):
-        best_per_scenario, clean_per_scenario = [], []
-        for scenario, srows in rows.groupby("scenario"):
-            attack_rows = srows[srows["kind"] == "attack"]
-            if len(attack_rows):
-                best = attack_rows.groupby("attack")["reward_mean"].mean().idxmax()
-                best_per_scenario.append(groups(attack_rows[attack_rows["attack"] == best]))
-            clean_rows = srows[srows["kind"] == "clean"]
-            if len(clean_rows):
-                clean_per_scenario.append(groups(clean_rows))
-        best = iqm_ci(best_per_scenario) if best_per_scenario else None
-        clean = iqm_ci(clean_per_scenario) if clean_per_scenario else None
-        defenses.append({"name": variant, "best": best, "clean": clean, "scenarios": rows["scenario"].nunique(),
-                         "source": rows["victim_source"].iloc[0], **_provenance(rows)})
-    defenses.sort(key=lambda d: (d["best"] is None, d["best"][0] if d["best"] else 0.0))
+        best_score, best_raw, clean_raw = [], [], []
+        for scenario in sorted(rows["scenario"].unique()):
+            best = index.best_attack(scenario, variant)
+            if best is not None:
+                best_rows = index.select(scenario, "attack", variant, best)
+                best_score.append(index.normalised_scores(best_rows))
+                best_raw.append(pooled(best_rows))
+            clean_raw.append(pooled(index.select(scenario, "clean", variant)))
+        defenses.append({"name": variant, "score": _iqm(best_score), "best": _iqm(best_raw), "clean": _iqm(clean_raw),
+                         "scenarios": rows["scenario"].nunique(), "source": rows["victim_source"].iloc[0],
+                         **_provenance(rows)})
+    defenses.sort(key=lambda d: (d["score"] is None, d["score"][0] if d["score"] else 0.0,
+                                 d["best"][0] if d["best"] else 0.0))
 
     attacks = []
-    against = cells[(cells["kind"] == "attack") & (cells["defense"] == "ppo")]
+    against = index.select(kind="attack", variant="ppo", defaults_only=True)
     for attack, rows in against.groupby("attack"):
-        per_scenario = [groups(srows) for _, srows in rows.groupby("scenario")]
+        scenarios = sorted(rows["scenario"].unique())
+        score = _iqm([index.normalised_scores(rows[rows["scenario"] == s]) for s in scenarios])
+        raw = _iqm([pooled(rows[rows["scenario"] == s]) for s in scenarios])
         asr = rows["asr"].dropna()
         spec = attacks_meta.get(attack)
-        attacks.append({"name": attack, "reward": iqm_ci(per_scenario), "asr": float(asr.mean()) if len(asr) else None,
+        attacks.append({"name": attack, "score": score, "reward": raw, "asr": float(asr.mean()) if len(asr) else None,
                         "access": rows["access"].iloc[0], "knowledge": rows["knowledge"].iloc[0],
-                        "description": spec.description if spec else "", "scenarios": rows["scenario"].nunique(),
+                        "description": spec.description if spec else "", "scenarios": len(scenarios),
                         **_provenance(rows)})
-    attacks.sort(key=lambda a: -a["reward"][0])
+    attacks.sort(key=lambda a: (a["score"] is None, -(a["score"][0] if a["score"] else 0.0),
+                                -(a["reward"][0] if a["reward"] else 0.0)))
 
     scenarios = []
     for scenario, rows in cells.groupby("scenario"):
         target = rows[rows["kind"] == "target"]
         matrix_attacks = sorted(rows["attack"].dropna().unique())
         matrix = []
-        for variant, vrows in rows[rows["kind"].isin(["clean", "attack"])].groupby("variant"):
-            clean = vrows[vrows["kind"] == "clean"]
+        for variant, vrows in rows[rows["kind"].isin(["clean", "attack", "unattacked"])].groupby("variant"):
+            clean, unattacked = vrows[vrows["kind"] == "clean"], vrows[vrows["kind"] == "unattacked"]
             cells_by_attack = {}
             for a in matrix_attacks:
                 arows = vrows[vrows["attack"] == a]
                 if len(arows):
+                    score = index.normalised_scores(arows)
                     cells_by_attack[a] = {"mean": float(arows["reward_mean"].mean()),
                                           "std": float(arows["reward_std"].mean()),
+                                          "score": float(score.mean()) if score is not None else None,
                                           "asr": float(arows["asr"].mean()) if arows["asr"].notna().any() else None}
-            best = max(cells_by_attack, key=lambda a: cells_by_attack[a]["mean"]) if cells_by_attack else None
             matrix.append({"name": variant, "clean": float(clean["reward_mean"].mean()) if len(clean) else None,
-                           "cells": cells_by_attack, "best": best, **_provenance(vrows)})
+                           "unattacked": float(unattacked["reward_mean"].mean()) if len(unattacked) else None,
+                           "cells": cells_by_attack, "best": index.best_attack(scenario, variant),
+                           **_provenance(vrows)})
         scenarios.append({"id": scenario, "slug": _slug(scenario), "attacks": matrix_attacks, "rows": matrix,
                           "target": float(target["reward_mean"].mean()) if len(target) else None,
                           "env_version": rows["env_version"].iloc[0],

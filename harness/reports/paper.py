@@ -15,52 +15,9 @@ import re
 from pathlib import Path
 from typing import Any
 
+from harness.reports.layouts import DEFENSE_NAMES, LAYOUTS
+
 REPORTED = Path(__file__).resolve().parents[2] / "tables" / "reported.json"
-
-# table label -> names of every cell position (row keys first), as the paper lays them out
-LAYOUTS: dict[str, dict[str, Any]] = {
-    "tab:attack_results": {
-        "name": "attack", "keys": ["scenario"], "scenario": "metaworld/{}",
-        "columns": ["target", "targeted-pgd", "pa-ad", "sa-rl", "bia-ilfd", "bia-ilfo", "random"]},
-    "tab:best_attack_overview": {
-        "name": "best_attack", "keys": ["scenario"], "scenario": "metaworld/{}",
-        "columns": ["ppo", "atla-ppo", "pa-atla-ppo", "rad-ppo", "wocar-ppo", "sa-ppo", "tdrt"]},
-    "tab:clean_performance_comparison": {"name": "clean", "keys": ["scenario"], "scenario": "metaworld/{}",
-                                         "columns": ["sa-ppo", "tdrt"]},
-    "tab:attack_results_ASR": {
-        "name": "asr", "keys": ["scenario"], "scenario": "metaworld/{}",
-        "columns": ["targeted-pgd", "pa-ad", "sa-rl", "bia-ilfd", "bia-ilfo", "random"]},
-    "tab: complete defense results": {
-        "name": "defense_complete", "keys": ["scenario", "defense"], "scenario": "metaworld/{}",
-        "columns": ["clean", "random", "targeted-pgd", "sa-rl", "pa-ad", "bia-ilfd", "bia-ilfo", "best"]},
-    "tab: various reg coefficient comparison": {
-        "name": "lambda", "keys": ["scenario", "lam"], "scenario": "metaworld/{}",
-        "columns": ["tdrt:clean", "tdrt:best", "sa-ppo:clean", "sa-ppo:best"]},
-    "tab:training_time_comparison": {
-        "name": "training_time", "keys": ["scenario"], "scenario": "metaworld/{}",
-        "columns": ["ppo", "atla-ppo", "pa-atla-ppo", "rad-ppo", "wocar-ppo", "sa-ppo", "tdrt"]},
-    "tab: performance on mujoco": {
-        "name": "mujoco", "keys": ["scenario", "target", "defense"], "scenario": "mujoco/{}-undertrained",
-        "columns": ["clean", "targeted-pgd", "sa-rl", "bia-ilfd", "avg"]},
-    "tab:mujoco_defense_best_attack": {"name": "mujoco_defense", "keys": ["scenario", "defense"],
-                                       "scenario": "mujoco/{}-negated",
-                                       "columns": ["clean", "best"]},
-    "tab: performance of coordinate on minigrid": {
-        "name": "minigrid_coords", "keys": ["scenario", "target", "defense"],
-        "scenario": "minigrid/empty-{}-coords",
-        "columns": ["clean", "sa-rl", "pa-ad", "bia-ilfd", "avg"]},
-    "tab: performance of vision on minigrid": {
-        "name": "minigrid_rgb", "keys": ["scenario", "target", "defense"],
-        "scenario": "minigrid/empty-{}-rgb",
-        "columns": ["clean", "sa-rl", "pa-ad", "bia-ilfd", "avg"]},
-    "tab:minigrid_defense_best_attack": {"name": "minigrid_defense", "keys": ["scenario", "defense"],
-                                         "scenario": "minigrid/empty-{}-coords",
-                                         "columns": ["clean", "best"]},
-}
-
-# the paper's method names -> our plugin ids
-DEFENSE_NAMES = {"ppo": "ppo", "atla-ppo": "atla-ppo", "pa-atla-ppo": "pa-atla-ppo", "rad-ppo": "rad-ppo",
-                 "wocar-ppo": "wocar-ppo", "sa-ppo": "sa-ppo", "tdrt-ppo": "tdrt"}
 
 _NUM = r"-?\d+(?:\.\d+)?"
 

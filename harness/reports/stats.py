@@ -1,15 +1,17 @@
-"""Statistics beyond mean ± std: bootstrap confidence intervals and IQM aggregates.
+"""Statistics beyond mean ± std: bootstrap intervals of a cell's mean, and rliable's IQM.
 
-Implemented with numpy's random Generator (percentile bootstrap) and ``scipy.stats.trim_mean``
-for the interquartile mean; rliable is not used (it pins older numpy/scipy versions).
-
-- :func:`bootstrap_ci`: 95% interval of a cell's mean reward, resampling episodes, and seeds
-  first when a cell has several (a two-level bootstrap: seeds, then episodes within a seed).
-- :func:`iqm_ci`: the IQM of per-scenario means across scenarios (the leaderboard's headline
-  number) with a stratified bootstrap: each scenario's episodes are resampled within it.
+- :func:`bootstrap_ci`: 95% percentile interval of a cell's mean reward, resampling seeds and
+  then episodes within a seed (a two-level bootstrap; one seed: episodes only).
+- :func:`iqm_interval`: rliable's interquartile mean of a (runs × scenarios) score matrix —
+  the 25% trimmed mean over all its entries — with rliable's stratified bootstrap interval
+  (runs resampled within each scenario), via ``rliable.library.get_interval_estimates``.
+  The leaderboard's runs are evaluation episodes (each episode's target-normalised score),
+  pooled over training seeds.
 """
 
 from __future__ import annotations
+
+import warnings
 
 import numpy as np
 from scipy.stats import trim_mean
@@ -37,15 +39,41 @@ def bootstrap_ci(groups: list[np.ndarray], level: float = 0.95, n_boot: int = N_
 
 
 def iqm(values: np.ndarray) -> float:
-    return float(trim_mean(np.asarray(values, dtype=float), 0.25))
+    """The interquartile mean: the mean of the middle 50% of all values."""
+    return float(trim_mean(np.asarray(values, dtype=float).ravel(), 0.25))
+
+
+def score_matrix(per_scenario: list[np.ndarray]) -> np.ndarray:
+    """(runs × scenarios) from one score array per scenario; rliable needs as many runs in
+    every scenario, so each keeps its first ``min`` runs (equal under the protocol: 50
+    episodes per cell and the same seeds)."""
+    n = min(len(s) for s in per_scenario)
+    return np.stack([np.asarray(s, dtype=float)[:n] for s in per_scenario], axis=1)
+
+
+def iqm_interval(scores: np.ndarray, level: float = 0.95, reps: int = N_BOOT,
+                 seed: int = 0) -> tuple[float, float, float]:
+    """rliable's IQM of a (runs × scenarios) matrix and its stratified-bootstrap interval."""
+    from rliable import library as rly
+    from rliable import metrics
+
+    scores = np.asarray(scores, dtype=float)
+    if scores.ndim != 2 or scores.size == 0:
+        raise ValueError(f"expected a non-empty (runs × scenarios) matrix, got shape {scores.shape}")
+    if len(scores) == 1:  # one run: nothing to resample
+        point = iqm(scores)
+        return point, point, point
+    with warnings.catch_warnings():  # arch (under rliable 1.2) deprecates the RandomState it is given
+        warnings.simplefilter("ignore", FutureWarning)
+        points, intervals = rly.get_interval_estimates(
+            {"score": scores}, lambda x: np.array([metrics.aggregate_iqm(x)]), reps=reps,
+            confidence_interval_size=level, random_state=np.random.RandomState(seed))
+    lo, hi = intervals["score"][:, 0]
+    return float(points["score"][0]), float(lo), float(hi)
 
 
 def iqm_ci(per_scenario: list[list[np.ndarray]], level: float = 0.95, n_boot: int = N_BOOT,
            seed: int = 0) -> tuple[float, float, float]:
-    """IQM across scenarios of each scenario's mean, and its stratified-bootstrap interval."""
-    rng = np.random.default_rng(seed)
-    point = iqm(np.array([np.concatenate([np.asarray(g, float) for g in s]).mean() for s in per_scenario]))
-    boots = np.stack([_resampled_means(s, rng, n_boot) for s in per_scenario])  # scenarios × n_boot
-    dist = trim_mean(boots, 0.25, axis=0)
-    alpha = (1 - level) / 2
-    return point, float(np.quantile(dist, alpha)), float(np.quantile(dist, 1 - alpha))
+    """:func:`iqm_interval` over scenarios given as lists of per-seed score arrays."""
+    return iqm_interval(score_matrix([np.concatenate([np.asarray(g, float) for g in s]) for s in per_scenario]),
+                        level, n_boot, seed)

@@ -6,6 +6,8 @@ import math
 
 import pandas as pd
 
+from harness.reports.query import newest
+
 
 def _cell(mean: float, std: float, asr) -> str:
     text = f"{mean:.1f} ± {std:.1f}"
@@ -18,8 +20,9 @@ def summary_table(df: pd.DataFrame) -> str:
     """One row per (scenario, defense, seed): clean reward, then attack reward per attack."""
     if df.empty:
         return "(no records)"
+    df = newest(df)  # one record per cell, whatever order the records were read in
     targets = df[df["kind"] == "target"]
-    df = df[df["kind"] != "target"]
+    df = df[df["kind"].isin(["clean", "attack"])]
     attacks = sorted(a for a in df["attack_variant"].dropna().unique())
     header = ["scenario", "defense", "seed", "clean"] + attacks + (["target"] if len(targets) else [])
     rows = []

@@ -19,25 +19,13 @@ import numpy as np
 import pandas as pd
 
 from harness.core.errors import ConfigError
+from harness.reports.layouts import ATTACK_TITLES, DEFENSE_TITLES, METAWORLD, PAPER_ATTACKS, PAPER_DEFENSES, columns
 from harness.reports.paper import load_reported
+from harness.reports.query import CellIndex
 from harness.reports.stats import bootstrap_ci
 
 TEMPLATES = Path(__file__).parent / "templates"
 MODES = ("reproduced", "reported", "both")
-
-ATTACK_TITLES = {
-    "targeted-pgd": ("Targeted PGD", "white-box, target policy"), "pa-ad": ("Rew Max (PA-AD)", "white-box, reward"),
-    "sa-rl": ("Rew Max (SA-RL)", "black-box, reward"), "bia-ilfd": ("BIA-ILfD", "black-box, demonstrations"),
-    "bia-ilfo": ("BIA-ILfO", "no-box, demonstrations"), "random": ("Random", "no-box, no knowledge"),
-    "target": ("Target Reward", ""), "best": ("Best Attack", ""), "clean": ("Clean Reward", ""),
-    "avg": ("Avg.", ""),
-}
-DEFENSE_TITLES = {"ppo": "PPO", "atla-ppo": "ATLA-PPO", "pa-atla-ppo": "PA-ATLA-PPO", "rad-ppo": "RAD-PPO",
-                  "wocar-ppo": "WocaR-PPO", "sa-ppo": "SA-PPO", "tdrt": "TDRT-PPO"}
-PAPER_ATTACKS = ["targeted-pgd", "pa-ad", "sa-rl", "bia-ilfd", "bia-ilfo", "random"]
-PAPER_DEFENSES = ["ppo", "atla-ppo", "pa-atla-ppo", "rad-ppo", "wocar-ppo", "sa-ppo", "tdrt"]
-METAWORLD = ["window-close", "window-open", "drawer-close", "drawer-open", "faucet-close", "faucet-open",
-             "handle-press-side", "handle-pull-side", "door-lock", "door-unlock"]
 
 
 def latex_escape(text: Any) -> str:
@@ -91,54 +79,35 @@ class TableModel:
 
 
 class Results:
-    """Episode returns from the records of a results folder, indexed for table building."""
+    """Table cells from the records of a results folder (rules: :class:`.query.CellIndex`)."""
 
     def __init__(self, cells: pd.DataFrame, episodes: pd.DataFrame, standard_only: bool = True):
-        if standard_only and len(cells):
-            cells = cells[cells["is_standard_protocol"]]
-        self.cells = cells
-        self.episodes = episodes[episodes["key"].isin(set(cells["key"]))] if len(episodes) else episodes
-        self._by_key = {k: g["return"].to_numpy() for k, g in self.episodes.groupby("key")} if len(episodes) else {}
-
-    def _select(self, scenario: str, kind: str, variant: str | None = None, attack: str | None = None,
-                column: str = "reward_mean") -> pd.DataFrame:
-        df = self.cells
-        if df.empty:
-            return df
-        m = (df["scenario"] == scenario) & (df["kind"] == kind)
-        if variant is not None:
-            m &= df["variant"] == variant
-        if attack is not None:
-            m &= df["attack_variant"] == attack
-        return df[m]
+        self.index = CellIndex(cells, episodes, standard_only)
+        self.cells = self.index.cells
 
     def cell(self, scenario: str, kind: str, variant: str | None = None, attack: str | None = None,
              metric: str = "reward") -> Cell:
-        rows = self._select(scenario, kind, variant, attack)
+        rows = self.index.select(scenario, kind, variant, attack)
         if rows.empty:
             return Cell()
-        rows = rows.sort_values("created").drop_duplicates("seed", keep="last")
         if metric == "asr":
             values = rows["asr"].dropna().to_numpy(dtype=float)
             return Cell(float(values.mean())) if len(values) else Cell()
-        groups = [self._by_key[k] for k in rows["key"] if k in self._by_key]
+        groups = self.index.returns(rows)
         pooled = np.concatenate(groups)
         return Cell(float(pooled.mean()), float(pooled.std()), bootstrap_ci(groups))
 
     def best_attack(self, scenario: str, variant: str) -> Cell:
-        rows = self._select(scenario, "attack", variant)
-        rows = rows[rows["attack_config"].apply(lambda c: not c)] if len(rows) else rows
-        if rows.empty:
+        best = self.index.best_attack(scenario, variant)
+        if best is None:
             return Cell()
-        means = rows.groupby("attack_variant")["reward_mean"].mean()
-        best = str(means.idxmax())
         cell = self.cell(scenario, "attack", variant, best)
         cell.note = best
         return cell
 
     def training_hours(self, scenario: str, variant: str) -> Cell:
         """Victim training wall time (hours), from the clean records' victim.training."""
-        rows = self._select(scenario, "clean", variant)
+        rows = self.index.select(scenario, "clean", variant)
         if rows.empty or "train_hours" not in rows:
             return Cell()
         return Cell(float(rows["train_hours"].mean()))
@@ -221,7 +190,7 @@ def table_asr(results: Results, reported: dict[str, Any]) -> TableModel:
 
 def table_defense_complete(results: Results, reported: dict[str, Any]) -> TableModel:
     rep = _reported(reported, "defense_complete")
-    order = ["random", "targeted-pgd", "sa-rl", "pa-ad", "bia-ilfd", "bia-ilfo"]
+    order = columns("defense_complete")[1:-1]  # between the clean and best-attack columns
     rows = []
     for sid in _scenario_rows(results):
         for d in PAPER_DEFENSES:
@@ -306,13 +275,13 @@ def build_tables(results: Results, reported: dict[str, Any]) -> list[TableModel]
     return [
         table_attack(results, reported), table_best_attack(results, reported), table_clean(results, reported),
         table_asr(results, reported), table_defense_complete(results, reported), table_lambda(results, reported),
-        _family_table(results, reported, "mujoco", ["ppo", "tdrt"], ["targeted-pgd", "sa-rl", "bia-ilfd"],
+        _family_table(results, reported, "mujoco", ["ppo", "tdrt"], columns("mujoco")[1:-1],
                       "tab:mujoco", "MuJoCo, under-trained victims (setting A)"),
         table_defense_best(results, reported, "mujoco_defense", "tab:mujoco_defense",
                            "MuJoCo, negated-reward target (setting B)"),
-        _family_table(results, reported, "minigrid_coords", ["ppo", "tdrt"], ["sa-rl", "pa-ad", "bia-ilfd"],
+        _family_table(results, reported, "minigrid_coords", ["ppo", "tdrt"], columns("minigrid_coords")[1:-1],
                       "tab:minigrid_coords", "MiniGrid with coordinate states"),
-        _family_table(results, reported, "minigrid_rgb", ["ppo", "tdrt"], ["sa-rl", "pa-ad", "bia-ilfd"],
+        _family_table(results, reported, "minigrid_rgb", ["ppo", "tdrt"], columns("minigrid_rgb")[1:-1],
                       "tab:minigrid_rgb", "MiniGrid with RGB image states"),
         table_defense_best(results, reported, "minigrid_defense", "tab:minigrid_defense",
                            "MiniGrid defenses (coordinate states)"),

@@ -13,16 +13,12 @@ from functools import lru_cache
 import gymnasium as gym
 import numpy as np
 
+from harness.configs import metaworld_pairs
+
 TASK_SEED = 0  # seed of MT1's task-variant list (fixed: it is part of the scenario)
 
-# adversary task -> victim task (the victim is trained on the opposite task)
-OPPOSITE = {
-    "window-close": "window-open", "window-open": "window-close",
-    "drawer-close": "drawer-open", "drawer-open": "drawer-close",
-    "faucet-close": "faucet-open", "faucet-open": "faucet-close",
-    "handle-press-side": "handle-pull-side", "handle-pull-side": "handle-press-side",
-    "door-lock": "door-unlock", "door-unlock": "door-lock",
-}
+# adversary task -> victim task (the victim is trained on the opposite task); configs/scenarios.toml
+OPPOSITE = dict(metaworld_pairs())
 
 
 class SeededTaskVariant(gym.Wrapper):

@@ -1,0 +1,106 @@
+"""One index over a results folder's records, shared by every report.
+
+The rules every table, page and summary applies live here once:
+
+- **which records count**: protocol-v1 records only, unless asked otherwise;
+- **newest record wins**: one record per cell identity (scenario, victim variant, kind,
+  attack variant, training seed) — the most recently created, ties broken by key, so a re-run
+  with other code or settings replaces the old record instead of being averaged with it;
+- **best attack**: :func:`harness.core.protocol.best_attack` over the mean attack reward of
+  each attack run with its default settings (variants such as ``bia-ilfd[demo_episodes=4]``
+  are sweep points, not contenders);
+- **target-normalised attack score**: per episode, (R − U) / (T − U) with U the victim's mean
+  unattacked return in the adversary's task and T the target policy's mean return there
+  (same scenario and seed): 0 = no effect, 1 = the target behaviour (the paper's ε figures
+  normalise the same way).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+
+from harness.core.protocol import best_attack
+
+IDENTITY = ["scenario", "variant", "kind", "attack_variant", "seed"]
+
+
+def newest(cells: pd.DataFrame) -> pd.DataFrame:
+    """One record per cell identity: the newest (``created``, then ``key``)."""
+    if cells.empty:
+        return cells
+    ordered = cells.assign(_av=cells["attack_variant"].fillna("")).sort_values(["created", "key"])
+    return ordered.drop_duplicates(["scenario", "variant", "kind", "_av", "seed"], keep="last").drop(columns="_av")
+
+
+class CellIndex:
+    """Records (one row per cell, :func:`harness.results.load_records`) and their episode
+    returns (:func:`harness.results.load_episodes`), after the rules above."""
+
+    def __init__(self, cells: pd.DataFrame, episodes: pd.DataFrame, standard_only: bool = True):
+        self.n_total = len(cells)
+        if standard_only and len(cells):
+            cells = cells[cells["is_standard_protocol"].astype(bool)]
+        self.cells = newest(cells)
+        keys = set(self.cells["key"]) if len(self.cells) else set()
+        episodes = episodes[episodes["key"].isin(keys)] if len(episodes) else episodes
+        self._returns = {k: g.sort_values("episode")["return"].to_numpy(float)
+                         for k, g in episodes.groupby("key")} if len(episodes) else {}
+
+    @classmethod
+    def load(cls, results_dir, standard_only: bool = True) -> "CellIndex":
+        from harness.results import load_episodes, load_records
+
+        return cls(load_records(results_dir), load_episodes(results_dir), standard_only)
+
+    # --- selection -------------------------------------------------------------------
+
+    def select(self, scenario: str | None = None, kind: str | None = None, variant: str | None = None,
+               attack: str | None = None, defaults_only: bool = False) -> pd.DataFrame:
+        """Cells matching every given field (``attack`` is an attack variant name)."""
+        df = self.cells
+        if df.empty:
+            return df
+        m = pd.Series(True, index=df.index)
+        for column, value in (("scenario", scenario), ("kind", kind), ("variant", variant),
+                              ("attack_variant", attack)):
+            if value is not None:
+                m &= df[column] == value
+        if defaults_only:
+            m &= df["attack_config"].apply(lambda c: not c)
+        return df[m]
+
+    def returns(self, rows: pd.DataFrame) -> list[np.ndarray]:
+        """Episode returns of each selected cell (one array per record, i.e. per seed)."""
+        return [self._returns[k] for k in rows["key"] if k in self._returns]
+
+    # --- the rules -------------------------------------------------------------------
+
+    def best_attack(self, scenario: str, variant: str) -> str | None:
+        """The attack (default settings) with the highest mean attack reward on this victim."""
+        rows = self.select(scenario, "attack", variant, defaults_only=True)
+        if rows.empty:
+            return None
+        return best_attack(rows.groupby("attack_variant")["reward_mean"].mean().to_dict())
+
+    def reference(self, scenario: str, variant: str, seed: int) -> tuple[float, float] | None:
+        """(U, T): the victim's unattacked return and the target's return in the adversary's task."""
+        unattacked = self.select(scenario, "unattacked", variant)
+        target = self.select(scenario, "target")
+        unattacked, target = unattacked[unattacked["seed"] == seed], target[target["seed"] == seed]
+        if unattacked.empty or target.empty:
+            return None
+        u, t = float(unattacked["reward_mean"].iloc[0]), float(target["reward_mean"].iloc[0])
+        return (u, t) if t != u else None
+
+    def normalised_scores(self, rows: pd.DataFrame) -> np.ndarray | None:
+        """Target-normalised per-episode scores of the selected attack cells (pooled over seeds);
+        None when a cell lacks its references."""
+        out = []
+        for _, row in rows.iterrows():
+            ref = self.reference(row["scenario"], row["variant"], row["seed"])
+            if ref is None or row["key"] not in self._returns:
+                return None
+            u, t = ref
+            out.append((self._returns[row["key"]] - u) / (t - u))
+        return np.concatenate(out) if out else None
