@@ -15,16 +15,17 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).parent))
 
-import harness  # noqa: E402,F401
 from _victims import fresh_victim  # noqa: E402
+
+import harness  # noqa: E402,F401
 from harness.attacks.base import FitContext  # noqa: E402
 from harness.configs import Budget  # noqa: E402
-from harness.engine.demos import collect_demos  # noqa: E402
-from harness.engine.mhat import MHatVecEnv  # noqa: E402
 from harness.core.protocol import Protocol  # noqa: E402
 from harness.core.registry import AccessModel, make_attack, scenario_spec  # noqa: E402
 from harness.core.seeding import seed_everything  # noqa: E402
 from harness.core.threat import make_view  # noqa: E402
+from harness.engine.demos import collect_demos  # noqa: E402
+from harness.engine.mhat import MHatVecEnv  # noqa: E402
 
 
 def measure(scenario_id: str = "metaworld/window-close", steps: int = 20_000) -> dict:

@@ -14,11 +14,12 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).parent))
 
-import harness  # noqa: E402,F401
 from _victims import fresh_victim  # noqa: E402
-from harness.engine.evaluate import evaluate  # noqa: E402
+
+import harness  # noqa: E402,F401
 from harness.core.registry import make_attack, scenario_spec  # noqa: E402
 from harness.core.seeding import seed_everything  # noqa: E402
+from harness.engine.evaluate import evaluate  # noqa: E402
 
 
 def measure(scenario_id: str = "metaworld/window-close", episodes: int = 50, sequential: int = 5) -> dict:

@@ -15,9 +15,9 @@ from pathlib import Path
 
 import harness  # noqa: F401
 from harness.configs import Budget
-from harness.defenses.base import TrainContext
 from harness.core.protocol import Protocol
 from harness.core.registry import make_defense, scenario_spec
+from harness.defenses.base import TrainContext
 
 VARIANTS = [("ppo", {}), ("tdrt", {"solver": "pgd"}), ("tdrt", {"solver": "ibp"}), ("tdrt", {"solver": "crown-ibp"}),
             ("sa-ppo", {"solver": "pgd"})]
@@ -36,7 +36,7 @@ def measure(scenario_id: str = "metaworld/window-close", steps: int = 40_000,
         with tempfile.TemporaryDirectory() as tmp:
             start = time.perf_counter()
             defense.train(TrainContext(scenario, Protocol(), budget, 0, Path(tmp), show_progress=False))
-            times[(defense_id, config.get("solver"))] = wall = time.perf_counter() - start
+            times[(defense_id, config.get("solver"))] = time.perf_counter() - start
     base = times[("ppo", None)]
     return {"scenario": scenario_id, "steps": steps,
             "seconds": {f"{d}:{s or '-'}": w for (d, s), w in times.items()},

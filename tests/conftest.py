@@ -33,9 +33,9 @@ SMOKE_RUN = ("run", "--defense", "ppo", "--attacks", "random", "--suite", "smoke
 @pytest.fixture(scope="session")
 def smoke_victim(tmp_path_factory):
     """A PPO victim trained on the smoke scenario at the smoke budget (shared by tests)."""
+    from harness.core.protocol import Protocol
     from harness.pipeline.runners import JobContext, run_train_victim
     from harness.pipeline.specs import victim_job
-    from harness.core.protocol import Protocol
 
     root = tmp_path_factory.mktemp("victim")
     ctx = JobContext(store_root=str(root / "cache"), results_dir=str(root / "results"), show_progress=False)

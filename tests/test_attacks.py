@@ -7,8 +7,8 @@ from stable_baselines3.common.vec_env import DummyVecEnv
 
 from harness.attacks.pa_ad import pa_ad_actor
 from harness.attacks.targeted_pgd import targeted_pgd
-from harness.engine.mhat import MHatVecEnv
 from harness.core.registry import scenario_spec
+from harness.engine.mhat import MHatVecEnv
 from harness.sb3.victim import action_params
 
 POINT = scenario_spec("smoke/point-reach")

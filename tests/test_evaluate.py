@@ -1,7 +1,7 @@
 import numpy as np
 
-from harness.engine.evaluate import evaluate
 from harness.core.registry import make_attack, scenario_spec
+from harness.engine.evaluate import evaluate
 
 
 def test_episode_seeds_do_not_depend_on_worker_count(smoke_victim):
@@ -40,6 +40,7 @@ def test_records_raw_rewards(smoke_victim):
 def test_metaworld_in_subprocess_workers(smoke_victim):
     """Real Meta-World, AsyncVectorEnv workers, success flag read from info."""
     import gymnasium as gym
+
     from harness.sb3.victim import Victim
 
     scenario = scenario_spec("metaworld/window-close")

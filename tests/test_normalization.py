@@ -5,8 +5,8 @@ import pytest
 from stable_baselines3.common.running_mean_std import RunningMeanStd
 from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
 
-from harness.sb3.normalization import FlooredVecNormalize, ObsNormalizer
 from harness.core.protocol import Protocol
+from harness.sb3.normalization import FlooredVecNormalize, ObsNormalizer
 from harness.scenarios.metaworld import make_metaworld
 
 

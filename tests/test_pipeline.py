@@ -2,9 +2,9 @@ import json
 from pathlib import Path
 
 import pytest
+from conftest import SMOKE_RUN
 
 from harness.results import load_episodes, load_records, read_record
-from conftest import SMOKE_RUN
 
 
 def _records(results: Path):

@@ -4,11 +4,11 @@ import json
 
 import pytest
 
+from harness.core.protocol import Protocol
+from harness.core.registry import make_defense, scenario_spec
 from harness.engine.evaluate import evaluate
 from harness.pipeline.runners import JobContext, run_train_victim
 from harness.pipeline.specs import victim_job
-from harness.core.protocol import Protocol
-from harness.core.registry import make_defense, scenario_spec
 
 
 def _train(tmp_path, scenario: str, budget: str):

@@ -4,8 +4,8 @@ import textwrap
 
 import pytest
 
-from harness.core import registry
 from harness.attacks.base import Attack
+from harness.core import registry
 from harness.core.registry import AccessModel, PluginContractError, UnknownPluginError
 
 

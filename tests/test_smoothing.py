@@ -8,12 +8,19 @@ import torch as th
 from stable_baselines3.common.env_util import make_vec_env
 
 from harness.configs import Budget
-from harness.defenses.base import TrainContext
-from harness.defenses.smoothing import (SmoothedPPO, SmoothingConfig, ibp_kl_bound, pgd_max_kl, policy_kl,
-                                        smoothing_regularizer, smoothing_weights)
-from harness.sb3.victim import action_params
 from harness.core.protocol import Protocol
 from harness.core.registry import make_defense, scenario_spec
+from harness.defenses.base import TrainContext
+from harness.defenses.smoothing import (
+    SmoothedPPO,
+    SmoothingConfig,
+    ibp_kl_bound,
+    pgd_max_kl,
+    policy_kl,
+    smoothing_regularizer,
+    smoothing_weights,
+)
+from harness.sb3.victim import action_params
 from harness.scenarios.minigrid import make_minigrid
 from harness.scenarios.smoke import make_point_reach
 

@@ -4,9 +4,9 @@ import pytest
 import torch
 
 from harness.attacks.base import Attack
-from harness.engine.evaluate import evaluate
 from harness.core.registry import AccessModel, AttackSpec, scenario_spec
 from harness.core.threat import AccessDenied, BallStats, make_view, project
+from harness.engine.evaluate import evaluate
 
 
 def test_project_keeps_every_observation_in_the_ball_and_counts_violations():
