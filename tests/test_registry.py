@@ -84,3 +84,51 @@ def test_cli_list(bench):
     assert rc == 0 and "metaworld" in out
     rc, out, _ = bench("list", "defenses")
     assert rc == 0 and out.startswith("ppo")
+
+
+def test_one_generic_registry_refuses_collisions_and_bad_declarations(monkeypatch):
+    from harness.core.errors import DuplicateIdError
+
+    monkeypatch.setattr(registry, "attack_registry", registry.attack_registry.copy())
+    same = registry.attack_spec("random")
+    assert registry.register_attack(same.id, same.entry_point, same.description, same.access,
+                                    same.knowledge) == same  # re-registering the same spec is a no-op
+    with pytest.raises(DuplicateIdError, match="'random' is already registered"):
+        registry.register_attack("random", "my_pkg.attacks:Impostor", "not the harness's", "no-box", "none",
+                                 source="my-pkg==1.0")
+    assert registry.attack_spec("random").entry_point == same.entry_point
+    with pytest.raises(PluginContractError, match="access 'grey-box'"):
+        registry.register_attack("grey", "my_pkg:Grey", "", "grey-box", "none", source="my-pkg==1.0")
+    with pytest.raises(PluginContractError, match="not 'module:attr'"):
+        registry.register_attack("nocolon", "my_pkg.Grey", "", "no-box", "none")
+    with pytest.raises(PluginContractError, match="not valid"):
+        registry.register_attack("a,b", "my_pkg:Grey", "", "no-box", "none")
+
+
+def test_loading_checks_the_base_class_and_settings(monkeypatch):
+    from harness.core.errors import ConfigError
+
+    monkeypatch.setitem(registry.attack_registry, "not-an-attack",
+                        registry.AttackSpec("not-an-attack", "harness.core.protocol:Protocol", "", AccessModel.NO_BOX,
+                                            "none"))
+    with pytest.raises(PluginContractError, match="does not subclass harness.attacks.base.Attack"):
+        registry.make_attack("not-an-attack")
+    with pytest.raises(ConfigError, match="targeted-pgd.*steps"):
+        registry.make_attack("targeted-pgd", steps=3)
+
+
+def test_cli_exits_2_on_bad_input_and_keeps_tracebacks_of_bugs(bench, monkeypatch):
+    from harness.cli import run as run_cmd
+
+    rc, _, err = bench("run", "--suite", "smoke", "--attacks", "targeted-pgd", "--attack-set", "steps=3",
+                       "--dry-run")
+    assert rc == 2 and err.startswith("bench: error:") and "steps" in err
+
+    def bug(args):
+        raise ValueError("an internal bug, not bad input")
+
+    monkeypatch.setattr(run_cmd, "main", bug)
+    from harness.cli import main
+
+    with pytest.raises(ValueError, match="internal bug"):
+        main(["run", "--suite", "smoke"])

@@ -206,3 +206,24 @@ def test_crown_ibp_bounds_are_sound_and_tighter_than_ibp():
         pgd_kl = policy_kl(policy, clean, action_params(policy, s_hat))
         for beta in (0.0, 0.5, 1.0):
             assert th.all(bound_kl(policy, obs, clean, eps, "crown-ibp", beta) >= pgd_kl - 1e-7)
+
+
+def test_smoothed_ppo_honours_sb3s_target_kl_clip_range_vf_and_logs():
+    """SmoothedPPO.train is SB3's PPO.train plus λ·R: the options SB3 users set keep working."""
+    from stable_baselines3.common.logger import configure
+
+    def trained(**kwargs):
+        venv = make_vec_env(make_point_reach, n_envs=2, seed=0)
+        model = SmoothedPPO("MlpPolicy", venv, n_steps=64, batch_size=32, n_epochs=5, seed=0, device="cpu",
+                            learning_rate=1e-2, policy_kwargs={"net_arch": [32, 32]}, smoothing=SmoothingConfig(),
+                            **kwargs)
+        model.set_logger(configure(None, []))
+        model.learn(256)
+        return model
+
+    free, early = trained(), trained(target_kl=1e-9)
+    assert free._n_updates == 5 * 2 and early._n_updates < free._n_updates  # early stop per rollout
+    clipped = trained(clip_range_vf=0.01)
+    logged = clipped.logger.name_to_value
+    assert logged["train/clip_range_vf"] == 0.01
+    assert {"train/approx_kl", "train/entropy_loss", "train/explained_variance", "train/smoothing_regularizer"} <= set(logged)
