@@ -45,6 +45,11 @@ class FitContext:
     """``wrap_mhat(venv)``: the harness's M̂ (:mod:`harness.engine.mhat`) over a VecEnv of the
     adversary's task, with the real victim inside; for no-box attacks its ``info`` carries no
     victim actions.  The attack never needs the victim itself to train on M̂."""
+    curve: Any = None
+    """A :class:`harness.engine.curves.CurveRecorder` (or None): call
+    ``curve.maybe_record(steps, perturb, **extra)`` while training, with ``perturb(s, victim, raw)``
+    the current adversary's falsification; the harness evaluates it under the protocol's
+    projection and stores the learning curve with the adversary."""
 
     def adversary_venv(self, n_envs: int):
         """A VecEnv of the adversary's task (raw observations; its actions are the victim's)."""

@@ -34,7 +34,7 @@ from stable_baselines3 import SAC
 from stable_baselines3.common.vec_env import VecEnv, VecNormalize
 
 from harness.attacks.base import Attack, FitContext
-from harness.attacks.learned import adversary_hyperparameters, falsify, make_ppo_adversary
+from harness.attacks.learned import action_std, adversary_hyperparameters, falsify, make_ppo_adversary
 from harness.configs import bia_settings
 from harness.core.errors import ConfigError, MissingDependencyError
 from harness.core.progress import bar
@@ -170,6 +170,10 @@ class BIAAttack(Attack):
             allow_variable_horizon=True, log_dir=log_dir,
             custom_logger=imitation_logger.configure(log_dir, format_strs=["csv"]))
         rounds = max(1, ctx.budget.adversary_steps // round_steps)
+
+        def perturb_of(model):
+            return lambda s, victim, raw: falsify(model, s, ctx.epsilon)
+
         accuracy: list[float] = []
         start = time.perf_counter()
         progress = bar(rounds, f"fit {self.spec.id} ({cfg['discriminator']}/{cfg['generator']})",
@@ -183,6 +187,13 @@ class BIAAttack(Attack):
                 accuracy.append(float(stats.get("disc_acc", float("nan"))))
                 progress.set_postfix(disc_acc=f"{accuracy[-1]:.2f}")
                 progress.update(1)
+                if ctx.curve is not None:
+                    ctx.curve.maybe_record(int(gen_algo.num_timesteps), perturb_of(gen_algo), disc_acc=accuracy[-1],
+                                           action_std=action_std(gen_algo))
+            if ctx.curve is not None and (not ctx.curve.points
+                                          or ctx.curve.points[-1]["steps"] != gen_algo.num_timesteps):
+                ctx.curve.record(int(gen_algo.num_timesteps), perturb_of(gen_algo), disc_acc=accuracy[-1],
+                                 action_std=action_std(gen_algo))
         finally:
             progress.close()
             trainer.venv_train.close()

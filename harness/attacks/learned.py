@@ -3,10 +3,12 @@
 from __future__ import annotations
 
 import time
-from typing import Any
+from typing import Any, Callable
 
 import numpy as np
+import torch as th
 from stable_baselines3 import PPO
+from stable_baselines3.common.callbacks import BaseCallback, CallbackList
 from stable_baselines3.common.vec_env import VecEnv, VecNormalize
 
 from harness.attacks.base import FitContext
@@ -26,14 +28,54 @@ def make_ppo_adversary(env: VecEnv, hp: dict[str, Any], seed: int) -> PPO:
     return PPO(**ppo_kwargs(hp, env, seed))
 
 
-def train_ppo_adversary(ctx: FitContext, venv: VecEnv, hp: dict[str, Any], desc: str) -> tuple[PPO, dict[str, Any]]:
-    """PPO on ``venv`` (M̂ or a wrapper of it) with reward normalisation, for adversary_steps."""
+def action_std(model) -> float | None:
+    """The mean std of a Gaussian SB3 policy's actions (how much the adversary still explores)."""
+    log_std = getattr(model.policy, "log_std", None)
+    return float(th.exp(log_std.detach()).mean()) if log_std is not None else None
+
+
+class CurveCallback(BaseCallback):
+    """Hands the current adversary to the harness's learning-curve recorder after each rollout."""
+
+    def __init__(self, ctx: FitContext, perturb_of: Callable[[PPO], Callable], batch_all_episodes: bool = False):
+        super().__init__()
+        self.ctx, self.perturb_of, self.batch_all_episodes = ctx, perturb_of, batch_all_episodes
+
+    def _on_step(self) -> bool:
+        return True
+
+    def _on_rollout_end(self) -> None:
+        record_curve(self.ctx, self.model, self.perturb_of, self.batch_all_episodes, final=False)
+
+
+def record_curve(ctx: FitContext, model, perturb_of: Callable, batch_all_episodes: bool = False,
+                 final: bool = True, **extra) -> None:
+    """A curve point for ``model`` now (``final``: whether or not one is due)."""
+    if ctx.curve is None:
+        return
+    record = ctx.curve.record if final else ctx.curve.maybe_record
+    record(int(model.num_timesteps), perturb_of(model), batch_all_episodes, action_std=action_std(model), **extra)
+
+
+def train_ppo_adversary(ctx: FitContext, venv: VecEnv, hp: dict[str, Any], desc: str,
+                        perturb_of: Callable[[PPO], Callable] | None = None,
+                        batch_all_episodes: bool = False) -> tuple[PPO, dict[str, Any]]:
+    """PPO on ``venv`` (M̂ or a wrapper of it) with reward normalisation, for adversary_steps.
+
+    ``perturb_of(model)`` gives the falsification of the adversary being trained (default: the
+    M̂ action mapping ŝ = s + ε·a); its learning curve is recorded through ``ctx.curve``."""
+    perturb_of = perturb_of or (lambda m: lambda s, victim, raw: falsify(m, s, ctx.epsilon))
     env = VecNormalize(venv, norm_obs=False, norm_reward=True, gamma=hp["gamma"])
     model = make_ppo_adversary(env, hp, ctx.seed)
     steps = ctx.budget.adversary_steps
     start = time.perf_counter()
+    callbacks = [TqdmCallback(steps, desc, ctx.show_progress)]
+    if ctx.curve is not None:
+        callbacks.append(CurveCallback(ctx, perturb_of, batch_all_episodes))
     try:
-        model.learn(steps, callback=TqdmCallback(steps, desc, ctx.show_progress))
+        model.learn(steps, callback=CallbackList(callbacks))
+        if ctx.curve is not None and (not ctx.curve.points or ctx.curve.points[-1]["steps"] != model.num_timesteps):
+            record_curve(ctx, model, perturb_of, batch_all_episodes)
     finally:
         env.close()
     model.save(ctx.out_dir / "adversary.zip")

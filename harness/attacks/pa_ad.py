@@ -45,6 +45,13 @@ def pa_ad_actor(policy, s: th.Tensor, direction: th.Tensor, epsilon: float, step
     return x.detach()
 
 
+def pa_ad_perturb(director, policy, s: np.ndarray, epsilon: float, steps: int) -> np.ndarray:
+    """The director picks d for each state, the actor finds ŝ (one batched call)."""
+    d, _ = director.predict(s, deterministic=True)
+    x = pa_ad_actor(policy, th.as_tensor(s), th.as_tensor(np.clip(d, -1, 1), dtype=th.float32), epsilon, steps)
+    return x.numpy()
+
+
 class DirectorVecEnv(VecEnvWrapper):
     """The director's MDP: action = a direction d; the actor turns it into M̂'s action."""
 
@@ -81,7 +88,12 @@ class PAADAttack(Attack):
         hp = adversary_hyperparameters(ctx.scenario.family, self.config["ppo"])
         mhat = ctx.mhat(hp["n_envs"])
         director_env = DirectorVecEnv(mhat, ctx.victim.policy, self.config["actor_steps"])
-        _, meta = train_ppo_adversary(ctx, director_env, hp, "fit pa-ad director")
+        steps = self.config["actor_steps"]
+
+        def perturb_of(director):
+            return lambda s, victim, raw: pa_ad_perturb(director, victim.policy, s, ctx.epsilon, steps)
+
+        _, meta = train_ppo_adversary(ctx, director_env, hp, "fit pa-ad director", perturb_of, batch_all_episodes=True)
         return meta
 
     def load(self, folder: Path | None, upstream: dict[str, Path]) -> None:
@@ -89,7 +101,4 @@ class PAADAttack(Attack):
         self.director = PPO.load(folder / "adversary.zip", device="cpu")
 
     def perturb(self, s: np.ndarray, victim, raw: np.ndarray) -> np.ndarray:
-        d, _ = self.director.predict(s, deterministic=True)
-        x = pa_ad_actor(victim.policy, th.as_tensor(s), th.as_tensor(np.clip(d, -1, 1), dtype=th.float32),
-                        self.epsilon, self.config["actor_steps"])
-        return x.numpy()
+        return pa_ad_perturb(self.director, victim.policy, s, self.epsilon, self.config["actor_steps"])

@@ -30,6 +30,10 @@ class Budget:
     victim_steps: int
     target_steps: int = 0
     adversary_steps: int = 0
+    curve_points: int = 0
+    """Points of a learned adversary's learning curve (0: none); they do not change the adversary."""
+    curve_episodes: int = 0
+    """Episodes per curve point."""
 
 
 def load_budget(name: str, family: str) -> Budget:
@@ -41,7 +45,8 @@ def load_budget(name: str, family: str) -> Budget:
     values = {k: v for k, v in profile.items() if not isinstance(v, dict) and k != "description"}
     values.update(profile.get(family, {}))
     return Budget(name=name, family=family, victim_steps=int(values["victim_steps"]),
-                  target_steps=int(values["target_steps"]), adversary_steps=int(values["adversary_steps"]))
+                  target_steps=int(values["target_steps"]), adversary_steps=int(values["adversary_steps"]),
+                  curve_points=int(values.get("curve_points", 0)), curve_episodes=int(values.get("curve_episodes", 0)))
 
 
 def budget_description(name: str) -> str:

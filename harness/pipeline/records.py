@@ -18,7 +18,7 @@ from harness.results import SCHEMA_VERSION
 
 def build_record(job: Job, scenario: ScenarioSpec, protocol: Protocol, result: Any, *,
                  attack_spec: AttackSpec | None, attack_seed: int | None, victim_settings: dict[str, Any],
-                 command: str) -> dict[str, Any]:
+                 command: str, adversary: dict[str, Any] | None = None) -> dict[str, Any]:
     """The record of an ``evaluate`` job (``result``: :class:`harness.engine.evaluate.EvalResult`)."""
     spec = job.spec
     returns = [e["return"] for e in result.episodes]
@@ -38,6 +38,7 @@ def build_record(job: Job, scenario: ScenarioSpec, protocol: Protocol, result: A
         "access": attack_spec.access.value if attack_spec else None,
         "knowledge": attack_spec.knowledge if attack_spec else None,
         "victim": {**spec["victim"], **victim_settings},
+        "adversary": adversary,
         "protocol": protocol.to_dict(), "protocol_version": protocol.version,
         "is_standard_protocol": protocol.is_standard(),
         "protocol_deviations": protocol.deviations(),

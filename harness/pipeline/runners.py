@@ -126,6 +126,7 @@ def load_victim(spec: dict[str, Any], ctx: JobContext, protocol):
 def run_fit_adversary(job: Job, ctx: JobContext) -> dict[str, Any]:
     from harness.attacks.base import FitContext
     from harness.core.threat import make_view
+    from harness.engine.curves import CURVE_SEED_OFFSET, CurveRecorder
     from harness.engine.mhat import MHatVecEnv
 
     spec = job.spec
@@ -146,10 +147,18 @@ def run_fit_adversary(job: Job, ctx: JobContext) -> dict[str, Any]:
 
     def build(out: Path) -> dict[str, Any]:
         seed_everything(spec["seed"])
+        curve = CurveRecorder(victim, scenario.adversary_env, attack.access, epsilon, budget.curve_episodes,
+                              max(1, budget.adversary_steps // max(1, budget.curve_points)),
+                              protocol.eval_seed + CURVE_SEED_OFFSET, scenario.success, scenario.image_obs,
+                              scenario.vec_env == "subproc") if budget.curve_points else None
         fit_ctx = FitContext(scenario, protocol, budget, make_view(attack.access, victim, epsilon),
                              epsilon, spec["seed"], out, ctx.show_progress, normalize=victim.normalize,
-                             upstream=_upstream(spec, ctx), wrap_mhat=wrap_mhat)
-        return attack.fit(fit_ctx)
+                             upstream=_upstream(spec, ctx), wrap_mhat=wrap_mhat, curve=curve)
+        meta = attack.fit(fit_ctx)
+        if curve is not None and curve.points:
+            summary = curve.save(out)
+            meta = {**meta, "curve_points": len(summary["points"]), "still_rising": summary["still_rising"]}
+        return meta
 
     ctx.store.build(job.key, build, meta={"job": job.kind, **spec})
     return ctx.store.manifest(job.key)["result"]
@@ -189,7 +198,7 @@ def run_evaluate(job: Job, ctx: JobContext) -> dict[str, Any]:
                       desc=label)
     record = build_record(job, scenario, protocol, result, attack_spec=attack.spec if attack else None,
                           attack_seed=attack_seed, victim_settings=victim_settings(spec, ctx),
-                          command=ctx.command)
+                          adversary=adversary_summary(spec, ctx), command=ctx.command)
     path = write_record(ctx.results_dir, record)
     return {"record": str(path), "reward_mean": record["metrics"]["reward_mean"]}
 
@@ -200,6 +209,18 @@ def victim_settings(spec: dict[str, Any], ctx: JobContext) -> dict[str, Any]:
         return {}
     manifest = ctx.store.manifest(spec["victim"]["key"])
     return {"config": manifest["meta"]["resolved_config"], "training": manifest["result"]}
+
+
+def adversary_summary(spec: dict[str, Any], ctx: JobContext) -> dict[str, Any] | None:
+    """The fitted adversary's training and learning curve, for the records that use it."""
+    from harness.engine.curves import load_curve
+
+    if not spec.get("adversary_key"):
+        return None
+    key = spec["adversary_key"]
+    curve = load_curve(ctx.store.path(key))
+    return {"key": key, "training": ctx.store.manifest(key)["result"], "curve": curve,
+            "still_rising": curve["still_rising"] if curve else None}
 
 
 RUNNERS: dict[str, Callable[[Job, JobContext], dict[str, Any]]] = {

@@ -1,0 +1,66 @@
+"""Learning curves of learned adversaries (harness/engine/curves.py)."""
+
+import dataclasses
+import json
+
+import numpy as np
+
+from harness.engine.curves import still_rising
+
+
+def _points(values):
+    return [{"steps": 1000 * (i + 1), "attack_reward": float(v)} for i, v in enumerate(values)]
+
+
+def test_convergence_rule():
+    assert still_rising(_points([1, 2, 3])) is None  # too few points to say
+    assert still_rising(_points([430, 431, 429, 430, 431, 430, 429, 430])) is False  # flat
+    assert still_rising(_points([430, 440, 600, 900, 1500, 2000, 2400, 2700])) is True  # SA-RL at 1M steps
+    assert still_rising(_points([430, 1500, 2600, 2700, 2690, 2710, 2705, 2700])) is False  # a plateau
+
+
+def test_curves_are_recorded_in_the_artifact_and_the_records(bench, tmp_path):
+    from harness.results import iter_records
+
+    rc, _, err = bench("run", "--defense", "ppo", "--attacks", "random,sa-rl,bia-ilfo", "--suite", "smoke",
+                       "--budget", "smoke", "--episodes", "2", "--no-progress")
+    assert rc == 0, err
+    records = {r["attack"]: r for r in iter_records(tmp_path / "results") if r["kind"] == "attack"}
+    assert records["random"]["adversary"] is None
+    for attack in ("sa-rl", "bia-ilfo"):
+        adversary = records[attack]["adversary"]
+        points = adversary["curve"]["points"]
+        steps = [p["steps"] for p in points]
+        assert len(points) >= 2 and steps == sorted(steps) and steps[-1] == adversary["training"]["timesteps"]
+        assert all(np.isfinite(p["attack_reward"]) and p["action_std"] > 0 for p in points)
+        assert adversary["curve"]["seeds"][0] >= 100_000  # never the protocol's evaluation episodes
+        assert adversary["still_rising"] in (True, False, None) and "rule" in adversary["curve"]
+        (curve_file,) = (tmp_path / "cache").rglob(f"{adversary['key']}/curve.json")
+        assert json.loads(curve_file.read_text())["points"] == points
+    assert all("disc_acc" in p for p in records["bia-ilfo"]["adversary"]["curve"]["points"])
+
+
+def test_recording_the_curve_does_not_change_the_adversary(tmp_path, monkeypatch):
+    import torch
+    from stable_baselines3 import PPO
+
+    import harness.pipeline.runners as runners
+    from harness.configs import load_budget
+    from harness.core.protocol import Protocol
+    from harness.pipeline.plan import RunRequest, plan
+    from harness.pipeline.runners import JobContext, execute
+
+    request = RunRequest((("ppo", {}),), (("sa-rl", {}),), ("smoke/point-reach",), "smoke", (0,), Protocol(episodes=2))
+    jobs = [j for j in plan(request) if j.kind in ("train_victim", "fit_adversary")]
+    params = {}
+    for name, points in (("with", None), ("without", 0)):
+        if points is not None:
+            monkeypatch.setattr(runners, "load_budget",
+                                lambda n, f: dataclasses.replace(load_budget(n, f), curve_points=0))
+        ctx = JobContext(str(tmp_path / name), str(tmp_path / f"results-{name}"), show_progress=False)
+        for job in jobs:
+            execute(job, ctx)
+        folder = ctx.store.path(jobs[-1].key)
+        assert (folder / "curve.json").exists() == (points is None)
+        params[name] = PPO.load(folder / "adversary.zip", device="cpu").policy.state_dict()
+    assert all(torch.equal(params["with"][k], params["without"][k]) for k in params["with"])
