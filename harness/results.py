@@ -93,7 +93,8 @@ def iter_records(results: str | Path):
 CELL_COLUMNS = ["scenario", "defense", "variant", "defense_config", "attack", "attack_variant", "attack_config", "kind", "access", "knowledge", "reward_mean",
                 "reward_std", "asr", "episodes", "epsilon", "protocol_version",
                 "is_standard_protocol", "budget", "seed", "victim_source", "ball_violations",
-                "max_linf", "env_version", "harness_commit", "created", "wall_time_s", "key"]
+                "max_linf", "env_version", "harness_commit", "created", "wall_time_s", "key",
+                "adversary_key", "adversary_still_rising"]
 
 
 def load_records(results: str | Path) -> pd.DataFrame:
@@ -113,6 +114,8 @@ def load_records(results: str | Path) -> pd.DataFrame:
             "ball_violations": m["ball_violations"], "max_linf": m["max_linf"],
             "env_version": r["env_version"], "harness_commit": r["provenance"]["harness_commit"],
             "created": r["created"], "wall_time_s": r["provenance"]["wall_time_s"], "key": r["key"],
+            "adversary_key": (r.get("adversary") or {}).get("key"),
+            "adversary_still_rising": (r.get("adversary") or {}).get("still_rising"),
         })
     return pd.DataFrame(rows, columns=CELL_COLUMNS)
 
@@ -126,4 +129,19 @@ def load_episodes(results: str | Path) -> pd.DataFrame:
                          "kind": r["kind"], "seed": r["seeds"]["train"], "key": r["key"],
                          "episode": e["index"], "episode_seed": e["seed"], "return": e["return"],
                          "success": e["success"], "length": e["length"], "max_linf": e["max_linf"]})
+    return pd.DataFrame(rows)
+
+
+def load_curves(results: str | Path) -> pd.DataFrame:
+    """Every learned adversary's learning curve, one row per point, with its record's cell."""
+    rows = []
+    for r in iter_records(results):
+        curve = (r.get("adversary") or {}).get("curve")
+        if not curve or r["kind"] != "attack":
+            continue
+        for p in curve["points"]:
+            rows.append({"scenario": r["scenario"], "variant": r["variant"], "attack": r["attack"],
+                         "attack_variant": r.get("attack_variant"), "seed": r["seeds"]["train"], "key": r["key"],
+                         "created": r["created"], "is_standard_protocol": r["is_standard_protocol"],
+                         "still_rising": r["adversary"].get("still_rising"), **p})
     return pd.DataFrame(rows)

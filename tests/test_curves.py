@@ -39,6 +39,21 @@ def test_curves_are_recorded_in_the_artifact_and_the_records(bench, tmp_path):
         assert json.loads(curve_file.read_text())["points"] == points
     assert all("disc_acc" in p for p in records["bia-ilfo"]["adversary"]["curve"]["points"])
 
+    # a record whose adversary was still rising is marked in the tables and on the page
+    from harness.reports.leaderboard import write_leaderboard
+    from harness.reports.tables import Results
+    from harness.results import load_episodes, load_records, record_path
+
+    marked = records["sa-rl"]
+    marked["adversary"]["still_rising"] = marked["adversary"]["curve"]["still_rising"] = True
+    record_path(tmp_path / "results", marked).write_text(json.dumps(marked))
+    results = Results(load_records(tmp_path / "results"), load_episodes(tmp_path / "results"), standard_only=False)
+    assert results.cell("smoke/point-reach", "attack", "ppo", "sa-rl").unconverged
+    assert not results.cell("smoke/point-reach", "attack", "ppo", "random").unconverged
+    write_leaderboard(tmp_path / "results", tmp_path / "site", any_protocol=True)
+    page = (tmp_path / "site" / "scenario-smoke-point-reach.html").read_text()
+    assert page.count("<polyline") == 2 and "not converged" in page
+
 
 def test_recording_the_curve_does_not_change_the_adversary(tmp_path, monkeypatch):
     import torch
@@ -64,3 +79,12 @@ def test_recording_the_curve_does_not_change_the_adversary(tmp_path, monkeypatch
         assert (folder / "curve.json").exists() == (points is None)
         params[name] = PPO.load(folder / "adversary.zip", device="cpu").policy.state_dict()
     assert all(torch.equal(params["with"][k], params["without"][k]) for k in params["with"])
+
+
+def test_episode_noise_is_not_a_rising_curve():
+    noisy = [{"steps": i, "attack_reward": v, "attack_reward_std": 1.2} for i, v in
+             enumerate([-36.78, -36.77, -36.75, -36.74])]  # 2-episode points on the smoke scenario
+    assert still_rising(noisy, episodes=2) is False
+    sharp = [{"steps": i, "attack_reward": v, "attack_reward_std": 50.0} for i, v in
+             enumerate([430, 600, 1400, 2700])]
+    assert still_rising(sharp, episodes=5) is True

@@ -44,7 +44,7 @@ def tables(args: argparse.Namespace) -> int:
 
     results = existing_results(args.results)
     written = write_tables(results, args.out, args.show, standard_only=not args.any_protocol)
-    for path in written + write_plots(results, Path(args.out) / "figures"):
+    for path in written + write_plots(results, Path(args.out) / "figures", standard_only=not args.any_protocol):
         print(path)
     return 0
 

@@ -28,7 +28,8 @@ from harness.core.specs import AccessModel, EnvRef
 CURVE_SEED_OFFSET = 100_000
 CONVERGENCE_RULE = ("still rising if the mean attack reward of the last quarter of the curve's points "
                     "exceeds that of the quarter before by more than 5% of the curve's range and by more "
-                    "than twice its standard error; unknown with fewer than 4 points")
+                    "than twice the standard error of that difference (from the points' spread and their "
+                    "episodes' spread, whichever is larger); unknown with fewer than 4 points")
 
 Perturb = Callable[[np.ndarray, Any, np.ndarray], np.ndarray]
 
@@ -100,7 +101,7 @@ class CurveRecorder:
     def summary(self) -> dict[str, Any]:
         return {"points": self.points, "episodes_per_point": self.episodes, "every_steps": self.every,
                 "seeds": [self.eval_seed + i for i in range(self.episodes)],
-                "still_rising": still_rising(self.points), "rule": CONVERGENCE_RULE}
+                "still_rising": still_rising(self.points, self.episodes), "rule": CONVERGENCE_RULE}
 
     def save(self, folder: Path) -> dict[str, Any]:
         summary = self.summary()
@@ -108,8 +109,9 @@ class CurveRecorder:
         return summary
 
 
-def still_rising(points: list[dict[str, Any]]) -> bool | None:
-    """The documented convergence test (:data:`CONVERGENCE_RULE`) on a curve's points."""
+def still_rising(points: list[dict[str, Any]], episodes: int = 1) -> bool | None:
+    """The documented convergence test (:data:`CONVERGENCE_RULE`) on a curve's points, each the mean
+    of ``episodes`` episodes (with their std as ``attack_reward_std`` when known)."""
     values = np.array([p["attack_reward"] for p in points], dtype=float)
     if len(values) < 4:
         return None
@@ -117,8 +119,10 @@ def still_rising(points: list[dict[str, Any]]) -> bool | None:
     before, last = values[-2 * w:-w], values[-w:]
     rise = last.mean() - before.mean()
     spread = values.max() - values.min()
-    se = math.sqrt((before.var(ddof=1) if w > 1 else 0.0) / w + (last.var(ddof=1) if w > 1 else 0.0) / w)
-    return bool(rise > 0.05 * spread and rise > 2 * se)
+    between = (before.var(ddof=1) + last.var(ddof=1)) / w if w > 1 else 0.0
+    stds = np.array([p.get("attack_reward_std", 0.0) or 0.0 for p in points[-2 * w:]], dtype=float)
+    within = 2 * float(np.mean(stds ** 2)) / (w * max(1, episodes))
+    return bool(rise > 0.05 * spread and rise > 2 * math.sqrt(max(between, within)))
 
 
 def load_curve(folder: Path) -> dict[str, Any] | None:

@@ -45,7 +45,27 @@ def _iqm(per_scenario: list[np.ndarray]) -> tuple[float, float, float] | None:
     return iqm_interval(score_matrix(per_scenario)) if per_scenario else None
 
 
-def build_model(cells: pd.DataFrame, episodes: pd.DataFrame, any_protocol: bool = False) -> dict[str, Any]:
+def sparkline(points: pd.DataFrame, width: int = 90, height: int = 24) -> str:
+    """SVG polyline coordinates of a learning curve (attack reward vs steps), drawn inline."""
+    x, y = points["steps"].to_numpy(float), points["attack_reward"].to_numpy(float)
+    x = (x - x.min()) / (np.ptp(x) or 1.0) * (width - 2) + 1
+    y = height - 1 - (y - y.min()) / (np.ptp(y) or 1.0) * (height - 2)
+    return " ".join(f"{a:.1f},{b:.1f}" for a, b in zip(x, y))
+
+
+def _curve(curves: pd.DataFrame | None, keys: list[str]) -> dict[str, Any] | None:
+    if curves is None or curves.empty:
+        return None
+    points = curves[curves["key"].isin(keys[:1])].sort_values("steps")  # the first seed's curve
+    if points.empty:
+        return None
+    return {"svg": sparkline(points), "first": float(points["attack_reward"].iloc[0]),
+            "last": float(points["attack_reward"].iloc[-1]), "steps": int(points["steps"].iloc[-1]),
+            "still_rising": points["still_rising"].iloc[0]}
+
+
+def build_model(cells: pd.DataFrame, episodes: pd.DataFrame, any_protocol: bool = False,
+                curves: pd.DataFrame | None = None) -> dict[str, Any]:
     """Everything the templates show, computed from the records (protocol v1 only by default)."""
     from harness.core import registry
 
@@ -105,6 +125,7 @@ def build_model(cells: pd.DataFrame, episodes: pd.DataFrame, any_protocol: bool 
                     score = index.normalised_scores(arows)
                     cells_by_attack[a] = {"mean": float(arows["reward_mean"].mean()),
                                           "std": float(arows["reward_std"].mean()),
+                                          "curve": _curve(curves, list(arows["key"])),
                                           "score": float(score.mean()) if score is not None else None,
                                           "asr": float(arows["asr"].mean()) if arows["asr"].notna().any() else None}
             matrix.append({"name": variant, "clean": float(clean["reward_mean"].mean()) if len(clean) else None,
@@ -122,9 +143,9 @@ def build_model(cells: pd.DataFrame, episodes: pd.DataFrame, any_protocol: bool 
 
 def write_leaderboard(results_dir: str | Path, out: str | Path, any_protocol: bool = False) -> Path:
     from harness.core.io import atomic_write_text
-    from harness.results import load_episodes, load_records
+    from harness.results import load_curves, load_episodes, load_records
 
-    model = build_model(load_records(results_dir), load_episodes(results_dir), any_protocol)
+    model = build_model(load_records(results_dir), load_episodes(results_dir), any_protocol, load_curves(results_dir))
     env = jinja2.Environment(loader=jinja2.FileSystemLoader(TEMPLATES), autoescape=True,
                              undefined=jinja2.StrictUndefined, trim_blocks=True, lstrip_blocks=True)
     env.filters["num"] = lambda x: "–" if x is None else (f"{x:.2f}" if abs(x) < 10 else f"{x:.0f}")

@@ -2,7 +2,9 @@
 
 - attack reward vs ε (``bench sweep epsilon``), one panel per scenario, BIA-ILfD/ILfO;
 - attack reward vs number of demonstrations (``bench sweep demos``);
-- targeted PGD vs ε.
+- targeted PGD vs ε;
+- the learning curve of every learned adversary (attack reward vs training steps, one panel per
+  scenario and victim; a dashed line: the curve was still rising when training stopped).
 Lines are means over episodes; shaded areas ± std / 2, as in the paper's figures.
 """
 
@@ -48,8 +50,46 @@ def _plot(df: pd.DataFrame, x: str, attacks: list[str], xlabel: str, out: Path, 
     return paths
 
 
-def write_plots(results_dir: str | Path, out: str | Path) -> list[Path]:
-    from harness.results import load_records
+def _plot_curves(curves: pd.DataFrame, out: Path) -> list[Path]:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    if curves.empty:
+        return []
+    # the newest record's curve per cell (as every report: harness.reports.query)
+    newest_keys = (curves.sort_values(["created", "key"])
+                   .drop_duplicates(["scenario", "variant", "attack_variant", "seed"], keep="last")["key"])
+    curves = curves[curves["key"].isin(set(newest_keys))]
+    panels = sorted(curves.groupby(["scenario", "variant"]).groups)
+    fig, axes = plt.subplots(1, len(panels), figsize=(4.5 * len(panels), 3.4), squeeze=False)
+    for ax, (scenario, variant) in zip(axes[0], panels):
+        pdf = curves[(curves["scenario"] == scenario) & (curves["variant"] == variant)]
+        for (attack, seed), c in pdf.groupby(["attack_variant", "seed"]):
+            c = c.sort_values("steps")
+            rising = bool(c["still_rising"].iloc[0])
+            line, = ax.plot(c["steps"], c["attack_reward"], marker=".", linestyle="--" if rising else "-",
+                            label=f"{attack} (seed {seed}){' — still rising' if rising else ''}")
+            ax.fill_between(c["steps"], c["attack_reward"] - c["attack_reward_std"] / 2,
+                            c["attack_reward"] + c["attack_reward_std"] / 2, alpha=0.15, color=line.get_color())
+        ax.set_title(f"{scenario}\nvictim {variant}", fontsize="small")
+        ax.set_xlabel("adversary training steps")
+        ax.set_ylabel("attack reward (curve episodes)")
+        ax.legend(fontsize="x-small")
+    fig.tight_layout()
+    out.mkdir(parents=True, exist_ok=True)
+    paths = []
+    for ext in ("png", "pdf"):
+        path = out / f"learning_curves.{ext}"
+        fig.savefig(path)
+        paths.append(path)
+    plt.close(fig)
+    return paths
+
+
+def write_plots(results_dir: str | Path, out: str | Path, standard_only: bool = True) -> list[Path]:
+    from harness.results import load_curves, load_records
 
     df = load_records(results_dir)
     if df.empty:
@@ -64,4 +104,8 @@ def write_plots(results_dir: str | Path, out: str | Path) -> list[Path]:
     demos["demo_episodes"] = demos["attack_config"].apply(lambda c: (c or {}).get("demo_episodes", 20))
     demos = demos[demos["attack"].isin(["bia-ilfd", "bia-ilfo"]) & (demos["epsilon"] == 0.3)]
     paths += _plot(demos, "demo_episodes", ["bia-ilfd", "bia-ilfo"], "demonstration episodes", out, "bia_vs_demos")
+    curves = load_curves(results_dir)
+    if standard_only and len(curves):
+        curves = curves[curves["is_standard_protocol"].astype(bool)]
+    paths += _plot_curves(curves, out)
     return paths

@@ -49,6 +49,7 @@ class Cell:
     bold: bool = False
     note: str = ""  # e.g. which attack was the best one
     percent: bool = False
+    unconverged: bool = False  # the adversary's learning curve was still rising when training stopped
 
     @property
     def excludes_reported(self) -> bool:
@@ -95,7 +96,8 @@ class Results:
             return Cell(float(values.mean())) if len(values) else Cell()
         groups = self.index.returns(rows)
         pooled = np.concatenate(groups)
-        return Cell(float(pooled.mean()), float(pooled.std()), bootstrap_ci(groups))
+        rising = rows["adversary_still_rising"].fillna(False).astype(bool).any() if "adversary_still_rising" in rows else False
+        return Cell(float(pooled.mean()), float(pooled.std()), bootstrap_ci(groups), unconverged=bool(rising))
 
     def best_attack(self, scenario: str, variant: str) -> Cell:
         best = self.index.best_attack(scenario, variant)
