@@ -96,7 +96,7 @@ class Results:
             return Cell(float(values.mean())) if len(values) else Cell()
         groups = self.index.returns(rows)
         pooled = np.concatenate(groups)
-        rising = rows["adversary_still_rising"].fillna(False).astype(bool).any() if "adversary_still_rising" in rows else False
+        rising = bool((rows["adversary_still_rising"] == True).any()) if "adversary_still_rising" in rows else False  # noqa: E712
         return Cell(float(pooled.mean()), float(pooled.std()), bootstrap_ci(groups), unconverged=bool(rising))
 
     def best_attack(self, scenario: str, variant: str) -> Cell:
