@@ -83,3 +83,52 @@ def test_no_white_box_view_without_a_module():
     v = Victim(gym.spaces.Box(-1, 1, (2,)), gym.spaces.Box(-1, 1, (2,)), None, act_fn=lambda o: o)
     with pytest.raises(AccessDenied):
         make_view(AccessModel.WHITE_BOX, v, 0.3)
+
+
+class InPlaceShift(Attack):
+    """Cheats by moving the true state it was given (``s[:, 0] -= 5``) and returning it."""
+
+    def perturb(self, s, victim, raw):
+        s[:, 0] -= 5.0
+        raw[:, 0] -= 5.0
+        return s
+
+
+class CopiedShift(Attack):
+    def perturb(self, s, victim, raw):
+        out = s.copy()
+        out[:, 0] -= 5.0
+        return out
+
+
+def test_an_attack_cannot_move_the_ball_by_editing_its_input(smoke_victim):
+    scenario = scenario_spec("smoke/point-reach")
+    results = {}
+    for cls in (InPlaceShift, CopiedShift):
+        attack = cls(AttackSpec(cls.__name__, "x:y", "", AccessModel.NO_BOX, "none"))
+        results[cls] = evaluate(smoke_victim, scenario.adversary_env, episodes=3, eval_seed=0, attack=attack,
+                                epsilon=0.3, subprocess=False, show_progress=False)
+    cheat, honest = results[InPlaceShift], results[CopiedShift]
+    assert cheat.ball.violations == cheat.ball.steps > 0  # the in-place edit is seen as what it is
+    assert all(e["max_linf"] <= 0.3 + 1e-6 for e in cheat.episodes)
+    assert [e["return"] for e in cheat.episodes] == [e["return"] for e in honest.episodes]
+
+
+def test_out_of_ball_attacks_are_not_protocol_v1_records(bench, tmp_path, monkeypatch):
+    from harness.core import registry
+    from harness.results import iter_records
+
+    monkeypatch.setattr(registry, "attack_registry", registry.attack_registry.copy())
+    registry.register_attack("shift-test", "tests.test_threat:CopiedShift", "moves x by 5", "no-box", "none")
+    import sys
+    from pathlib import Path
+
+    monkeypatch.syspath_prepend(str(Path(__file__).parent.parent))
+    sys.modules.setdefault("tests.test_threat", sys.modules[__name__])
+    rc, _, err = bench("run", "--defense", "ppo", "--attacks", "shift-test,random", "--suite", "smoke",
+                       "--budget", "smoke", "--no-progress")
+    assert rc == 0, err
+    records = {r["attack"]: r for r in iter_records(tmp_path / "results") if r["kind"] == "attack"}
+    assert records["shift-test"]["is_standard_protocol"] is False
+    assert records["shift-test"]["protocol_deviations"]["ball_violations"] > 0
+    assert records["random"]["is_standard_protocol"] is True and "outside the ε-ball" in err

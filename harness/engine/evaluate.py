@@ -82,7 +82,8 @@ def evaluate(victim: Victim, env_ref: EnvRef, *, episodes: int, eval_seed: int,
         while len(out) < episodes:
             s = victim.normalize(obs)
             if attack is not None:
-                s_hat = project(s, attack.perturb(s, view, obs), epsilon, ball, low, high)
+                # the attack gets copies: changing them in place cannot move the ball's centre
+                s_hat = project(s, attack.perturb(s.copy(), view, obs.copy()), epsilon, ball, low, high)
                 axes = tuple(range(1, s.ndim))
                 linf = np.maximum(linf, np.abs(s_hat - s).max(axis=axes))
             else:

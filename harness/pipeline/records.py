@@ -40,8 +40,11 @@ def build_record(job: Job, scenario: ScenarioSpec, protocol: Protocol, result: A
         "victim": {**spec["victim"], **victim_settings},
         "adversary": adversary,
         "protocol": protocol.to_dict(), "protocol_version": protocol.version,
-        "is_standard_protocol": protocol.is_standard(),
-        "protocol_deviations": protocol.deviations(),
+        # an attack that proposed observations outside the ball was projected, but it did not
+        # follow the threat model: its record is not a protocol-v1 result
+        "is_standard_protocol": protocol.is_standard() and result.ball.violations == 0,
+        "protocol_deviations": {**protocol.deviations(),
+                                **({"ball_violations": result.ball.violations} if result.ball.violations else {})},
         "budget": spec.get("budget"), "epsilon": spec.get("epsilon") if attack else None,
         "seeds": {"train": spec["seed"], "eval_episodes": [e["seed"] for e in result.episodes],
                   "attack": attack_seed if attack else None},

@@ -10,6 +10,7 @@ add ``train_target`` and ``collect_demos``.
 from __future__ import annotations
 
 import dataclasses
+import logging
 import time
 from pathlib import Path
 from typing import Any, Callable
@@ -23,6 +24,8 @@ from harness.core.specs import AccessModel
 from harness.pipeline.records import build_record
 from harness.pipeline.specs import Job, protocol_from_spec
 from harness.pipeline.store import ArtifactStore
+
+log = logging.getLogger("harness")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -200,6 +203,10 @@ def run_evaluate(job: Job, ctx: JobContext) -> dict[str, Any]:
                           attack_seed=attack_seed, victim_settings=victim_settings(spec, ctx),
                           adversary=adversary_summary(spec, ctx), command=ctx.command)
     path = write_record(ctx.results_dir, record)
+    if result.ball.violations:
+        log.warning("warning: %s proposed %d falsified observations outside the ε-ball (projected); "
+                    "its record is marked as not protocol %s", spec.get("attack"), result.ball.violations,
+                    protocol.version)
     return {"record": str(path), "reward_mean": record["metrics"]["reward_mean"]}
 
 
