@@ -12,7 +12,7 @@ import argparse
 import logging
 import sys
 
-from harness.cli import evaluate, plugins, reports, run, sweep
+from harness.cli import evaluate, plugins, reports, run, sweep, zoo
 
 EXIT_USAGE = 2
 
@@ -26,6 +26,7 @@ def parser() -> argparse.ArgumentParser:
     sweep.add_parser(sub)
     evaluate.add_parser(sub)
     reports.add_parsers(sub)
+    zoo.add_parser(sub)
     return p
 
 

@@ -71,6 +71,8 @@ def add_run_flags(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seeds", type=csv_ints, default=(0,), help="comma-separated training seeds (default: 0)")
     p.add_argument("--executor", default="serial", help="serial (default)")
     p.add_argument("--dry-run", action="store_true", help="print the job graph and exit")
+    p.add_argument("--zoo", default="default",
+                   help="seed missing artifacts from this zoo folder ('none': never; default: the project's zoo/)")
     add_protocol_flags(p)
 
 
@@ -97,6 +99,7 @@ class RunConfig:
     show_progress: bool = True
     dry_run: bool = False
     command: str = ""
+    zoo: str | None = "default"
 
     @classmethod
     def from_cli(cls, args: argparse.Namespace, *, defenses: list[tuple[str, dict]] | None = None,
@@ -121,9 +124,10 @@ class RunConfig:
             raise MissingInputError(f"cache folder {cache} exists and is not a folder")
         request = RunRequest(tuple(defenses), tuple(attacks), tuple(scenarios), args.budget, tuple(args.seeds),
                              protocol_from_cli(args, epsilon))
+        zoo = None if args.zoo == "none" else args.zoo
         return cls(request, cache, args.results, args.executor, args.force, not args.no_progress, args.dry_run,
-                   shlex.join(["bench", *sys.argv[1:]]))
+                   shlex.join(["bench", *sys.argv[1:]]), zoo)
 
     def context(self) -> JobContext:
         return JobContext(store_root=self.cache, results_dir=self.results, force=self.force,
-                          show_progress=self.show_progress, command=self.command)
+                          show_progress=self.show_progress, command=self.command, zoo=self.zoo)

@@ -58,6 +58,8 @@ def run_serial(jobs: list[Job], ctx: JobContext, echo: Echo) -> dict[str, str]:
         status[job.key] = state
         if state == "cached":
             echo(f"        reused from cache (key {job.key[:12]})")
+        elif state == "zoo":
+            echo(f"        from the zoo (key {job.key[:12]}, checksums verified)")
         else:
             echo(f"        done in {seconds:.1f}s (key {job.key[:12]})")
     return status
@@ -88,8 +90,10 @@ def run_jobs(jobs: list[Job], ctx: JobContext, executor: str = "serial", echo: E
     start = time.perf_counter()
     status = EXECUTORS[executor](jobs, ctx, echo)
     cached = sum(s == "cached" for s in status.values())
+    zoo = sum(s == "zoo" for s in status.values())
     if summary:
-        echo(f"{len(jobs)} jobs in {time.perf_counter() - start:.1f}s: {len(jobs) - cached} run, {cached} reused")
+        echo(f"{len(jobs)} jobs in {time.perf_counter() - start:.1f}s: {len(jobs) - cached - zoo} run, {cached} reused"
+             + (f", {zoo} from the zoo" if zoo else ""))
     return RunResult(jobs, status)
 
 

@@ -35,6 +35,8 @@ class JobContext:
     force: bool = False
     show_progress: bool = True
     command: str = ""
+    zoo: str | None = "default"
+    """Where missing artifacts are seeded from: "default" (the project's ``zoo/``), a folder, or None."""
     victims: dict[str, Any] = dataclasses.field(default_factory=dict, hash=False, compare=False)
     """In-process victims (the Python API's model objects) by their ``sha256``: used instead of
     loading the victim for jobs whose spec names it.  Only the serial executor can use them."""
@@ -202,12 +204,20 @@ def run_evaluate(job: Job, ctx: JobContext) -> dict[str, Any]:
     record = build_record(job, scenario, protocol, result, attack_spec=attack.spec if attack else None,
                           attack_seed=attack_seed, victim_settings=victim_settings(spec, ctx),
                           adversary=adversary_summary(spec, ctx), command=ctx.command)
+    record["artifacts_from_zoo"] = from_zoo(spec, ctx)
     path = write_record(ctx.results_dir, record)
     if result.ball.violations:
         log.warning("warning: %s proposed %d falsified observations outside the ε-ball (projected); "
                     "its record is marked as not protocol %s", spec.get("attack"), result.ball.violations,
                     protocol.version)
     return {"record": str(path), "reward_mean": record["metrics"]["reward_mean"]}
+
+
+def from_zoo(spec: dict[str, Any], ctx: JobContext) -> list[str]:
+    """The keys of the artifacts this cell used that were seeded from the zoo."""
+    keys = [spec["victim"].get("key"), spec.get("adversary_key"), *spec.get("upstream", {}).values()]
+    return [k for k in keys if k and (ctx.store.path(k) / "manifest.json").exists()
+            and ctx.store.manifest(k)["meta"].get("from_zoo")]
 
 
 def victim_settings(spec: dict[str, Any], ctx: JobContext) -> dict[str, Any]:
@@ -244,10 +254,23 @@ def is_done(job: Job, ctx: JobContext) -> bool:
     return ctx.store.has(job.key)
 
 
+def _zoo(ctx: JobContext):
+    from harness.pipeline.zoo import ZOO_DIR, Zoo
+
+    if ctx.zoo is None:
+        return None
+    return Zoo(ZOO_DIR if ctx.zoo == "default" else ctx.zoo)
+
+
 def execute(job: Job, ctx: JobContext) -> tuple[str, float]:
-    """Run ``job`` unless its output exists (or ``ctx.force``); return (status, seconds)."""
+    """Run ``job`` unless its output exists (or ``ctx.force``); return (status, seconds).
+
+    Status: "cached", "zoo" (an artifact seeded from the zoo, checksums verified) or "done"."""
     if not ctx.force and is_done(job, ctx):
         return "cached", 0.0
     start = time.perf_counter()
+    zoo = _zoo(ctx)
+    if job.kind != "evaluate" and not ctx.force and zoo is not None and zoo.seed(ctx.store, job.key):
+        return "zoo", time.perf_counter() - start
     RUNNERS[job.kind](job, ctx)
     return "done", time.perf_counter() - start

@@ -1,0 +1,106 @@
+"""``bench zoo``: the committed trained artifacts (list, verify, add from the cache, build)."""
+
+from __future__ import annotations
+
+import argparse
+import shlex
+import sys
+
+from harness.cli.config import RunConfig, add_run_flags
+
+ZOO_LIMIT_BYTES = 100 * 2**20
+
+
+def add_parser(sub) -> None:
+    p = sub.add_parser("zoo", help="the trained artifacts that ship with the project")
+    zsub = p.add_subparsers(dest="zoo_command", required=True)
+    ls = zsub.add_parser("list", help="what the zoo holds")
+    ls.add_argument("--zoo-dir", default=None, help="zoo folder (default: the project's zoo/)")
+    ls.set_defaults(handler=list_)
+    ve = zsub.add_parser("verify", help="check every file against its sha256 (exit 2 on a mismatch)")
+    ve.add_argument("--zoo-dir", default=None)
+    ve.set_defaults(handler=verify)
+    ad = zsub.add_parser("add", help="export the artifacts of a run (same options as bench run) from the cache")
+    ad.add_argument("--defense", "--defenses", dest="defenses", default="ppo")
+    ad.add_argument("--attacks", default="all")
+    ad.add_argument("--zoo-dir", default=None)
+    add_run_flags(ad)
+    ad.set_defaults(handler=add, defense_set=[], attack_set=[])
+    bu = zsub.add_parser("build", help="(re)train what the zoo's manifest lists, through the cache, and export it")
+    bu.add_argument("--zoo-dir", default=None)
+    bu.add_argument("--cache", default=None, help="artifact cache (default: $BENCH_CACHE or ./.bench-cache)")
+    bu.add_argument("--no-progress", action="store_true")
+    bu.set_defaults(handler=build)
+
+
+def _zoo(args):
+    from harness.pipeline.zoo import ZOO_DIR, Zoo
+
+    return Zoo(args.zoo_dir or ZOO_DIR)
+
+
+def list_(args: argparse.Namespace) -> int:
+    zoo = _zoo(args)
+    entries = zoo.entries()
+    for e in entries.values():
+        size = sum((zoo.root / e["key"] / n).stat().st_size for n in e["files"] if (zoo.root / e["key"] / n).exists())
+        print(f"{e['key'][:12]}  {e['job']:<14} {size / 2**20:6.1f} MB  {e['label']}\n    rebuilt by: {e['command']}")
+    print(f"{len(entries)} artifacts, {zoo.size_bytes() / 2**20:.1f} MB in {zoo.root}", file=sys.stderr)
+    return 0
+
+
+def verify(args: argparse.Namespace) -> int:
+    from harness.pipeline.zoo import ZooChecksumError
+
+    zoo = _zoo(args)
+    problems = zoo.verify_all()
+    if zoo.size_bytes() > ZOO_LIMIT_BYTES:
+        problems.append(f"the zoo holds {zoo.size_bytes() / 2**20:.0f} MB, over its {ZOO_LIMIT_BYTES // 2**20} MB limit")
+    if problems:
+        raise ZooChecksumError("; ".join(problems))
+    print(f"zoo intact: {len(zoo.entries())} artifacts, every file matches its sha256 ({zoo.root})")
+    return 0
+
+
+def add(args: argparse.Namespace) -> int:
+    from harness.pipeline.plan import plan
+    from harness.pipeline.store import ArtifactStore
+
+    config = RunConfig.from_cli(args)
+    store, zoo = ArtifactStore(config.cache), _zoo(args)
+    command = shlex.join(["bench", "run", "--defense", args.defenses, "--attacks", args.attacks,
+                          *(["--suite", args.suite] if args.suite else []),
+                          *(["--scenarios", args.scenarios] if args.scenarios else []),
+                          "--budget", args.budget, "--seeds", ",".join(map(str, args.seeds))])
+    added = 0
+    for job in plan(config.request):
+        if job.kind == "evaluate":
+            continue
+        if not store.has(job.key):
+            print(f"skipped (not in the cache): {job.label}; run: {command}", file=sys.stderr)
+            continue
+        zoo.add(store, job.key, job.label, command)
+        print(f"added {job.key[:12]}  {job.label}")
+        added += 1
+    print(f"{added} artifacts added; the zoo holds {zoo.size_bytes() / 2**20:.1f} MB", file=sys.stderr)
+    return 0
+
+
+def build(args: argparse.Namespace) -> int:
+    from harness.cli import main
+    from harness.cli.config import default_cache
+    from harness.pipeline.store import ArtifactStore
+
+    zoo = _zoo(args)
+    cache = args.cache or default_cache()
+    entries = zoo.entries()
+    for command in sorted({e["command"] for e in entries.values()}):
+        print(f"bench zoo build: {command}", file=sys.stderr)
+        argv = shlex.split(command)[1:] + ["--cache", cache, "--zoo", "none"] + (["--no-progress"] if args.no_progress else [])
+        if main(argv) != 0:
+            return 1
+    store = ArtifactStore(cache)
+    for e in entries.values():
+        zoo.add(store, e["key"], e["label"], e["command"])
+    print(f"zoo rebuilt: {len(entries)} artifacts", file=sys.stderr)
+    return 0

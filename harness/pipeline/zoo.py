@@ -1,0 +1,144 @@
+"""The zoo: trained artifacts committed with the project, so a run need not retrain them.
+
+``zoo/manifest.json`` lists each artifact by its cache key (:mod:`harness.pipeline.specs`)
+with the sha256 of every file, the store metadata it was built with, the harness commit that
+built it and the exact ``bench`` command that rebuilds it.  Files live in ``zoo/<key>/``.
+SB3 models are stored without their optimiser state (a fresh optimiser's replaces it): the
+policy is bit-identical, the file a third of the size.
+
+A job whose artifact is missing from the cache but present in the zoo is *seeded* from it —
+after its checksums are verified; a file that does not match is refused with a warning and
+the artifact is retrained, never used.  Records list the artifacts that came from the zoo.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import shutil
+from pathlib import Path
+from typing import Any
+
+from harness.core.errors import BenchError
+from harness.core.io import atomic_write_json, file_sha256
+from harness.core.provenance import harness_commit
+from harness.pipeline.store import ArtifactStore
+
+log = logging.getLogger("harness")
+ZOO_DIR = Path(__file__).resolve().parents[2] / "zoo"
+MANIFEST = "manifest.json"
+FORMAT = 1
+
+
+class ZooChecksumError(BenchError):
+    """A zoo file that does not match the checksum its manifest gives."""
+
+
+class Zoo:
+    def __init__(self, root: str | Path = ZOO_DIR):
+        self.root = Path(root)
+
+    # --- the manifest ----------------------------------------------------------------
+
+    def entries(self) -> dict[str, dict[str, Any]]:
+        path = self.root / MANIFEST
+        if not path.is_file():
+            return {}
+        return {e["key"]: e for e in json.loads(path.read_text())["artifacts"]}
+
+    def _write(self, entries: dict[str, dict[str, Any]]) -> None:
+        atomic_write_json(self.root / MANIFEST, {"format": FORMAT, "artifacts": sorted(entries.values(),
+                                                                                    key=lambda e: e["label"])})
+
+    def verify(self, key: str) -> None:
+        """Raise :class:`ZooChecksumError` unless every file of ``key`` matches the manifest."""
+        entry = self.entries().get(key)
+        if entry is None:
+            raise ZooChecksumError(f"artifact {key[:12]} is not in the zoo ({self.root / MANIFEST})")
+        for name, digest in entry["files"].items():
+            f = self.root / key / name
+            if not f.is_file():
+                raise ZooChecksumError(f"zoo artifact {key[:12]} ({entry['label']}): {name} is missing")
+            if file_sha256(f) != digest:
+                raise ZooChecksumError(f"zoo artifact {key[:12]} ({entry['label']}): {name} does not match its "
+                                       f"sha256 in {self.root / MANIFEST}; rebuild it with: {entry['command']}")
+
+    def verify_all(self) -> list[str]:
+        """Every problem found (empty: the zoo is intact)."""
+        problems = []
+        for key in self.entries():
+            try:
+                self.verify(key)
+            except ZooChecksumError as e:
+                problems.append(str(e))
+        return problems
+
+    # --- into the cache ---------------------------------------------------------------
+
+    def seed(self, store: ArtifactStore, key: str) -> bool:
+        """Copy ``key`` into ``store`` if the zoo has it intact; True when it did."""
+        entry = self.entries().get(key)
+        if entry is None:
+            return False
+        try:
+            self.verify(key)
+        except ZooChecksumError as e:
+            log.warning("warning: %s; not used, the artifact will be retrained", e)
+            return False
+
+        def copy(out: Path) -> dict[str, Any]:
+            for name in entry["files"]:
+                (out / name).parent.mkdir(parents=True, exist_ok=True)
+                shutil.copyfile(self.root / key / name, out / name)
+            return {**entry["result"], "from_zoo": True}
+
+        store.build(key, copy, meta={**entry["meta"], "from_zoo": {"harness_commit": entry["harness_commit"],
+                                                                  "command": entry["command"]}})
+        return True
+
+    # --- out of the cache -------------------------------------------------------------
+
+    def add(self, store: ArtifactStore, key: str, label: str, command: str) -> dict[str, Any]:
+        """Export the cached artifact ``key`` into the zoo (SB3 optimiser state dropped)."""
+        if not store.has(key):
+            raise BenchError(f"artifact {key[:12]} is not in the cache {store.root}: run `{command}` first")
+        manifest = store.manifest(key)
+        target = self.root / key
+        tmp = self.root / f".tmp-{key}"
+        shutil.rmtree(tmp, ignore_errors=True)
+        tmp.mkdir(parents=True)
+        files = {}
+        for name in manifest["files"]:
+            src, dst = store.path(key) / name, tmp / name
+            dst.parent.mkdir(parents=True, exist_ok=True)
+            if name.endswith(".zip"):
+                _save_without_optimizer(src, dst)
+            else:
+                shutil.copyfile(src, dst)
+            files[name] = file_sha256(dst)
+        shutil.rmtree(target, ignore_errors=True)
+        tmp.rename(target)
+        result = {k: v for k, v in manifest["result"].items() if k != "from_zoo"}
+        meta = {k: v for k, v in manifest["meta"].items() if k != "from_zoo"}
+        entry = {"key": key, "label": label, "job": meta.get("job"), "command": command,
+                 "harness_commit": harness_commit(), "files": files, "meta": meta, "result": result}
+        entries = self.entries()
+        entries[key] = entry
+        self._write(entries)
+        return entry
+
+    def size_bytes(self) -> int:
+        return sum(f.stat().st_size for f in self.root.rglob("*") if f.is_file()) if self.root.is_dir() else 0
+
+
+def _save_without_optimizer(src: Path, dst: Path) -> None:
+    """Re-save an SB3 model with a fresh optimiser (same policy parameters, no Adam moments)."""
+    from harness.sb3.victim import detect_algorithm
+
+    model = detect_algorithm(src).load(src, device="cpu")
+    optimizer = getattr(model.policy, "optimizer", None)
+    if optimizer is None or type(model).__name__ not in ("PPO", "A2C", "SmoothedPPO"):
+        shutil.copyfile(src, dst)  # off-policy models keep their several optimisers
+        return
+    model.policy.optimizer = type(optimizer)(model.policy.parameters(), **optimizer.defaults)
+    model.save(dst)
