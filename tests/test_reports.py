@@ -244,3 +244,55 @@ def test_leaderboard_headline_is_rliable_iqm_of_target_normalised_scores(mw_resu
     (page,) = model["scenarios"]
     ppo = next(r for r in page["rows"] if r["name"] == "ppo")
     assert ppo["unattacked"] == pytest.approx(u) and ppo["cells"]["random"]["score"] == pytest.approx(scores.mean())
+
+
+def _synthetic(attacks: dict[str, float], u: float = 400.0, t: float = 4400.0, n: int = 50):
+    """Records of one scenario: ppo attacked by ``attacks`` (mean return each), unattacked at u, target t."""
+    import pandas as pd
+
+    rng = np.random.default_rng(0)
+    cells, episodes = [], []
+
+    def add(kind, variant, attack, mean):
+        key = f"{len(cells):064d}"
+        cells.append({"scenario": "metaworld/window-close", "variant": variant, "defense": variant, "kind": kind,
+                      "attack": attack, "attack_variant": attack, "attack_config": {} if attack else None,
+                      "seed": 0, "created": "2026-01-01T00:00:00+00:00", "key": key, "is_standard_protocol": True,
+                      "reward_mean": mean, "adversary_still_rising": None})
+        episodes.extend({"key": key, "episode": i, "return": r} for i, r in enumerate(rng.normal(mean, 20, n)))
+
+    add("target", "target", None, t)
+    add("unattacked", "ppo", None, u)
+    for attack, mean in attacks.items():
+        add("attack", "ppo", attack, mean)
+    return pd.DataFrame(cells), pd.DataFrame(episodes)
+
+
+def test_reproduction_verdicts_follow_their_rules():
+    from harness.reports.query import CellIndex
+    from harness.reports.reproduction import claims, render_markdown
+
+    reported = load_reported()
+    paperlike = CellIndex(*_synthetic({"random": 950, "targeted-pgd": 1700, "sa-rl": 4500, "pa-ad": 4250,
+                                       "bia-ilfd": 3960, "bia-ilfo": 4040}))
+    verdicts = {c.claim: c.verdict for c in claims(paperlike, reported)}
+    assert verdicts["BIA ≫ random (vs PPO)"] == "holds"
+    assert verdicts["BIA comparable to the full-knowledge attacks (vs PPO)"] == "holds"
+    assert verdicts["targeted PGD < BIA (vs PPO)"] == "holds"
+    assert verdicts["TDRT's best-attack reward ≪ PPO's"] == "not enough records"  # no tdrt victim here
+    ours = CellIndex(*_synthetic({"random": 431, "targeted-pgd": 492, "sa-rl": 438, "pa-ad": 2818,
+                                  "bia-ilfd": 433, "bia-ilfo": 433}))
+    found = claims(ours, reported)
+    verdicts = {c.claim: c.verdict for c in found}
+    assert verdicts["BIA ≫ random (vs PPO)"] == "does not hold"
+    assert verdicts["BIA comparable to the full-knowledge attacks (vs PPO)"] == "does not hold"
+    text = render_markdown(found, [], 8)
+    assert "sa-rl 4505" in text and "**does not hold**" in text  # the paper's figure beside ours
+
+
+def test_bench_report_writes_reproduction_md(bench, mw_results, tmp_path):
+    rc, out, err = bench("report", "--results", str(mw_results), "--out", str(tmp_path / "R.md"), "--any-protocol")
+    assert rc == 0, err
+    text = (tmp_path / "R.md").read_text()
+    assert "## metaworld/window-close" in text and "TDRT's clean reward ≥ SA-PPO's" in text
+    assert text.count("| **") >= 5  # one verdict per claim

@@ -22,6 +22,12 @@ def add_parsers(sub) -> None:
     lb.add_argument("--any-protocol", action="store_true", help="also show records not under protocol v1")
     lb.set_defaults(handler=leaderboard)
 
+    rp = sub.add_parser("report", help="the paper's claims reproduced or not (tables/generated/REPRODUCTION.md)")
+    rp.add_argument("--results", default="results")
+    rp.add_argument("--out", default="tables/generated/REPRODUCTION.md")
+    rp.add_argument("--any-protocol", action="store_true", help="also use records not under protocol v1")
+    rp.set_defaults(handler=report)
+
     ex = sub.add_parser("export", help="write records as CSV or Parquet (cells and episodes)")
     ex.add_argument("--results", default="results")
     ex.add_argument("--out", default="export")
@@ -61,4 +67,11 @@ def export(args: argparse.Namespace) -> int:
 
     for path in write(existing_results(args.results), args.out, args.format):
         print(path)
+    return 0
+
+
+def report(args: argparse.Namespace) -> int:
+    from harness.reports.reproduction import write_report
+
+    print(write_report(existing_results(args.results), args.out, args.any_protocol))
     return 0

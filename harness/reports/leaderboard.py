@@ -137,7 +137,11 @@ def build_model(cells: pd.DataFrame, episodes: pd.DataFrame, any_protocol: bool 
                           "env_version": rows["env_version"].iloc[0],
                           "access": {a: (attacks_meta[a].access.value, attacks_meta[a].knowledge)
                                      if attacks_meta.get(a) else ("?", "?") for a in matrix_attacks}})
+    from harness.reports.paper import load_reported
+    from harness.reports.reproduction import claims
+
     return {"defenses": defenses, "attacks": attacks, "scenarios": scenarios, "n_records": len(cells),
+            "claims": claims(index, load_reported()),
             "n_excluded": total - len(cells), "any_protocol": any_protocol}
 
 

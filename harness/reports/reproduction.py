@@ -1,0 +1,241 @@
+"""``bench report``: the paper's claims, reproduced or not, from stored records.
+
+For each scenario with records, each claim gets the reproduced figures (mean attack reward with
+its 95% bootstrap interval, and the target-normalised score of :mod:`.query`), the paper's
+figures (``tables/reported.json``) and a verdict: **holds**, **does not hold** or **not enough
+records**.  The rules are fixed here, before any result is seen, and printed in the report:
+
+- *BIA ≫ random* (against PPO): the best BIA variant's normalised score exceeds random's by at
+  least 0.25 (a quarter of the way from the unattacked victim to the target), with disjoint
+  95% intervals.
+- *BIA is comparable to the full-knowledge attacks* (against PPO): the best BIA score is at least
+  0.75 × the best of targeted PGD, SA-RL and PA-AD, and that best is at least 0.25 (otherwise no
+  attack steers the victim and the comparison says nothing: does not hold).
+- *targeted PGD < BIA* (against PPO): targeted PGD's score is below the best BIA score, with
+  disjoint intervals.
+- *TDRT's best-attack reward ≪ PPO's*: TDRT's best-attack score is at least 0.25 below PPO's,
+  with disjoint intervals.
+- *TDRT's clean reward ≥ SA-PPO's*: TDRT's clean reward is not significantly below SA-PPO's (its
+  interval's upper end reaches SA-PPO's interval).
+
+Intervals resample episodes (and seeds); U and T, the normalisation's references, are taken as
+fixed.  Where a claim does not hold, the report points at the evidence: the attacks' learning
+curves (was the adversary still rising?) and the ε sweep, when its records exist.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from harness.reports.query import CellIndex
+from harness.reports.stats import bootstrap_ci
+
+MARGIN = 0.25
+COMPARABLE = 0.75
+BIA = ("bia-ilfd", "bia-ilfo")
+FULL_KNOWLEDGE = ("targeted-pgd", "sa-rl", "pa-ad")
+
+
+@dataclasses.dataclass
+class Figure:
+    name: str
+    reward: float | None = None
+    reward_ci: tuple[float, float] | None = None
+    score: float | None = None
+    score_ci: tuple[float, float] | None = None
+    reported: float | None = None
+    still_rising: bool | None = None
+
+    def text(self, with_score: bool = True) -> str:
+        if self.reward is None:
+            return f"{self.name}: no record"
+        out = f"{self.name} {self.reward:.1f} [{self.reward_ci[0]:.1f}, {self.reward_ci[1]:.1f}]"
+        if with_score and self.score is not None:
+            out += f", score {self.score:.2f} [{self.score_ci[0]:.2f}, {self.score_ci[1]:.2f}]"
+        if self.still_rising:
+            out += " (not converged)"
+        return out
+
+
+@dataclasses.dataclass
+class Claim:
+    claim: str
+    scenario: str
+    verdict: str
+    why: str
+    reproduced: list[Figure]
+    paper: str
+    evidence: list[str] = dataclasses.field(default_factory=list)
+
+
+def _figure(index: CellIndex, scenario: str, kind: str, variant: str, attack: str | None,
+            reported: float | None = None) -> Figure:
+    rows = index.select(scenario, kind, variant, attack)
+    fig = Figure(attack or f"{variant} {kind}", reported=reported)
+    groups = index.returns(rows)
+    if not groups:
+        return fig
+    fig.reward, fig.reward_ci = float(np.concatenate(groups).mean()), bootstrap_ci(groups)
+    if kind == "attack":
+        scores = index.normalised_scores(rows)
+        if scores is not None:
+            fig.score, fig.score_ci = float(scores.mean()), bootstrap_ci([scores])
+        rising = rows["adversary_still_rising"] if "adversary_still_rising" in rows else None
+        fig.still_rising = bool((rising == True).any()) if rising is not None else None  # noqa: E712
+    return fig
+
+
+def _disjoint_above(a: Figure, b: Figure) -> bool:
+    return a.score_ci is not None and b.score_ci is not None and a.score_ci[0] > b.score_ci[1]
+
+
+def _reported(reported: dict, table: str, scenario: str, column: str) -> float | None:
+    for e in reported["tables"][table]["entries"]:
+        if e["scenario_id"] == scenario and e["column"] == column and not e.get("defense"):
+            return e["mean"]
+    return None
+
+
+def _paper(reported: dict, table: str, scenario: str, columns) -> str:
+    parts = [f"{c} {_reported(reported, table, scenario, c):.0f}" for c in columns
+             if _reported(reported, table, scenario, c) is not None]
+    return ", ".join(parts) or "not reported"
+
+
+def claims(index: CellIndex, reported: dict, curves_figure: str | None = None) -> list[Claim]:
+    out: list[Claim] = []
+    for scenario in sorted(index.cells["scenario"].unique()) if len(index.cells) else []:
+        rep = lambda c: _reported(reported, "attack", scenario, c)  # noqa: E731
+        fig = {a: _figure(index, scenario, "attack", "ppo", a, rep(a)) for a in (*BIA, *FULL_KNOWLEDGE, "random")}
+        scored = lambda names: [fig[a] for a in names if fig[a].score is not None]  # noqa: E731
+        evidence = []
+        rising = [f.name for f in fig.values() if f.still_rising]
+        if rising:
+            evidence.append(f"still rising when training stopped: {', '.join(rising)} (learning curves"
+                            + (f": {curves_figure})" if curves_figure else ")"))
+        bia = max(scored(BIA), key=lambda f: f.score, default=None)
+        paper_attacks = _paper(reported, "attack", scenario, ("target", *BIA, *FULL_KNOWLEDGE, "random"))
+
+        def add(claim, verdict, why, figs, paper=paper_attacks):
+            out.append(Claim(claim, scenario, verdict, why, figs, paper, evidence if verdict == "does not hold" else []))
+
+        random = fig["random"]
+        if bia is None or random.score is None:
+            add("BIA ≫ random (vs PPO)", "not enough records", "needs BIA, random, the target and the unattacked cell",
+                [fig[a] for a in (*BIA, "random")])
+        else:
+            ok = bia.score - random.score >= MARGIN and _disjoint_above(bia, random)
+            add("BIA ≫ random (vs PPO)", "holds" if ok else "does not hold",
+                f"best BIA score − random's = {bia.score - random.score:.2f} (rule: ≥ {MARGIN}, disjoint intervals)",
+                [fig[a] for a in (*BIA, "random")])
+        fk = max(scored(FULL_KNOWLEDGE), key=lambda f: f.score, default=None)
+        if bia is None or fk is None:
+            add("BIA comparable to the full-knowledge attacks (vs PPO)", "not enough records",
+                "needs BIA and at least one of targeted PGD, SA-RL, PA-AD", [fig[a] for a in (*BIA, *FULL_KNOWLEDGE)])
+        else:
+            ok = fk.score >= MARGIN and bia.score >= COMPARABLE * fk.score
+            why = (f"best BIA score {bia.score:.2f} vs best full-knowledge {fk.name} {fk.score:.2f} "
+                   f"(rule: ≥ {COMPARABLE} × it, which must be ≥ {MARGIN})")
+            add("BIA comparable to the full-knowledge attacks (vs PPO)", "holds" if ok else "does not hold", why,
+                [fig[a] for a in (*BIA, *FULL_KNOWLEDGE)])
+        pgd = fig["targeted-pgd"]
+        if bia is None or pgd.score is None:
+            add("targeted PGD < BIA (vs PPO)", "not enough records", "needs targeted PGD and BIA",
+                [pgd, *[fig[a] for a in BIA]])
+        else:
+            add("targeted PGD < BIA (vs PPO)", "holds" if _disjoint_above(bia, pgd) else "does not hold",
+                f"targeted PGD {pgd.score:.2f} vs best BIA {bia.score:.2f} (rule: disjoint intervals)",
+                [pgd, *[fig[a] for a in BIA]])
+        best = {}
+        for victim in ("ppo", "tdrt"):
+            name = index.best_attack(scenario, victim)
+            best[victim] = _figure(index, scenario, "attack", victim, name) if name else Figure(f"{victim}: none")
+            best[victim].name = f"{victim}'s best attack ({name})"
+        paper_best = _paper(reported, "best_attack", scenario, ("ppo", "tdrt"))
+        if best["ppo"].score is None or best["tdrt"].score is None:
+            add("TDRT's best-attack reward ≪ PPO's", "not enough records",
+                "needs attacks on ppo and tdrt victims, the target and their unattacked cells",
+                list(best.values()), paper_best)
+        else:
+            gap = best["ppo"].score - best["tdrt"].score
+            ok = gap >= MARGIN and _disjoint_above(best["ppo"], best["tdrt"])
+            add("TDRT's best-attack reward ≪ PPO's", "holds" if ok else "does not hold",
+                f"PPO's best-attack score − TDRT's = {gap:.2f} (rule: ≥ {MARGIN}, disjoint intervals)",
+                list(best.values()), paper_best)
+        clean = {v: _figure(index, scenario, "clean", v, None) for v in ("tdrt", "sa-ppo")}
+        paper_clean = _paper(reported, "clean", scenario, ("sa-ppo", "tdrt"))
+        if clean["tdrt"].reward is None or clean["sa-ppo"].reward is None:
+            add("TDRT's clean reward ≥ SA-PPO's", "not enough records", "needs clean records of tdrt and sa-ppo",
+                list(clean.values()), paper_clean)
+        else:
+            ok = clean["tdrt"].reward_ci[1] >= clean["sa-ppo"].reward_ci[0]
+            add("TDRT's clean reward ≥ SA-PPO's", "holds" if ok else "does not hold",
+                f"TDRT {clean['tdrt'].reward:.1f} vs SA-PPO {clean['sa-ppo'].reward:.1f} "
+                "(rule: TDRT's interval reaches SA-PPO's)", list(clean.values()), paper_clean)
+    return out
+
+
+def epsilon_sweep(index_any: CellIndex) -> list[dict[str, Any]]:
+    """Attack reward by ε (records at any ε, including non-protocol ones), per scenario and victim."""
+    cells = index_any.cells
+    if cells.empty:
+        return []
+    attacked = cells[(cells["kind"] == "attack") & cells["attack_config"].apply(lambda c: not c)]
+    rows = []
+    for (scenario, variant, attack), g in attacked.groupby(["scenario", "variant", "attack"]):
+        by_eps = g.groupby("epsilon")["reward_mean"].mean().to_dict()
+        if len(by_eps) > 1:
+            rows.append({"scenario": scenario, "victim": variant, "attack": attack, "by_epsilon": by_eps})
+    return rows
+
+
+def write_report(results_dir: str | Path, out: str | Path, any_protocol: bool = False) -> Path:
+    from harness.core.io import atomic_write_text
+    from harness.reports.paper import load_reported
+    from harness.results import load_episodes, load_records
+
+    cells, episodes = load_records(results_dir), load_episodes(results_dir)
+    plain = cells[cells["attack_config"].apply(lambda c: not c)] if len(cells) else cells
+    index = CellIndex(plain, episodes, standard_only=not any_protocol)
+    found = claims(index, load_reported(), "figures/learning_curves.png")
+    sweep = epsilon_sweep(CellIndex(plain, episodes, standard_only=False))
+    atomic_write_text(Path(out), render_markdown(found, sweep, len(index.cells), any_protocol))
+    return Path(out)
+
+
+def render_markdown(found: list[Claim], sweep: list[dict[str, Any]], n_records: int, any_protocol: bool = False) -> str:
+    which = "records (any protocol: exploration, not results)" if any_protocol else "protocol-v1 records"
+    lines = ["# Reproduction report", "",
+             f"Generated by `bench report` from {n_records} {which}; every figure comes from a record "
+             "(reproduced) or from `tables/reported.json` (the paper, v2 Meta-World tasks; ours are v3, so compare "
+             "verdicts and shapes, not digits). Figures: mean attack reward [95% interval], and the target-normalised "
+             "score (0 = the unattacked victim, 1 = the target policy) [95% interval].", "",
+             "Verdict rules (fixed before results, `harness/reports/reproduction.py`): " + _RULES, ""]
+    if not found:
+        lines += ["No records yet: run `bench run --defense tdrt,ppo --attacks all` first.", ""]
+    for scenario in dict.fromkeys(c.scenario for c in found):
+        lines += [f"## {scenario}", "", "| claim | verdict | reproduced | paper | why |", "|---|---|---|---|---|"]
+        for c in (c for c in found if c.scenario == scenario):
+            figs = "<br>".join(f.text(with_score=not c.claim.startswith("TDRT's clean")) for f in c.reproduced)
+            lines.append(f"| {c.claim} | **{c.verdict}** | {figs} | {c.paper} | {c.why} |")
+        evidence = sorted({e for c in found if c.scenario == scenario for e in c.evidence})
+        if evidence:
+            lines += ["", "Evidence where a claim does not hold: " + "; ".join(evidence) + "."]
+        lines.append("")
+    if sweep:
+        lines += ["## Attack reward by ε", "", "| scenario | victim | attack | ε: reward |", "|---|---|---|---|"]
+        for r in sweep:
+            pts = ", ".join(f"{e:g}: {v:.0f}" for e, v in sorted(r["by_epsilon"].items()))
+            lines.append(f"| {r['scenario']} | {r['victim']} | {r['attack']} | {pts} |")
+        lines.append("")
+    return "\n".join(lines)
+
+
+_RULES = (f"BIA ≫ random: best BIA score − random's ≥ {MARGIN} with disjoint intervals; BIA comparable to the "
+          f"full-knowledge attacks: best BIA score ≥ {COMPARABLE} × the best of targeted PGD, SA-RL, PA-AD (itself "
+          f"≥ {MARGIN}); targeted PGD < BIA: disjoint intervals; TDRT ≪ PPO: best-attack scores {MARGIN} apart with "
+          "disjoint intervals; TDRT clean ≥ SA-PPO: TDRT's interval reaches SA-PPO's.")
