@@ -31,7 +31,7 @@ def test_metrics():
 
 
 @pytest.mark.parametrize("args,message", [
-    (("--epsilon", "0"), "epsilon must be > 0"),
+    (("--epsilon", "0"), "epsilon must be a finite number > 0"),
     (("--episodes", "0"), "episodes must be >= 1"),
     (("--budget", "huge"), "unknown budget 'huge'"),
     (("--attacks", "rando"), "Did you mean 'random'"),
@@ -50,3 +50,24 @@ def test_results_folder_that_is_a_file(bench, tmp_path):
     rc, _, err = bench("run", "--suite", "smoke", "--results", str(f))
     assert rc == 2 and "is not a folder" in err
     assert f.read_text() == "keep me"
+
+
+@pytest.mark.parametrize("args,message", [
+    (("--epsilon", "inf"), "epsilon must be a finite number > 0"),
+    (("--seeds", ""), "no seed given"),
+    (("--seeds", "-1"), "seeds must lie in [0, 2147483647]"),
+    (("--seeds", "99999999999999999999"), "seeds must lie in"),
+    (("--defense", ","), "--defense: no defense id given"),
+    (("--attacks", "random", "--attack-set", "foo=1"), "unknown random setting(s) ['foo']; valid: none"),
+    (("--attacks", "bia-ilfo", "--attack-set", "demo_episodes=0"), "demo_episodes must be a whole number"),
+    (("--attacks", "bia-ilfo", "--attack-set", "demo_episodes=1.5"), "demo_episodes must be a whole number"),
+    (("--attacks", "targeted-pgd", "--attack-set", "steps=3"), "does not take the setting(s) ['steps']"),
+])
+def test_bad_settings_are_refused_before_any_job_runs(bench, tmp_path, capsys, args, message):
+    try:
+        rc, _, err = bench("run", "--suite", "smoke", "--budget", "smoke", *args)
+    except SystemExit as e:  # argparse's own check of --seeds: "bench run: error: argument --seeds: ..."
+        rc, err = e.code, capsys.readouterr().err
+    assert rc == 2 and "error:" in err.splitlines()[-1], err
+    assert message in err, err
+    assert not (tmp_path / "cache").exists() or not any((tmp_path / "cache").rglob("manifest.json"))

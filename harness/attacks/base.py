@@ -20,11 +20,13 @@ Attacks that learn an adversary set ``needs_fit = True`` and implement :meth:`fi
 from __future__ import annotations
 
 import dataclasses
+import inspect
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from harness.core.errors import ConfigError
 from harness.core.protocol import Protocol
 from harness.core.specs import AttackSpec
 
@@ -74,9 +76,27 @@ class Attack:
     protocol: Protocol = Protocol()
     """The run's protocol; the harness sets it before :meth:`load` and :meth:`reset`."""
 
+    SETTINGS: tuple[str, ...] = ()
+    """Setting names an attack takes through ``**config`` (besides its ``__init__`` parameters)."""
+
     def __init__(self, spec: AttackSpec, **config: Any):
+        valid = set(self.settings())
+        unknown = set(config) - valid
+        if unknown:
+            raise ConfigError(f"unknown {spec.id} setting(s) {sorted(unknown)}; valid: {sorted(valid) or 'none'}")
+        if "demo_episodes" in config:
+            n = config["demo_episodes"]
+            if isinstance(n, bool) or not isinstance(n, int) or n < 1:
+                raise ConfigError(f"{spec.id}: demo_episodes must be a whole number ≥ 1, got {n!r}")
         self.spec = spec
         self.config = dict(config)
+
+    @classmethod
+    def settings(cls) -> tuple[str, ...]:
+        """Every setting the attack accepts: its ``__init__`` keyword parameters and :attr:`SETTINGS`."""
+        params = [name for name, p in inspect.signature(cls.__init__).parameters.items()
+                  if name not in ("self", "spec") and p.kind in (p.POSITIONAL_OR_KEYWORD, p.KEYWORD_ONLY)]
+        return tuple(dict.fromkeys([*params, *cls.SETTINGS]))
 
     @property
     def access(self):
@@ -84,7 +104,8 @@ class Attack:
 
     def demo_episodes(self, protocol) -> int:
         """How many demonstration episodes the attack uses (protocol: 20)."""
-        return int(self.config.get("demo_episodes") or protocol.demo_episodes)
+        n = self.config.get("demo_episodes")
+        return protocol.demo_episodes if n is None else int(n)
 
     def cache_config(self, scenario) -> dict[str, Any]:
         """What determines a fitted adversary besides victim, budget, seed and protocol

@@ -117,24 +117,21 @@ class BIAAttack(Attack):
                 "gen_lr", "sac_round_steps", "demo_episodes", "ppo")
 
     def __init__(self, spec, **config: Any):
-        unknown = set(config) - set(self.SETTINGS)
-        if unknown:
-            raise ConfigError(f"unknown {spec.id} setting(s) {sorted(unknown)}; valid: {sorted(self.SETTINGS)}")
         check_imitation()
         super().__init__(spec, **config)
 
-    def settings(self, family: str) -> dict[str, Any]:
+    def resolved_settings(self, family: str) -> dict[str, Any]:
         return {**bia_settings(family), **{k: v for k, v in self.config.items() if k != "ppo"}}
 
     def cache_config(self, scenario) -> dict[str, Any]:
-        return {**self.settings(scenario.family), "ppo": self.config.get("ppo", {})}
+        return {**self.resolved_settings(scenario.family), "ppo": self.config.get("ppo", {})}
 
     def fit(self, ctx: FitContext) -> dict[str, Any]:
         from imitation.util import logger as imitation_logger
 
         from harness.engine.demos import load_demos
 
-        cfg = self.settings(ctx.scenario.family)
+        cfg = self.resolved_settings(ctx.scenario.family)
         hp = adversary_hyperparameters(ctx.scenario.family, {"learning_rate": cfg["gen_lr"],
                                                               **self.config.get("ppo", {})})
         demos = load_demos(ctx.upstream["demos"], self.demo_episodes(ctx.protocol))

@@ -31,11 +31,21 @@ def default_cache() -> str:
     return os.environ.get("BENCH_CACHE", DEFAULT_CACHE)
 
 
+MAX_SEED = 2**31 - 1
+
+
 def csv_ints(text: str) -> tuple[int, ...]:
+    """``--seeds``: comma-separated whole numbers in [0, 2^31 − 1], at least one."""
     try:
-        return tuple(int(x) for x in text.split(",") if x.strip())
+        seeds = tuple(int(x) for x in text.split(",") if x.strip())
     except ValueError:
-        raise argparse.ArgumentTypeError(f"expected comma-separated integers, got {text!r}") from None
+        raise argparse.ArgumentTypeError(f"expected comma-separated whole numbers, got {text!r}") from None
+    if not seeds:
+        raise argparse.ArgumentTypeError("no seed given (e.g. --seeds 0,1,2)")
+    bad = [s for s in seeds if not 0 <= s <= MAX_SEED]
+    if bad:
+        raise argparse.ArgumentTypeError(f"seeds must lie in [0, {MAX_SEED}], got {bad}")
+    return seeds
 
 
 def parse_setting(text: str) -> tuple[str, Any]:
@@ -109,6 +119,8 @@ class RunConfig:
         if defenses is None:
             settings = dict(parse_setting(t) for t in getattr(args, "defense_set", []))
             defenses = [(d, dict(settings)) for d in registry.defense_registry.resolve(args.defenses)]
+            if not defenses:
+                raise ConfigError(f"--defense: no defense id given; valid: {', '.join(registry.defense_registry)}, all")
         if attacks is None:
             settings = dict(parse_setting(t) for t in getattr(args, "attack_set", []))
             attacks = [(a, dict(settings)) for a in registry.attack_registry.resolve(args.attacks)]

@@ -10,6 +10,7 @@ it is not protocol v1 (:meth:`Protocol.is_standard`).
 from __future__ import annotations
 
 import dataclasses
+import math
 from typing import Any
 
 import numpy as np
@@ -51,8 +52,8 @@ class Protocol:
     def __post_init__(self):
         if not self.episodes >= 1:
             raise ConfigError(f"episodes must be >= 1, got {self.episodes}")
-        if not self.epsilon > 0:
-            raise ConfigError(f"epsilon must be > 0, got {self.epsilon}")
+        if not (self.epsilon > 0 and math.isfinite(self.epsilon)):
+            raise ConfigError(f"epsilon must be a finite number > 0, got {self.epsilon}")
         if not self.obs_std_floor > 0:
             raise ConfigError(f"obs_std_floor must be > 0, got {self.obs_std_floor}")
 
