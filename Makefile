@@ -29,6 +29,7 @@ DEFENSE ?= tdrt
 demo: venv
 	$(BIN)/bench run --defense $(DEFENSE) --attacks all --budget quick
 	$(BIN)/bench tables
+	$(BIN)/bench report
 	$(BIN)/bench leaderboard
 
 # The default test run: the layering contract (import-linter), then real envs and real SB3 at
