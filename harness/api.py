@@ -112,5 +112,8 @@ def benchmark(policy: Any, scenario: str, attacks: str | list[str] = "random", *
     save_run(ctx, {"api": "harness.benchmark", "scenario": scenario, "attacks": attack_ids, "victim": vinfo,
                    "budget": budget, "seed": seed, "protocol": protocol.to_dict()}, jobs, executor)
     result = run_jobs(jobs, ctx, executor, echo, summary=False)
+    if result.failed:
+        raise RuntimeError(f"{len(result.failed)} job(s) failed: " + "; ".join(j.label for j in result.failed)
+                           + f" (tracebacks in {Path(results) / 'failures'})")
     df = load_records(results)
     return df[df["key"].isin(result.cells)].reset_index(drop=True)

@@ -132,3 +132,26 @@ def test_out_of_ball_attacks_are_not_protocol_v1_records(bench, tmp_path, monkey
     assert records["shift-test"]["is_standard_protocol"] is False
     assert records["shift-test"]["protocol_deviations"]["ball_violations"] > 0
     assert records["random"]["is_standard_protocol"] is True and "outside the ε-ball" in err
+
+
+class Crash(Attack):
+    def perturb(self, s, victim, raw):
+        raise ZeroDivisionError("a bug in the plugin")
+
+
+def test_a_crashing_attack_fails_alone_and_the_others_run(bench, tmp_path, monkeypatch):
+    import sys
+
+    from harness.core import registry
+    from harness.results import iter_records
+
+    monkeypatch.setattr(registry, "attack_registry", registry.attack_registry.copy())
+    sys.modules.setdefault("tests.test_threat", sys.modules[__name__])
+    registry.register_attack("crash-test", "tests.test_threat:Crash", "raises", "no-box", "none")
+    rc, _, err = bench("run", "--defense", "ppo", "--attacks", "crash-test,random", "--suite", "smoke",
+                       "--budget", "smoke", "--episodes", "2", "--no-progress")
+    assert rc == 1
+    assert "ZeroDivisionError: a bug in the plugin" in err and "Traceback" in err and "1 failed" in err
+    assert {r["attack"] for r in iter_records(tmp_path / "results")} == {None, "random"}
+    (failure,) = (tmp_path / "results" / "failures").glob("*.txt")
+    assert "crash-test" in failure.read_text()

@@ -41,6 +41,11 @@ def execute(config: RunConfig) -> int:
     df = load_records(config.results)
     print(summary_table(df[df["key"].isin(result.cells)]))
     print(f"records in {Path(config.results) / 'records'}", file=sys.stderr)
+    if result.failed:
+        print(f"bench: {len(result.failed)} job(s) failed (the others ran; tracebacks in "
+              f"{Path(config.results) / 'failures'}); fix and re-run to resume: "
+              + "; ".join(j.label for j in result.failed), file=sys.stderr)
+        return 1
     return 0
 
 

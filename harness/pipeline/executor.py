@@ -10,11 +10,12 @@ import dataclasses
 import datetime
 import sys
 import time
+import traceback
 from pathlib import Path
 from typing import Callable
 
-from harness.core.errors import UnknownPluginError, UnsupportedError
-from harness.core.io import atomic_write_json, content_key
+from harness.core.errors import BenchError, UnknownPluginError, UnsupportedError
+from harness.core.io import atomic_write_json, atomic_write_text, content_key
 from harness.pipeline.plan import RunRequest, plan
 from harness.pipeline.runners import JobContext, execute, is_done
 from harness.pipeline.specs import Job
@@ -30,6 +31,10 @@ def _stderr(text: str) -> None:
 class RunResult:
     jobs: list[Job]
     status: dict[str, str]  # job key -> "done" | "cached"
+
+    @property
+    def failed(self) -> list[Job]:
+        return [j for j in self.jobs if self.status.get(j.key) == "failed"]
 
     @property
     def cells(self) -> list[str]:
@@ -50,11 +55,34 @@ def describe(jobs: list[Job], ctx: JobContext | None = None) -> str:
     return "\n".join(lines)
 
 
+def _fail(job: Job, ctx: JobContext, error: BaseException, echo: Echo) -> None:
+    """Report a failed job in one line, keep its traceback in the results folder."""
+    text = "".join(traceback.format_exception(error))
+    path = Path(ctx.results_dir) / "failures" / f"{job.key[:12]}.txt"
+    atomic_write_text(path, f"{job.label}\n\n{text}")
+    if not isinstance(error, BenchError):
+        echo(text.rstrip())
+    echo(f"        FAILED: {type(error).__name__}: {error} (traceback in {path})")
+
+
 def run_serial(jobs: list[Job], ctx: JobContext, echo: Echo) -> dict[str, str]:
+    """Run the jobs in order; a failing job does not stop the others, only the jobs that need it."""
     status: dict[str, str] = {}
     for i, job in enumerate(jobs, 1):
         echo(f"[{i}/{len(jobs)}] {job.label} ...")
-        state, seconds = execute(job, ctx)
+        blocked = [d for d in job.deps if status.get(d) in ("failed", "skipped")]
+        if blocked:
+            status[job.key] = "skipped"
+            echo(f"        skipped: needs {blocked[0][:12]}, which failed")
+            continue
+        try:
+            state, seconds = execute(job, ctx)
+        except KeyboardInterrupt:
+            raise
+        except Exception as e:  # noqa: BLE001  (one job's failure must not lose the others)
+            status[job.key] = "failed"
+            _fail(job, ctx, e, echo)
+            continue
         status[job.key] = state
         if state == "cached":
             echo(f"        reused from cache (key {job.key[:12]})")
@@ -89,11 +117,12 @@ def run_jobs(jobs: list[Job], ctx: JobContext, executor: str = "serial", echo: E
         raise UnsupportedError("victims passed as Python objects run only on the serial executor")
     start = time.perf_counter()
     status = EXECUTORS[executor](jobs, ctx, echo)
-    cached = sum(s == "cached" for s in status.values())
-    zoo = sum(s == "zoo" for s in status.values())
+    count = {s: sum(v == s for v in status.values()) for s in ("cached", "zoo", "failed", "skipped")}
+    ran = len(jobs) - sum(count.values())
     if summary:
-        echo(f"{len(jobs)} jobs in {time.perf_counter() - start:.1f}s: {len(jobs) - cached - zoo} run, {cached} reused"
-             + (f", {zoo} from the zoo" if zoo else ""))
+        echo(f"{len(jobs)} jobs in {time.perf_counter() - start:.1f}s: {ran} run, {count['cached']} reused"
+             + (f", {count['zoo']} from the zoo" if count["zoo"] else "")
+             + (f", {count['failed']} failed, {count['skipped']} skipped" if count["failed"] else ""))
     return RunResult(jobs, status)
 
 
