@@ -152,6 +152,7 @@ def write_leaderboard(results_dir: str | Path, out: str | Path, any_protocol: bo
     model = build_model(load_records(results_dir), load_episodes(results_dir), any_protocol, load_curves(results_dir))
     env = jinja2.Environment(loader=jinja2.FileSystemLoader(TEMPLATES), autoescape=True,
                              undefined=jinja2.StrictUndefined, trim_blocks=True, lstrip_blocks=True)
+    env.filters["slug"] = _slug
     env.filters["num"] = lambda x: "–" if x is None else (f"{x:.2f}" if abs(x) < 10 else f"{x:.0f}")
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
