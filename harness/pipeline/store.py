@@ -8,6 +8,7 @@ trusts; on load every file is re-hashed, and a corrupted entry is reported and r
 
 from __future__ import annotations
 
+import datetime
 import json
 import logging
 import shutil
@@ -18,6 +19,7 @@ from typing import Any, Callable
 
 from harness.core.errors import MissingInputError
 from harness.core.io import atomic_write_json, file_sha256
+from harness.core.provenance import harness_commit
 
 log = logging.getLogger("harness")
 MANIFEST = "manifest.json"
@@ -83,7 +85,10 @@ class ArtifactStore:
             extra = fn(tmp) or {}
             files = {p.relative_to(tmp).as_posix(): file_sha256(p)
                      for p in sorted(tmp.rglob("*")) if p.is_file()}
-            atomic_write_json(tmp / MANIFEST, {"key": key, "files": files, "meta": meta, "result": extra})
+            built = {"harness_commit": harness_commit(),
+                     "created": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds")}
+            atomic_write_json(tmp / MANIFEST, {"key": key, "files": files, "meta": meta, "result": extra,
+                                               "built": built})
             self.discard(key)
             tmp.rename(final)
         except BaseException:

@@ -92,7 +92,7 @@ class Zoo:
                 shutil.copyfile(self.root / key / name, out / name)
             return {**entry["result"], "from_zoo": True}
 
-        store.build(key, copy, meta={**entry["meta"], "from_zoo": {"harness_commit": entry["harness_commit"],
+        store.build(key, copy, meta={**entry["meta"], "from_zoo": {"harness_commit": entry.get("harness_commit"),
                                                                   "command": entry["command"]}})
         return True
 
@@ -120,8 +120,11 @@ class Zoo:
         tmp.rename(target)
         result = {k: v for k, v in manifest["result"].items() if k != "from_zoo"}
         meta = {k: v for k, v in manifest["meta"].items() if k != "from_zoo"}
+        built = manifest.get("built") or {}
         entry = {"key": key, "label": label, "job": meta.get("job"), "command": command,
-                 "harness_commit": harness_commit(), "files": files, "meta": meta, "result": result}
+                 # the commit that trained it (stores older than this field did not record it)
+                 "harness_commit": built.get("harness_commit"), "built": built.get("created"),
+                 "exported_by_commit": harness_commit(), "files": files, "meta": meta, "result": result}
         entries = self.entries()
         entries[key] = entry
         self._write(entries)
