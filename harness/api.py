@@ -31,7 +31,7 @@ from harness.core.protocol import Protocol
 from harness.pipeline.executor import run_jobs, save_run
 from harness.pipeline.runners import JobContext
 from harness.pipeline.specs import VictimRef, upstream_jobs, victim_cells
-from harness.sb3.victim import Victim, load_normalizer, sb3_algorithm
+from harness.sb3.victim import Victim, detect_algorithm, load_normalizer, sb3_algorithm
 
 
 def _module_digest(module: torch.nn.Module) -> str:
@@ -68,7 +68,13 @@ def _victim_from_object(policy: Any, normalizer, protocol: Protocol) -> tuple[Vi
 def _victim_from_file(path: Path, normalizer, protocol: Protocol, algo: str) -> tuple[Victim, dict[str, Any]]:
     if not path.is_file():
         raise MissingInputError(f"victim model {path} does not exist")
-    victim = Victim.from_sb3(sb3_algorithm(algo).load(path, device="cpu"),
+    found = detect_algorithm(path)
+    algorithm = found if algo == "auto" else sb3_algorithm(algo)
+    if algorithm is not found:
+        raise ConfigError(f"{path} was saved by {found.__name__}, not {algorithm.__name__}: pass --algo "
+                          f"{found.__name__.lower()} (or leave --algo auto)")
+    algo = found.__name__.lower()
+    victim = Victim.from_sb3(algorithm.load(path, device="cpu"),
                              load_normalizer(Path(normalizer), protocol) if normalizer else None,
                              protocol.deterministic_victim)
     return victim, {"source": "external", "path": str(path.resolve()), "algo": algo, "sha256": file_sha256(path),
@@ -79,7 +85,7 @@ def _victim_from_file(path: Path, normalizer, protocol: Protocol, algo: str) -> 
 def benchmark(policy: Any, scenario: str, attacks: str | list[str] = "random", *,
               normalizer: str | Path | None = None, results: str | Path = "results",
               protocol: Protocol | None = None, seed: int = 0, name: str = "external",
-              algo: str = "ppo", budget: str = "quick", cache: str | Path | None = None,
+              algo: str = "auto", budget: str = "quick", cache: str | Path | None = None,
               show_progress: bool = True, force: bool = False, executor: str = "serial",
               echo: Callable[[str], None] = print) -> pd.DataFrame:
     """Evaluate ``policy`` (an SB3 model or policy, a :class:`Victim`, or a path to an SB3

@@ -63,3 +63,35 @@ def test_external_victim_errors(bench, tmp_path, external_model):
     rc, _, err = bench("evaluate", "--victim", str(folder / "victim.zip"), "--scenario", "metaworld/window-close",
                        "--episodes", "1")
     assert rc == 2 and "observes shape" in err
+
+
+def test_the_algorithm_is_read_from_the_zip(bench, tmp_path):
+    from stable_baselines3 import SAC
+
+    model = SAC("MlpPolicy", make_point_reach("left"), learning_starts=10, policy_kwargs={"net_arch": [16]},
+                seed=0, device="cpu")
+    model.learn(50)
+    model.save(tmp_path / "sac.zip")
+    rc, _, err = bench("evaluate", "--victim", str(tmp_path / "sac.zip"), "--scenario", "smoke/point-reach",
+                       "--episodes", "2", "--no-progress")
+    assert rc == 0, err
+    df = load_records(tmp_path / "results")
+    assert len(df) == 2 and set(df["victim_source"]) == {"external"}
+    rc, _, err = bench("evaluate", "--victim", str(tmp_path / "sac.zip"), "--algo", "ppo", "--scenario",
+                       "smoke/point-reach", "--episodes", "2", "--no-progress")
+    assert rc == 2 and "saved by SAC, not PPO" in err
+
+
+def test_an_external_normalizer_gets_the_protocols_std_floor(tmp_path):
+    import json
+
+    import numpy as np
+
+    from harness.core.protocol import Protocol
+    from harness.sb3.victim import load_normalizer
+
+    path = tmp_path / "normalizer.json"
+    path.write_text(json.dumps({"mean": [0.0, 0.0], "var": [0.0, 1.0], "std_floor": 1e-9, "clip": 10.0}))
+    normalizer = load_normalizer(path, Protocol())
+    assert normalizer.std_floor == Protocol().obs_std_floor
+    assert np.allclose(normalizer(np.array([[0.05, 0.0]])), [[1.0, 0.0]], atol=1e-3)  # 0.05 raw = 1 unit, not 5e7

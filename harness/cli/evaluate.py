@@ -13,7 +13,7 @@ def add_parser(sub) -> None:
     p = sub.add_parser("evaluate", help="evaluate your own SB3 victim under the protocol")
     p.add_argument("--victim", required=True, help="SB3 model file (.zip)")
     p.add_argument("--normalizer", help="its VecNormalize pickle, or a bench normalizer.json")
-    p.add_argument("--algo", default="ppo", help="SB3 algorithm of the model (default: ppo)")
+    p.add_argument("--algo", default="auto", help="SB3 algorithm of the model (default: auto, read from the zip)")
     p.add_argument("--name", default=None, help="name shown in results (default: the file name)")
     p.add_argument("--scenario", required=True, help="scenario id")
     p.add_argument("--attacks", default="random", help="comma-separated attack ids, or 'all'")

@@ -6,6 +6,7 @@ takes *normalised* observations; :meth:`Victim.normalize` maps raw env observati
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from pathlib import Path
 from typing import Callable
@@ -106,7 +107,10 @@ def load_normalizer(path: Path, protocol: Protocol) -> ObsNormalizer:
     if not path.is_file():
         raise MissingInputError(f"normalizer {path} does not exist")
     if path.suffix == ".json":
-        return ObsNormalizer.from_dict(json.loads(path.read_text()))
+        normalizer = ObsNormalizer.from_dict(json.loads(path.read_text()))
+        if normalizer.std_floor < protocol.obs_std_floor:  # ε must mean the same for every victim
+            normalizer = dataclasses.replace(normalizer, std_floor=protocol.obs_std_floor)
+        return normalizer
     import pickle
 
     with open(path, "rb") as f:
