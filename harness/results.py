@@ -60,10 +60,21 @@ def write_record(results: str | Path, record: dict[str, Any]) -> Path:
     return path
 
 
+def check_metrics(record: dict[str, Any]) -> None:
+    """The metrics must be what the episodes say: a record edited by hand is not a result."""
+    returns = [e["return"] for e in record["episodes"]]
+    m = record["metrics"]
+    mean = sum(returns) / len(returns) if returns else float("nan")
+    if m["episodes"] != len(returns) or not abs(m["reward_mean"] - mean) <= 1e-6 * max(1.0, abs(mean)):
+        raise InvalidRecord(f"record {record['key'][:12]}: metrics (mean {m['reward_mean']}, {m['episodes']} "
+                            f"episodes) do not match its episodes (mean {mean}, {len(returns)} episodes)")
+
+
 def read_record(path: str | Path) -> dict[str, Any]:
     with open(path) as f:
         record = json.load(f)
     validate_record(record)
+    check_metrics(record)
     return record
 
 

@@ -110,3 +110,15 @@ def test_cache_keys_depend_only_on_the_budget_that_matters(monkeypatch):
     after = {j.kind: j.key for j in plan(request)}
     assert before["train_victim"] == after["train_victim"] and before["train_target"] == after["train_target"]
     assert before["fit_adversary"] != after["fit_adversary"]
+
+
+def test_a_hand_edited_record_is_not_a_result(bench, tmp_path):
+    assert bench(*SMOKE_RUN)[0] == 0
+    (attack,) = [f for f in _records(tmp_path / "results") if "__random__" in f.name]
+    record = json.loads(attack.read_text())
+    record["metrics"]["reward_mean"] = -999.0
+    attack.write_text(json.dumps(record))
+    df = load_records(tmp_path / "results")
+    assert -999.0 not in set(df["reward_mean"]) and set(df["kind"]) == {"clean"}  # skipped, with a warning
+    rc, _, err = bench(*SMOKE_RUN)
+    assert rc == 0 and "do not match its episodes" in err and "1 run, 2 reused" in err  # re-evaluated
