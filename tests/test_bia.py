@@ -152,3 +152,30 @@ def test_generator_and_discriminator_are_selectable(bench, tmp_path, setting, ke
     fits = [json.loads(m.read_text()) for m in (tmp_path / "cache").rglob("manifest.json")]
     (fit,) = [m for m in fits if m["meta"].get("job") == "fit_adversary"]
     assert fit["result"][key] == value
+
+
+def test_gradient_penalty_is_dacs_on_a_linear_discriminator():
+    import torch as th
+
+    from harness.attacks.bia import gradient_penalty
+
+    w = th.tensor([3.0, 4.0])  # ‖∇D‖ = 5 everywhere, so the penalty is (5 − 1)² = 16
+
+    def logits(s, a, s2):
+        return s @ w + 0 * a.sum(1) + 0 * s2.sum(1)
+
+    expert = [th.randn(8, 2), th.randn(8, 1), th.randn(8, 2)]
+    generator = [th.randn(8, 2), th.randn(8, 1), th.randn(8, 2)]
+    assert float(gradient_penalty(logits, expert, generator)) == pytest.approx(16.0, rel=1e-5)
+
+
+def test_bia_with_gradient_penalty_fits_on_the_smoke_scenario(bench, tmp_path):
+    from harness.results import iter_records
+
+    rc, _, err = bench("run", "--defense", "ppo", "--attacks", "bia-ilfd", "--attack-set", "disc_grad_penalty=10",
+                       "--suite", "smoke", "--budget", "smoke", "--episodes", "2", "--no-progress")
+    assert rc == 0, err
+    (record,) = [r for r in iter_records(tmp_path / "results") if r["kind"] == "attack"]
+    training = record["adversary"]["training"]
+    assert training["disc_grad_penalty"] == 10.0 and len(training["disc_accuracy"]) == training["rounds"]
+    assert record["attack_variant"] == "bia-ilfd[disc_grad_penalty=10]"

@@ -19,6 +19,12 @@ Discriminators: GAIL's, or an AIRL-style shaped reward net g(s) + γh(s') − h(
 GAIL discriminator.  AIRL's log π term is left out: it needs the composite policy's
 log-probability of the victim's action, which a black-box adversary cannot compute (it
 does not know the victim's action distribution).  Generator: PPO (default) or SAC.
+
+``disc_grad_penalty`` (default 0: off) adds DAC's gradient penalty (Kostrikov et al., the
+paper's ILfD algorithm) to the discriminator loss: λ·E[(‖∇D(x̂)‖ − 1)²] at mixtures x̂ of
+demonstration and generator rows.  It keeps the discriminator from saturating, the failure
+measured on the quick Meta-World cell (accuracy ≥ 0.97 from the third round, so GAIL's reward
+is flat; REFERENCE-NOTES).
 """
 
 from __future__ import annotations
@@ -72,8 +78,9 @@ def _gail_class():
         generator's reward normaliser) there, above imitation's wrappers.
         """
 
-        def __init__(self, *, wrap_train, **kwargs):
+        def __init__(self, *, wrap_train, grad_penalty: float = 0.0, **kwargs):
             self._wrap_train = wrap_train
+            self.grad_penalty = grad_penalty
             super().__init__(**kwargs)
 
         @property
@@ -89,7 +96,66 @@ def _gail_class():
             # does not use the log-probability anyway
             return None
 
+        def train_disc(self, **kwargs):
+            """One discriminator update; with ``grad_penalty`` > 0, the loss gets DAC's penalty."""
+            if self.grad_penalty <= 0:
+                return super().train_disc(**kwargs)
+            return _train_disc_with_penalty(self, self.grad_penalty)
+
     return BIAGAIL
+
+
+def gradient_penalty(logits_of, expert: list[th.Tensor], generator: list[th.Tensor]) -> th.Tensor:
+    """DAC's (WGAN-GP's) penalty E[(‖∇D(x̂)‖₂ − 1)²] at random mixtures x̂ of expert and
+    generator rows; ``logits_of(*inputs)`` is the discriminator on (state, action, next_state)."""
+    alpha = th.rand(len(expert[0]), 1)
+    mixed = [(alpha.view(-1, *([1] * (e.dim() - 1))) * e + (1 - alpha.view(-1, *([1] * (e.dim() - 1)))) * g)
+             .detach().requires_grad_(True) for e, g in zip(expert, generator)]
+    grads = th.autograd.grad(logits_of(*mixed).sum(), mixed, create_graph=True, allow_unused=True)
+    squared = sum((g.flatten(1) ** 2).sum(1) for g in grads if g is not None)
+    return ((squared + 1e-12).sqrt() - 1).pow(2).mean()
+
+
+def _train_disc_with_penalty(trainer, weight: float):
+    """imitation 1.0.1's ``AdversarialTrainer.train_disc`` (BCE on [expert; generator] minibatches,
+    loss renormalised to the batch), plus ``weight`` × :func:`gradient_penalty` per minibatch.
+    The input normaliser (RunningNorm) is frozen for the penalty's mixtures so they do not move
+    its statistics."""
+    import torch.nn.functional as F
+    from imitation.algorithms.adversarial.common import compute_train_stats
+    from imitation.util.networks import RunningNorm
+
+    norms = [m for m in trainer._reward_net.modules() if isinstance(m, RunningNorm)]
+    half = trainer.demo_minibatch_size
+    with trainer.logger.accumulate_means("disc"):
+        trainer._disc_opt.zero_grad()
+        for batch in trainer._make_disc_train_batches():
+            labels = batch["labels_expert_is_one"].float()
+            logits = trainer.logits_expert_is_high(batch["state"], batch["action"], batch["next_state"],
+                                                  batch["done"], batch["log_policy_act_prob"])
+            loss = F.binary_cross_entropy_with_logits(logits, labels)
+            inputs = [batch["state"], batch["action"], batch["next_state"]]
+            done = batch["done"][:half]
+            for m in norms:
+                m.eval()
+            try:
+                penalty = gradient_penalty(lambda s, a, s2: trainer.logits_expert_is_high(s, a, s2, done, None),
+                                           [x[:half] for x in inputs], [x[half:] for x in inputs])
+            finally:
+                for m in norms:
+                    m.train()
+            total = (loss + weight * penalty) * half / trainer.demo_batch_size
+            total.backward()
+        trainer._disc_opt.step()
+        trainer._disc_step += 1
+        with th.no_grad():
+            stats = compute_train_stats(logits, batch["labels_expert_is_one"], loss)
+        stats["disc_grad_penalty"] = float(penalty.detach())
+        trainer.logger.record("global_step", trainer._global_step)
+        for k, v in stats.items():
+            trainer.logger.record(k, v)
+        trainer.logger.dump(trainer._disc_step)
+    return stats
 
 
 def make_reward_net(observation_space, action_space, *, use_action: bool, discriminator: str,
@@ -114,7 +180,7 @@ class BIAAttack(Attack):
     observes_victim_actions = True  # ILfD
 
     SETTINGS = ("discriminator", "generator", "disc_lr", "disc_updates", "demo_batch_size", "disc_hidden",
-                "gen_lr", "sac_round_steps", "demo_episodes", "ppo")
+                "gen_lr", "sac_round_steps", "demo_episodes", "disc_grad_penalty", "ppo")
 
     def __init__(self, spec, **config: Any):
         check_imitation()
@@ -163,6 +229,7 @@ class BIAAttack(Attack):
         trainer = _gail_class()(
             wrap_train=wrap, demonstrations=demos, demo_batch_size=batch, venv=trainer_venv,
             gen_algo=gen_algo, reward_net=reward_net, n_disc_updates_per_round=cfg["disc_updates"],
+            grad_penalty=float(cfg.get("disc_grad_penalty", 0.0)),
             disc_opt_kwargs={"lr": cfg["disc_lr"]}, gen_train_timesteps=round_steps,
             allow_variable_horizon=True, log_dir=log_dir,
             custom_logger=imitation_logger.configure(log_dir, format_strs=["csv"]))
@@ -200,6 +267,7 @@ class BIAAttack(Attack):
                 "rounds": rounds, "round_steps": round_steps, "demo_batch_size": batch,
                 "generator": cfg["generator"].upper(), "discriminator": cfg["discriminator"],
                 "disc_lr": cfg["disc_lr"], "gen_lr": cfg["gen_lr"], "disc_updates": cfg["disc_updates"],
+                "disc_grad_penalty": float(cfg.get("disc_grad_penalty", 0.0)),
                 "demo_episodes": len(demos), "disc_accuracy": accuracy}
 
     @staticmethod
