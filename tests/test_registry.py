@@ -132,3 +132,38 @@ def test_cli_exits_2_on_bad_input_and_keeps_tracebacks_of_bugs(bench, monkeypatc
 
     with pytest.raises(ValueError, match="internal bug"):
         main(["run", "--suite", "smoke"])
+
+
+def test_records_name_the_plugin_and_third_party_code_enters_the_keys(bench, tmp_path, monkeypatch):
+    from harness.results import iter_records
+
+    sub = tmp_path / "submissions" / "code-test"
+    sub.mkdir(parents=True)
+    plugin = sub / "plugin.py"
+    code = textwrap.dedent("""
+        from harness.attacks.base import Attack
+        from harness.core.registry import register_attack
+
+        class Same(Attack):
+            def perturb(self, s, victim, raw):
+                return s{}
+
+        register_attack("code-test", f"{{__name__}}:Same", "returns s", "no-box", "none", source="submissions/code-test")
+    """)
+    plugin.write_text(code.format(""))
+    monkeypatch.setattr(registry, "attack_registry", registry.attack_registry.copy())
+    monkeypatch.chdir(tmp_path)
+    args = ("run", "--defense", "ppo", "--attacks", "code-test", "--suite", "smoke", "--budget", "smoke",
+            "--episodes", "2", "--no-progress")
+    assert bench(*args)[0] == 0
+    (record,) = [r for r in iter_records(tmp_path / "results") if r["kind"] == "attack"]
+    assert record["attack_plugin"]["source"] == "submissions/code-test" and len(record["attack_plugin"]["code_sha256"]) == 64
+    assert record["defense_plugin"]["source"] == "harness"
+
+    import sys
+
+    del sys.modules["_bench_submission_code_test"]
+    registry.attack_registry.pop("code-test")
+    plugin.write_text(code.format(" + 0.0  # edited, no version bump"))
+    rc, _, err = bench(*args)
+    assert rc == 0 and "1 run, 2 reused" in err  # the edited attack's cell is re-evaluated

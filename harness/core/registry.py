@@ -220,3 +220,22 @@ def load_external_plugins(submissions_dir: str | Path | None = "submissions") ->
             spec.loader.exec_module(module)
     after = set(attack_registry) | {f"defense:{d}" for d in defense_registry}
     return sorted(after - before)
+
+
+def plugin_code_sha256(spec: AttackSpec | DefenseSpec) -> str | None:
+    """SHA-256 of the source file that defines the plugin's entry point (None if it has none)."""
+    import hashlib
+    import importlib
+    import inspect
+
+    module = importlib.import_module(spec.entry_point.partition(":")[0])
+    try:
+        source = inspect.getsourcefile(module)
+    except TypeError:
+        return None
+    return hashlib.sha256(Path(source).read_bytes()).hexdigest() if source else None
+
+
+def plugin_identity(spec: AttackSpec | DefenseSpec) -> dict[str, Any]:
+    """What a record says about the plugin that produced it: where it came from, its version and code."""
+    return {"id": spec.id, "source": spec.source, "version": spec.version, "code_sha256": plugin_code_sha256(spec)}

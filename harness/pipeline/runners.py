@@ -205,6 +205,10 @@ def run_evaluate(job: Job, ctx: JobContext) -> dict[str, Any]:
                           attack_seed=attack_seed, victim_settings=victim_settings(spec, ctx),
                           adversary=adversary_summary(spec, ctx), command=ctx.command)
     record["artifacts_from_zoo"] = from_zoo(spec, ctx)
+    if attack is not None:
+        record["attack_plugin"] = registry.plugin_identity(attack.spec)
+    if spec["victim"]["source"] == "harness" and spec["kind"] != "target":
+        record["defense_plugin"] = registry.plugin_identity(registry.defense_spec(spec["defense"]))
     path = write_record(ctx.results_dir, record)
     if result.ball.violations:
         log.warning("warning: %s proposed %d falsified observations outside the ε-ball (projected); "

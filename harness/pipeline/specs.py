@@ -53,6 +53,15 @@ def protocol_from_spec(spec: dict[str, Any]) -> Protocol:
     return dataclasses.replace(Protocol(), **spec["protocol"])
 
 
+def _third_party_code(spec) -> dict[str, Any]:
+    """A third-party plugin's code hash enters its keys, so editing it (without a version bump)
+    invalidates what it produced; the harness's own plugins are versioned by the harness, and
+    their keys stay stable across refactors (tests/test_specs.py)."""
+    if spec.source == "harness":
+        return {}
+    return {"plugin_code_sha256": registry.plugin_code_sha256(spec)}
+
+
 def _training_protocol(protocol: Protocol) -> dict[str, Any]:
     # only the protocol fields that change a trained policy enter its key
     return {"version": protocol.version, "obs_std_floor": protocol.obs_std_floor, "obs_clip": protocol.obs_clip}
@@ -66,7 +75,7 @@ def victim_job(defense_id: str, defense_config: dict[str, Any], scenario_id: str
     scenario = registry.scenario_spec(scenario_id)
     defense = registry.make_defense(defense_id, **defense_config)
     spec = {
-        "defense": defense_id, "defense_version": defense.spec.version,
+        "defense": defense_id, "defense_version": defense.spec.version, **_third_party_code(defense.spec),
         "defense_config": defense_config, "resolved_config": defense.cache_config(scenario),
         "scenario": scenario_id, "env_version": scenario.env_version,
         # only what changes the victim enters its key: its steps, not the other budgets
@@ -178,7 +187,8 @@ def attack_jobs(ref: VictimRef, scenario_id: str, budget: str | None, seed: int,
         attack = registry.make_attack(attack_id, **attack_config)
         name = variant_name(attack_id, attack_config)
         spec = {**_common(ref, scenario_id, budget, seed, protocol), "kind": "attack", "attack": attack_id,
-                "attack_version": attack.spec.version, "attack_config": attack_config, "epsilon": epsilon}
+                "attack_version": attack.spec.version, "attack_config": attack_config, "epsilon": epsilon,
+                **_third_party_code(attack.spec)}
         deps = ref.deps
         if attack.needs:
             wanted = {n: (f"demos:{attack.demo_episodes(protocol)}" if n == "demos" else n) for n in attack.needs}
