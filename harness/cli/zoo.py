@@ -44,8 +44,8 @@ def list_(args: argparse.Namespace) -> int:
     entries = zoo.entries()
     for e in entries.values():
         size = sum((zoo.root / e["key"] / n).stat().st_size for n in e["files"] if (zoo.root / e["key"] / n).exists())
-        budget = (e["meta"].get("budget") or {})
-        budget = budget.get("name", budget) if isinstance(budget, dict) else budget
+        budget = e["meta"].get("budget") or "-"  # demonstrations have none: they follow their target
+        budget = budget.get("name", "-") if isinstance(budget, dict) else budget
         print(f"{e['key'][:12]}  {e['job']:<14} {str(budget):<6} {size / 2**20:5.1f} MB  {e['label']}\n"
               f"    rebuilt by: {e['command']}")
     print(f"{len(entries)} artifacts, {zoo.size_bytes() / 2**20:.1f} MB in {zoo.root}", file=sys.stderr)
