@@ -15,6 +15,21 @@ from pathlib import Path
 import pandas as pd
 
 
+def _save(fig, out: Path, name: str) -> list[Path]:
+    """Write ``fig`` as ``name.png`` and ``name.pdf`` in ``out`` and close it."""
+    import matplotlib.pyplot as plt
+
+    fig.tight_layout()
+    out.mkdir(parents=True, exist_ok=True)
+    paths = []
+    for ext in ("png", "pdf"):
+        path = out / f"{name}.{ext}"
+        fig.savefig(path)
+        paths.append(path)
+    plt.close(fig)
+    return paths
+
+
 def _plot(df: pd.DataFrame, x: str, attacks: list[str], xlabel: str, out: Path, name: str) -> list[Path]:
     import matplotlib
 
@@ -39,15 +54,7 @@ def _plot(df: pd.DataFrame, x: str, attacks: list[str], xlabel: str, out: Path, 
         ax.set_xlabel(xlabel)
         ax.set_ylabel("attack reward")
         ax.legend(fontsize="small")
-    fig.tight_layout()
-    out.mkdir(parents=True, exist_ok=True)
-    paths = []
-    for ext in ("png", "pdf"):
-        path = out / f"{name}.{ext}"
-        fig.savefig(path)
-        paths.append(path)
-    plt.close(fig)
-    return paths
+    return _save(fig, out, name)
 
 
 def _plot_curves(curves: pd.DataFrame, out: Path) -> list[Path]:
@@ -77,15 +84,7 @@ def _plot_curves(curves: pd.DataFrame, out: Path) -> list[Path]:
         ax.set_xlabel("adversary training steps")
         ax.set_ylabel("attack reward (curve episodes)")
         ax.legend(fontsize="x-small")
-    fig.tight_layout()
-    out.mkdir(parents=True, exist_ok=True)
-    paths = []
-    for ext in ("png", "pdf"):
-        path = out / f"learning_curves.{ext}"
-        fig.savefig(path)
-        paths.append(path)
-    plt.close(fig)
-    return paths
+    return _save(fig, out, "learning_curves")
 
 
 def write_plots(results_dir: str | Path, out: str | Path, standard_only: bool = True) -> list[Path]:
