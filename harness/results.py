@@ -151,7 +151,7 @@ def load_curves(results: str | Path) -> pd.DataFrame:
         if not curve or r["kind"] != "attack":
             continue
         for p in curve["points"]:
-            rows.append({"scenario": r["scenario"], "variant": r["variant"], "attack": r["attack"],
+            rows.append({"scenario": r["scenario"], "variant": r["variant"], "kind": r["kind"], "attack": r["attack"],
                          "attack_variant": r.get("attack_variant"), "seed": r["seeds"]["train"], "key": r["key"],
                          "created": r["created"], "is_standard_protocol": r["is_standard_protocol"],
                          "still_rising": r["adversary"].get("still_rising"), **p})

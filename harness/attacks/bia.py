@@ -40,7 +40,7 @@ from stable_baselines3 import SAC
 from stable_baselines3.common.vec_env import VecEnv, VecNormalize
 
 from harness.attacks.base import Attack, FitContext
-from harness.attacks.learned import action_std, adversary_hyperparameters, falsify, make_ppo_adversary
+from harness.attacks.learned import adversary_hyperparameters, falsify, make_ppo_adversary, record_curve
 from harness.configs import bia_settings
 from harness.core.errors import ConfigError, MissingDependencyError
 from harness.core.progress import bar
@@ -251,13 +251,8 @@ class BIAAttack(Attack):
                 accuracy.append(float(stats.get("disc_acc", float("nan"))))
                 progress.set_postfix(disc_acc=f"{accuracy[-1]:.2f}")
                 progress.update(1)
-                if ctx.curve is not None:
-                    ctx.curve.maybe_record(int(gen_algo.num_timesteps), perturb_of(gen_algo), disc_acc=accuracy[-1],
-                                           action_std=action_std(gen_algo))
-            if ctx.curve is not None and (not ctx.curve.points
-                                          or ctx.curve.points[-1]["steps"] != gen_algo.num_timesteps):
-                ctx.curve.record(int(gen_algo.num_timesteps), perturb_of(gen_algo), disc_acc=accuracy[-1],
-                                 action_std=action_std(gen_algo))
+                record_curve(ctx, gen_algo, perturb_of, final=False, disc_acc=accuracy[-1])
+            record_curve(ctx, gen_algo, perturb_of, disc_acc=accuracy[-1])
         finally:
             progress.close()
             trainer.venv_train.close()

@@ -50,10 +50,10 @@ class CurveCallback(BaseCallback):
 
 def record_curve(ctx: FitContext, model, perturb_of: Callable, batch_all_episodes: bool = False,
                  final: bool = True, **extra) -> None:
-    """A curve point for ``model`` now (``final``: whether or not one is due)."""
+    """A curve point for the SB3 ``model`` being trained: when one is due, or (``final``) at the end."""
     if ctx.curve is None:
         return
-    record = ctx.curve.record if final else ctx.curve.maybe_record
+    record = ctx.curve.finish if final else ctx.curve.maybe_record
     record(int(model.num_timesteps), perturb_of(model), batch_all_episodes, action_std=action_std(model), **extra)
 
 
@@ -74,8 +74,7 @@ def train_ppo_adversary(ctx: FitContext, venv: VecEnv, hp: dict[str, Any], desc:
         callbacks.append(CurveCallback(ctx, perturb_of, batch_all_episodes))
     try:
         model.learn(steps, callback=CallbackList(callbacks))
-        if ctx.curve is not None and (not ctx.curve.points or ctx.curve.points[-1]["steps"] != model.num_timesteps):
-            record_curve(ctx, model, perturb_of, batch_all_episodes)
+        record_curve(ctx, model, perturb_of, batch_all_episodes)
     finally:
         env.close()
     model.save(ctx.out_dir / "adversary.zip")

@@ -73,15 +73,20 @@ class Registry(dict, Generic[T]):
             cls = load_entry_point(spec.entry_point)  # type: ignore[attr-defined]
         except (ImportError, AttributeError) as e:
             raise PluginContractError(f"{self.kind} {id!r}: cannot load {spec.entry_point}: {e}") from e  # type: ignore[attr-defined]
-        if self.base is not None:
-            base = load_entry_point(self.base)
-            if not (isinstance(cls, type) and issubclass(cls, base)):
-                raise PluginContractError(f"{cls!r} (entry point of {self.kind} {id!r}) does not subclass "
-                                          f"{self.base.replace(':', '.')}")
-            for name in self.required:
-                if getattr(cls, name) is getattr(base, name):
-                    raise PluginContractError(f"{self.kind} {id!r} does not implement {name}()")
+        self.check(cls, id)
         return cls
+
+    def check(self, cls: Any, id: str) -> None:
+        """Reject a plugin class that does not subclass :attr:`base` or lacks a :attr:`required` method."""
+        if self.base is None:
+            return
+        base = load_entry_point(self.base)
+        if not (isinstance(cls, type) and issubclass(cls, base)):
+            raise PluginContractError(f"{cls!r} (entry point of {self.kind} {id!r}) does not subclass "
+                                      f"{self.base.replace(':', '.')}")
+        for name in self.required:
+            if getattr(cls, name) is getattr(base, name):
+                raise PluginContractError(f"{self.kind} {id!r} does not implement {name}()")
 
     def resolve(self, value: str | list[str]) -> list[str]:
         """``"all"`` or a comma-separated list -> validated ids (in the given order)."""
@@ -155,37 +160,23 @@ def _construct(registry: Registry, id: str, config: dict[str, Any]):
 
 
 def make_attack(id: str, **config: Any):
-    """Instantiate a registered attack (imports its entry point lazily)."""
-    attack = _construct(attack_registry, id, config)
-    check_attack(attack)
-    return attack
+    """Instantiate a registered attack (imports its entry point lazily; checks its contract)."""
+    return _construct(attack_registry, id, config)
 
 
 def make_defense(id: str, **config: Any):
-    """Instantiate a registered defense (imports its entry point lazily)."""
-    defense = _construct(defense_registry, id, config)
-    check_defense(defense)
-    return defense
-
-
-def _check(obj: Any, registry: Registry) -> None:
-    assert registry.base is not None
-    base = load_entry_point(registry.base)
-    if not isinstance(obj, base):
-        raise PluginContractError(f"{type(obj).__name__} does not subclass {registry.base.replace(':', '.')}")
-    for name in registry.required:
-        if getattr(type(obj), name) is getattr(base, name):
-            raise PluginContractError(f"{registry.kind} {obj.spec.id!r} does not implement {name}()")
+    """Instantiate a registered defense (imports its entry point lazily; checks its contract)."""
+    return _construct(defense_registry, id, config)
 
 
 def check_attack(attack: Any) -> None:
     """Reject an attack that does not implement the contract of :class:`harness.attacks.base.Attack`."""
-    _check(attack, attack_registry)
+    attack_registry.check(type(attack), getattr(getattr(attack, "spec", None), "id", type(attack).__name__))
 
 
 def check_defense(defense: Any) -> None:
     """Reject a defense that does not implement the contract of :class:`harness.defenses.base.Defense`."""
-    _check(defense, defense_registry)
+    defense_registry.check(type(defense), getattr(getattr(defense, "spec", None), "id", type(defense).__name__))
 
 
 def resolve_ids(kind: str, value: str | list[str], registry: Registry) -> list[str]:

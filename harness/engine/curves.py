@@ -98,6 +98,11 @@ class CurveRecorder:
         if self.due(steps):
             self.record(steps, perturb, batch_all_episodes, **extra)
 
+    def finish(self, steps: int, perturb: Perturb, batch_all_episodes: bool = False, **extra: float) -> None:
+        """The last point, at the end of training (unless one was just recorded there)."""
+        if not self.points or self.points[-1]["steps"] != steps:
+            self.record(steps, perturb, batch_all_episodes, **extra)
+
     def summary(self) -> dict[str, Any]:
         return {"points": self.points, "episodes_per_point": self.episodes, "every_steps": self.every,
                 "seeds": [self.eval_seed + i for i in range(self.episodes)],

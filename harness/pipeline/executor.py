@@ -30,7 +30,7 @@ def _stderr(text: str) -> None:
 @dataclasses.dataclass(frozen=True)
 class RunResult:
     jobs: list[Job]
-    status: dict[str, str]  # job key -> "done" | "cached"
+    status: dict[str, str]  # job key -> "done" | "cached" | "zoo" | "failed" | "skipped"
 
     @property
     def failed(self) -> list[Job]:

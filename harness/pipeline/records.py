@@ -18,7 +18,8 @@ from harness.results import SCHEMA_VERSION
 
 def build_record(job: Job, scenario: ScenarioSpec, protocol: Protocol, result: Any, *,
                  attack_spec: AttackSpec | None, attack_seed: int | None, victim_settings: dict[str, Any],
-                 command: str, adversary: dict[str, Any] | None = None) -> dict[str, Any]:
+                 command: str, adversary: dict[str, Any] | None = None, from_zoo: list[str] = (),
+                 plugins: dict[str, dict[str, Any]] | None = None) -> dict[str, Any]:
     """The record of an ``evaluate`` job (``result``: :class:`harness.engine.evaluate.EvalResult`)."""
     spec = job.spec
     returns = [e["return"] for e in result.episodes]
@@ -54,6 +55,8 @@ def build_record(job: Job, scenario: ScenarioSpec, protocol: Protocol, result: A
                     "max_linf": result.ball.max_linf},
         "episodes": result.episodes,
         "artifacts": artifacts,
+        "artifacts_from_zoo": list(from_zoo),
+        **(plugins or {}),
         "provenance": {**provenance(), "wall_time_s": result.wall_time_s, "command": command},
         "config": spec,
         "created": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),

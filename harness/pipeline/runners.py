@@ -203,18 +203,24 @@ def run_evaluate(job: Job, ctx: JobContext) -> dict[str, Any]:
                       desc=label)
     record = build_record(job, scenario, protocol, result, attack_spec=attack.spec if attack else None,
                           attack_seed=attack_seed, victim_settings=victim_settings(spec, ctx),
-                          adversary=adversary_summary(spec, ctx), command=ctx.command)
-    record["artifacts_from_zoo"] = from_zoo(spec, ctx)
-    if attack is not None:
-        record["attack_plugin"] = registry.plugin_identity(attack.spec)
-    if spec["victim"]["source"] == "harness" and spec["kind"] != "target":
-        record["defense_plugin"] = registry.plugin_identity(registry.defense_spec(spec["defense"]))
+                          adversary=adversary_summary(spec, ctx), command=ctx.command,
+                          from_zoo=from_zoo(spec, ctx), plugins=plugin_identities(spec, attack))
     path = write_record(ctx.results_dir, record)
     if result.ball.violations:
         log.warning("warning: %s proposed %d falsified observations outside the ε-ball (projected); "
                     "its record is marked as not protocol %s", spec.get("attack"), result.ball.violations,
                     protocol.version)
     return {"record": str(path), "reward_mean": record["metrics"]["reward_mean"]}
+
+
+def plugin_identities(spec: dict[str, Any], attack) -> dict[str, dict[str, Any]]:
+    """The attack and defense plugins a cell used (source, version, code sha256), for its record."""
+    out = {}
+    if attack is not None:
+        out["attack_plugin"] = registry.plugin_identity(attack.spec)
+    if spec["victim"]["source"] == "harness" and spec["kind"] != "target":
+        out["defense_plugin"] = registry.plugin_identity(registry.defense_spec(spec["defense"]))
+    return out
 
 
 def from_zoo(spec: dict[str, Any], ctx: JobContext) -> list[str]:

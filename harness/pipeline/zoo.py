@@ -139,8 +139,10 @@ def _save_without_optimizer(src: Path, dst: Path) -> None:
     from harness.sb3.victim import detect_algorithm
 
     model = detect_algorithm(src).load(src, device="cpu")
+    from stable_baselines3.common.on_policy_algorithm import OnPolicyAlgorithm
+
     optimizer = getattr(model.policy, "optimizer", None)
-    if optimizer is None or type(model).__name__ not in ("PPO", "A2C", "SmoothedPPO"):
+    if optimizer is None or not isinstance(model, OnPolicyAlgorithm):
         shutil.copyfile(src, dst)  # off-policy models keep their several optimisers
         return
     model.policy.optimizer = type(optimizer)(model.policy.parameters(), **optimizer.defaults)

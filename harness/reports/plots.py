@@ -65,10 +65,9 @@ def _plot_curves(curves: pd.DataFrame, out: Path) -> list[Path]:
 
     if curves.empty:
         return []
-    # the newest record's curve per cell (as every report: harness.reports.query)
-    newest_keys = (curves.sort_values(["created", "key"])
-                   .drop_duplicates(["scenario", "variant", "attack_variant", "seed"], keep="last")["key"])
-    curves = curves[curves["key"].isin(set(newest_keys))]
+    from harness.reports.query import newest
+
+    curves = curves[curves["key"].isin(set(newest(curves.drop_duplicates("key"))["key"]))]  # one curve per cell
     panels = sorted(curves.groupby(["scenario", "variant"]).groups)
     fig, axes = plt.subplots(1, len(panels), figsize=(4.5 * len(panels), 3.4), squeeze=False)
     for ax, (scenario, variant) in zip(axes[0], panels):
