@@ -40,7 +40,7 @@ from stable_baselines3 import SAC
 from stable_baselines3.common.vec_env import VecEnv, VecNormalize
 
 from harness.attacks.base import Attack, FitContext
-from harness.attacks.learned import adversary_hyperparameters, falsify, make_ppo_adversary, record_curve
+from harness.attacks.learned import adversary_hyperparameters, falsify, make_ppo_adversary, noise_beta, record_curve
 from harness.configs import bia_settings
 from harness.core.errors import ConfigError, MissingDependencyError
 from harness.core.progress import bar
@@ -180,11 +180,12 @@ class BIAAttack(Attack):
     observes_victim_actions = True  # ILfD
 
     SETTINGS = ("discriminator", "generator", "disc_lr", "disc_updates", "demo_batch_size", "disc_hidden",
-                "gen_lr", "sac_round_steps", "demo_episodes", "disc_grad_penalty", "ppo")
+                "gen_lr", "sac_round_steps", "demo_episodes", "disc_grad_penalty", "noise_beta", "ppo")
 
     def __init__(self, spec, **config: Any):
         check_imitation()
         super().__init__(spec, **config)
+        noise_beta(spec.id, self.config)
 
     def resolved_settings(self, family: str) -> dict[str, Any]:
         return {**bia_settings(family), **{k: v for k, v in self.config.items() if k != "ppo"}}
@@ -220,7 +221,8 @@ class BIAAttack(Attack):
             reward_net = make_reward_net(mhat.observation_space, mhat.action_space, use_action=False,
                                          discriminator=cfg["discriminator"], hidden=cfg["disc_hidden"],
                                          discount=hp["gamma"])
-        gen_algo = self._generator(self._generator_env(gen_space_venv, hp), hp, cfg, ctx.seed)
+        beta = noise_beta(self.spec.id, cfg)
+        gen_algo = self._generator(self._generator_env(gen_space_venv, hp), hp, cfg, ctx.seed, beta)
         round_steps = hp["n_envs"] * (hp["n_steps"] if cfg["generator"] == "ppo" else
                                       max(1, cfg["sac_round_steps"] // hp["n_envs"]))
         n_transitions = sum(len(t.acts) for t in demos)
@@ -262,7 +264,7 @@ class BIAAttack(Attack):
                 "rounds": rounds, "round_steps": round_steps, "demo_batch_size": batch,
                 "generator": cfg["generator"].upper(), "discriminator": cfg["discriminator"],
                 "disc_lr": cfg["disc_lr"], "gen_lr": cfg["gen_lr"], "disc_updates": cfg["disc_updates"],
-                "disc_grad_penalty": float(cfg.get("disc_grad_penalty", 0.0)),
+                "disc_grad_penalty": float(cfg.get("disc_grad_penalty", 0.0)), "noise_beta": beta,
                 "demo_episodes": len(demos), "disc_accuracy": accuracy}
 
     @staticmethod
@@ -270,12 +272,14 @@ class BIAAttack(Attack):
         return VecNormalize(venv, norm_obs=False, norm_reward=True, gamma=hp["gamma"])
 
     @staticmethod
-    def _generator(env: VecEnv, hp: dict[str, Any], cfg: dict[str, Any], seed: int):
+    def _generator(env: VecEnv, hp: dict[str, Any], cfg: dict[str, Any], seed: int, beta: float = 0.0):
         if cfg["generator"] == "sac":
+            if beta:
+                raise ConfigError("noise_beta applies to the PPO generator (generator = 'ppo')")
             return SAC(**sac_kwargs(hp, env, seed, cfg["gen_lr"]))
         if cfg["generator"] != "ppo":
             raise ConfigError(f"generator must be 'ppo' or 'sac', got {cfg['generator']!r}")
-        return make_ppo_adversary(env, hp, seed)
+        return make_ppo_adversary(env, hp, seed, beta)
 
     def load(self, folder: Path | None, upstream: dict[str, Path]) -> None:
         assert folder is not None

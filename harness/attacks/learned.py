@@ -12,8 +12,12 @@ from stable_baselines3.common.callbacks import BaseCallback, CallbackList
 from stable_baselines3.common.vec_env import VecEnv, VecNormalize
 
 from harness.attacks.base import FitContext
+from harness.core.errors import ConfigError
 from harness.sb3.build import ppo_hyperparameters, ppo_kwargs
+from harness.sb3.exploration import use_colored_noise
 from harness.sb3.progress import TqdmCallback
+
+NOISE_BETA_MAX = 4.0
 
 
 def adversary_hyperparameters(family: str, overrides: dict[str, Any]) -> dict[str, Any]:
@@ -24,8 +28,27 @@ def adversary_hyperparameters(family: str, overrides: dict[str, Any]) -> dict[st
     return {**ppo_hyperparameters(family, overrides), "policy": "MlpPolicy"}
 
 
-def make_ppo_adversary(env: VecEnv, hp: dict[str, Any], seed: int) -> PPO:
-    return PPO(**ppo_kwargs(hp, env, seed))
+def noise_beta(attack_id: str, config: dict[str, Any]) -> float:
+    """The ``noise_beta`` setting of a learned attack: the exponent of its PPO adversary's colored
+    exploration noise (0: SB3's white noise, the default; 1: pink; 2: red; harness/sb3/exploration.py)."""
+    beta = config.get("noise_beta", 0.0)
+    if isinstance(beta, bool) or not isinstance(beta, (int, float)) or not 0 <= beta <= NOISE_BETA_MAX:
+        raise ConfigError(f"{attack_id}: noise_beta must be a number in [0, {NOISE_BETA_MAX:g}] "
+                          f"(0 white, 1 pink, 2 red), got {beta!r}")
+    return float(beta)
+
+
+def exploration_key(attack_id: str, config: dict[str, Any]) -> dict[str, Any]:
+    """What the exploration setting adds to an adversary's cache key: nothing for SB3's default,
+    so the keys of adversaries trained before the setting existed stay valid."""
+    beta = noise_beta(attack_id, config)
+    return {"noise_beta": beta} if beta else {}
+
+
+def make_ppo_adversary(env: VecEnv, hp: dict[str, Any], seed: int, beta: float = 0.0) -> PPO:
+    model = PPO(**ppo_kwargs(hp, env, seed))
+    use_colored_noise(model, beta, env.num_envs, hp["n_steps"], seed)
+    return model
 
 
 def action_std(model) -> float | None:
@@ -59,14 +82,14 @@ def record_curve(ctx: FitContext, model, perturb_of: Callable, batch_all_episode
 
 def train_ppo_adversary(ctx: FitContext, venv: VecEnv, hp: dict[str, Any], desc: str,
                         perturb_of: Callable[[PPO], Callable] | None = None,
-                        batch_all_episodes: bool = False) -> tuple[PPO, dict[str, Any]]:
+                        batch_all_episodes: bool = False, beta: float = 0.0) -> tuple[PPO, dict[str, Any]]:
     """PPO on ``venv`` (M̂ or a wrapper of it) with reward normalisation, for adversary_steps.
 
     ``perturb_of(model)`` gives the falsification of the adversary being trained (default: the
     M̂ action mapping ŝ = s + ε·a); its learning curve is recorded through ``ctx.curve``."""
     perturb_of = perturb_of or (lambda m: lambda s, victim, raw: falsify(m, s, ctx.epsilon))
     env = VecNormalize(venv, norm_obs=False, norm_reward=True, gamma=hp["gamma"])
-    model = make_ppo_adversary(env, hp, ctx.seed)
+    model = make_ppo_adversary(env, hp, ctx.seed, beta)
     steps = ctx.budget.adversary_steps
     start = time.perf_counter()
     callbacks = [TqdmCallback(steps, desc, ctx.show_progress)]
@@ -79,7 +102,7 @@ def train_ppo_adversary(ctx: FitContext, venv: VecEnv, hp: dict[str, Any], desc:
         env.close()
     model.save(ctx.out_dir / "adversary.zip")
     return model, {"timesteps": int(model.num_timesteps), "train_wall_time_s": time.perf_counter() - start,
-                   "generator": "PPO"}
+                   "generator": "PPO", "noise_beta": beta}
 
 
 def falsify(adversary, s: np.ndarray, epsilon: float) -> np.ndarray:

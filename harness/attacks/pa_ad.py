@@ -23,7 +23,7 @@ from stable_baselines3 import PPO
 from stable_baselines3.common.vec_env import VecEnvWrapper
 
 from harness.attacks.base import Attack, FitContext
-from harness.attacks.learned import adversary_hyperparameters, train_ppo_adversary
+from harness.attacks.learned import adversary_hyperparameters, noise_beta, train_ppo_adversary
 from harness.core.errors import UnsupportedError
 from harness.engine.mhat import MHatVecEnv
 from harness.sb3.victim import action_params
@@ -76,8 +76,11 @@ class PAADAttack(Attack):
     needs_fit = True
     batch_all_episodes = True  # the actor's PGD runs every step: batch it over all episodes
 
-    def __init__(self, spec, actor_steps: int = 10, ppo: dict[str, Any] | None = None):
-        super().__init__(spec, actor_steps=actor_steps, ppo=ppo or {})
+    SETTINGS = ("noise_beta",)
+
+    def __init__(self, spec, actor_steps: int = 10, ppo: dict[str, Any] | None = None, **config: Any):
+        super().__init__(spec, actor_steps=actor_steps, ppo=ppo or {}, **config)
+        noise_beta(spec.id, self.config)
 
     def cache_config(self, scenario) -> dict[str, Any]:
         return {**self.config, "ppo": adversary_hyperparameters(scenario.family, self.config["ppo"])}
@@ -93,7 +96,8 @@ class PAADAttack(Attack):
         def perturb_of(director):
             return lambda s, victim, raw: pa_ad_perturb(director, victim.policy, s, ctx.epsilon, steps)
 
-        _, meta = train_ppo_adversary(ctx, director_env, hp, "fit pa-ad director", perturb_of, batch_all_episodes=True)
+        _, meta = train_ppo_adversary(ctx, director_env, hp, "fit pa-ad director", perturb_of, batch_all_episodes=True,
+                                      beta=noise_beta(self.spec.id, self.config))
         return meta
 
     def load(self, folder: Path | None, upstream: dict[str, Path]) -> None:

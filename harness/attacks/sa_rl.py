@@ -14,22 +14,26 @@ import numpy as np
 from stable_baselines3 import PPO
 
 from harness.attacks.base import Attack, FitContext
-from harness.attacks.learned import adversary_hyperparameters, falsify, train_ppo_adversary
+from harness.attacks.learned import (adversary_hyperparameters, exploration_key, falsify, noise_beta,
+                                     train_ppo_adversary)
 
 
 class SARLAttack(Attack):
     needs_fit = True
+    SETTINGS = ("noise_beta",)
 
-    def __init__(self, spec, ppo: dict[str, Any] | None = None):
-        super().__init__(spec, ppo=ppo or {})
+    def __init__(self, spec, ppo: dict[str, Any] | None = None, **config: Any):
+        super().__init__(spec, ppo=ppo or {}, **config)
+        noise_beta(spec.id, self.config)
 
     def cache_config(self, scenario) -> dict[str, Any]:
-        return {"ppo": adversary_hyperparameters(scenario.family, self.config["ppo"])}
+        return {"ppo": adversary_hyperparameters(scenario.family, self.config["ppo"]),
+                **exploration_key(self.spec.id, self.config)}
 
     def fit(self, ctx: FitContext) -> dict[str, Any]:
         hp = adversary_hyperparameters(ctx.scenario.family, self.config["ppo"])
         mhat = ctx.mhat(hp["n_envs"])
-        _, meta = train_ppo_adversary(ctx, mhat, hp, "fit sa-rl adversary")
+        _, meta = train_ppo_adversary(ctx, mhat, hp, "fit sa-rl adversary", beta=noise_beta(self.spec.id, self.config))
         meta["ball_violations"] = mhat.ball.violations
         return meta
 
