@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import json
 import logging
+import math
 import re
 from functools import lru_cache
 from pathlib import Path
@@ -54,10 +55,23 @@ def record_path(results: str | Path, record: dict[str, Any]) -> Path:
 
 
 def write_record(results: str | Path, record: dict[str, Any]) -> Path:
+    """Write a record atomically; one that is invalid, non-finite or whose metrics disagree with
+    its episodes is refused (nothing is written)."""
     validate_record(record)
+    check_finite(record)
+    check_metrics(record)
     path = record_path(results, record)
     atomic_write_json(path, record)
     return path
+
+
+def check_finite(record: dict[str, Any]) -> None:
+    """No NaN or infinite return or metric: they would render as results ("inf ± --")."""
+    values = [("episode return", e["return"]) for e in record["episodes"]]
+    values += [(f"metrics.{k}", v) for k, v in record["metrics"].items() if isinstance(v, float)]
+    bad = [name for name, v in values if isinstance(v, float) and not math.isfinite(v)]
+    if bad:
+        raise InvalidRecord(f"record {record['key'][:12]}: non-finite value(s) in {', '.join(sorted(set(bad)))}")
 
 
 def check_metrics(record: dict[str, Any]) -> None:

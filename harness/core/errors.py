@@ -58,3 +58,28 @@ class InvalidRecord(BenchError, ValueError):
 
 class UnsupportedError(BenchError, NotImplementedError):
     """A combination the harness or a plugin does not support (e.g. an attack on a victim kind)."""
+
+
+class StorageError(BenchError, OSError):
+    """A folder the run writes to is not writable or is full; nothing finished is lost."""
+
+
+STORAGE_ERRNOS = (28, 122, 30, 13)  # ENOSPC, EDQUOT, EROFS, EACCES
+
+
+def storage_error(error: BaseException, where: str | None = None) -> StorageError | None:
+    """The one-line form of an error caused by a full disk or an unwritable folder (an OSError
+    with such an errno, itself or anywhere in its chain of causes), else None."""
+    seen = set()
+    while error is not None and id(error) not in seen:
+        seen.add(id(error))
+        if isinstance(error, StorageError):
+            return error
+        if isinstance(error, OSError) and error.errno in STORAGE_ERRNOS:
+            break
+        error = error.__cause__ or error.__context__
+    else:
+        return None
+    where = error.filename or where or "a results or cache folder"
+    return StorageError(f"cannot write {where}: {error.strerror}; finished records and artifacts are kept "
+                        "(free space or fix the permissions, then re-run the command to resume)")

@@ -14,7 +14,7 @@ import traceback
 from pathlib import Path
 from typing import Callable
 
-from harness.core.errors import BenchError, UnknownPluginError, UnsupportedError
+from harness.core.errors import BenchError, StorageError, UnknownPluginError, UnsupportedError, storage_error
 from harness.core.io import atomic_write_json, atomic_write_text, content_key
 from harness.pipeline.plan import RunRequest, plan
 from harness.pipeline.runners import JobContext, execute, is_done
@@ -50,7 +50,7 @@ def describe(jobs: list[Job], ctx: JobContext | None = None) -> str:
         deps = ", ".join(f"#{index[d] + 1}" for d in job.deps if d in index) or "-"
         state = ""
         if ctx is not None:
-            state = "  [cached]" if is_done(job, ctx) else "  [to run]"
+            state = "  [cached]" if is_done(job, ctx, repair=False) else "  [to run]"
         lines.append(f"#{i + 1:<3} {job.kind:<14} {job.label}  (key {job.key[:12]}, needs {deps}){state}")
     return "\n".join(lines)
 
@@ -80,6 +80,9 @@ def run_serial(jobs: list[Job], ctx: JobContext, echo: Echo) -> dict[str, str]:
         except KeyboardInterrupt:
             raise
         except Exception as e:  # noqa: BLE001  (one job's failure must not lose the others)
+            folder = ctx.results_dir if job.kind == "evaluate" else ctx.store_root
+            if (stop := storage_error(e, f"to {folder}")) is not None:  # every later job would fail the same way
+                raise stop from None
             status[job.key] = "failed"
             _fail(job, ctx, e, echo)
             continue
@@ -116,6 +119,8 @@ def run_jobs(jobs: list[Job], ctx: JobContext, executor: str = "serial", echo: E
     if ctx.victims and executor != "serial":
         raise UnsupportedError("victims passed as Python objects run only on the serial executor")
     start = time.perf_counter()
+    for tmp in ctx.store.clean_stale_temporaries():
+        echo(f"note: removed {tmp}, left by a build whose process died")
     status = EXECUTORS[executor](jobs, ctx, echo)
     count = {s: sum(v == s for v in status.values()) for s in ("cached", "zoo", "failed", "skipped")}
     ran = len(jobs) - sum(count.values())
@@ -126,9 +131,27 @@ def run_jobs(jobs: list[Job], ctx: JobContext, executor: str = "serial", echo: E
     return RunResult(jobs, status)
 
 
+def check_writable(*folders: str | Path) -> None:
+    """Fail before any job runs when a folder the run writes to cannot be written."""
+    import tempfile
+
+    for folder in folders:
+        try:
+            Path(folder).mkdir(parents=True, exist_ok=True)
+            with tempfile.TemporaryFile(dir=folder):
+                pass
+        except OSError as e:
+            raise StorageError(f"cannot write to {folder}: {e.strerror or e} (choose another folder with "
+                               "--results / --cache, or fix its permissions)") from None
+
+
 def run(request: RunRequest, ctx: JobContext, executor: str = "serial", echo: Echo = _stderr) -> RunResult:
     """Plan, save the run's config beside its results, and execute."""
     check_executor(executor)
     jobs = plan(request)
-    save_run(ctx, request.to_dict(), jobs, executor)
+    check_writable(ctx.results_dir, ctx.store_root)
+    try:
+        save_run(ctx, request.to_dict(), jobs, executor)
+    except OSError as e:
+        raise (storage_error(e) or e) from None
     return run_jobs(jobs, ctx, executor, echo)

@@ -155,7 +155,7 @@ def run_fit_adversary(job: Job, ctx: JobContext) -> dict[str, Any]:
         curve = CurveRecorder(victim, scenario.adversary_env, attack.access, epsilon, budget.curve_episodes,
                               max(1, budget.adversary_steps // max(1, budget.curve_points)),
                               protocol.eval_seed + CURVE_SEED_OFFSET, scenario.success, scenario.image_obs,
-                              scenario.vec_env == "subproc") if budget.curve_points else None
+                              scenario.vec_env == "subproc", live_dir=out) if budget.curve_points else None
         fit_ctx = FitContext(scenario, protocol, budget, make_view(attack.access, victim, epsilon),
                              epsilon, spec["seed"], out, ctx.show_progress, normalize=victim.normalize,
                              upstream=_upstream(spec, ctx), wrap_mhat=wrap_mhat, curve=curve)
@@ -255,13 +255,14 @@ RUNNERS: dict[str, Callable[[Job, JobContext], dict[str, Any]]] = {
     "fit_adversary": run_fit_adversary, "evaluate": run_evaluate}
 
 
-def is_done(job: Job, ctx: JobContext) -> bool:
-    """Whether the job's output already exists intact (a corrupted artifact counts as missing)."""
+def is_done(job: Job, ctx: JobContext, repair: bool = True) -> bool:
+    """Whether the job's output already exists intact (a corrupted artifact counts as missing,
+    and is removed unless ``repair`` is False, as in a dry run)."""
     if job.kind == "evaluate":
         from harness.results import find_record
 
         return find_record(ctx.results_dir, job.key) is not None
-    return ctx.store.has(job.key)
+    return ctx.store.has(job.key, repair=repair)
 
 
 def _zoo(ctx: JobContext):

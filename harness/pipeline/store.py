@@ -2,8 +2,11 @@
 
 An artifact is a folder ``<root>/<key[:2]>/<key>/`` holding the files a job produced and a
 ``manifest.json`` with each file's SHA-256 and the job's metadata.  It is built in a
-temporary folder and renamed into place, so a crashed job leaves nothing a later run
-trusts; on load every file is re-hashed, and a corrupted entry is reported and rebuilt.
+temporary folder (``.tmp-<key>-<pid>-…``) and renamed into place, so a crashed job leaves
+nothing a later run trusts; temporaries of processes that no longer exist are removed when a
+store is opened.  On load every file is re-hashed: an entry with a missing file, a changed file
+or an unreadable manifest is reported and rebuilt (``has(key, repair=False)`` only reports, for
+dry runs).  When two processes build the same key, the first intact entry is kept.
 """
 
 from __future__ import annotations
@@ -11,6 +14,7 @@ from __future__ import annotations
 import datetime
 import json
 import logging
+import os
 import shutil
 import tempfile
 import time
@@ -36,6 +40,19 @@ class ArtifactStore:
             raise MissingInputError(f"cache folder {self.root} exists and is not a folder")
         self.root.mkdir(parents=True, exist_ok=True)
 
+    def clean_stale_temporaries(self) -> list[Path]:
+        """Remove the build folders of processes that died (SIGKILL, power loss) mid-build."""
+        removed = []
+        for tmp in self.root.glob("*/.tmp-*"):
+            parts = tmp.name.split("-")
+            pid = int(parts[2]) if len(parts) > 3 and parts[2].isdigit() else None
+            if pid is None or not _alive(pid):
+                shutil.rmtree(tmp, ignore_errors=True)
+                removed.append(tmp)
+        for trash in self.root.glob("*/.trash-*"):
+            shutil.rmtree(trash, ignore_errors=True)
+        return removed
+
     def path(self, key: str) -> Path:
         return self.root / key[:2] / key
 
@@ -44,29 +61,37 @@ class ArtifactStore:
             return json.load(f)
 
     def verify(self, key: str) -> None:
-        """Raise :class:`CorruptArtifact` unless every file matches its recorded hash."""
+        """Raise :class:`CorruptArtifact` unless the manifest is well formed and every file it
+        lists is present with its recorded hash."""
         folder = self.path(key)
         try:
             manifest = self.manifest(key)
-        except (OSError, json.JSONDecodeError) as e:
+        except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
             raise CorruptArtifact(f"artifact {key[:12]}: unreadable manifest ({e})") from None
-        for name, digest in manifest["files"].items():
+        files = manifest.get("files") if isinstance(manifest, dict) else None
+        if not isinstance(files, dict) or not all(isinstance(d, str) for d in files.values()):
+            raise CorruptArtifact(f"artifact {key[:12]}: malformed manifest (no 'files' table of name → sha256)")
+        for name, digest in files.items():
             f = folder / name
-            if not f.is_file() or file_sha256(f) != digest:
+            if not f.is_file():
+                raise CorruptArtifact(f"artifact {key[:12]}: {name} is missing")
+            if file_sha256(f) != digest:
                 raise CorruptArtifact(f"artifact {key[:12]}: {name} does not match its hash")
 
-    def has(self, key: str) -> bool:
-        """True for a present and intact artifact; a corrupted one is reported and removed."""
+    def has(self, key: str, repair: bool = True) -> bool:
+        """True for a present and intact artifact.  A corrupted one is reported and, with
+        ``repair`` (not in dry runs), removed so that it is rebuilt."""
         if not (self.path(key) / MANIFEST).exists():
-            if self.path(key).exists():  # a folder without manifest is never trusted
+            if repair and self.path(key).exists():  # a folder without manifest is never trusted
                 shutil.rmtree(self.path(key), ignore_errors=True)
             return False
         try:
             self.verify(key)
             return True
         except CorruptArtifact as e:
-            log.warning("warning: %s; it will be recomputed", e)
-            self.discard(key)
+            log.warning("warning: %s; %s", e, "it will be recomputed" if repair else "a run would recompute it")
+            if repair:
+                self.discard(key)
             return False
 
     def discard(self, key: str) -> None:
@@ -80,7 +105,7 @@ class ArtifactStore:
         """Run ``fn(tmpdir)`` (which writes files and returns extra metadata) and commit atomically."""
         final = self.path(key)
         final.parent.mkdir(parents=True, exist_ok=True)
-        tmp = Path(tempfile.mkdtemp(dir=final.parent, prefix=f".tmp-{key[:12]}-"))
+        tmp = Path(tempfile.mkdtemp(dir=final.parent, prefix=f".tmp-{key[:12]}-{os.getpid()}-"))
         try:
             extra = fn(tmp) or {}
             files = {p.relative_to(tmp).as_posix(): file_sha256(p)
@@ -90,8 +115,25 @@ class ArtifactStore:
             atomic_write_json(tmp / MANIFEST, {"key": key, "files": files, "meta": meta, "result": extra,
                                                "built": built})
             self.discard(key)
-            tmp.rename(final)
+            try:
+                tmp.rename(final)
+            except OSError:  # another process committed the same key meanwhile: keep its entry
+                if not self.has(key):
+                    raise
+                shutil.rmtree(tmp, ignore_errors=True)
         except BaseException:
             shutil.rmtree(tmp, ignore_errors=True)
             raise
         return final
+
+
+def _alive(pid: int) -> bool:
+    if pid == os.getpid():
+        return True
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # someone else's live process
+        return True
+    return True
