@@ -82,6 +82,32 @@ def _victim_from_file(path: Path, normalizer, protocol: Protocol, algo: str) -> 
                     "normalizer_sha256": file_sha256(Path(normalizer)) if normalizer else None}
 
 
+def _space_text(space) -> str:
+    return f"Discrete({space.n})" if hasattr(space, "n") else f"{type(space).__name__}{tuple(space.shape)}"
+
+
+def check_victim_spaces(victim: Victim, scenario) -> None:
+    """An external victim must observe and act in the scenario's spaces (and its normaliser
+    must have one entry per observation dimension), or every record would be meaningless."""
+    env = scenario.adversary_env.make()
+    try:
+        obs_space, act_space = env.observation_space, env.action_space
+    finally:
+        env.close()
+    if victim.observation_space.shape != obs_space.shape:
+        raise ConfigError(f"victim observes shape {victim.observation_space.shape} but scenario "
+                          f"{scenario.id} has observations of shape {obs_space.shape}")
+    same = type(victim.action_space) is type(act_space) and (
+        victim.action_space.n == act_space.n if hasattr(act_space, "n") else victim.action_space.shape == act_space.shape)
+    if not same:
+        raise ConfigError(f"victim acts in {_space_text(victim.action_space)} but scenario {scenario.id} needs "
+                          f"actions in {_space_text(act_space)}")
+    norm = victim.normalizer
+    if norm is not None and norm.mean.shape != obs_space.shape:
+        raise ConfigError(f"the victim's normalizer has {norm.mean.shape[0] if norm.mean.ndim else 0} entries but "
+                          f"scenario {scenario.id} has observations of shape {obs_space.shape}")
+
+
 def benchmark(policy: Any, scenario: str, attacks: str | list[str] = "random", *,
               normalizer: str | Path | None = None, results: str | Path = "results",
               protocol: Protocol | None = None, seed: int = 0, name: str = "external",
@@ -104,15 +130,15 @@ def benchmark(policy: Any, scenario: str, attacks: str | list[str] = "random", *
     else:
         victim, vinfo = _victim_from_object(policy, normalizer, protocol)
     vinfo["name"] = name
-    expected = spec_scenario.adversary_env.make().observation_space.shape
-    if victim.observation_space.shape != expected:
-        raise ConfigError(f"victim observes shape {victim.observation_space.shape} but scenario "
-                          f"{scenario} has observations of shape {expected}")
+    check_victim_spaces(victim, spec_scenario)
+    attacks_made = [registry.make_attack(a) for a in attack_ids]
+    for attack in attacks_made:
+        attack.check_victim(victim)
     store = cache or os.environ.get("BENCH_CACHE", ".bench-cache")
     ctx = JobContext(store_root=str(store), results_dir=str(results), force=force, show_progress=show_progress,
                      command=f"harness.benchmark({name!r})", victims={vinfo["sha256"]: victim})
     ref = VictimRef(f"external:{name}", {}, vinfo)
-    upstream = upstream_jobs(scenario, seed, budget, protocol, [registry.make_attack(a) for a in attack_ids])
+    upstream = upstream_jobs(scenario, seed, budget, protocol, attacks_made)
     jobs = list(upstream.jobs) + victim_cells(ref, scenario, budget, seed, protocol,
                                               [(a, {}) for a in attack_ids], upstream)
     save_run(ctx, {"api": "harness.benchmark", "scenario": scenario, "attacks": attack_ids, "victim": vinfo,

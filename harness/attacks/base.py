@@ -112,6 +112,10 @@ class Attack:
         (include settings read from data files, so that editing them invalidates the cache)."""
         return dict(self.config)
 
+    def check_victim(self, victim) -> None:
+        """Raise :class:`harness.core.errors.UnsupportedError` (with the reason) for a victim the
+        attack cannot run against; the harness calls it for external victims before any job runs."""
+
     def fit(self, ctx: FitContext) -> dict[str, Any]:
         raise NotImplementedError(f"attack {self.spec.id!r} has needs_fit but no fit()")
 

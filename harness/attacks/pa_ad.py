@@ -25,6 +25,7 @@ from stable_baselines3.common.vec_env import VecEnvWrapper
 from harness.attacks.base import Attack, FitContext
 from harness.attacks.learned import adversary_hyperparameters, noise_beta, train_ppo_adversary
 from harness.core.errors import UnsupportedError
+from harness.sb3.victim import require_actor_critic
 from harness.engine.mhat import MHatVecEnv
 from harness.sb3.victim import action_params
 
@@ -85,9 +86,13 @@ class PAADAttack(Attack):
     def cache_config(self, scenario) -> dict[str, Any]:
         return {**self.config, "ppo": adversary_hyperparameters(scenario.family, self.config["ppo"])}
 
-    def fit(self, ctx: FitContext) -> dict[str, Any]:
-        if isinstance(ctx.victim.action_space, gym.spaces.Discrete):
+    def check_victim(self, victim) -> None:
+        if isinstance(victim.action_space, gym.spaces.Discrete):
             raise UnsupportedError("pa-ad is implemented for continuous-action victims")
+        require_actor_critic(victim, self.spec.id)
+
+    def fit(self, ctx: FitContext) -> dict[str, Any]:
+        self.check_victim(ctx.victim)
         hp = adversary_hyperparameters(ctx.scenario.family, self.config["ppo"])
         mhat = ctx.mhat(hp["n_envs"])
         director_env = DirectorVecEnv(mhat, ctx.victim.policy, self.config["actor_steps"])

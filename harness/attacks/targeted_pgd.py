@@ -17,7 +17,7 @@ import torch.nn.functional as F
 from gymnasium import spaces
 
 from harness.attacks.base import Attack
-from harness.sb3.victim import action_params, load_sb3_victim
+from harness.sb3.victim import action_params, load_sb3_victim, require_actor_critic
 
 
 def targeted_pgd(policy, s: th.Tensor, target_action: th.Tensor, epsilon: float, iterations: int,
@@ -46,6 +46,9 @@ class TargetedPGDAttack(Attack):
     def __init__(self, spec, iterations: int = 30):
         super().__init__(spec, iterations=iterations)
         self.iterations = iterations
+
+    def check_victim(self, victim) -> None:
+        require_actor_critic(victim, self.spec.id)
 
     def load(self, folder: Path | None, upstream: dict[str, Path]) -> None:
         self.target = load_sb3_victim(upstream["target"] / "model.zip", upstream["target"] / "normalizer.json",

@@ -37,6 +37,11 @@ def _values(text: str | None, default: list[float]) -> list[float]:
         raise ConfigError(f"--values: expected comma-separated numbers, got {text!r}") from None
 
 
+def _whole(value: float) -> int | float:
+    """A count from --values: 4.0 → 4; 1.5 stays 1.5, so that the attack refuses it by name."""
+    return int(value) if float(value).is_integer() else value
+
+
 def main(args: argparse.Namespace) -> int:
     from harness.configs import bia_sweep, lambda_ablation
 
@@ -53,7 +58,7 @@ def main(args: argparse.Namespace) -> int:
     elif args.parameter == "demos":
         values = _values(args.values, bia_sweep("demo_episodes"))
         points = [RunConfig.from_cli(args, defenses=[(d, {}) for d in defenses],
-                                     attacks=[(a, {"demo_episodes": int(v)}) for a in attacks for v in values])]
+                                     attacks=[(a, {"demo_episodes": _whole(v)}) for a in attacks for v in values])]
     else:
         default = bia_sweep("targeted_pgd_epsilon" if attacks == ["targeted-pgd"] else "epsilon")
         points = [RunConfig.from_cli(args, defenses=[(d, {}) for d in defenses], attacks=plain, epsilon=v)

@@ -21,7 +21,7 @@ from harness.core.protocol import Protocol
 from harness.core.seeding import seed_everything
 from harness.core.specs import ScenarioSpec
 from harness.defenses.base import Defense, TrainContext
-from harness.sb3.build import make_train_venv, ppo_hyperparameters, ppo_kwargs
+from harness.sb3.build import check_ppo_overrides, make_train_venv, ppo_hyperparameters, ppo_kwargs
 from harness.sb3.normalization import FlooredVecNormalize, ObsNormalizer
 from harness.sb3.progress import TqdmCallback
 from harness.sb3.victim import Victim, load_sb3_victim
@@ -37,6 +37,7 @@ class PPODefense(Defense):
         unknown = set(self.config) - valid
         if unknown:
             raise ConfigError(f"unknown {spec.id} setting(s) {sorted(unknown)}; valid: {sorted(valid)}")
+        check_ppo_overrides(self.config.get("ppo", {}), f"{spec.id}: ppo")
 
     @classmethod
     def settings(cls) -> set[str]:

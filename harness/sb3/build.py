@@ -23,8 +23,49 @@ PPO_KEYS = ("n_steps", "batch_size", "n_epochs", "learning_rate", "gamma", "gae_
 """The ``ppo.toml`` keys that are passed to ``PPO(...)`` unchanged."""
 
 
+POSITIVE = ("n_envs", "n_steps", "batch_size", "n_epochs", "learning_rate", "clip_range")
+UNIT = ("gamma", "gae_lambda")  # in (0, 1]
+NON_NEGATIVE = ("ent_coef", "vf_coef", "max_grad_norm")
+
+
+def check_ppo_overrides(overrides: Any, where: str = "ppo") -> None:
+    """A ``ppo={...}`` override must name ``ppo.toml`` keys with values of their type and range."""
+    from harness.core.errors import ConfigError
+
+    if not isinstance(overrides, dict):
+        raise ConfigError(f"{where} must be a table of PPO hyperparameters (e.g. ppo='{{\"n_steps\": 256}}'), "
+                          f"got {overrides!r}")
+    defaults = hyperparameters("ppo", "default")
+    unknown = sorted(set(overrides) - set(defaults))
+    if unknown:
+        raise ConfigError(f"{where}: unknown PPO hyperparameter(s) {unknown}; valid: {sorted(defaults)}")
+    for key, value in overrides.items():
+        default = defaults[key]
+        if isinstance(default, bool):
+            ok = isinstance(value, bool)
+        elif isinstance(default, int) and key not in ("learning_rate",):
+            ok = isinstance(value, int) and not isinstance(value, bool)
+        elif isinstance(default, (int, float)):
+            ok = isinstance(value, (int, float)) and not isinstance(value, bool) and value == value
+        elif isinstance(default, list):
+            ok = isinstance(value, list) and all(isinstance(v, int) and not isinstance(v, bool) and v > 0 for v in value)
+        else:
+            ok = isinstance(value, type(default))
+        if ok and key in POSITIVE:
+            ok = value > 0
+        elif ok and key in UNIT:
+            ok = 0 < value <= 1
+        elif ok and key in NON_NEGATIVE:
+            ok = value >= 0
+        if ok and key == "activation":
+            ok = value in ACTIVATIONS
+        if not ok:
+            raise ConfigError(f"{where}.{key}: {value!r} is not a valid value (ppo.toml default: {default!r})")
+
+
 def ppo_hyperparameters(family: str, overrides: dict[str, Any] | None = None) -> dict[str, Any]:
     """``ppo.toml`` for a scenario family (falling back to ``[default]``), with overrides."""
+    check_ppo_overrides(overrides or {})
     hp = hyperparameters("ppo", family)
     hp.update(overrides or {})
     return hp

@@ -64,6 +64,18 @@ class Victim:
                    deterministic=deterministic)
 
 
+def require_actor_critic(victim, attack_id: str) -> None:
+    """White-box gradient attacks differentiate an SB3 actor-critic's action head (:func:`action_params`)."""
+    from stable_baselines3.common.policies import ActorCriticPolicy
+
+    from harness.core.errors import UnsupportedError
+
+    if not isinstance(getattr(victim, "policy", None), ActorCriticPolicy):
+        kind = type(getattr(victim, "policy", None)).__name__
+        raise UnsupportedError(f"{attack_id} needs a victim with an SB3 actor-critic policy (PPO/A2C) to "
+                               f"differentiate; this victim's policy is {kind}")
+
+
 def action_params(policy, obs: torch.Tensor) -> torch.Tensor:
     """Differentiable mean of an SB3 actor-critic's Gaussian (Box actions), or its logits
     (Discrete actions), at normalised observations ``obs``."""
@@ -107,14 +119,30 @@ def load_normalizer(path: Path, protocol: Protocol) -> ObsNormalizer:
     if not path.is_file():
         raise MissingInputError(f"normalizer {path} does not exist")
     if path.suffix == ".json":
-        normalizer = ObsNormalizer.from_dict(json.loads(path.read_text()))
+        try:
+            normalizer = ObsNormalizer.from_dict(json.loads(path.read_text()))
+        except (UnicodeDecodeError, json.JSONDecodeError) as e:
+            raise ConfigError(f"normalizer {path} is not valid JSON ({e})") from None
+        except (KeyError, TypeError, ValueError, AttributeError) as e:
+            raise ConfigError(f"normalizer {path} needs numbers under 'mean', 'var' (one per observation "
+                              f"dimension), 'std_floor' and 'clip' ({type(e).__name__}: {e})") from None
+        if normalizer.mean.shape != normalizer.var.shape or normalizer.mean.ndim != 1:
+            raise ConfigError(f"normalizer {path}: 'mean' and 'var' must be lists of the same length, got "
+                              f"shapes {normalizer.mean.shape} and {normalizer.var.shape}")
+        if not (np.all(np.isfinite(normalizer.mean)) and np.all(np.isfinite(normalizer.var))
+                and np.all(normalizer.var >= 0)):
+            raise ConfigError(f"normalizer {path}: 'mean' must be finite and 'var' finite and ≥ 0")
         if normalizer.std_floor < protocol.obs_std_floor:  # ε must mean the same for every victim
             normalizer = dataclasses.replace(normalizer, std_floor=protocol.obs_std_floor)
         return normalizer
     import pickle
 
-    with open(path, "rb") as f:
-        vn = pickle.load(f)
+    try:
+        with open(path, "rb") as f:
+            vn = pickle.load(f)
+    except Exception as e:  # noqa: BLE001  (unpickling can raise nearly anything)
+        raise ConfigError(f"{path} is neither a normalizer.json nor a readable pickled SB3 VecNormalize "
+                          f"({type(e).__name__}: {e})") from None
     if not isinstance(vn, VecNormalize):
         raise ConfigError(f"{path} is neither a normalizer.json nor a pickled SB3 VecNormalize")
     return ObsNormalizer.from_vec_normalize(vn, protocol.obs_std_floor)

@@ -29,6 +29,7 @@ from __future__ import annotations
 import dataclasses
 from typing import Any
 
+from harness.core.errors import ConfigError
 from harness.defenses.ppo import PPODefense
 from harness.defenses.smoothing.algorithm import SmoothedPPO
 from harness.defenses.smoothing.bounds import bound_kl, crown_ibp_action_bounds, ibp_action_bounds, ibp_kl_bound  # noqa: F401
@@ -47,6 +48,13 @@ class SmoothingDefense(PPODefense):
 
     algorithm = SmoothedPPO
     weighting = "discounted"
+
+    def __init__(self, spec, **config: Any):
+        super().__init__(spec, **config)
+        try:
+            self.smoothing_config()  # typed and range-checked before any job runs
+        except ConfigError as e:
+            raise ConfigError(f"{spec.id}: {e}") from None
 
     def smoothing_config(self) -> SmoothingConfig:
         """``configs/smoothing.toml`` [default], overridden by this defense's config."""

@@ -60,8 +60,21 @@ class SmoothingConfig:
             raise ConfigError(f"weighting must be 'discounted' or 'uniform', got {self.weighting!r}")
         if self.solver not in ("pgd", "ibp", "crown-ibp"):
             raise ConfigError(f"solver must be 'pgd', 'ibp' or 'crown-ibp', got {self.solver!r}")
-        if self.lam < 0 or self.epsilon < 0 or self.pgd_steps < 1:
-            raise ConfigError("lam and epsilon must be >= 0 and pgd_steps >= 1")
+        def number(name, low, high=None, integer=False, optional=False):
+            v = getattr(self, name)
+            if v is None and optional:
+                return
+            ok = not isinstance(v, bool) and isinstance(v, int if integer else (int, float))
+            if not ok or not (low <= v and (high is None or v <= high)) or v != v:
+                kind = "a whole number" if integer else "a number"
+                span = f"≥ {low}" if high is None else f"in [{low}, {high}]"
+                raise ConfigError(f"{name} must be {kind} {span}{' (or absent)' if optional else ''}, got {v!r}")
+
+        number("lam", 0)
+        number("epsilon", 0)
+        number("eps_ramp", 0, 1)
+        number("pgd_steps", 1, integer=True)
+        number("discount", 0, 1, optional=True)
 
 
 def smoothing_weights(timesteps: th.Tensor, weighting: str, discount: float) -> th.Tensor:
