@@ -23,6 +23,7 @@ from typing import Any, Callable
 
 import numpy as np
 
+from harness.core.io import atomic_write_json
 from harness.core.specs import AccessModel, EnvRef
 
 CURVE_SEED_OFFSET = 100_000
@@ -67,6 +68,9 @@ class CurveRecorder:
     success_key: str | None = "info:success"
     image_obs: bool = False
     subprocess: bool = True
+    live_dir: Path | None = None
+    """Where the curve so far is rewritten after each point (the artifact's build folder), so
+    that a long training can be watched (``cat <cache>/*/.tmp-*/curve.json``) and a crash keeps it."""
     points: list[dict[str, Any]] = dataclasses.field(default_factory=list)
     _start: float = dataclasses.field(default_factory=time.perf_counter)
     _next: int = 0
@@ -92,6 +96,8 @@ class CurveRecorder:
                     for k, v in extra.items()}}
         self.points.append(point)
         self._next = steps + self.every
+        if self.live_dir is not None:
+            atomic_write_json(Path(self.live_dir) / "curve.json", self.summary())
         return point
 
     def maybe_record(self, steps: int, perturb: Perturb, batch_all_episodes: bool = False, **extra: float) -> None:
@@ -110,7 +116,7 @@ class CurveRecorder:
 
     def save(self, folder: Path) -> dict[str, Any]:
         summary = self.summary()
-        (Path(folder) / "curve.json").write_text(json.dumps(summary, indent=1))
+        atomic_write_json(Path(folder) / "curve.json", summary)
         return summary
 
 
