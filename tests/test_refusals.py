@@ -1,0 +1,279 @@
+"""What bench refuses (README "What bench refuses"): one `bench: error:` line naming the option or
+file, exit 2, before any job runs — and faults that lose nothing."""
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+from stable_baselines3 import PPO, SAC
+
+from harness.core.errors import InvalidRecord
+from harness.pipeline.store import ArtifactStore
+from harness.results import read_record, write_record
+from harness.scenarios.smoke import make_point_reach
+
+SMOKE = ("--suite", "smoke", "--budget", "smoke", "--no-progress")
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def cli(*args: str, cwd: Path) -> subprocess.CompletedProcess:
+    """The real `bench` command in a subprocess (what a user sees, tracebacks included)."""
+    env = {**os.environ, "BENCH_PROGRESS": "0"}
+    return subprocess.run([sys.executable, "-m", "harness.cli", *args], cwd=cwd, env=env, capture_output=True,
+                          text=True, timeout=600)
+
+
+def one_error_line(proc: subprocess.CompletedProcess, *needles: str) -> str:
+    assert proc.returncode == 2, proc.stderr
+    assert "Traceback" not in proc.stderr, proc.stderr
+    lines = [line for line in proc.stderr.splitlines() if line.startswith("bench: error:")]
+    assert len(lines) == 1, proc.stderr
+    for needle in needles:
+        assert needle in lines[0], lines[0]
+    return lines[0]
+
+
+# --- --defense-set: typed and range-checked before any job runs ---------------------------------
+
+@pytest.mark.parametrize("setting, needle", [
+    ("lam=abc", "tdrt: lam must be a number ≥ 0, got 'abc'"),
+    ("eps_ramp=2", "eps_ramp must be a number in [0, 1]"),
+    ("pgd_steps=1.5", "pgd_steps must be a whole number"),
+    ("ppo=3", "tdrt: ppo must be a table of PPO hyperparameters"),
+    ('ppo={"n_steps":-1}', "tdrt: ppo.n_steps: -1 is not a valid value"),
+    ('ppo={"gamma":1.5}', "tdrt: ppo.gamma: 1.5 is not a valid value"),
+    ('ppo={"stepz":1}', "unknown PPO hyperparameter(s) ['stepz']; valid:"),
+])
+def test_defense_settings_are_typed(bench, setting, needle):
+    rc, _, err = bench("run", "--defense", "tdrt", "--attacks", "random", "--defense-set", setting, *SMOKE)
+    assert rc == 2 and needle in err and "jobs in" not in err, err
+
+
+def test_a_bad_defense_setting_is_one_line_from_the_real_cli(tmp_path):
+    proc = cli("run", "--defense", "tdrt", "--attacks", "random", "--defense-set", "lam=abc", *SMOKE,
+               "--cache", str(tmp_path / "c"), "--results", str(tmp_path / "r"), cwd=tmp_path)
+    one_error_line(proc, "lam")
+    assert not (tmp_path / "r" / "records").exists()
+
+
+# --- external victims: spaces, normalizers, attacks they cannot take ---------------------------
+
+@pytest.fixture(scope="module")
+def foreign_models(tmp_path_factory):
+    """Models whose action spaces do not fit the 2-d smoke scenario, a SAC victim that does."""
+    import gymnasium as gym
+
+    folder = tmp_path_factory.mktemp("foreign")
+    for name, env_id in (("discrete", "MountainCar-v0"), ("box1", "MountainCarContinuous-v0")):
+        PPO("MlpPolicy", gym.make(env_id), n_steps=32, batch_size=32, policy_kwargs={"net_arch": [8]},
+            device="cpu", seed=0).learn(32).save(folder / f"{name}.zip")
+    SAC("MlpPolicy", make_point_reach("left"), learning_starts=10, policy_kwargs={"net_arch": [8]},
+        device="cpu", seed=0).learn(20).save(folder / "sac.zip")
+    return folder
+
+
+@pytest.mark.parametrize("model, needle", [
+    ("discrete", "victim acts in Discrete(3) but scenario smoke/point-reach needs actions in Box(2,)"),
+    ("box1", "victim acts in Box(1,) but scenario smoke/point-reach needs actions in Box(2,)"),
+])
+def test_external_victims_must_act_in_the_scenarios_space(bench, tmp_path, foreign_models, model, needle):
+    rc, _, err = bench("evaluate", "--victim", str(foreign_models / f"{model}.zip"), "--scenario",
+                       "smoke/point-reach", "--episodes", "2", "--no-progress")
+    assert rc == 2 and needle in err, err
+    assert not (tmp_path / "results" / "records").exists()
+
+
+def test_attacks_refuse_victims_they_cannot_differentiate(tmp_path, foreign_models):
+    proc = cli("evaluate", "--victim", str(foreign_models / "sac.zip"), "--scenario", "smoke/point-reach",
+               "--attacks", "targeted-pgd", "--episodes", "2", "--no-progress", "--cache", str(tmp_path / "c"),
+               "--results", str(tmp_path / "r"), cwd=tmp_path)
+    one_error_line(proc, "targeted-pgd needs a victim with an SB3 actor-critic policy", "SACPolicy")
+
+
+@pytest.mark.parametrize("content, needle", [
+    ({"mean": [0.0] * 5, "var": [1.0] * 5, "std_floor": 0.05, "clip": 10.0}, "normalizer has 5 entries"),
+    ({"mean": [0.0, 0.0], "std_floor": 0.05, "clip": 10.0}, "needs numbers under 'mean', 'var'"),
+    ({"mean": [0.0, 0.0], "var": [1.0], "std_floor": 0.05, "clip": 10.0}, "must be lists of the same length"),
+    ({"mean": [0.0, 0.0], "var": [-1.0, 1.0], "std_floor": 0.05, "clip": 10.0}, "'var' finite and ≥ 0"),
+    ("not json", "is not valid JSON"),
+])
+def test_bad_normalizer_json(tmp_path, foreign_models, content, needle):
+    path = tmp_path / "normalizer.json"
+    path.write_text(content if isinstance(content, str) else json.dumps(content))
+    proc = cli("evaluate", "--victim", str(foreign_models / "sac.zip"), "--normalizer", str(path), "--scenario",
+               "smoke/point-reach", "--episodes", "2", "--no-progress", "--cache", str(tmp_path / "c"),
+               "--results", str(tmp_path / "r"), cwd=tmp_path)
+    one_error_line(proc, needle)
+
+
+def test_a_text_file_is_not_a_vecnormalize_pickle(bench, tmp_path, foreign_models):
+    path = tmp_path / "vecnormalize.pkl"
+    path.write_text("hello\n")
+    rc, _, err = bench("evaluate", "--victim", str(foreign_models / "sac.zip"), "--normalizer", str(path),
+                       "--scenario", "smoke/point-reach", "--episodes", "2", "--no-progress")
+    assert rc == 2 and "neither a normalizer.json nor a readable pickled SB3 VecNormalize" in err, err
+
+
+# --- the artifact store: corrupted manifests, missing files, dry runs, dead temporaries ---------
+
+def _entry(store: ArtifactStore, key: str = "ab" * 32) -> str:
+    store.build(key, lambda d: (d / "model.bin").write_bytes(b"weights"), {"kind": "test"})
+    return key
+
+
+@pytest.mark.parametrize("manifest", ["{}", '{"files": []}', '{"files": {"model.bin": 3}}', "[]", "\xff"])
+def test_an_unreadable_manifest_is_a_corrupted_entry(tmp_path, caplog, manifest):
+    store = ArtifactStore(tmp_path)
+    key = _entry(store)
+    (store.path(key) / "manifest.json").write_text(manifest, encoding="latin-1")
+    assert not store.has(key)
+    assert "manifest" in caplog.text and "recomputed" in caplog.text
+    assert not store.path(key).exists()  # removed, so the next run rebuilds it
+    _entry(store)
+    assert store.has(key)
+
+
+def test_a_missing_file_is_called_missing(tmp_path, caplog):
+    store = ArtifactStore(tmp_path)
+    key = _entry(store)
+    (store.path(key) / "model.bin").unlink()
+    assert not store.has(key)
+    assert "model.bin is missing" in caplog.text and "does not match" not in caplog.text
+
+
+def test_a_dry_run_changes_nothing_on_a_damaged_cache(bench, tmp_path):
+    rc, _, err = bench("run", "--defense", "ppo", "--attacks", "random", "--episodes", "2", *SMOKE)
+    assert rc == 0, err
+    entries = [p.parent for p in (tmp_path / "cache").glob("*/*/manifest.json")]
+    assert entries
+    for entry in entries:
+        (entry / "manifest.json").write_text("{}")
+    before = sorted(p.relative_to(tmp_path) for p in (tmp_path / "cache").rglob("*"))
+    rc, out, err = bench("run", "--defense", "ppo", "--attacks", "random", "--episodes", "2", "--dry-run", *SMOKE)
+    assert rc == 0 and "[to run]" in out and "a run would recompute it" in err, err
+    assert sorted(p.relative_to(tmp_path) for p in (tmp_path / "cache").rglob("*")) == before
+
+
+def test_temporaries_of_dead_processes_are_cleaned_when_a_run_starts(bench, tmp_path):
+    dead = subprocess.Popen([sys.executable, "-c", "pass"])
+    dead.wait()
+    shard = tmp_path / "cache" / "ab"
+    stale = shard / f".tmp-{'ab' * 6}-{dead.pid}-x1y2"
+    live = shard / f".tmp-{'ab' * 6}-{os.getpid()}-z3w4"  # a build in progress in a live process
+    for folder in (stale, live):
+        folder.mkdir(parents=True)
+        (folder / "model.zip").write_bytes(b"half")
+    rc, _, err = bench("run", "--defense", "ppo", "--attacks", "random", "--episodes", "2", *SMOKE)
+    assert rc == 0, err
+    assert not stale.exists() and live.exists()
+    assert f"removed {stale}" in err
+
+
+def test_a_lost_rename_race_keeps_the_winners_entry(tmp_path):
+    store, key = ArtifactStore(tmp_path), "cd" * 32
+
+    def slow_build(folder):  # another process commits the same key while this one is building
+        ArtifactStore(tmp_path).build(key, lambda d: (d / "model.bin").write_bytes(b"winner"), {})
+        (folder / "model.bin").write_bytes(b"loser")
+
+    final = store.path(key)
+    original = Path.rename
+
+    def rename_after_winner(self, target):
+        if Path(target) == final and final.exists():
+            raise OSError(39, "Directory not empty")
+        return original(self, target)
+
+    pytest.MonkeyPatch().setattr(Path, "rename", rename_after_winner)
+    try:
+        # discard() runs before the rename; re-create the winner in between, as a racing process would
+        original_discard = store.discard
+
+        def discard_then_lose(k):
+            original_discard(k)
+            ArtifactStore(tmp_path).build(key, lambda d: (d / "model.bin").write_bytes(b"winner"), {})
+
+        store.discard = discard_then_lose
+        store.build(key, slow_build, {})
+    finally:
+        pytest.MonkeyPatch().undo()
+        Path.rename = original
+    assert store.has(key) and (final / "model.bin").read_bytes() == b"winner"
+    assert not list(final.parent.glob(".tmp-*"))
+
+
+# --- records: non-finite or inconsistent results are never written ------------------------------
+
+def _a_record(bench, tmp_path) -> dict:
+    rc, _, err = bench("run", "--defense", "ppo", "--attacks", "random", "--episodes", "2", *SMOKE)
+    assert rc == 0, err
+    return read_record(next((tmp_path / "results" / "records").glob("*.json")))
+
+
+@pytest.mark.parametrize("value", [float("nan"), float("inf")])
+def test_non_finite_returns_are_refused_at_write_time(bench, tmp_path, value):
+    record = _a_record(bench, tmp_path)
+    record["episodes"][0]["return"] = value
+    record["metrics"]["reward_mean"] = sum(e["return"] for e in record["episodes"]) / len(record["episodes"])
+    with pytest.raises(InvalidRecord, match="non-finite"):
+        write_record(tmp_path / "other", record)
+    assert not (tmp_path / "other").exists()
+
+
+def test_metrics_that_disagree_with_episodes_are_refused_at_write_time(bench, tmp_path):
+    record = _a_record(bench, tmp_path)
+    record["metrics"]["reward_mean"] = -999.0
+    with pytest.raises(InvalidRecord, match="do not match its episodes"):
+        write_record(tmp_path / "other", record)
+
+
+# --- unwritable folders: one line saying which folder and why -----------------------------------
+
+def _mount_tmpfs(path: Path, options: str) -> bool:
+    path.mkdir(parents=True, exist_ok=True)
+    if os.geteuid() != 0:
+        return False
+    return subprocess.run(["mount", "-t", "tmpfs", "-o", options, "tmpfs", str(path)],
+                          capture_output=True).returncode == 0
+
+
+def test_a_read_only_results_folder_is_one_line(tmp_path):
+    results = tmp_path / "results"
+    mounted = _mount_tmpfs(results, "ro,size=1m")
+    if not mounted:
+        if os.geteuid() == 0:
+            pytest.skip("root without mount: a chmod cannot make a folder read-only for root")
+        results.chmod(0o555)
+    try:
+        proc = cli("run", "--defense", "ppo", "--attacks", "random", "--episodes", "2", *SMOKE,
+                   "--cache", str(tmp_path / "cache"), "--results", str(results), cwd=tmp_path)
+        one_error_line(proc, f"cannot write to {results}")
+        assert not (tmp_path / "cache").exists() or not list((tmp_path / "cache").glob("*/*/manifest.json"))
+    finally:
+        if mounted:
+            subprocess.run(["umount", str(results)], check=False)
+        else:
+            results.chmod(0o755)
+
+
+def test_a_full_cache_disk_is_one_line_and_loses_nothing(tmp_path):
+    cache = tmp_path / "cache"
+    if not _mount_tmpfs(cache, "size=16k"):
+        pytest.skip("needs root and mount to make a small filesystem")
+    try:
+        proc = cli("run", "--defense", "ppo", "--attacks", "random", "--episodes", "2", *SMOKE,
+                   "--cache", str(cache), "--results", str(tmp_path / "results"), cwd=tmp_path)
+        line = one_error_line(proc, "cannot write", "No space left on device", "re-run the command to resume")
+        assert str(cache) in line
+        assert not list(cache.glob("*/.tmp-*"))  # the failed build left nothing behind
+    finally:
+        subprocess.run(["umount", str(cache)], check=False)
+
+
+@pytest.mark.parametrize("values", ["0", "-3", "1.5"])
+def test_a_demonstration_sweep_refuses_counts_that_are_not_whole(bench, values):
+    rc, _, err = bench("sweep", "demos", f"--values={values}", *SMOKE, "--dry-run")
+    assert rc == 2 and "demo_episodes must be a whole number ≥ 1" in err, err
