@@ -4,19 +4,30 @@ from harness.core.registry import make_attack, scenario_spec
 from harness.engine.evaluate import evaluate
 
 
-def test_episode_seeds_do_not_depend_on_worker_count(smoke_victim):
+def test_episode_seeds_and_attack_noise_do_not_depend_on_the_batch(smoke_victim):
     env = scenario_spec("smoke/point-reach").adversary_env
     runs = [evaluate(smoke_victim, env, episodes=7, eval_seed=100, attack=make_attack("random"),
                      epsilon=0.3, attack_seed=1, workers=w, subprocess=False, show_progress=False)
-            for w in (1, 3)]
+            for w in (1, 3, 7)]
     assert [e["seed"] for e in runs[0].episodes] == list(range(100, 107))
-    # each episode's dynamics are fixed by its seed; the random attack's noise stream is
-    # consumed in a worker-dependent order, so compare the clean evaluation.  Batched and
-    # single-row matmuls round differently in the last bits, hence allclose.
-    clean = [evaluate(smoke_victim, env, episodes=7, eval_seed=100, workers=w, subprocess=False,
-                      show_progress=False) for w in (1, 3)]
-    assert np.allclose([e["return"] for e in clean[0].episodes], [e["return"] for e in clean[1].episodes],
-                       rtol=1e-6)
+    # each episode's dynamics are fixed by its seed and its noise by its own stream; batched and
+    # single-row matmuls round differently in the last bits, hence allclose across widths (the
+    # harness fixes the width, EVAL_WIDTH, so records are bit-identical on every machine)
+    returns = [[e["return"] for e in run.episodes] for run in runs]
+    assert np.allclose(returns[0], returns[1], rtol=1e-6) and np.allclose(returns[0], returns[2], rtol=1e-6)
+    assert returns[0] != [e["return"] for e in evaluate(
+        smoke_victim, env, episodes=7, eval_seed=100, workers=3, subprocess=False, show_progress=False).episodes]
+
+
+def test_the_evaluation_width_is_fixed_not_the_core_count(smoke_victim, monkeypatch):
+    env = scenario_spec("smoke/point-reach").adversary_env
+    runs = []
+    for cores in (1, 2, 64):
+        monkeypatch.setattr("os.cpu_count", lambda: cores)
+        runs.append([e["return"] for e in evaluate(smoke_victim, env, episodes=10, eval_seed=0,
+                                                   attack=make_attack("random"), epsilon=0.3, attack_seed=4,
+                                                   subprocess=False, show_progress=False).episodes])
+    assert runs[0] == runs[1] == runs[2]  # identical, not just close
 
 
 def test_records_raw_rewards(smoke_victim):

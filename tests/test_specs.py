@@ -23,8 +23,10 @@ PINNED = {
             "d20b1a370d3716284188778f93839c09538816eae013672b29cc73774ff1eeea",
         "fit bia-ilfd adversary against tdrt on metaworld/window-close (seed 0)":
             "08d2b3996407bb41e3d25121953d17285adbdfaa5255c75e626acf5e424e5de0",
+        # evaluation cells: changed deliberately (issue 13) when the evaluator's fixed batch width
+        # and per-episode attack streams entered their keys; artifacts' keys did not move
         "evaluate random against ppo on metaworld/window-close (seed 0)":
-            "bac0affd20e4a906b1813d4136efc2f6dda3784606184a1510863fddf304d57c",
+            "2d1783c5eb1436a3ba6c69950b1d14e3a9d9f8ee897e73736bd6a685ff2b0517",
     },
     ("paper", "metaworld/window-close"): {
         "train target policy on metaworld/window-close (seed 0)":
@@ -42,7 +44,7 @@ PINNED = {
         "fit pa-ad adversary against ppo on smoke/point-reach (seed 0)":
             "7711d26bf0e60efd6ed65f4dae8cb479712387eaa09318dd1adaaf8a08cc6aa4",
         "evaluate bia-ilfo against tdrt on smoke/point-reach (seed 0)":
-            "7aec6cc62361694982c658d674c2cd7666bd98a0aa010c97c34113240b22dfa0",
+            "4f4a8373ba11128291a2ec25ab22bb7b6093b18f8720a99b2188e59474bc2f30",
     },
 }
 

@@ -4,7 +4,7 @@ from harness.core.registry import AccessModel, register_attack
 
 register_attack("random", "harness.attacks.random:RandomAttack",
                 "uniform noise in the ε-ball (the paper's random baseline)",
-                access=AccessModel.NO_BOX, knowledge="none")
+                access=AccessModel.NO_BOX, knowledge="none", version="2")  # 2: per-episode noise streams
 register_attack("targeted-pgd", "harness.attacks.targeted_pgd:TargetedPGDAttack",
                 "30 sign steps of ε/30 pulling the victim's action to the target policy's (batched)",
                 access=AccessModel.WHITE_BOX, knowledge="target policy")

@@ -3,7 +3,10 @@
 During evaluation the harness calls, for a batch of ``n_envs`` parallel episodes:
 
 1. :meth:`Attack.reset` once, with the number of envs and a seeded numpy Generator;
-2. :meth:`Attack.episode_start` whenever some envs start a new episode (a boolean mask);
+2. :meth:`Attack.episode_start` whenever some envs start a new episode (a boolean mask); by
+   then :attr:`Attack.episode_rngs` holds, per env row, the random stream of the episode that
+   row now runs — draw randomness from it (as ``attacks/random.py`` does), so that an episode's
+   noise does not depend on which row or machine runs it;
 3. :meth:`Attack.perturb` every step with the true *normalised* observations ``s`` (shape
    ``(n_envs, *obs_shape)``), a view of the victim limited to the attack's access model
    (:mod:`harness.core.threat`) and the same observations before normalisation (``raw``, e.g. for
@@ -75,6 +78,10 @@ class Attack:
 
     protocol: Protocol = Protocol()
     """The run's protocol; the harness sets it before :meth:`load` and :meth:`reset`."""
+
+    episode_rngs: list = []
+    """One ``numpy.random.Generator`` per env row: the stream of the episode the row runs (set by
+    the harness before :meth:`episode_start`, seeded from the attack seed and the episode index)."""
 
     SETTINGS: tuple[str, ...] = ()
     """Setting names an attack takes through ``**config`` (besides its ``__init__`` parameters)."""

@@ -12,4 +12,7 @@ from harness.attacks.base import Attack
 
 class RandomAttack(Attack):
     def perturb(self, s: np.ndarray, victim, raw: np.ndarray) -> np.ndarray:
-        return s + self.rng.uniform(-self.epsilon, self.epsilon, size=s.shape).astype(np.float32)
+        # one draw per row from that episode's own stream: the noise of an episode is the same
+        # whichever row, batch or machine runs it
+        noise = np.stack([rng.uniform(-self.epsilon, self.epsilon, size=s.shape[1:]) for rng in self.episode_rngs])
+        return s + noise.astype(np.float32)

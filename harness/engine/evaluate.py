@@ -1,16 +1,19 @@
 """The vectorised evaluator: runs a protocol's episodes, batched across env workers.
 
-Episode ``i`` of a cell is reset with seed ``protocol.eval_seed + i`` whatever the number of
-workers, so every attack on a scenario sees the same episodes (paired comparisons) and
-results do not depend on the machine's core count.  Env workers are subprocesses
-(``gymnasium.vector.AsyncVectorEnv``) for heavy simulators; victim and attack are called
-once per step on the whole batch.  Rewards are the environment's raw rewards.
+Episode ``i`` of a cell is reset with seed ``protocol.eval_seed + i``, and an attack's
+randomness for it comes from its own stream, ``default_rng([attack_seed, i])``
+(:attr:`Attack.episode_rngs`), so every attack on a scenario sees the same episodes (paired
+comparisons).  The batch width — how many episodes run side by side — is a constant
+(:data:`EVAL_WIDTH`), not the machine's core count: batched matrix products round differently
+for different batch sizes, so a fixed width is what makes a cell's records bit-identical on any
+machine and under any executor (the width is part of every evaluation cell's key).  Env workers
+are subprocesses (``gymnasium.vector.AsyncVectorEnv``) for heavy simulators; victim and attack
+are called once per step on the whole batch.  Rewards are the environment's raw rewards.
 """
 
 from __future__ import annotations
 
 import dataclasses
-import os
 import time
 from typing import Any
 
@@ -30,8 +33,16 @@ class EvalResult:
     wall_time_s: float
 
 
-def default_workers() -> int:
-    return max(1, min(8, (os.cpu_count() or 1)))
+EVAL_WIDTH = 8
+"""Episodes run side by side in one evaluation (fewer when the cell has fewer episodes)."""
+
+EVALUATOR = {"width": EVAL_WIDTH, "attack_rng": "per-episode"}
+"""What of the evaluator enters an evaluation cell's key (:mod:`harness.pipeline.specs`)."""
+
+
+def episode_rng(attack_seed: int, episode: int) -> np.random.Generator:
+    """The attack's random stream for one episode, whatever batch or worker runs it."""
+    return np.random.default_rng([attack_seed, episode])
 
 
 def _success_flags(info: dict[str, Any], key: str | None, n: int) -> np.ndarray:
@@ -55,7 +66,7 @@ def evaluate(victim: Victim, env_ref: EnvRef, *, episodes: int, eval_seed: int,
     """
     if attack is not None and attack.batch_all_episodes:
         workers, subprocess = episodes, False  # one batched attack call over every episode
-    n = min(episodes, workers or default_workers())
+    n = min(episodes, workers or EVAL_WIDTH)
     fns = [env_ref.make for _ in range(n)]
     auto = gym.vector.AutoresetMode.DISABLED
     venv = (gym.vector.AsyncVectorEnv(fns, autoreset_mode=auto, context="fork")
@@ -72,6 +83,7 @@ def evaluate(victim: Victim, env_ref: EnvRef, *, episodes: int, eval_seed: int,
         next_episode = n
         obs, _ = venv.reset(seed=[eval_seed + i for i in range(n)])
         if attack is not None:
+            attack.episode_rngs = [episode_rng(attack_seed, i) for i in range(n)]
             attack.episode_start(np.ones(n, bool))
         ret = np.zeros(n)
         length = np.zeros(n, int)
@@ -110,6 +122,8 @@ def evaluate(victim: Victim, env_ref: EnvRef, *, episodes: int, eval_seed: int,
                 else:
                     episode_of[i] = -1  # idle: keeps stepping, results ignored
                 seeds[i] = int(eval_seed + episode_of[i]) if episode_of[i] >= 0 else None
+                if attack is not None:  # idle rows keep a stream too; their results are ignored
+                    attack.episode_rngs[i] = episode_rng(attack_seed, int(episode_of[i]) % (1 << 62))
                 ret[i], length[i], success[i], linf[i] = 0.0, 0, False, 0.0
             new_obs, _ = venv.reset(seed=seeds, options={"reset_mask": done.copy()})
             obs = np.where(done.reshape((-1,) + (1,) * (obs.ndim - 1)), new_obs, obs)

@@ -198,6 +198,7 @@ def run_evaluate(job: Job, ctx: JobContext) -> dict[str, Any]:
     label = f"{spec['defense']} × {spec.get('attack') or spec['kind']} on {scenario.id}"
     result = evaluate(victim, env_ref, episodes=protocol.episodes, eval_seed=protocol.eval_seed,
                       attack=attack, epsilon=epsilon or 0.0, attack_seed=attack_seed,
+                      workers=spec.get("evaluator", {}).get("width"),
                       success_key=scenario.success, image_obs=scenario.image_obs,
                       subprocess=scenario.vec_env == "subproc", show_progress=ctx.show_progress,
                       desc=label)

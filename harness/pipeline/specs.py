@@ -130,15 +130,25 @@ def _common(ref: VictimRef, scenario_id: str, budget: str | None, seed: int, pro
             "victim": ref.victim, "budget": budget, "seed": seed, "protocol": protocol.to_dict()}
 
 
+def _evaluator() -> dict[str, Any]:
+    """How the evaluator batches episodes and seeds attack noise: part of every evaluation cell's
+    key, so records computed another way are never reused as these (harness/engine/evaluate.py)."""
+    from harness.engine.evaluate import EVALUATOR
+
+    return {"evaluator": dict(EVALUATOR)}
+
+
 def clean_job(ref: VictimRef, scenario_id: str, budget: str | None, seed: int, protocol: Protocol) -> Job:
     """The victim in its own task, no attack (the clean reward)."""
-    return Job("evaluate", {**_common(ref, scenario_id, budget, seed, protocol), "kind": "clean"}, ref.deps,
+    return Job("evaluate", {**_common(ref, scenario_id, budget, seed, protocol), "kind": "clean", **_evaluator()},
+               ref.deps,
                f"evaluate {ref.name} clean on {scenario_id} (seed {seed})")
 
 
 def unattacked_job(ref: VictimRef, scenario_id: str, budget: str | None, seed: int, protocol: Protocol) -> Job:
     """The victim in the adversary's task, no attack (0 of the target-normalised score)."""
-    return Job("evaluate", {**_common(ref, scenario_id, budget, seed, protocol), "kind": "unattacked"}, ref.deps,
+    return Job("evaluate", {**_common(ref, scenario_id, budget, seed, protocol), "kind": "unattacked",
+                            **_evaluator()}, ref.deps,
                f"evaluate {ref.name} unattacked in the adversary's task on {scenario_id} (seed {seed})")
 
 
@@ -146,7 +156,7 @@ def target_eval_job(target: Job, scenario_id: str, budget: str, seed: int, proto
     """The target policy in the adversary's task (the "target reward", 1 of the normalised score)."""
     spec = {"kind": "target", "scenario": scenario_id, "defense": "target", "defense_config": {},
             "victim": {"source": "harness", "key": target.key}, "budget": budget, "seed": seed,
-            "protocol": protocol.to_dict()}
+            "protocol": protocol.to_dict(), **_evaluator()}
     return Job("evaluate", spec, (target.key,), f"evaluate target policy on {scenario_id} (seed {seed})")
 
 
@@ -205,7 +215,7 @@ def attack_jobs(ref: VictimRef, scenario_id: str, budget: str | None, seed: int,
             jobs.append(fit)
             spec["adversary_key"] = fit.key
             deps = deps + (fit.key,)
-        jobs.append(Job("evaluate", spec, deps, f"evaluate {name} against {where}"))
+        jobs.append(Job("evaluate", {**spec, **_evaluator()}, deps, f"evaluate {name} against {where}"))
     return jobs
 
 
