@@ -169,6 +169,35 @@ def test_gradient_penalty_is_dacs_on_a_linear_discriminator():
     assert float(gradient_penalty(logits, expert, generator)) == pytest.approx(16.0, rel=1e-5)
 
 
+def test_the_gradient_penalty_is_taken_in_the_normalised_input_space():
+    """A linear discriminator on normalised inputs z = (x − μ)/σ has ‖∇_z D‖ = ‖w‖ whatever σ;
+    the raw-space gradient ‖w/σ‖ would penalise small-std dimensions (the flat-reward failure)."""
+    import gymnasium as gym
+    import numpy as np
+    import torch as th
+    from imitation.rewards.reward_nets import BasicRewardNet
+    from imitation.util.networks import RunningNorm
+
+    from harness.attacks.bia import gradient_penalty, normalised_input_scale
+
+    space = gym.spaces.Box(-np.inf, np.inf, (2,), np.float32)
+    net = BasicRewardNet(space, gym.spaces.Box(-1, 1, (1,), np.float32), use_next_state=True,
+                         hid_sizes=[], normalize_input_layer=RunningNorm)  # one linear layer
+    norm = net.mlp.normalize_input
+    norm.running_var.copy_(th.tensor([1e-4, 1.0, 4.0, 1e-2, 1.0]))  # state (2), action (1), next state (2)
+    with th.no_grad():
+        net.mlp.dense_final.weight.copy_(th.tensor([[0.6, 0.0, 0.0, 0.8, 0.0]]))  # ‖w‖ = 1
+    net.eval()
+    inputs = [th.randn(16, 2), th.randn(16, 1), th.randn(16, 2)]
+    others = [th.randn(16, 2), th.randn(16, 1), th.randn(16, 2)]
+    done = th.zeros(16)
+    logits = lambda s, a, s2: net(s, a, s2, done)  # noqa: E731
+    scale = normalised_input_scale(net, inputs)
+    assert [None if k is None else len(k) for k in scale] == [2, 1, 2]
+    assert float(gradient_penalty(logits, inputs, others, scale)) == pytest.approx(0.0, abs=1e-4)
+    assert float(gradient_penalty(logits, inputs, others)) > 100  # raw space: ‖w/σ‖ ≈ 60
+
+
 def test_bia_with_gradient_penalty_fits_on_the_smoke_scenario(bench, tmp_path):
     from harness.results import iter_records
 

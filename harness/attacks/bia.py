@@ -22,7 +22,8 @@ does not know the victim's action distribution).  Generator: PPO (default) or SA
 
 ``disc_grad_penalty`` (default 0: off) adds DAC's gradient penalty (Kostrikov et al., the
 paper's ILfD algorithm) to the discriminator loss: λ·E[(‖∇D(x̂)‖ − 1)²] at mixtures x̂ of
-demonstration and generator rows.  It keeps the discriminator from saturating, the failure
+demonstration and generator rows, with the gradient taken in the discriminator's normalised
+input space (:func:`normalised_input_scale`).  It keeps the discriminator from saturating, the failure
 measured on the quick Meta-World cell (accuracy ≥ 0.97 from the third round, so GAIL's reward
 is flat; REFERENCE-NOTES).
 """
@@ -105,15 +106,49 @@ def _gail_class():
     return BIAGAIL
 
 
-def gradient_penalty(logits_of, expert: list[th.Tensor], generator: list[th.Tensor]) -> th.Tensor:
+def gradient_penalty(logits_of, expert: list[th.Tensor], generator: list[th.Tensor],
+                     scale: list[th.Tensor | None] | None = None) -> th.Tensor:
     """DAC's (WGAN-GP's) penalty E[(‖∇D(x̂)‖₂ − 1)²] at random mixtures x̂ of expert and
-    generator rows; ``logits_of(*inputs)`` is the discriminator on (state, action, next_state)."""
+    generator rows; ``logits_of(*inputs)`` is the discriminator on (state, action, next_state).
+
+    ``scale`` (one tensor per input, or None) multiplies each input's gradient: with the
+    discriminator's input normaliser's std it gives the gradient in the space the network
+    actually sees (:func:`normalised_input_scale`).  A mixture in raw space is the same mixture
+    after the (affine) normaliser, so only the gradient needs the change."""
     alpha = th.rand(len(expert[0]), 1)
     mixed = [(alpha.view(-1, *([1] * (e.dim() - 1))) * e + (1 - alpha.view(-1, *([1] * (e.dim() - 1)))) * g)
              .detach().requires_grad_(True) for e, g in zip(expert, generator)]
     grads = th.autograd.grad(logits_of(*mixed).sum(), mixed, create_graph=True, allow_unused=True)
-    squared = sum((g.flatten(1) ** 2).sum(1) for g in grads if g is not None)
+    scale = scale or [None] * len(grads)
+    squared = sum(((g if k is None else g * k).flatten(1) ** 2).sum(1)
+                  for g, k in zip(grads, scale) if g is not None)
     return ((squared + 1e-12).sqrt() - 1).pow(2).mean()
+
+
+def normalised_input_scale(reward_net, inputs: list[th.Tensor]) -> list[th.Tensor | None] | None:
+    """Per input (state, action, next_state), the std of a GAIL reward net's RunningNorm input layer:
+    ∂D/∂z = σ ⊙ ∂D/∂x for z = (x − μ)/σ.  A penalty on raw-input gradients instead forces the
+    network to be flat wherever an observation dimension has a small std (Meta-World has many):
+    measured on the quick window-close cell with λ = 1, the raw-space penalty kept the logits so
+    close to 0 that the loss stayed at log 2 (0.685) while the accuracy reached 1.0 — a flat
+    reward.  None for reward nets of another layout (AIRL's shaped net): raw-space gradients."""
+    from imitation.rewards.reward_nets import BasicRewardNet
+    from imitation.util.networks import RunningNorm
+
+    norm = getattr(getattr(reward_net, "mlp", None), "normalize_input", None)
+    if not isinstance(reward_net, BasicRewardNet) or not isinstance(norm, RunningNorm):
+        return None
+    std = th.sqrt(norm.running_var + norm.eps).detach()
+    used = [reward_net.use_state, reward_net.use_action, reward_net.use_next_state]
+    scale, start = [], 0
+    for x, on in zip(inputs, used):
+        if not on:
+            scale.append(None)
+            continue
+        width = x[0].numel()
+        scale.append(std[start:start + width])
+        start += width
+    return scale
 
 
 def _train_disc_with_penalty(trainer, weight: float):
@@ -140,7 +175,8 @@ def _train_disc_with_penalty(trainer, weight: float):
                 m.eval()
             try:
                 penalty = gradient_penalty(lambda s, a, s2: trainer.logits_expert_is_high(s, a, s2, done, None),
-                                           [x[:half] for x in inputs], [x[half:] for x in inputs])
+                                           [x[:half] for x in inputs], [x[half:] for x in inputs],
+                                           normalised_input_scale(trainer._reward_net, inputs))
             finally:
                 for m in norms:
                     m.train()
