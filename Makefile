@@ -16,7 +16,7 @@ $(STAMP): pyproject.toml
 	# torch first and pinned: this takes the CPU wheel on disk; an unpinned torch (pulled in
 	# by stable-baselines3) would download a multi-GB CUDA build.
 	$(BIN)/pip install torch==2.13.0
-	$(BIN)/pip install -e '.[test]'
+	$(BIN)/pip install -e '.[test,ray]'
 	# imitation 1.0.1 pins gymnasium~=0.29 and SB3~=2.2.1, which pip cannot resolve beside
 	# metaworld 3 (gymnasium>=1.1). Its GAIL/AIRL run unpatched on gymnasium 1.x / SB3 2.9,
 	# so it goes in last without its pins; its run-time needs are declared in pyproject.toml.

@@ -48,6 +48,16 @@ def csv_ints(text: str) -> tuple[int, ...]:
     return seeds
 
 
+def positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a whole number ≥ 1, got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"expected a whole number ≥ 1, got {value}")
+    return value
+
+
 def parse_setting(text: str) -> tuple[str, Any]:
     """``KEY=VALUE`` with a JSON value (a bare word is a string)."""
     key, sep, value = text.partition("=")
@@ -79,7 +89,13 @@ def add_run_flags(p: argparse.ArgumentParser) -> None:
     group.add_argument("--scenarios", default=None, help="comma-separated scenario ids")
     p.add_argument("--budget", default="quick", help="budget profile: smoke, quick, paper (default: quick)")
     p.add_argument("--seeds", type=csv_ints, default=(0,), help="comma-separated training seeds (default: 0)")
-    p.add_argument("--executor", default="serial", help="serial (default)")
+    p.add_argument("--executor", default="serial",
+                   help="serial (default: this process), local (a process pool on this machine) or ray "
+                        "(Ray tasks; pip install -e '.[ray]')")
+    p.add_argument("--workers", type=positive_int, default=None,
+                   help="jobs at a time for local / ray (default: the machine's or the Ray cluster's CPUs)")
+    p.add_argument("--ray-address", default=None,
+                   help="join a running Ray cluster (e.g. auto, ray://head:10001); default: start a local one")
     p.add_argument("--dry-run", action="store_true", help="print the job graph and exit")
     p.add_argument("--zoo", default="default",
                    help="seed missing artifacts from this zoo folder ('none': never; default: the project's zoo/)")
@@ -110,6 +126,8 @@ class RunConfig:
     dry_run: bool = False
     command: str = ""
     zoo: str | None = "default"
+    workers: int | None = None
+    ray_address: str | None = None
 
     @classmethod
     def from_cli(cls, args: argparse.Namespace, *, defenses: list[tuple[str, dict]] | None = None,
@@ -137,8 +155,15 @@ class RunConfig:
         request = RunRequest(tuple(defenses), tuple(attacks), tuple(scenarios), args.budget, tuple(args.seeds),
                              protocol_from_cli(args, epsilon))
         zoo = None if args.zoo == "none" else args.zoo
+        from harness.pipeline.executor import check_executor
+
+        check_executor(args.executor)
+        if args.executor == "serial" and args.workers not in (None, 1):
+            raise ConfigError("--workers needs --executor local or ray (serial runs one job at a time)")
+        if args.ray_address and args.executor != "ray":
+            raise ConfigError("--ray-address needs --executor ray")
         return cls(request, cache, args.results, args.executor, args.force, not args.no_progress, args.dry_run,
-                   shlex.join(["bench", *sys.argv[1:]]), zoo)
+                   shlex.join(["bench", *sys.argv[1:]]), zoo, args.workers, args.ray_address)
 
     def context(self) -> JobContext:
         return JobContext(store_root=self.cache, results_dir=self.results, force=self.force,

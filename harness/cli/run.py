@@ -37,7 +37,8 @@ def execute(config: RunConfig) -> int:
     if config.dry_run:
         print(describe(plan(config.request), ctx))
         return 0
-    result = run(config.request, ctx, executor=config.executor)
+    result = run(config.request, ctx, executor=config.executor, workers=config.workers,
+                 address=config.ray_address)
     df = load_records(config.results)
     print(summary_table(df[df["key"].isin(result.cells)]))
     print(f"records in {Path(config.results) / 'records'}", file=sys.stderr)

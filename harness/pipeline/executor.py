@@ -1,4 +1,5 @@
-"""Executors run a job graph; ``serial`` runs it in this process, in dependency order.
+"""Running a job graph: :func:`run` plans and executes on ``serial``, ``local`` or ``ray``
+(:mod:`harness.pipeline.executors`), writing one line per job and a summary.
 
 :func:`run` plans a request once, saves the run's config beside its results and hands the
 jobs to an executor; :func:`run_jobs` runs an already built job list (the Python API).
@@ -10,14 +11,14 @@ import dataclasses
 import datetime
 import sys
 import time
-import traceback
 from pathlib import Path
 from typing import Callable
 
-from harness.core.errors import BenchError, StorageError, UnknownPluginError, UnsupportedError, storage_error
+from harness.core.errors import StorageError, UnknownPluginError, UnsupportedError, storage_error
 from harness.core.io import atomic_write_json, atomic_write_text, content_key
+from harness.pipeline.executors import Backend, make_backend, run_one, schedule
 from harness.pipeline.plan import RunRequest, plan
-from harness.pipeline.runners import JobContext, execute, is_done
+from harness.pipeline.runners import JobContext, is_done
 from harness.pipeline.specs import Job
 
 Echo = Callable[[str], None]
@@ -55,53 +56,58 @@ def describe(jobs: list[Job], ctx: JobContext | None = None) -> str:
     return "\n".join(lines)
 
 
-def _fail(job: Job, ctx: JobContext, error: BaseException, echo: Echo) -> None:
-    """Report a failed job in one line, keep its traceback in the results folder."""
-    text = "".join(traceback.format_exception(error))
-    path = Path(ctx.results_dir) / "failures" / f"{job.key[:12]}.txt"
-    atomic_write_text(path, f"{job.label}\n\n{text}")
-    if not isinstance(error, BenchError):
-        echo(text.rstrip())
-    echo(f"        FAILED: {type(error).__name__}: {error} (traceback in {path})")
+def _report(job: Job, outcome, ctx: JobContext, echo: Echo, parallel: bool) -> None:
+    """One line per finished job; a failure keeps its traceback in the results folder."""
+    what = f": {job.label}" if parallel else ""
+    if outcome.state == "failed":
+        path = Path(ctx.results_dir) / "failures" / f"{job.key[:12]}.txt"
+        atomic_write_text(path, f"{job.label}\n\n{outcome.traceback}")
+        if not outcome.bench_error:
+            echo(outcome.traceback.rstrip())
+        echo(f"        FAILED{what}: {outcome.error} (traceback in {path})")
+    elif outcome.state == "cached":
+        echo(f"        reused from cache{what} (key {job.key[:12]})")
+    elif outcome.state == "zoo":
+        echo(f"        from the zoo{what} (key {job.key[:12]}, checksums verified)")
+    else:
+        echo(f"        done in {outcome.seconds:.1f}s{what} (key {job.key[:12]})")
 
 
-def run_serial(jobs: list[Job], ctx: JobContext, echo: Echo) -> dict[str, str]:
-    """Run the jobs in order; a failing job does not stop the others, only the jobs that need it."""
-    status: dict[str, str] = {}
-    for i, job in enumerate(jobs, 1):
-        echo(f"[{i}/{len(jobs)}] {job.label} ...")
-        blocked = [d for d in job.deps if status.get(d) in ("failed", "skipped")]
-        if blocked:
-            status[job.key] = "skipped"
-            echo(f"        skipped: needs {blocked[0][:12]}, which failed")
-            continue
-        try:
-            state, seconds = execute(job, ctx)
-        except KeyboardInterrupt:
-            raise
-        except Exception as e:  # noqa: BLE001  (one job's failure must not lose the others)
-            folder = ctx.results_dir if job.kind == "evaluate" else ctx.store_root
-            if (stop := storage_error(e, f"to {folder}")) is not None:  # every later job would fail the same way
-                raise stop from None
-            status[job.key] = "failed"
-            _fail(job, ctx, e, echo)
-            continue
-        status[job.key] = state
-        if state == "cached":
-            echo(f"        reused from cache (key {job.key[:12]})")
-        elif state == "zoo":
-            echo(f"        from the zoo (key {job.key[:12]}, checksums verified)")
-        else:
-            echo(f"        done in {seconds:.1f}s (key {job.key[:12]})")
-    return status
+class SerialBackend(Backend):
+    """This process, one job at a time, in the plan's order."""
+
+    slots = 1
+
+    def __init__(self, ctx: JobContext):
+        self.ctx = ctx
+        self.outcomes: dict[int, object] = {}
+
+    def submit(self, job: Job):
+        handle = len(self.outcomes)
+        self.outcomes[handle] = run_one(job, self.ctx)
+        return handle
+
+    def wait(self, handles):
+        return [(h, self.outcomes.pop(h)) for h in handles]
 
 
-EXECUTORS: dict[str, Callable[[list[Job], JobContext, Echo], dict[str, str]]] = {"serial": run_serial}
+EXECUTORS = ("serial", "local", "ray")
 
 
 def check_executor(name: str) -> None:
     if name not in EXECUTORS:
         raise UnknownPluginError("executor", name, list(EXECUTORS))
+
+
+def run_graph(jobs: list[Job], ctx: JobContext, executor: str, echo: Echo, workers: int | None = None,
+              address: str | None = None) -> dict[str, str]:
+    """Run the job graph on one executor; returns each job's status."""
+    backend = SerialBackend(ctx) if executor == "serial" else make_backend(executor, ctx, workers, address)
+    parallel = executor != "serial"
+    if parallel:
+        echo(f"{executor} executor: {backend.slots} job(s) at a time")
+    return schedule(jobs, backend, echo, lambda job, outcome: _report(job, outcome, ctx, echo, parallel),
+                    parallel)
 
 
 def save_run(ctx: JobContext, config: dict, jobs: list[Job], executor: str) -> Path:
@@ -114,14 +120,14 @@ def save_run(ctx: JobContext, config: dict, jobs: list[Job], executor: str) -> P
 
 
 def run_jobs(jobs: list[Job], ctx: JobContext, executor: str = "serial", echo: Echo = _stderr,
-             summary: bool = True) -> RunResult:
+             summary: bool = True, workers: int | None = None, address: str | None = None) -> RunResult:
     check_executor(executor)
     if ctx.victims and executor != "serial":
         raise UnsupportedError("victims passed as Python objects run only on the serial executor")
     start = time.perf_counter()
     for tmp in ctx.store.clean_stale_temporaries():
         echo(f"note: removed {tmp}, left by a build whose process died")
-    status = EXECUTORS[executor](jobs, ctx, echo)
+    status = run_graph(jobs, ctx, executor, echo, workers, address)
     count = {s: sum(v == s for v in status.values()) for s in ("cached", "zoo", "failed", "skipped")}
     ran = len(jobs) - sum(count.values())
     if summary:
@@ -145,7 +151,8 @@ def check_writable(*folders: str | Path) -> None:
                                "--results / --cache, or fix its permissions)") from None
 
 
-def run(request: RunRequest, ctx: JobContext, executor: str = "serial", echo: Echo = _stderr) -> RunResult:
+def run(request: RunRequest, ctx: JobContext, executor: str = "serial", echo: Echo = _stderr,
+        workers: int | None = None, address: str | None = None) -> RunResult:
     """Plan, save the run's config beside its results, and execute."""
     check_executor(executor)
     jobs = plan(request)
@@ -154,4 +161,4 @@ def run(request: RunRequest, ctx: JobContext, executor: str = "serial", echo: Ec
         save_run(ctx, request.to_dict(), jobs, executor)
     except OSError as e:
         raise (storage_error(e) or e) from None
-    return run_jobs(jobs, ctx, executor, echo)
+    return run_jobs(jobs, ctx, executor, echo, workers=workers, address=address)

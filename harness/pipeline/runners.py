@@ -9,6 +9,7 @@ add ``train_target`` and ``collect_demos``.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import logging
 import time
@@ -274,15 +275,42 @@ def _zoo(ctx: JobContext):
     return Zoo(ZOO_DIR if ctx.zoo == "default" else ctx.zoo)
 
 
+LOCKS = ".locks"
+
+
+@contextlib.contextmanager
+def key_lock(job: Job, ctx: JobContext):
+    """An exclusive lock on the job's key (a file under the cache's or results folder's ``.locks``),
+    held while the job builds its output; it is released when the process dies, so a killed run
+    never leaves a key locked."""
+    from filelock import FileLock, Timeout
+
+    root = Path(ctx.results_dir if job.kind == "evaluate" else ctx.store_root) / LOCKS
+    root.mkdir(parents=True, exist_ok=True)
+    lock = FileLock(str(root / f"{job.key}.lock"))
+    try:
+        lock.acquire(timeout=0)
+    except Timeout:
+        log.info("        waiting: another process is building key %s", job.key[:12])
+        lock.acquire()
+    try:
+        yield
+    finally:
+        lock.release()
+
+
 def execute(job: Job, ctx: JobContext) -> tuple[str, float]:
     """Run ``job`` unless its output exists (or ``ctx.force``); return (status, seconds).
 
     Status: "cached", "zoo" (an artifact seeded from the zoo, checksums verified) or "done"."""
     if not ctx.force and is_done(job, ctx):
         return "cached", 0.0
-    start = time.perf_counter()
-    zoo = _zoo(ctx)
-    if job.kind != "evaluate" and not ctx.force and zoo is not None and zoo.seed(ctx.store, job.key):
-        return "zoo", time.perf_counter() - start
-    RUNNERS[job.kind](job, ctx)
-    return "done", time.perf_counter() - start
+    with key_lock(job, ctx):  # another worker or bench process building this key: wait, then reuse
+        if not ctx.force and is_done(job, ctx):
+            return "cached", 0.0
+        start = time.perf_counter()
+        zoo = _zoo(ctx)
+        if job.kind != "evaluate" and not ctx.force and zoo is not None and zoo.seed(ctx.store, job.key):
+            return "zoo", time.perf_counter() - start
+        RUNNERS[job.kind](job, ctx)
+        return "done", time.perf_counter() - start

@@ -1,0 +1,198 @@
+"""The executors that run a job graph: ``serial`` (this process), ``local`` (a pool of worker
+processes on this machine) and ``ray`` (Ray tasks, on a local or remote Ray cluster).
+
+All three run the same job function (:func:`harness.pipeline.runners.execute`) and share one
+scheduler (:func:`schedule`): a job starts as soon as the jobs it needs are finished — a
+victim's attacks do not wait for the other victims — a failed job's dependents are skipped,
+and independent jobs still run.  Workers share the artifact store and the results folder by
+path, so both must be reachable from every worker (a shared filesystem on a real cluster;
+README "Running on many cores or a cluster").  Two workers or two ``bench`` processes that
+need the same artifact never both build it: :func:`harness.pipeline.runners.execute` holds
+a lock per cache key, and the second reuses what the first built.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import time
+import traceback
+from typing import Any, Callable, Iterable
+
+from harness.core.errors import BenchError, StorageError, UnsupportedError, storage_error
+from harness.pipeline.runners import JobContext, execute
+from harness.pipeline.specs import Job
+
+Echo = Callable[[str], None]
+
+
+@dataclasses.dataclass(frozen=True)
+class Outcome:
+    """What a worker sends back for one job (plain data: it crosses process boundaries)."""
+
+    key: str
+    state: str  # "done" | "cached" | "zoo" | "failed"
+    seconds: float = 0.0
+    error: str | None = None  # "Type: message"
+    traceback: str | None = None
+    bench_error: bool = False  # a BenchError: its one line says it all
+    storage: str | None = None  # the one-line StorageError of a full disk / unwritable folder
+
+
+def run_one(job: Job, ctx: JobContext, threads: int | None = None) -> Outcome:
+    """Run one job and report, never raise (the worker function of every executor)."""
+    if threads:
+        import torch
+
+        torch.set_num_threads(threads)
+    try:
+        state, seconds = execute(job, ctx)
+        return Outcome(job.key, state, seconds)
+    except KeyboardInterrupt:
+        raise
+    except Exception as e:  # noqa: BLE001  (one job's failure must not lose the others)
+        folder = ctx.results_dir if job.kind == "evaluate" else ctx.store_root
+        stop = storage_error(e, f"to {folder}")
+        return Outcome(job.key, "failed", error=f"{type(e).__name__}: {e}",
+                       traceback="".join(traceback.format_exception(e)), bench_error=isinstance(e, BenchError),
+                       storage=str(stop) if stop is not None else None)
+
+
+def job_cpus(job: Job, cap: int) -> int:
+    """CPUs a job asks for: its env workers where they are subprocesses, else one; at most ``cap``."""
+    from harness.core import registry
+    from harness.engine.evaluate import EVAL_WIDTH
+
+    scenario = registry.scenario_spec(job.spec["scenario"])
+    if scenario.vec_env != "subproc":
+        return 1
+    if job.kind == "evaluate":
+        episodes = job.spec.get("protocol", {}).get("episodes", EVAL_WIDTH)
+        wanted = min(job.spec.get("evaluator", {}).get("width", EVAL_WIDTH), episodes)
+    else:
+        from harness.sb3.build import ppo_hyperparameters
+
+        wanted = ppo_hyperparameters(scenario.family).get("n_envs", 1)
+    return max(1, min(cap, wanted))
+
+
+class Backend:
+    """Where jobs run: ``submit`` starts one, ``wait`` returns the outcomes of some finished ones."""
+
+    slots: int = 1
+
+    def submit(self, job: Job) -> Any: ...
+
+    def wait(self, handles: Iterable[Any]) -> list[tuple[Any, Outcome]]: ...
+
+    def close(self) -> None: ...
+
+
+def schedule(jobs: list[Job], backend: Backend, echo: Echo, report: Callable[[Job, Outcome], None],
+             parallel: bool = True) -> dict[str, str]:
+    """Run ``jobs`` on ``backend`` in dependency order, up to ``backend.slots`` at a time."""
+    index = {j.key: i for i, j in enumerate(jobs, 1)}
+    status: dict[str, str] = {}
+    pending = list(jobs)
+    running: dict[Any, Job] = {}
+    try:
+        while pending or running:
+            for job in list(pending):
+                blocked = [d for d in job.deps if status.get(d) in ("failed", "skipped")]
+                if blocked:
+                    pending.remove(job)
+                    status[job.key] = "skipped"
+                    echo(f"[{index[job.key]}/{len(jobs)}] {job.label} ...\n        skipped: needs {blocked[0][:12]}, "
+                         "which failed")
+            ready = [j for j in pending if all(d not in index or status.get(d) in ("done", "cached", "zoo")
+                                                for d in j.deps)]
+            for job in ready[:max(0, backend.slots - len(running))]:
+                pending.remove(job)
+                echo(f"[{index[job.key]}/{len(jobs)}] {job.label} ..." + (" (started)" if parallel else ""))
+                running[backend.submit(job)] = job
+            if not running:
+                if pending and not ready:
+                    raise RuntimeError("job graph has a cycle: " + ", ".join(j.label for j in pending))
+                continue
+            for handle, outcome in backend.wait(list(running)):
+                job = running.pop(handle)
+                if outcome.storage:  # a full disk or unwritable folder: every later job would fail too
+                    raise StorageError(outcome.storage)
+                status[job.key] = outcome.state
+                report(job, outcome)
+    finally:
+        backend.close()
+    return status
+
+
+class LocalBackend(Backend):
+    """A pool of ``workers`` spawned processes on this machine (spawn: no state is inherited, as
+    on a cluster; each worker imports the harness and loads third-party plugins on demand)."""
+
+    def __init__(self, ctx: JobContext, workers: int):
+        import multiprocessing
+        from concurrent.futures import ProcessPoolExecutor
+
+        self.ctx, self.slots = ctx, workers
+        self.threads = max(1, (os.cpu_count() or 1) // workers)
+        self.pool = ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn"))
+
+    def submit(self, job: Job):
+        return self.pool.submit(run_one, job, self.ctx, self.threads)
+
+    def wait(self, handles):
+        from concurrent.futures import FIRST_COMPLETED
+        from concurrent.futures import wait as wait_futures
+
+        done, _ = wait_futures(handles, return_when=FIRST_COMPLETED)
+        return [(f, f.result()) for f in done]
+
+    def close(self) -> None:
+        self.pool.shutdown(wait=True, cancel_futures=True)
+
+
+class RayBackend(Backend):
+    """Ray tasks with CPU requests (:func:`job_cpus`).  ``address=None`` starts a local Ray
+    cluster of ``workers`` CPUs for this run; an address (``auto``, ``ray://host:10001``,
+    ``host:6379``) joins a running one, whose workers must see the same cache and results paths."""
+
+    def __init__(self, ctx: JobContext, workers: int | None, address: str | None):
+        try:
+            import ray
+        except ImportError:
+            from harness.core.errors import MissingDependencyError
+
+            raise MissingDependencyError("--executor ray needs Ray: pip install -e '.[ray]'") from None
+        self.ray, self.ctx = ray, ctx
+        self.started = not ray.is_initialized()
+        if self.started:
+            ray.init(address=address, num_cpus=workers if address is None else None, include_dashboard=False,
+                     log_to_driver=False, configure_logging=False)
+        cpus = int(ray.cluster_resources().get("CPU", 1))
+        self.slots = min(workers, cpus) if workers else cpus
+        self.cap = cpus
+        self.task = ray.remote(run_one)
+
+    def submit(self, job: Job):
+        cpus = job_cpus(job, self.cap)
+        return self.task.options(num_cpus=cpus).remote(job, self.ctx, cpus)
+
+    def wait(self, handles):
+        ready, _ = self.ray.wait(handles, num_returns=1)
+        return [(h, self.ray.get(h)) for h in ready]
+
+    def close(self) -> None:
+        if self.started:
+            self.ray.shutdown()
+
+
+def default_workers() -> int:
+    return max(1, os.cpu_count() or 1)
+
+
+def make_backend(name: str, ctx: JobContext, workers: int | None, address: str | None) -> Backend:
+    if name == "local":
+        return LocalBackend(ctx, workers or default_workers())
+    if name == "ray":
+        return RayBackend(ctx, workers, address)
+    raise UnsupportedError(f"executor {name!r} has no backend")

@@ -1,0 +1,148 @@
+"""One run graph, three executors (serial, local, ray); concurrency on one cache; resume after
+SIGKILL; a failing job's dependents are skipped and independent jobs finish."""
+
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+from pathlib import Path
+
+import pytest
+
+from harness.results import load_episodes
+
+GRID = ("--defense", "ppo,tdrt", "--attacks", "random,sa-rl", "--suite", "smoke", "--budget", "smoke",
+        "--episodes", "4", "--no-progress")
+
+
+def bench_process(*args: str, cwd: Path, **kwargs) -> subprocess.Popen:
+    env = {**os.environ, "BENCH_PROGRESS": "0"}
+    return subprocess.Popen([sys.executable, "-m", "harness.cli", *args], cwd=cwd, env=env,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, **kwargs)
+
+
+def bench_cli(*args: str, cwd: Path) -> subprocess.CompletedProcess:
+    proc = bench_process(*args, cwd=cwd)
+    out, err = proc.communicate(timeout=900)
+    return subprocess.CompletedProcess(proc.args, proc.returncode, out, err)
+
+
+def returns(results: Path) -> list[tuple[str, int, float]]:
+    episodes = load_episodes(results).sort_values(["key", "episode"])
+    return list(zip(episodes["key"], episodes["episode"], episodes["return"]))
+
+
+def test_serial_local_and_ray_give_identical_records(tmp_path):
+    pytest.importorskip("ray", reason="the Ray executor is the optional extra .[ray] (CI installs it)")
+    runs = {}
+    for executor in ("serial", "local", "ray"):
+        folder = tmp_path / executor
+        extra = () if executor == "serial" else ("--workers", "2")
+        proc = bench_cli("run", *GRID, "--executor", executor, *extra, "--cache", str(folder / "cache"),
+                         "--results", str(folder / "results"), cwd=tmp_path)
+        assert proc.returncode == 0, proc.stderr
+        if executor != "serial":
+            assert f"{executor} executor: 2 job(s) at a time" in proc.stderr
+        runs[executor] = returns(folder / "results")
+    assert len(runs["serial"]) == 6 * 4  # (clean, random, sa-rl) × 2 victims × 4 episodes
+    assert runs["local"] == runs["serial"] and runs["ray"] == runs["serial"]  # the same keys and returns
+
+
+def test_the_executor_options_are_checked(bench):
+    rc, _, err = bench("run", *GRID, "--executor", "dask")
+    assert rc == 2 and "Valid executor ids: serial, local, ray" in err
+    rc, _, err = bench("run", *GRID, "--workers", "4")
+    assert rc == 2 and "--workers needs --executor local or ray" in err
+    rc, _, err = bench("run", *GRID, "--ray-address", "auto")
+    assert rc == 2 and "--ray-address needs --executor ray" in err
+
+
+def test_two_processes_on_one_cache_build_each_artifact_once(tmp_path):
+    args = ("run", "--defense", "ppo", "--attacks", "sa-rl", "--suite", "smoke", "--budget", "smoke",
+            "--episodes", "2", "--no-progress", "--cache", str(tmp_path / "cache"))
+    procs = [bench_process(*args, "--results", str(tmp_path / f"results{i}"), cwd=tmp_path) for i in range(2)]
+    errs = [p.communicate(timeout=900)[1] for p in procs]
+    assert all(p.returncode == 0 for p in procs), errs
+    def outcome(err: str, label: str) -> str:
+        lines = err.split(label, 1)[1].splitlines()[1:]
+        return next(line for line in lines if "done in" in line or "reused from cache" in line)
+
+    trained = [outcome(err, "train ppo victim") for err in errs]
+    assert sum("done in" in line for line in trained) == 1, trained  # one trained it ...
+    assert sum("reused from cache" in line for line in trained) == 1, trained  # ... the other reused it
+    fits = [outcome(err, "fit sa-rl adversary") for err in errs]
+    assert sum("done in" in line for line in fits) == 1, fits
+    assert returns(tmp_path / "results0") == returns(tmp_path / "results1")
+    assert not list((tmp_path / "cache").glob("*/.tmp-*"))
+
+
+def test_three_processes_executing_one_job_leave_one_intact_entry(tmp_path):
+    code = textwrap.dedent(f"""
+        import harness
+        from harness.core.protocol import Protocol
+        from harness.pipeline.runners import JobContext, execute
+        from harness.pipeline.specs import victim_job
+        job = victim_job("ppo", {{}}, "smoke/point-reach", "smoke", 0, Protocol())
+        ctx = JobContext(store_root={str(tmp_path / "cache")!r}, results_dir={str(tmp_path / "r")!r},
+                         show_progress=False, zoo=None)
+        state, _ = execute(job, ctx)
+        print(state, ctx.store.has(job.key))
+    """)
+    procs = [subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                              text=True) for _ in range(3)]
+    outs = [p.communicate(timeout=600) for p in procs]
+    assert all(p.returncode == 0 for p in procs), [e for _, e in outs]
+    states = sorted(out.split()[0] for out, _ in outs)
+    assert states == ["cached", "cached", "done"] and all(out.split()[1] == "True" for out, _ in outs)
+    assert "does not match" not in "".join(e for _, e in outs)
+
+
+def test_a_killed_run_resumes_recomputing_only_unfinished_jobs(tmp_path):
+    args = ("run", *GRID, "--cache", str(tmp_path / "cache"), "--results", str(tmp_path / "results"))
+    proc = bench_process(*args, cwd=tmp_path)
+    finished = 0
+    for line in proc.stderr:  # kill it (SIGKILL: no cleanup) once two jobs have finished
+        finished += "done in" in line
+        if finished == 2:
+            break
+    proc.send_signal(signal.SIGKILL)
+    proc.wait(timeout=60)
+    again = bench_cli(*args, cwd=tmp_path)
+    assert again.returncode == 0, again.stderr
+    assert again.stderr.count("reused from cache") >= 2
+    assert again.stderr.count("done in") == 10 - again.stderr.count("reused from cache")
+    assert not list((tmp_path / "cache").glob("*/.tmp-*"))
+    reference = bench_cli("run", *GRID, "--cache", str(tmp_path / "fresh"), "--results", str(tmp_path / "ref"),
+                          cwd=tmp_path)
+    assert reference.returncode == 0 and returns(tmp_path / "results") == returns(tmp_path / "ref")
+
+
+CRASHING_VICTIM = '''
+from harness.core.registry import register_defense
+from harness.defenses.ppo import PPODefense
+
+
+class Crash(PPODefense):
+    def train(self, ctx):
+        raise RuntimeError("this defense cannot train")
+
+
+register_defense("crash-test", f"{__name__}:Crash", "fails in training", source="submissions/crash")
+'''
+
+
+@pytest.mark.parametrize("executor", ["serial", "local"])
+def test_a_failed_job_skips_its_dependents_and_the_others_finish(tmp_path, executor):
+    plugin = tmp_path / "submissions" / "crash" / "plugin.py"
+    plugin.parent.mkdir(parents=True)
+    plugin.write_text(CRASHING_VICTIM)
+    extra = () if executor == "serial" else ("--workers", "2")
+    proc = bench_cli("run", "--defense", "crash-test,ppo", "--attacks", "random", "--suite", "smoke", "--budget",
+                     "smoke", "--episodes", "2", "--no-progress", "--executor", executor, *extra, cwd=tmp_path)
+    assert proc.returncode == 1, proc.stderr
+    assert "this defense cannot train" in proc.stderr and "1 failed, 2 skipped" in proc.stderr
+    assert "fix and re-run to resume: train crash-test victim" in proc.stderr
+    kinds = {(r[0]) for r in returns(tmp_path / "results")}
+    assert len(kinds) == 2  # ppo's clean and random cells ran
