@@ -19,10 +19,12 @@ PINNED = {
             "9f9c464857e49e8f8c3694b2fd745f16d5a570a0fd3f541a1bb2828fec3018b1",
         "train tdrt victim on metaworld/window-close (seed 0)":
             "5a9fbe58fc12c58157fec9475b88085785d8f0574ed183726c6fe98e93349e43",
+        # adversaries: changed deliberately (issue 10) when quick.adversary_steps went from 200k
+        # to 300k and SA-RL's default exploration became pink noise (adversary.toml)
         "fit sa-rl adversary against ppo on metaworld/window-close (seed 0)":
-            "d20b1a370d3716284188778f93839c09538816eae013672b29cc73774ff1eeea",
+            "fd9c75abafc98e5204dea7f32dfc2693e6019dd538b7b121dd111fef228a2e51",
         "fit bia-ilfd adversary against tdrt on metaworld/window-close (seed 0)":
-            "08d2b3996407bb41e3d25121953d17285adbdfaa5255c75e626acf5e424e5de0",
+            "4c9849e3744280583ec9805c3f852b6b987ff6522eedcf445719fed05987afea",
         # evaluation cells: changed deliberately (issue 13) when the evaluator's fixed batch width
         # and per-episode attack streams entered their keys; artifacts' keys did not move
         "evaluate random against ppo on metaworld/window-close (seed 0)":

@@ -30,8 +30,11 @@ def adversary_hyperparameters(family: str, overrides: dict[str, Any]) -> dict[st
 
 def noise_beta(attack_id: str, config: dict[str, Any]) -> float:
     """The ``noise_beta`` setting of a learned attack: the exponent of its PPO adversary's colored
-    exploration noise (0: SB3's white noise, the default; 1: pink; 2: red; harness/sb3/exploration.py)."""
-    beta = config.get("noise_beta", 0.0)
+    exploration noise (0: SB3's white noise; 1: pink; 2: red; harness/sb3/exploration.py); its
+    default is data (``adversary.toml`` for SA-RL and PA-AD, ``bia.toml`` for BIA)."""
+    from harness.configs import adversary_settings
+
+    beta = config.get("noise_beta", adversary_settings(attack_id).get("noise_beta", 0.0))
     if isinstance(beta, bool) or not isinstance(beta, (int, float)) or not 0 <= beta <= NOISE_BETA_MAX:
         raise ConfigError(f"{attack_id}: noise_beta must be a number in [0, {NOISE_BETA_MAX:g}] "
                           f"(0 white, 1 pink, 2 red), got {beta!r}")
@@ -39,8 +42,8 @@ def noise_beta(attack_id: str, config: dict[str, Any]) -> float:
 
 
 def exploration_key(attack_id: str, config: dict[str, Any]) -> dict[str, Any]:
-    """What the exploration setting adds to an adversary's cache key: nothing for SB3's default,
-    so the keys of adversaries trained before the setting existed stay valid."""
+    """What the exploration setting adds to an adversary's cache key: nothing for SB3's white
+    noise, so the keys of adversaries trained with it before the setting existed stay valid."""
     beta = noise_beta(attack_id, config)
     return {"noise_beta": beta} if beta else {}
 

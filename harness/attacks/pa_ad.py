@@ -23,7 +23,7 @@ from stable_baselines3 import PPO
 from stable_baselines3.common.vec_env import VecEnvWrapper
 
 from harness.attacks.base import Attack, FitContext
-from harness.attacks.learned import adversary_hyperparameters, noise_beta, train_ppo_adversary
+from harness.attacks.learned import adversary_hyperparameters, exploration_key, noise_beta, train_ppo_adversary
 from harness.core.errors import UnsupportedError
 from harness.sb3.victim import require_actor_critic
 from harness.engine.mhat import MHatVecEnv
@@ -84,7 +84,9 @@ class PAADAttack(Attack):
         noise_beta(spec.id, self.config)
 
     def cache_config(self, scenario) -> dict[str, Any]:
-        return {**self.config, "ppo": adversary_hyperparameters(scenario.family, self.config["ppo"])}
+        return {**{k: v for k, v in self.config.items() if k != "noise_beta"},
+                "ppo": adversary_hyperparameters(scenario.family, self.config["ppo"]),
+                **exploration_key(self.spec.id, self.config)}
 
     def check_victim(self, victim) -> None:
         if isinstance(victim.action_space, gym.spaces.Discrete):

@@ -79,6 +79,11 @@ def bia_settings(family: str) -> dict[str, Any]:
     return merged
 
 
+def adversary_settings(attack_id: str) -> dict[str, Any]:
+    """Settings of a PPO-trained adversary (``adversary.toml`` [<attack id>]; empty if none)."""
+    return dict(_load("adversary").get(attack_id, {}))
+
+
 def bia_sweep(name: str) -> list[float]:
     """The paper's values for a BIA sweep: ``demo_episodes`` or ``epsilon``."""
     return list(_load("bia")["sweeps"][name])
