@@ -93,6 +93,7 @@ def schedule(jobs: list[Job], backend: Backend, echo: Echo, report: Callable[[Jo
     """Run ``jobs`` on ``backend`` in dependency order, up to ``backend.slots`` at a time."""
     index = {j.key: i for i, j in enumerate(jobs, 1)}
     status: dict[str, str] = {}
+    start, ran = time.perf_counter(), []
     pending = list(jobs)
     running: dict[Any, Job] = {}
     try:
@@ -120,9 +121,32 @@ def schedule(jobs: list[Job], backend: Backend, echo: Echo, report: Callable[[Jo
                     raise StorageError(outcome.storage)
                 status[job.key] = outcome.state
                 report(job, outcome)
+                if outcome.state == "done":
+                    ran.append(outcome.seconds)
+                if parallel:
+                    echo(progress_line(status, len(jobs), len(running), time.perf_counter() - start, ran,
+                                       backend.slots))
     finally:
         backend.close()
     return status
+
+
+def _duration(seconds: float) -> str:
+    seconds = int(seconds)
+    return f"{seconds // 3600}h{seconds // 60 % 60:02d}m" if seconds >= 3600 else f"{seconds // 60}m{seconds % 60:02d}s"
+
+
+def progress_line(status: dict[str, str], total: int, running: int, elapsed: float, ran: list[float],
+                  slots: int) -> str:
+    """``jobs: 5 done · 2 running · 0 failed · 7 left · 3m10s elapsed, ~6m left`` (one line per event,
+    readable in a log file).  The estimate: the mean time of the jobs run so far, per slot."""
+    finished = sum(v in ("done", "cached", "zoo") for v in status.values())
+    failed = sum(v in ("failed", "skipped") for v in status.values())
+    left = total - finished - failed - running
+    line = f"        jobs: {finished} done · {running} running · {failed} failed · {left} left · {_duration(elapsed)} elapsed"
+    if ran and (left or running):
+        line += f", ~{_duration(sum(ran) / len(ran) * (left + running) / max(1, slots))} left"
+    return line
 
 
 class LocalBackend(Backend):
