@@ -122,3 +122,13 @@ def test_a_hand_edited_record_is_not_a_result(bench, tmp_path):
     assert -999.0 not in set(df["reward_mean"]) and set(df["kind"]) == {"clean"}  # skipped, with a warning
     rc, _, err = bench(*SMOKE_RUN)
     assert rc == 0 and "do not match its episodes" in err and "1 run, 2 reused" in err  # re-evaluated
+
+
+def test_the_undefended_reference_row_is_added_by_default(bench):
+    args = ("run", "--defense", "tdrt", "--attacks", "random", "--suite", "smoke", "--budget", "smoke", "--dry-run")
+    rc, out, _ = bench(*args)
+    assert rc == 0 and "train ppo victim" in out and "evaluate random against ppo" in out
+    rc, out, _ = bench(*args, "--reference", "none")
+    assert rc == 0 and "ppo" not in out.replace("tdrt", "")
+    rc, _, err = bench(*args, "--reference", "pop")
+    assert rc == 2 and "Did you mean 'ppo'?" in err

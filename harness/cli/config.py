@@ -139,6 +139,10 @@ class RunConfig:
             defenses = [(d, dict(settings)) for d in registry.defense_registry.resolve(args.defenses)]
             if not defenses:
                 raise ConfigError(f"--defense: no defense id given; valid: {', '.join(registry.defense_registry)}, all")
+            reference = getattr(args, "reference", "none")
+            if reference != "none" and reference not in {d for d, _ in defenses}:
+                registry.defense_spec(reference)  # an unknown id lists the valid ones
+                defenses.append((reference, {}))  # the undefended row every defense is read against
         if attacks is None:
             settings = dict(parse_setting(t) for t in getattr(args, "attack_set", []))
             attacks = [(a, dict(settings)) for a in registry.attack_registry.resolve(args.attacks)]

@@ -14,6 +14,9 @@ def add_parser(sub) -> None:
     p.add_argument("--defense", "--defenses", dest="defenses", default="ppo",
                    help="comma-separated defense ids, or 'all' (default: ppo)")
     p.add_argument("--attacks", default="all", help="comma-separated attack ids, or 'all' (default)")
+    p.add_argument("--reference", default="ppo",
+                   help="the undefended reference row added when --defense does not include it (default: ppo; "
+                        "'none': only the chosen defenses)")
     p.add_argument("--defense-set", action="append", default=[], metavar="KEY=VALUE",
                    help="a defense setting for every chosen defense, e.g. solver=ibp or lam=0.1 (repeatable)")
     p.add_argument("--attack-set", action="append", default=[], metavar="KEY=VALUE",

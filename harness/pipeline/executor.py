@@ -45,13 +45,21 @@ class RunResult:
 
 def describe(jobs: list[Job], ctx: JobContext | None = None) -> str:
     """The job graph as text (``bench run --dry-run``)."""
+    from harness.pipeline.runners import _zoo
+
     index = {j.key: i for i, j in enumerate(jobs)}
+    zoo = _zoo(ctx) if ctx is not None else None
     lines = []
     for i, job in enumerate(jobs):
         deps = ", ".join(f"#{index[d] + 1}" for d in job.deps if d in index) or "-"
         state = ""
         if ctx is not None:
-            state = "  [cached]" if is_done(job, ctx, repair=False) else "  [to run]"
+            if is_done(job, ctx, repair=False):
+                state = "  [cached]"
+            elif zoo is not None and job.kind != "evaluate" and job.key in zoo.entries():
+                state = "  [from the zoo]"
+            else:
+                state = "  [to run]"
         lines.append(f"#{i + 1:<3} {job.kind:<14} {job.label}  (key {job.key[:12]}, needs {deps}){state}")
     return "\n".join(lines)
 
