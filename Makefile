@@ -36,6 +36,7 @@ demo: venv
 # tiny budgets (a few minutes).
 test: venv
 	$(BIN)/lint-imports --no-cache
+	$(BIN)/bench submission validate submissions/*
 	$(BIN)/python -m pytest -q
 
 # Tests that train at more than a smoke budget (minutes each).

@@ -12,7 +12,7 @@ import argparse
 import logging
 import sys
 
-from harness.cli import evaluate, plugins, reports, run, sweep, zoo
+from harness.cli import evaluate, plugins, reports, run, submission, sweep, zoo
 
 EXIT_USAGE = 2
 
@@ -27,6 +27,7 @@ def parser() -> argparse.ArgumentParser:
     evaluate.add_parser(sub)
     reports.add_parsers(sub)
     zoo.add_parser(sub)
+    submission.add_parser(sub)
     return p
 
 

@@ -186,21 +186,22 @@ def resolve_ids(kind: str, value: str | list[str], registry: Registry) -> list[s
 
 # --- third-party plugins ---------------------------------------------------------------
 
-def load_external_plugins(submissions_dir: str | Path | None = "submissions") -> list[str]:
+def load_external_plugins(submissions_dir: str | Path | None = "submissions", only: str | None = None) -> list[str]:
     """Load plugins from installed entry points and from ``submissions/*/plugin.py``.
 
     Called explicitly by the CLI (never on ``import harness``).  An entry point names a
     function that registers the distribution's plugins; a submission module registers its
     plugins with :func:`register_attack` / :func:`register_defense` when imported, under a
-    private module name so that two submissions cannot collide.  Returns the ids added.
+    private module name so that two submissions cannot collide.  ``only`` loads one submission
+    folder and no entry point (``bench submission validate``).  Returns the ids added.
     """
     before = set(attack_registry) | {f"defense:{d}" for d in defense_registry}
     for group in ("harness.attacks", "harness.defenses"):
-        for ep in metadata.entry_points(group=group):
+        for ep in metadata.entry_points(group=group) if only is None else ():
             register_fn: Callable[[], None] = ep.load()
             register_fn()
     if submissions_dir is not None and Path(submissions_dir).is_dir():
-        for plugin in sorted(Path(submissions_dir).glob("*/plugin.py")):
+        for plugin in sorted(Path(submissions_dir).glob(f"{only or '*'}/plugin.py")):
             name = f"_bench_submission_{plugin.parent.name.replace('-', '_')}"
             if name in sys.modules:
                 continue
@@ -210,7 +211,7 @@ def load_external_plugins(submissions_dir: str | Path | None = "submissions") ->
             sys.modules[name] = module
             spec.loader.exec_module(module)
     after = set(attack_registry) | {f"defense:{d}" for d in defense_registry}
-    return sorted(after - before)
+    return sorted(x.removeprefix("defense:") for x in after - before)
 
 
 def plugin_code_sha256(spec: AttackSpec | DefenseSpec) -> str | None:

@@ -1,0 +1,156 @@
+"""`bench submission validate|evaluate`: what a careless or hostile submission cannot get past."""
+
+import shutil
+import textwrap
+from pathlib import Path
+
+import pytest
+
+from harness.pipeline.submissions import validate
+from harness.results import iter_records
+
+ROOT = Path(__file__).resolve().parents[1]
+
+ATTACK_TOML = """
+id = "{id}"
+kind = "attack"
+name = "test attack"
+authors = ["a tester"]
+license = "MIT"
+access = "{access}"
+knowledge = "none"
+entry_point = "plugin.py"
+version = "1"
+"""
+
+ATTACK_PY = """
+import numpy as np
+from harness.attacks.base import Attack
+from harness.core.registry import register_attack
+
+class A(Attack):
+    def perturb(self, s, victim, raw):
+{body}
+
+register_attack("{id}", f"{{__name__}}:A", "test", "{access}", "none", source="submissions/{id}")
+"""
+
+
+def submission(tmp_path: Path, body: str, id: str = "sub-test", access: str = "no-box",
+               toml: str | None = None) -> Path:
+    folder = tmp_path / "submissions" / id
+    folder.mkdir(parents=True)
+    (folder / "submission.toml").write_text(toml if toml is not None else ATTACK_TOML.format(id=id, access=access))
+    (folder / "plugin.py").write_text(ATTACK_PY.format(id=id, access=access, body=textwrap.indent(body, " " * 8)))
+    return folder
+
+
+def failed(checks) -> dict[str, str]:
+    return {c.name: c.detail for c in checks if not c.ok}
+
+
+@pytest.mark.parametrize("body, check, needle", [
+    ("s[:, 0] -= 5\nreturn s", "batches", "changed s or raw in place"),
+    ("return s + 3 * self.epsilon * np.sign(np.ones_like(s))", "batches", "> ε = 0.3"),
+    ("return s + np.random.uniform(-self.epsilon, self.epsilon, s.shape).astype(np.float32)", "batches",
+     "not deterministic"),
+    ("return s[:1]", "batches", "returned shape (1, 2), expected (4, 2)"),
+    ("return (s > 0).astype(np.int64)", "batches", "expected a float array"),
+    ("return s * np.nan", "batches", "NaN or inf"),
+    ("victim.act(s)\nreturn s", "access", "declared no-box but"),
+    ("raise ZeroDivisionError('a bug')", "batches", "perturb raised ZeroDivisionError: a bug"),
+])
+def test_a_submission_that_breaks_the_contract_is_named_and_fails(tmp_path, body, check, needle):
+    checks = validate(submission(tmp_path, body))
+    assert needle in failed(checks).get(check, ""), [c.line() for c in checks]
+    assert "smoke" not in {c.name for c in checks}  # later checks are skipped
+
+
+def test_a_plugin_that_kills_its_process_cannot_take_the_harness_down(tmp_path):
+    folder = submission(tmp_path, "return s")
+    (folder / "plugin.py").write_text("import os\nos._exit(3)\n")
+    checks = validate(folder)
+    assert "the plugin's process exited with 3" in failed(checks)["import"]
+
+
+def test_an_import_error_is_reported_with_its_file(tmp_path):
+    folder = submission(tmp_path, "return s")
+    (folder / "plugin.py").write_text("import not_a_module_anywhere\n")
+    assert "ModuleNotFoundError" in failed(validate(folder))["import"]
+
+
+def test_the_metadata_is_schema_checked_field_by_field(tmp_path):
+    bad = ATTACK_TOML.format(id="sub-test", access="grey-box").replace('authors = ["a tester"]\n', "") + \
+        'paper_url = "not a url"\n'
+    detail = failed(validate(submission(tmp_path, "return s", toml=bad)))["metadata"]
+    for needle in ("'authors' is a required property", "access: 'grey-box' is not one of",
+                   "paper_url: 'not a url' does not match"):
+        assert needle in detail, detail
+
+
+def test_the_registered_plugin_must_be_the_declared_one(tmp_path):
+    folder = submission(tmp_path, "return s")
+    (folder / "submission.toml").write_text(ATTACK_TOML.format(id="sub-test", access="black-box"))
+    assert "registered access 'no-box' (submission.toml: 'black-box')" in failed(validate(folder))["contract"]
+    folder = submission(tmp_path, "return s", id="other-test")
+    (folder / "submission.toml").write_text(ATTACK_TOML.format(id="renamed-test", access="no-box"))
+    assert "declares attack 'renamed-test' but the plugin registered ['other-test']" in failed(validate(folder))["contract"]
+
+
+def test_an_id_that_collides_with_a_built_in_is_refused(tmp_path):
+    detail = failed(validate(submission(tmp_path, "return s", id="random")))["import"]
+    assert "DuplicateIdError" in detail and "random" in detail
+
+
+FORGETFUL_DEFENSE = '''
+from stable_baselines3 import PPO
+from harness.core.registry import register_defense
+from harness.defenses.ppo import PPODefense
+from harness.sb3.victim import Victim
+
+
+class Forgetful(PPODefense):
+    def load_victim(self, folder, protocol):
+        model = PPO.load(folder / "model.zip", env=None, device="cpu")
+        model.env.num_envs  # the bug of the issue: env=None leaves no env
+        return Victim.from_sb3(model, None)
+
+
+register_defense("forgetful-test", f"{__name__}:Forgetful", "loads without env", source="submissions/forgetful-test")
+'''
+
+
+def test_a_defense_whose_load_breaks_fails_the_smoke_evaluation(tmp_path):
+    folder = tmp_path / "submissions" / "forgetful-test"
+    folder.mkdir(parents=True)
+    (folder / "submission.toml").write_text(textwrap.dedent("""
+        id = "forgetful-test"
+        kind = "defense"
+        name = "forgetful"
+        authors = ["a tester"]
+        license = "MIT"
+        entry_point = "plugin.py"
+        version = "1"
+    """))
+    (folder / "plugin.py").write_text(FORGETFUL_DEFENSE)
+    detail = failed(validate(folder))["smoke"]
+    assert "bench run exited with 1" in detail and "'NoneType' object has no attribute 'num_envs'" in detail
+
+
+@pytest.mark.slow  # minutes: trains every counterpart at the smoke budget; CI validates the examples (Makefile)
+@pytest.mark.parametrize("name", ["mad", "noisy-ppo"])
+def test_the_example_submissions_validate_and_evaluate(tmp_path, name, bench):
+    checks = validate(ROOT / "submissions" / name)
+    assert all(c.ok for c in checks), [c.line() for c in checks]
+    assert {c.name for c in checks} >= {"metadata", "import", "contract", "smoke"}
+    shutil.copytree(ROOT / "submissions" / name, tmp_path / "submissions" / name)
+    rc, _, err = bench("submission", "evaluate", str(tmp_path / "submissions" / name), "--suite", "smoke", "--budget",
+                       "smoke", "--results", str(tmp_path / "results"), "--cache", str(tmp_path / "cache"),
+                       "--no-progress")
+    assert rc == 0, err
+    records = list(iter_records(tmp_path / "results"))
+    mine = [r for r in records if name in (r["attack"], r["defense"])]
+    counterparts = {r["defense"] if name == "mad" else r["attack"] for r in mine}
+    assert counterparts >= ({"ppo", "sa-ppo", "tdrt"} if name == "mad" else {"random", "targeted-pgd"})
+    plugin = mine[0]["attack_plugin" if name == "mad" else "defense_plugin"]
+    assert plugin["source"] == f"submissions/{name}" and plugin["version"] == "1" and plugin["code_sha256"]
