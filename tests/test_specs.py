@@ -20,11 +20,11 @@ PINNED = {
         "train tdrt victim on metaworld/window-close (seed 0)":
             "5a9fbe58fc12c58157fec9475b88085785d8f0574ed183726c6fe98e93349e43",
         # adversaries: changed deliberately (issue 10) when quick.adversary_steps went from 200k
-        # to 300k and SA-RL's default exploration became pink noise (adversary.toml)
+        # to 300k and the PPO adversaries of SA-RL and BIA explore with pink noise by default
         "fit sa-rl adversary against ppo on metaworld/window-close (seed 0)":
             "fd9c75abafc98e5204dea7f32dfc2693e6019dd538b7b121dd111fef228a2e51",
         "fit bia-ilfd adversary against tdrt on metaworld/window-close (seed 0)":
-            "4c9849e3744280583ec9805c3f852b6b987ff6522eedcf445719fed05987afea",
+            "d347e79b893561c4fc68f4df99bf286c213f1cc0adbd4556db2291cd45fd1ed9",
         # evaluation cells: changed deliberately (issue 13) when the evaluator's fixed batch width
         # and per-episode attack streams entered their keys; artifacts' keys did not move
         "evaluate random against ppo on metaworld/window-close (seed 0)":
@@ -46,7 +46,7 @@ PINNED = {
         "fit pa-ad adversary against ppo on smoke/point-reach (seed 0)":
             "7711d26bf0e60efd6ed65f4dae8cb479712387eaa09318dd1adaaf8a08cc6aa4",
         "evaluate bia-ilfo against tdrt on smoke/point-reach (seed 0)":
-            "4f4a8373ba11128291a2ec25ab22bb7b6093b18f8720a99b2188e59474bc2f30",
+            "73650199fe2b40d5d1f0bbbd122cab170c0e159668471c8e8ed188d5e1d660a3",
     },
 }
 

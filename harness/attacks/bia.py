@@ -222,6 +222,8 @@ class BIAAttack(Attack):
         check_imitation()
         super().__init__(spec, **config)
         noise_beta(spec.id, self.config)
+        if self.config.get("generator") == "sac" and self.config.get("noise_beta"):
+            raise ConfigError(f"{spec.id}: noise_beta applies to the PPO generator (generator = 'ppo')")
 
     def resolved_settings(self, family: str) -> dict[str, Any]:
         return {**bia_settings(family), **{k: v for k, v in self.config.items() if k != "ppo"}}
@@ -257,7 +259,7 @@ class BIAAttack(Attack):
             reward_net = make_reward_net(mhat.observation_space, mhat.action_space, use_action=False,
                                          discriminator=cfg["discriminator"], hidden=cfg["disc_hidden"],
                                          discount=hp["gamma"])
-        beta = noise_beta(self.spec.id, cfg)
+        beta = noise_beta(self.spec.id, cfg) if cfg["generator"] == "ppo" else 0.0  # SAC explores on its own
         gen_algo = self._generator(self._generator_env(gen_space_venv, hp), hp, cfg, ctx.seed, beta)
         round_steps = hp["n_envs"] * (hp["n_steps"] if cfg["generator"] == "ppo" else
                                       max(1, cfg["sac_round_steps"] // hp["n_envs"]))
@@ -310,8 +312,6 @@ class BIAAttack(Attack):
     @staticmethod
     def _generator(env: VecEnv, hp: dict[str, Any], cfg: dict[str, Any], seed: int, beta: float = 0.0):
         if cfg["generator"] == "sac":
-            if beta:
-                raise ConfigError("noise_beta applies to the PPO generator (generator = 'ppo')")
             return SAC(**sac_kwargs(hp, env, seed, cfg["gen_lr"]))
         if cfg["generator"] != "ppo":
             raise ConfigError(f"generator must be 'ppo' or 'sac', got {cfg['generator']!r}")
