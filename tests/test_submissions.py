@@ -139,11 +139,12 @@ def test_a_defense_whose_load_breaks_fails_the_smoke_evaluation(tmp_path):
 
 @pytest.mark.slow  # minutes: trains every counterpart at the smoke budget; CI validates the examples (Makefile)
 @pytest.mark.parametrize("name", ["mad", "noisy-ppo"])
-def test_the_example_submissions_validate_and_evaluate(tmp_path, name, bench):
+def test_the_example_submissions_validate_and_evaluate(tmp_path, name, bench, monkeypatch, isolated_registries):
     checks = validate(ROOT / "submissions" / name)
     assert all(c.ok for c in checks), [c.line() for c in checks]
     assert {c.name for c in checks} >= {"metadata", "import", "contract", "smoke"}
     shutil.copytree(ROOT / "submissions" / name, tmp_path / "submissions" / name)
+    monkeypatch.chdir(tmp_path)  # the CLI loads submissions/ from the working folder
     rc, _, err = bench("submission", "evaluate", str(tmp_path / "submissions" / name), "--suite", "smoke", "--budget",
                        "smoke", "--results", str(tmp_path / "results"), "--cache", str(tmp_path / "cache"),
                        "--no-progress")
@@ -154,3 +155,36 @@ def test_the_example_submissions_validate_and_evaluate(tmp_path, name, bench):
     assert counterparts >= ({"ppo", "sa-ppo", "tdrt"} if name == "mad" else {"random", "targeted-pgd"})
     plugin = mine[0]["attack_plugin" if name == "mad" else "defense_plugin"]
     assert plugin["source"] == f"submissions/{name}" and plugin["version"] == "1" and plugin["code_sha256"]
+
+
+@pytest.fixture
+def isolated_registries(monkeypatch):
+    """Submissions loaded by an in-process CLI call stay out of the other tests' registries."""
+    import sys
+
+    from harness.core import registry
+
+    monkeypatch.setattr(registry, "attack_registry", registry.attack_registry.copy())
+    monkeypatch.setattr(registry, "defense_registry", registry.defense_registry.copy())
+    for name in [m for m in sys.modules if m.startswith("_bench_submission_")]:
+        monkeypatch.delitem(sys.modules, name)
+    yield
+    for name in [m for m in sys.modules if m.startswith("_bench_submission_")]:
+        del sys.modules[name]
+
+
+def test_the_leaderboard_shows_a_submissions_name_authors_and_paper(tmp_path, monkeypatch, bench,
+                                                                    isolated_registries):
+    shutil.copytree(ROOT / "submissions", tmp_path / "submissions")
+    monkeypatch.chdir(tmp_path)
+    rc, _, err = bench("run", "--defense", "ppo,noisy-ppo", "--attacks", "random,mad", "--suite", "smoke",
+                       "--budget", "smoke", "--episodes", "2", "--no-progress")
+    assert rc == 0, err
+    mad = [r for r in iter_records(tmp_path / "results") if r["attack"] == "mad"]
+    assert mad and mad[0]["attack_plugin"]["submission"]["paper_url"] == "https://arxiv.org/abs/2003.08938"
+    rc, _, err = bench("leaderboard", "--results", str(tmp_path / "results"), "--out", str(tmp_path / "lb"),
+                       "--any-protocol")
+    assert rc == 0, err
+    html = (tmp_path / "lb" / "index.html").read_text()
+    assert '<a href="https://arxiv.org/abs/2003.08938">MAD (maximal action difference)</a> (Huan Zhang' in html
+    assert "PPO with observation noise (bench maintainers)" in html

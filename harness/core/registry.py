@@ -12,6 +12,8 @@ explicit call to :func:`load_external_plugins`, which the CLI makes.
 
 from __future__ import annotations
 
+import dataclasses
+
 import importlib.util
 import re
 import sys
@@ -209,9 +211,31 @@ def load_external_plugins(submissions_dir: str | Path | None = "submissions", on
             assert spec is not None and spec.loader is not None
             module = importlib.util.module_from_spec(spec)
             sys.modules[name] = module
+            known = set(attack_registry), set(defense_registry)
             spec.loader.exec_module(module)
+            _attach_metadata(plugin.parent / "submission.toml", set(attack_registry) - known[0],
+                             set(defense_registry) - known[1])
     after = set(attack_registry) | {f"defense:{d}" for d in defense_registry}
     return sorted(x.removeprefix("defense:") for x in after - before)
+
+
+SHOWN_METADATA = ("name", "authors", "paper_url", "code_url", "license")
+
+
+def _attach_metadata(path: Path, attacks: set[str], defenses: set[str]) -> None:
+    """A submission's name, authors and links travel with its spec (records, leaderboard)."""
+    import tomllib
+
+    if not path.is_file():
+        return
+    try:
+        meta = tomllib.loads(path.read_text())
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError):
+        return  # `bench submission validate` reports it
+    shown = {k: meta[k] for k in SHOWN_METADATA if k in meta}
+    for reg, ids in ((attack_registry, attacks), (defense_registry, defenses)):
+        for id in ids:
+            dict.__setitem__(reg, id, dataclasses.replace(reg[id], metadata=shown))
 
 
 def plugin_code_sha256(spec: AttackSpec | DefenseSpec) -> str | None:
@@ -230,4 +254,5 @@ def plugin_code_sha256(spec: AttackSpec | DefenseSpec) -> str | None:
 
 def plugin_identity(spec: AttackSpec | DefenseSpec) -> dict[str, Any]:
     """What a record says about the plugin that produced it: where it came from, its version and code."""
-    return {"id": spec.id, "source": spec.source, "version": spec.version, "code_sha256": plugin_code_sha256(spec)}
+    return {"id": spec.id, "source": spec.source, "version": spec.version, "code_sha256": plugin_code_sha256(spec),
+            **({"submission": spec.metadata} if spec.metadata else {})}

@@ -36,6 +36,8 @@ class AttackSpec:
     knowledge: str
     version: str = "1"
     source: str = "harness"  # "harness", a distribution "name==version", or a submission path
+    metadata: dict | None = dataclasses.field(default=None, compare=False)
+    """A submission's ``submission.toml`` fields shown on the leaderboard (name, authors, paper_url, …)."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -45,6 +47,7 @@ class DefenseSpec:
     description: str
     version: str = "1"
     source: str = "harness"
+    metadata: dict | None = dataclasses.field(default=None, compare=False)
 
 
 @dataclasses.dataclass(frozen=True)

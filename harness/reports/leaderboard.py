@@ -90,7 +90,8 @@ def build_model(cells: pd.DataFrame, episodes: pd.DataFrame, any_protocol: bool 
                 best_score.append(index.normalised_scores(best_rows))
                 best_raw.append(pooled(best_rows))
             clean_raw.append(pooled(index.select(scenario, "clean", variant)))
-        defenses.append({"name": variant, "score": _iqm(best_score), "best": _iqm(best_raw), "clean": _iqm(clean_raw),
+        dspec = registry.defense_registry.get(rows["defense"].iloc[0])
+        defenses.append({"name": variant, "meta": dspec.metadata if dspec else None, "score": _iqm(best_score), "best": _iqm(best_raw), "clean": _iqm(clean_raw),
                          "scenarios": rows["scenario"].nunique(), "source": rows["victim_source"].iloc[0],
                          **_provenance(rows)})
     defenses.sort(key=lambda d: (d["score"] is None, d["score"][0] if d["score"] else 0.0,
@@ -107,6 +108,7 @@ def build_model(cells: pd.DataFrame, episodes: pd.DataFrame, any_protocol: bool 
         attacks.append({"name": attack, "score": score, "reward": raw, "asr": float(asr.mean()) if len(asr) else None,
                         "access": rows["access"].iloc[0], "knowledge": rows["knowledge"].iloc[0],
                         "description": spec.description if spec else "", "scenarios": len(scenarios),
+                        "meta": spec.metadata if spec else None,
                         **_provenance(rows)})
     attacks.sort(key=lambda a: (a["score"] is None, -(a["score"][0] if a["score"] else 0.0),
                                 -(a["reward"][0] if a["reward"] else 0.0)))
