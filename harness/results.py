@@ -106,13 +106,50 @@ def find_record(results: str | Path, key: str) -> dict[str, Any] | None:
     return None
 
 
+def protocol_claim_problems(record: dict[str, Any]) -> list[str]:
+    """Why a record that claims protocol v1 is not one (MLPerf's package checker is the model):
+    protocol version and fields, ε, episode count and seeds, ball, provenance.  Empty when the
+    claim holds or the record does not make it."""
+    from harness.core.protocol import Protocol
+
+    if not record.get("is_standard_protocol"):
+        return []
+    v1, problems = Protocol(), []
+    if record.get("protocol_version") != v1.version or record.get("protocol") != v1.to_dict():
+        problems.append(f"its protocol is not {v1.version}'s")
+    m = record["metrics"]
+    if m["episodes"] != v1.episodes:
+        problems.append(f"{m['episodes']} episodes, not {v1.episodes}")
+    seeds = record.get("seeds", {}).get("eval_episodes")
+    if seeds != [v1.eval_seed + i for i in range(v1.episodes)]:
+        problems.append("its evaluation episodes are not the protocol's seeds")
+    if record.get("kind") == "attack" and record.get("epsilon") not in (v1.epsilon, v1.epsilon_image):
+        problems.append(f"ε = {record.get('epsilon')}, not {v1.epsilon} (or {v1.epsilon_image:.4g} on images)")
+    if m.get("ball_violations"):
+        problems.append(f"{m['ball_violations']} observations outside the ε-ball")
+    if record.get("kind") == "attack" and m.get("max_linf", 0) > (record.get("epsilon") or 0) + 1e-6:
+        problems.append(f"‖ŝ − s‖∞ = {m['max_linf']:.4g} exceeds ε")
+    if not record.get("provenance", {}).get("harness_commit"):
+        problems.append("no provenance (harness commit)")
+    return problems
+
+
 def iter_records(results: str | Path):
+    """Every readable record; one that claims protocol v1 without meeting it is named with the
+    reason and yielded as not protocol v1 (so tables and the leaderboard keep it off)."""
     folder = results_folder(results) / RECORDS_DIR
     for path in sorted(folder.glob("*.json")):
         try:
-            yield read_record(path)
+            record = read_record(path)
         except (OSError, json.JSONDecodeError, InvalidRecord) as e:
             log.warning("warning: skipping %s: %s", path, e)
+            continue
+        problems = protocol_claim_problems(record)
+        if problems:
+            log.warning("warning: %s claims protocol %s but %s; it is kept off the leaderboard", path.name,
+                        record.get("protocol_version"), "; ".join(problems))
+            record["is_standard_protocol"] = False
+        yield record
 
 
 CELL_COLUMNS = ["scenario", "defense", "variant", "defense_config", "attack", "attack_variant", "attack_config", "kind", "access", "knowledge", "reward_mean",

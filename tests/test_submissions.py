@@ -188,3 +188,40 @@ def test_the_leaderboard_shows_a_submissions_name_authors_and_paper(tmp_path, mo
     html = (tmp_path / "lb" / "index.html").read_text()
     assert '<a href="https://arxiv.org/abs/2003.08938">MAD (maximal action difference)</a> (Huan Zhang' in html
     assert "PPO with observation noise (bench maintainers)" in html
+
+
+@pytest.mark.parametrize("edit, reason", [
+    (lambda r: r["metrics"].update(episodes=49) or r["episodes"].pop() and r["metrics"].update(
+        reward_mean=sum(e["return"] for e in r["episodes"]) / 49), "49 episodes, not 50"),
+    (lambda r: r.update(epsilon=0.5), "ε = 0.5, not 0.3"),
+    (lambda r: r["seeds"].update(eval_episodes=list(range(50))), "not the protocol's seeds"),
+    (lambda r: r["protocol"].update(obs_std_floor=1e-9), "its protocol is not v1's"),
+    (lambda r: r["provenance"].update(harness_commit=None), "no provenance"),
+])
+def test_the_record_checker_keeps_false_protocol_claims_off_the_leaderboard(tmp_path, caplog, edit, reason,
+                                                                         v1_record):
+    import json
+
+    from harness.results import load_records
+
+    results = tmp_path / "results"
+    shutil.copytree(v1_record, results)
+    assert load_records(results)["is_standard_protocol"].all()
+    (path,) = (results / "records").glob("*random*.json")
+    data = json.loads(path.read_text())
+    edit(data)
+    path.write_text(json.dumps(data))
+    df = load_records(results)
+    assert not df[df["attack"] == "random"]["is_standard_protocol"].any()
+    assert reason in caplog.text and "kept off the leaderboard" in caplog.text
+
+
+@pytest.fixture(scope="module")
+def v1_record(tmp_path_factory):
+    """A protocol-v1 results folder (50 episodes of random on the smoke scenario)."""
+    from harness.cli import main
+
+    root = tmp_path_factory.mktemp("v1")
+    assert main(["run", "--defense", "ppo", "--attacks", "random", "--suite", "smoke", "--budget", "smoke",
+                 "--no-progress", "--cache", str(root / "cache"), "--results", str(root / "results")]) == 0
+    return root / "results"
