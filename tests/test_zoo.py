@@ -49,3 +49,24 @@ def test_a_wrong_checksum_is_refused_and_the_artifact_retrained(bench, tmp_path)
 def test_the_projects_zoo_is_intact(bench):
     rc, out, err = bench("zoo", "verify")
     assert rc == 0, err
+
+
+def test_prune_drops_what_its_own_command_no_longer_plans(bench, tmp_path):
+    import json
+    import shutil
+
+    from harness.pipeline.zoo import ZOO_DIR, Zoo
+
+    zoo_dir = tmp_path / "zoo"
+    shutil.copytree(ZOO_DIR, zoo_dir)
+    manifest = json.loads((zoo_dir / "manifest.json").read_text())
+    live = [e for e in manifest["artifacts"] if e["job"] == "train_victim"][0]
+    stale = {**live, "key": "00" * 32, "label": "an adversary of a recipe that changed"}
+    (zoo_dir / stale["key"]).mkdir()
+    manifest["artifacts"].append(stale)
+    (zoo_dir / "manifest.json").write_text(json.dumps(manifest))
+    rc, out, _ = bench("zoo", "prune", "--zoo-dir", str(zoo_dir), "--dry-run")
+    assert rc == 0 and "would remove 000000000000" in out and stale["key"] in Zoo(zoo_dir).entries()
+    rc, out, _ = bench("zoo", "prune", "--zoo-dir", str(zoo_dir))
+    entries = Zoo(zoo_dir).entries()
+    assert rc == 0 and stale["key"] not in entries and live["key"] in entries and not (zoo_dir / stale["key"]).exists()

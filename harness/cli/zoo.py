@@ -26,6 +26,11 @@ def add_parser(sub) -> None:
     ad.add_argument("--zoo-dir", default=None)
     add_run_flags(ad)
     ad.set_defaults(handler=add, defense_set=[], attack_set=[])
+    pr = zsub.add_parser("prune", help="drop artifacts their own rebuild command no longer plans (a recipe or "
+                                       "budget changed their key)")
+    pr.add_argument("--zoo-dir", default=None)
+    pr.add_argument("--dry-run", action="store_true", help="list them, remove nothing")
+    pr.set_defaults(handler=prune)
     bu = zsub.add_parser("build", help="(re)train what the zoo's manifest lists, through the cache, and export it")
     bu.add_argument("--zoo-dir", default=None)
     bu.add_argument("--cache", default=None, help="artifact cache (default: $BENCH_CACHE or ./.bench-cache)")
@@ -86,6 +91,31 @@ def add(args: argparse.Namespace) -> int:
         print(f"added {job.key[:12]}  {job.label}")
         added += 1
     print(f"{added} artifacts added; the zoo holds {zoo.size_bytes() / 2**20:.1f} MB", file=sys.stderr)
+    return 0
+
+
+def planned_keys(command: str) -> set[str]:
+    """Every job key that a zoo entry's ``bench run …`` command plans today."""
+    from harness.cli import parser
+    from harness.pipeline.plan import plan
+
+    args = parser().parse_args(shlex.split(command)[1:])
+    return {j.key for j in plan(RunConfig.from_cli(args).request)}
+
+
+def prune(args: argparse.Namespace) -> int:
+    zoo = _zoo(args)
+    entries = zoo.entries()
+    planned: set[str] = set()
+    for command in {e["command"] for e in entries.values()}:
+        planned |= planned_keys(command)
+    stale = [e for key, e in entries.items() if key not in planned]
+    for e in stale:
+        print(f"{'would remove' if args.dry_run else 'removed'} {e['key'][:12]}  {e['label']}  (its command "
+              f"`{e['command']}` plans another key now)")
+        if not args.dry_run:
+            zoo.remove(e["key"])
+    print(f"{len(stale)} stale artifact(s); the zoo holds {zoo.size_bytes() / 2**20:.1f} MB", file=sys.stderr)
     return 0
 
 

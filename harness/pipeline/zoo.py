@@ -130,6 +130,13 @@ class Zoo:
         self._write(entries)
         return entry
 
+    def remove(self, key: str) -> None:
+        """Drop an artifact (its files and its manifest entry)."""
+        entries = self.entries()
+        entries.pop(key, None)
+        self._write(entries)
+        shutil.rmtree(self.root / key, ignore_errors=True)
+
     def size_bytes(self) -> int:
         return sum(f.stat().st_size for f in self.root.rglob("*") if f.is_file()) if self.root.is_dir() else 0
 

@@ -1,0 +1,52 @@
+"""Executors measured in one run: serial vs local vs Ray on a grid of independent jobs, the
+cost of a cached re-run, and peak memory.  Prints ratios (run on a quiet machine).
+
+    python benchmarks/executors.py [--defenses ppo,tdrt,sa-ppo] [--workers 2]
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import resource
+import subprocess
+import sys
+import tempfile
+import time
+
+
+def bench(*args: str) -> tuple[float, float]:
+    """Wall seconds and peak RSS (MiB) of one `bench` process tree."""
+    start = time.perf_counter()
+    before = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
+    subprocess.run([sys.executable, "-m", "harness.cli", *args], check=True, capture_output=True,
+                   env={**os.environ, "BENCH_PROGRESS": "0"})
+    peak = max(before, resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss)
+    return time.perf_counter() - start, peak / 1024
+
+
+def main() -> None:
+    p = argparse.ArgumentParser()
+    p.add_argument("--defenses", default="ppo,tdrt,sa-ppo")
+    p.add_argument("--workers", default="2")
+    p.add_argument("--executors", default="serial,local,ray")
+    args = p.parse_args()
+    grid = ["run", "--defense", args.defenses, "--reference", "none", "--attacks", "random", "--suite", "smoke",
+            "--budget", "smoke", "--no-progress", "--zoo", "none"]
+    with tempfile.TemporaryDirectory() as tmp:
+        times = {}
+        for executor in args.executors.split(","):
+            extra = [] if executor == "serial" else ["--workers", args.workers]
+            wall, peak = bench(*grid, "--executor", executor, *extra, "--cache", f"{tmp}/{executor}/c",
+                               "--results", f"{tmp}/{executor}/r")
+            times[executor] = wall
+            print(f"{executor:>6}: {wall:6.1f} s for the grid, peak RSS of one process {peak:.0f} MiB")
+        for executor, wall in times.items():
+            if executor != "serial":
+                print(f"{executor} speed-up over serial with {args.workers} workers: {times['serial'] / wall:.2f}x")
+        wall, _ = bench(*grid, "--cache", f"{tmp}/serial/c", "--results", f"{tmp}/serial/r")
+        print(f"cached re-run of the finished grid (serial): {wall:.1f} s")
+
+
+if __name__ == "__main__":
+    main()
