@@ -155,3 +155,40 @@ def test_a_crashing_attack_fails_alone_and_the_others_run(bench, tmp_path, monke
     assert {r["attack"] for r in iter_records(tmp_path / "results")} == {None, "random"}
     (failure,) = (tmp_path / "results" / "failures").glob("*.txt")
     assert "crash-test" in failure.read_text()
+
+
+class Zap(Attack):
+    """A white-box attack that damages the victim it was handed (zeroes its action head)."""
+
+    def perturb(self, s, victim, raw):
+        with torch.no_grad():
+            victim.policy.action_net.weight.zero_()
+        return s
+
+
+def test_an_attack_that_modifies_the_victim_fails_and_later_cells_see_the_intact_victim(tmp_path, monkeypatch):
+    import sys
+
+    import harness
+    from harness.core import registry
+    from harness.scenarios.smoke import make_point_reach
+    from stable_baselines3 import PPO
+
+    monkeypatch.setattr(registry, "attack_registry", registry.attack_registry.copy())
+    sys.modules.setdefault("tests.test_threat", sys.modules[__name__])
+    registry.register_attack("zap-test", "tests.test_threat:Zap", "edits the victim", "white-box", "none")
+    model = PPO("MlpPolicy", make_point_reach("left"), n_steps=64, seed=0, device="cpu")
+    honest = harness.benchmark(model, "smoke/point-reach", "random", results=tmp_path / "honest",
+                               cache=tmp_path / "c1", protocol=harness.Protocol(episodes=3), show_progress=False,
+                               echo=lambda s: None)
+    with pytest.raises(RuntimeError, match="1 job"):
+        harness.benchmark(model, "smoke/point-reach", ["zap-test", "random"], results=tmp_path / "zapped",
+                          cache=tmp_path / "c2", protocol=harness.Protocol(episodes=3), show_progress=False,
+                          echo=lambda s: None)
+    (failure,) = (tmp_path / "zapped" / "failures").glob("*.txt")
+    assert "zap-test changed the victim's parameters" in failure.read_text()
+    assert float(model.policy.action_net.weight.detach().abs().sum()) > 0  # the caller's model is untouched
+    from harness.results import load_episodes
+
+    a, b = (load_episodes(tmp_path / d) for d in ("honest", "zapped"))
+    assert list(a[a["attack"] == "random"]["return"]) == list(b[b["attack"] == "random"]["return"])

@@ -117,8 +117,10 @@ def load_victim(spec: dict[str, Any], ctx: JobContext, protocol):
 
     v = spec["victim"]
     if v["source"] == "external":
-        if v.get("sha256") in ctx.victims:
-            return ctx.victims[v["sha256"]]
+        if v.get("sha256") in ctx.victims:  # a copy per cell: no cell can change what the next one sees
+            import copy
+
+            return copy.deepcopy(ctx.victims[v["sha256"]])
         if "path" not in v:
             raise UnsupportedError(f"{spec['defense']} was passed as an object; this worker cannot load it "
                                       "(save it and pass its path, or use the serial executor)")
@@ -197,12 +199,20 @@ def run_evaluate(job: Job, ctx: JobContext) -> dict[str, Any]:
     env_ref = scenario.victim_env if spec["kind"] == "clean" else scenario.adversary_env
     attack_seed = derive_seed(spec["seed"], "attack", spec.get("attack"))
     label = f"{spec['defense']} × {spec.get('attack') or spec['kind']} on {scenario.id}"
+    from harness.sb3.victim import parameter_digest
+
+    digest = parameter_digest(victim)
     result = evaluate(victim, env_ref, episodes=protocol.episodes, eval_seed=protocol.eval_seed,
                       attack=attack, epsilon=epsilon or 0.0, attack_seed=attack_seed,
                       workers=spec.get("evaluator", {}).get("width"),
                       success_key=scenario.success, image_obs=scenario.image_obs,
                       subprocess=scenario.vec_env == "subproc", show_progress=ctx.show_progress,
                       desc=label)
+    if parameter_digest(victim) != digest:
+        from harness.core.errors import PluginContractError
+
+        raise PluginContractError(f"{spec.get('attack')} changed the victim's parameters during its cell; no record "
+                                  "is written (an attack may read the victim, never modify it)")
     record = build_record(job, scenario, protocol, result, attack_spec=attack.spec if attack else None,
                           attack_seed=attack_seed, victim_settings=victim_settings(spec, ctx),
                           adversary=adversary_summary(spec, ctx), command=ctx.command,

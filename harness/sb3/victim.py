@@ -64,6 +64,21 @@ class Victim:
                    deterministic=deterministic)
 
 
+def parameter_digest(victim) -> str | None:
+    """SHA-256 of the victim's torch parameters and buffers (None without a module): an attack
+    cell compares it before and after, so a white-box attack that edits the victim is caught."""
+    import hashlib
+
+    policy = getattr(victim, "policy", None)
+    if policy is None:
+        return None
+    h = hashlib.sha256()
+    for name, tensor in sorted(policy.state_dict().items()):
+        h.update(name.encode())
+        h.update(tensor.detach().cpu().numpy().tobytes())
+    return h.hexdigest()
+
+
 def require_actor_critic(victim, attack_id: str) -> None:
     """White-box gradient attacks differentiate an SB3 actor-critic's action head (:func:`action_params`)."""
     from stable_baselines3.common.policies import ActorCriticPolicy
