@@ -225,3 +225,10 @@ def v1_record(tmp_path_factory):
     assert main(["run", "--defense", "ppo", "--attacks", "random", "--suite", "smoke", "--budget", "smoke",
                  "--no-progress", "--cache", str(root / "cache"), "--results", str(root / "results")]) == 0
     return root / "results"
+
+
+def test_bench_tables_has_a_table_of_every_attack_and_defense_in_the_records(v1_record, tmp_path, bench):
+    rc, _, err = bench("tables", "--results", str(v1_record), "--out", str(tmp_path / "tables"))
+    assert rc == 0, err
+    tex = (tmp_path / "tables" / "all_plugins.tex").read_text()
+    assert "smoke/point-reach" in tex and "random" in tex and "ppo" in tex

@@ -273,8 +273,26 @@ def table_training_time(results: Results, reported: dict[str, Any]) -> TableMode
                       [(DEFENSE_TITLES[d], "") for d in PAPER_DEFENSES], rows, better="none")
 
 
+def table_all_plugins(results: Results, reported: dict[str, Any]) -> TableModel:
+    """Every defense variant × every attack in the records, per scenario (third-party plugins
+    included): the paper's tables stay as they are, this one shows what else was run."""
+    cells = results.cells
+    defaults = cells[cells["attack_config"].apply(lambda c: not c)] if len(cells) else cells
+    attacks = sorted(defaults[defaults["kind"] == "attack"]["attack"].dropna().unique()) if len(cells) else []
+    rows = []
+    for sid in sorted(cells["scenario"].unique()) if len(cells) else []:
+        for variant in sorted(cells[(cells["scenario"] == sid) & (cells["kind"] == "clean")]["variant"].unique()):
+            rows.append(Row([sid, variant], [results.cell(sid, "clean", variant)] +
+                            [results.cell(sid, "attack", variant, a) for a in attacks]))
+    return TableModel("all_plugins", "tab:all_plugins", "Every registered attack and defense in the records: clean "
+                      "reward and attack rewards (mean ± std over the protocol's episodes)", ["Scenario", "Defense"],
+                      [("Clean", "")] + [(a, "") for a in attacks], rows, better="higher",
+                      bold_columns=tuple(range(1, 1 + len(attacks))))
+
+
 def build_tables(results: Results, reported: dict[str, Any]) -> list[TableModel]:
     return [
+        table_all_plugins(results, reported),
         table_attack(results, reported), table_best_attack(results, reported), table_clean(results, reported),
         table_asr(results, reported), table_defense_complete(results, reported), table_lambda(results, reported),
         _family_table(results, reported, "mujoco", ["ppo", "tdrt"], columns("mujoco")[1:-1],
