@@ -92,7 +92,7 @@ def test_one_generic_registry_refuses_collisions_and_bad_declarations(monkeypatc
     monkeypatch.setattr(registry, "attack_registry", registry.attack_registry.copy())
     same = registry.attack_spec("random")
     assert registry.register_attack(same.id, same.entry_point, same.description, same.access,
-                                    same.knowledge) == same  # re-registering the same spec is a no-op
+                                    same.knowledge, version=same.version) == same  # re-registering the same spec is a no-op
     with pytest.raises(DuplicateIdError, match="'random' is already registered"):
         registry.register_attack("random", "my_pkg.attacks:Impostor", "not the harness's", "no-box", "none",
                                  source="my-pkg==1.0")
