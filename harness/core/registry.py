@@ -211,10 +211,8 @@ def load_external_plugins(submissions_dir: str | Path | None = "submissions", on
             assert spec is not None and spec.loader is not None
             module = importlib.util.module_from_spec(spec)
             sys.modules[name] = module
-            known = set(attack_registry), set(defense_registry)
             spec.loader.exec_module(module)
-            _attach_metadata(plugin.parent / "submission.toml", set(attack_registry) - known[0],
-                             set(defense_registry) - known[1])
+            _attach_metadata(plugin.parent / "submission.toml", name)
     after = set(attack_registry) | {f"defense:{d}" for d in defense_registry}
     return sorted(x.removeprefix("defense:") for x in after - before)
 
@@ -222,8 +220,9 @@ def load_external_plugins(submissions_dir: str | Path | None = "submissions", on
 SHOWN_METADATA = ("name", "authors", "paper_url", "code_url", "license")
 
 
-def _attach_metadata(path: Path, attacks: set[str], defenses: set[str]) -> None:
-    """A submission's name, authors and links travel with its spec (records, leaderboard)."""
+def _attach_metadata(path: Path, module: str) -> None:
+    """A submission's name, authors and links travel with the specs its module registered
+    (records, leaderboard)."""
     import tomllib
 
     if not path.is_file():
@@ -233,9 +232,10 @@ def _attach_metadata(path: Path, attacks: set[str], defenses: set[str]) -> None:
     except (tomllib.TOMLDecodeError, UnicodeDecodeError):
         return  # `bench submission validate` reports it
     shown = {k: meta[k] for k in SHOWN_METADATA if k in meta}
-    for reg, ids in ((attack_registry, attacks), (defense_registry, defenses)):
-        for id in ids:
-            dict.__setitem__(reg, id, dataclasses.replace(reg[id], metadata=shown))
+    for reg in (attack_registry, defense_registry):
+        for id, spec in list(reg.items()):
+            if spec.entry_point.partition(":")[0] == module:
+                dict.__setitem__(reg, id, dataclasses.replace(spec, metadata=shown))
 
 
 def plugin_code_sha256(spec: AttackSpec | DefenseSpec) -> str | None:
