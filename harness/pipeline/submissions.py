@@ -222,7 +222,7 @@ def attack_batch_checks(attack, n: int = 4, epsilon: float = 0.3) -> list[Check]
 
 def main(argv: list[str]) -> int:
     if argv[:1] == ["contract"]:
-        import harness  # noqa: F401  (built-in plugins: the submission's id must not collide with them)
+        from harness import attacks, defenses, scenarios  # noqa: F401  (the built-ins: a submission's id must not collide)
 
         print(json.dumps([dataclasses.asdict(c) for c in contract_checks(Path(argv[1]))]))
         return 0
