@@ -117,10 +117,8 @@ def load_victim(spec: dict[str, Any], ctx: JobContext, protocol):
 
     v = spec["victim"]
     if v["source"] == "external":
-        if v.get("sha256") in ctx.victims:  # a copy per cell: no cell can change what the next one sees
-            import copy
-
-            return copy.deepcopy(ctx.victims[v["sha256"]])
+        if v.get("sha256") in ctx.victims:  # restored after each cell if an attack changed it (run_evaluate)
+            return ctx.victims[v["sha256"]]
         if "path" not in v:
             raise UnsupportedError(f"{spec['defense']} was passed as an object; this worker cannot load it "
                                       "(save it and pass its path, or use the serial executor)")
@@ -202,6 +200,8 @@ def run_evaluate(job: Job, ctx: JobContext) -> dict[str, Any]:
     from harness.sb3.victim import parameter_digest
 
     digest = parameter_digest(victim)
+    saved = ({k: t.detach().clone() for k, t in victim.policy.state_dict().items()}
+             if getattr(victim, "policy", None) is not None else None)
     result = evaluate(victim, env_ref, episodes=protocol.episodes, eval_seed=protocol.eval_seed,
                       attack=attack, epsilon=epsilon or 0.0, attack_seed=attack_seed,
                       workers=spec.get("evaluator", {}).get("width"),
@@ -211,6 +211,7 @@ def run_evaluate(job: Job, ctx: JobContext) -> dict[str, Any]:
     if parameter_digest(victim) != digest:
         from harness.core.errors import PluginContractError
 
+        victim.policy.load_state_dict(saved)  # the next cell (and an in-process caller) sees the intact victim
         raise PluginContractError(f"{spec.get('attack')} changed the victim's parameters during its cell; no record "
                                   "is written (an attack may read the victim, never modify it)")
     record = build_record(job, scenario, protocol, result, attack_spec=attack.spec if attack else None,
