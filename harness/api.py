@@ -31,15 +31,7 @@ from harness.core.protocol import Protocol
 from harness.pipeline.executor import run_jobs, save_run
 from harness.pipeline.runners import JobContext
 from harness.pipeline.specs import VictimRef, upstream_jobs, victim_cells
-from harness.sb3.victim import Victim, detect_algorithm, load_normalizer, sb3_algorithm
-
-
-def _module_digest(module: torch.nn.Module) -> str:
-    h = hashlib.sha256()
-    for name, tensor in sorted(module.state_dict().items()):
-        h.update(name.encode())
-        h.update(tensor.detach().cpu().numpy().tobytes())
-    return h.hexdigest()
+from harness.sb3.victim import Victim, detect_algorithm, load_normalizer, parameter_digest, sb3_algorithm
 
 
 def _victim_from_object(policy: Any, normalizer, protocol: Protocol) -> tuple[Victim, dict[str, Any]]:
@@ -47,10 +39,10 @@ def _victim_from_object(policy: Any, normalizer, protocol: Protocol) -> tuple[Vi
         normalizer = load_normalizer(Path(normalizer), protocol)
     if hasattr(policy, "predict") and isinstance(getattr(policy, "policy", policy), torch.nn.Module):
         victim = Victim.from_sb3(policy, normalizer, protocol.deterministic_victim)
-        digest = _module_digest(victim.policy)
+        digest = parameter_digest(victim)
     elif isinstance(policy, Victim):
         victim = policy
-        digest = _module_digest(victim.policy) if victim.policy is not None else uuid.uuid4().hex
+        digest = parameter_digest(victim) if victim.policy is not None else uuid.uuid4().hex
     elif callable(policy):
         raise ConfigError("a bare callable needs its spaces: wrap it as harness.sb3.victim.Victim(obs_space, "
                           "action_space, normalizer, act_fn=...)")

@@ -29,8 +29,7 @@ def validate(args: argparse.Namespace) -> int:
 
     failed = checked = 0
     for path in args.paths:
-        if not Path(path).is_dir() or not (Path(path) / "submission.toml").exists() and \
-                not (Path(path) / "plugin.py").exists():
+        if not Path(path).is_dir():
             continue  # e.g. submissions/README.md from a glob
         print(f"{path}:", flush=True)
         checks = run_checks(path)
