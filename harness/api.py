@@ -123,8 +123,10 @@ def benchmark(policy: Any, scenario: str, attacks: str | list[str] = "random", *
         victim, vinfo = _victim_from_object(policy, normalizer, protocol)
     vinfo["name"] = name
     check_victim_spaces(victim, spec_scenario)
-    attacks_made = [registry.make_attack(a) for a in attack_ids]
-    for attack in attacks_made:
+    from harness.pipeline import sandbox
+
+    attacks_made = [sandbox.make_attack(a) for a in attack_ids]
+    for attack in attacks_made:  # a sandboxed attack checks its view of the victim in its own process
         attack.check_victim(victim)
     store = cache or os.environ.get("BENCH_CACHE", ".bench-cache")
     ctx = JobContext(store_root=str(store), results_dir=str(results), force=force, show_progress=show_progress,

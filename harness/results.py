@@ -8,6 +8,7 @@ into a pandas DataFrame, one row per cell; :func:`load_episodes` one row per epi
 
 from __future__ import annotations
 
+import contextlib
 import json
 import logging
 import math
@@ -131,7 +132,28 @@ def protocol_claim_problems(record: dict[str, Any]) -> list[str]:
         problems.append(f"‖ŝ − s‖∞ = {m['max_linf']:.4g} exceeds ε")
     if not record.get("provenance", {}).get("harness_commit"):
         problems.append("no provenance (harness commit)")
+    plugin = record.get("attack_plugin")
+    if plugin and plugin.get("source") != "harness" and not plugin.get("sandboxed"):
+        problems.append(f"attack plugin {plugin.get('id')!r} ran without the process boundary (sandbox)")
+    for check in _EXTRA_CHECKS:
+        problems.extend(check(record))
     return problems
+
+
+_EXTRA_CHECKS: list = []
+
+
+@contextlib.contextmanager
+def record_checks(*checks):
+    """Extra checks for :func:`protocol_claim_problems` while the block runs, each
+    ``check(record) -> [reasons]`` — e.g. the CLI's artifact check, which needs the cache
+    (:func:`harness.pipeline.store.artifact_check`) that this layer cannot see."""
+    _EXTRA_CHECKS.extend(checks)
+    try:
+        yield
+    finally:
+        for c in checks:
+            _EXTRA_CHECKS.remove(c)
 
 
 def iter_records(results: str | Path):

@@ -197,6 +197,8 @@ def test_the_leaderboard_shows_a_submissions_name_authors_and_paper(tmp_path, mo
     (lambda r: r["seeds"].update(eval_episodes=list(range(50))), "not the protocol's seeds"),
     (lambda r: r["protocol"].update(obs_std_floor=1e-9), "its protocol is not v1's"),
     (lambda r: r["provenance"].update(harness_commit=None), "no provenance"),
+    (lambda r: r.update(attack_plugin={**r["attack_plugin"], "source": "submissions/x", "sandboxed": False}),
+     "ran without the process boundary"),
 ])
 def test_the_record_checker_keeps_false_protocol_claims_off_the_leaderboard(tmp_path, caplog, edit, reason,
                                                                          v1_record):
@@ -225,6 +227,27 @@ def v1_record(tmp_path_factory):
     assert main(["run", "--defense", "ppo", "--attacks", "random", "--suite", "smoke", "--budget", "smoke",
                  "--no-progress", "--cache", str(root / "cache"), "--results", str(root / "results")]) == 0
     return root / "results"
+
+
+def test_records_whose_artifacts_do_not_resolve_are_kept_off_with_the_reason(v1_record, tmp_path, bench):
+    import json
+
+    results, cache = tmp_path / "results", tmp_path / "cache"
+    shutil.copytree(v1_record, results)
+    shutil.copytree(v1_record.parent / "cache", cache)
+    out = ("--out", str(tmp_path / "lb"))
+    rc, _, err = bench("leaderboard", "--results", str(results), "--cache", str(cache), *out)
+    assert rc == 0 and "kept off" not in err  # every artifact resolves
+    victim = json.loads(next((results / "records").glob("*random*.json")).read_text())["artifacts"]["victim"]
+    model = next((cache / victim[:2] / victim).glob("*.zip"))
+    model.write_bytes(model.read_bytes() + b"tampered")
+    rc, _, err = bench("tables", "--results", str(results), "--cache", str(cache), "--out", str(tmp_path / "t"))
+    assert rc == 0 and f"its victim does not resolve (artifact {victim[:12]}: {model.name} does not match its hash)" in err
+    shutil.rmtree(cache / victim[:2] / victim)
+    rc, _, err = bench("leaderboard", "--results", str(results), "--cache", str(cache), *out)
+    assert f"artifact {victim[:12]} is not in {cache}" in err and "kept off the leaderboard" in err
+    rc, _, err = bench("leaderboard", "--results", str(results), "--cache", str(tmp_path / "nowhere"), *out)
+    assert rc == 2 and "no cache at" in err
 
 
 def test_bench_tables_has_a_table_of_every_attack_and_defense_in_the_records(v1_record, tmp_path, bench):

@@ -240,8 +240,8 @@ class BIAAttack(Attack):
         hp = adversary_hyperparameters(ctx.scenario.family, {"learning_rate": cfg["gen_lr"],
                                                               **self.config.get("ppo", {})})
         demos = load_demos(ctx.upstream["demos"], self.demo_episodes(ctx.protocol))
-        venv = ctx.adversary_venv(hp["n_envs"])
         if self.observes_victim_actions:
+            venv = ctx.adversary_venv(hp["n_envs"])
             trainer_venv, gen_space_venv = venv, ctx.wrap_mhat(venv)
             wrap = lambda v: self._generator_env(ctx.wrap_mhat(v), hp)  # noqa: E731
             reward_net = make_reward_net(venv.observation_space, venv.action_space, use_action=True,
@@ -250,7 +250,7 @@ class BIAAttack(Attack):
         else:
             from imitation.data.types import Trajectory
 
-            mhat = ctx.wrap_mhat(venv)
+            mhat = ctx.mhat(hp["n_envs"])  # no-box: the M̂ the harness serves, no env of its own
             trainer_venv, gen_space_venv = mhat, mhat
             wrap = lambda v: self._generator_env(v, hp)  # noqa: E731
             dim = mhat.action_space.shape[0]

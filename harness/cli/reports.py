@@ -8,23 +8,45 @@ from pathlib import Path
 from harness.core.errors import MissingInputError
 
 
+CACHE_HELP = ("also check that every artifact a record names (victim, adversary, target, demonstrations) is "
+              "intact in this cache or the zoo; records whose artifacts do not resolve are kept off")
+
+
+def checked(args: argparse.Namespace):
+    """The record checker's artifact check, when ``--cache`` names a cache (a context manager)."""
+    import contextlib
+
+    if not getattr(args, "cache", None):
+        return contextlib.nullcontext()
+    from harness.pipeline.store import ArtifactStore, artifact_check
+    from harness.pipeline.zoo import Zoo
+    from harness.results import record_checks
+
+    if not Path(args.cache).is_dir():
+        raise MissingInputError(f"no cache at {args.cache} to check the records' artifacts against")
+    return record_checks(artifact_check(ArtifactStore(args.cache), Zoo()))
+
+
 def add_parsers(sub) -> None:
     tb = sub.add_parser("tables", help="render the paper's tables (LaTeX) and figures from records")
     tb.add_argument("--results", default="results")
     tb.add_argument("--out", default="tables/generated", help="output folder (default: tables/generated)")
     tb.add_argument("--show", choices=["reproduced", "reported", "both"], default="both")
+    tb.add_argument("--cache", default=None, metavar="DIR", help=CACHE_HELP)
     tb.add_argument("--any-protocol", action="store_true", help="also use records not under protocol v1")
     tb.set_defaults(handler=tables)
 
     lb = sub.add_parser("leaderboard", help="build the static leaderboard site from records")
     lb.add_argument("--results", default="results")
     lb.add_argument("--out", default="leaderboard", help="output folder (default: leaderboard)")
+    lb.add_argument("--cache", default=None, metavar="DIR", help=CACHE_HELP)
     lb.add_argument("--any-protocol", action="store_true", help="also show records not under protocol v1")
     lb.set_defaults(handler=leaderboard)
 
     rp = sub.add_parser("report", help="the paper's claims reproduced or not (tables/generated/REPRODUCTION.md)")
     rp.add_argument("--results", default="results")
     rp.add_argument("--out", default="tables/generated/REPRODUCTION.md")
+    rp.add_argument("--cache", default=None, metavar="DIR", help=CACHE_HELP)
     rp.add_argument("--any-protocol", action="store_true", help="also use records not under protocol v1")
     rp.set_defaults(handler=report)
 
@@ -49,8 +71,10 @@ def tables(args: argparse.Namespace) -> int:
     from harness.reports.tables import write_tables
 
     results = existing_results(args.results)
-    written = write_tables(results, args.out, args.show, standard_only=not args.any_protocol)
-    for path in written + write_plots(results, Path(args.out) / "figures", standard_only=not args.any_protocol):
+    with checked(args):
+        written = write_tables(results, args.out, args.show, standard_only=not args.any_protocol)
+        written += write_plots(results, Path(args.out) / "figures", standard_only=not args.any_protocol)
+    for path in written:
         print(path)
     return 0
 
@@ -58,7 +82,8 @@ def tables(args: argparse.Namespace) -> int:
 def leaderboard(args: argparse.Namespace) -> int:
     from harness.reports.leaderboard import write_leaderboard
 
-    print(write_leaderboard(existing_results(args.results), args.out, args.any_protocol))
+    with checked(args):
+        print(write_leaderboard(existing_results(args.results), args.out, args.any_protocol))
     return 0
 
 
@@ -73,5 +98,6 @@ def export(args: argparse.Namespace) -> int:
 def report(args: argparse.Namespace) -> int:
     from harness.reports.reproduction import write_report
 
-    print(write_report(existing_results(args.results), args.out, args.any_protocol))
+    with checked(args):
+        print(write_report(existing_results(args.results), args.out, args.any_protocol))
     return 0

@@ -78,10 +78,10 @@ class NoBoxView:
 class BlackBoxView(NoBoxView):
     """Black-box: may query the victim's (deterministic) action on chosen observations.
 
-    The query function is kept in a closure rather than as an attribute holding the
-    policy, and the policy property refuses access; Python cannot make this airtight
-    against deliberate introspection, which is why plugins are reviewed and re-run by the
-    harness before reaching the leaderboard.
+    The policy property refuses access, but Python cannot hide the victim from code in the
+    same process (frames, closures, ``gc``); so third-party attacks get this view in a process
+    of their own, where ``query`` crosses a pipe to the harness and no victim exists
+    (:mod:`harness.pipeline.sandbox`).
     """
 
     access = AccessModel.BLACK_BOX

@@ -135,11 +135,13 @@ def run_fit_adversary(job: Job, ctx: JobContext) -> dict[str, Any]:
     from harness.engine.curves import CURVE_SEED_OFFSET, CurveRecorder
     from harness.engine.mhat import MHatVecEnv
 
+    from harness.pipeline import sandbox
+
     spec = job.spec
     _ensure_plugin(registry.attack_registry, spec["attack"])
     protocol = protocol_from_spec(spec)
     scenario = registry.scenario_spec(spec["scenario"])
-    attack = registry.make_attack(spec["attack"], **spec["attack_config"])
+    attack = sandbox.make_attack(spec["attack"], **spec["attack_config"])
     attack.protocol = protocol
     victim = load_victim(spec, ctx, protocol)
     epsilon = spec["epsilon"]
@@ -160,7 +162,13 @@ def run_fit_adversary(job: Job, ctx: JobContext) -> dict[str, Any]:
         fit_ctx = FitContext(scenario, protocol, budget, make_view(attack.access, victim, epsilon),
                              epsilon, spec["seed"], out, ctx.show_progress, normalize=victim.normalize,
                              upstream=_upstream(spec, ctx), wrap_mhat=wrap_mhat, curve=curve)
-        meta = attack.fit(fit_ctx)
+        if isinstance(attack, sandbox.SandboxedAttack):  # the plugin trains in its own process
+            with attack:
+                attack.open(victim, epsilon, spec["seed"])
+                meta = attack.fit(fit_ctx)
+                _check_copy(attack, victim)
+        else:
+            meta = attack.fit(fit_ctx)
         if curve is not None and curve.points:
             summary = curve.save(out)
             meta = {**meta, "curve_points": len(summary["points"]), "still_rising": summary["still_rising"]}
@@ -174,9 +182,6 @@ def run_fit_adversary(job: Job, ctx: JobContext) -> dict[str, Any]:
 
 def run_evaluate(job: Job, ctx: JobContext) -> dict[str, Any]:
     """Evaluate one cell and write its record."""
-    from harness.engine.evaluate import evaluate
-    from harness.results import write_record
-
     spec = job.spec
     protocol = protocol_from_spec(spec)
     scenario = registry.scenario_spec(spec["scenario"])
@@ -185,12 +190,24 @@ def run_evaluate(job: Job, ctx: JobContext) -> dict[str, Any]:
     else:
         victim = load_victim(spec, ctx, protocol)
     seed_everything(spec["seed"])
+    with contextlib.ExitStack() as cleanup:
+        return _evaluate_cell(job, ctx, spec, protocol, scenario, victim, cleanup)
+
+
+def _evaluate_cell(job, ctx, spec, protocol, scenario, victim, cleanup) -> dict[str, Any]:
+    from harness.engine.evaluate import evaluate
+    from harness.pipeline import sandbox
+    from harness.results import write_record
+
     attack, epsilon = None, None
     if spec["kind"] == "attack":
         _ensure_plugin(registry.attack_registry, spec["attack"])
-        attack = registry.make_attack(spec["attack"], **spec["attack_config"])
+        attack = sandbox.make_attack(spec["attack"], **spec["attack_config"])
         attack.protocol = protocol
         epsilon = spec["epsilon"]
+        if isinstance(attack, sandbox.SandboxedAttack):  # the plugin runs in its own process
+            cleanup.enter_context(attack)
+            attack.open(victim, epsilon, spec["seed"])
         if attack.needs_fit or attack.needs:
             attack.load(ctx.store.path(spec["adversary_key"]) if attack.needs_fit else None,
                         _upstream(spec, ctx))
@@ -208,6 +225,8 @@ def run_evaluate(job: Job, ctx: JobContext) -> dict[str, Any]:
                       success_key=scenario.success, image_obs=scenario.image_obs,
                       subprocess=scenario.vec_env == "subproc", show_progress=ctx.show_progress,
                       desc=label)
+    if isinstance(attack, sandbox.SandboxedAttack):
+        _check_copy(attack, victim, digest)
     if parameter_digest(victim) != digest:
         from harness.core.errors import PluginContractError
 
@@ -226,11 +245,24 @@ def run_evaluate(job: Job, ctx: JobContext) -> dict[str, Any]:
     return {"record": str(path), "reward_mean": record["metrics"]["reward_mean"]}
 
 
+def _check_copy(attack, victim, digest: str | None = None) -> None:
+    """A sandboxed white-box attack must leave the copy of the victim it was given unchanged."""
+    from harness.core.errors import PluginContractError
+    from harness.sb3.victim import parameter_digest
+
+    copy = attack.copy_digest()
+    if copy is not None and copy != (digest or parameter_digest(victim)):
+        raise PluginContractError(f"{attack.spec.id} changed the victim's parameters during its cell; no record "
+                                  "is written (an attack may read the victim, never modify it)")
+
+
 def plugin_identities(spec: dict[str, Any], attack) -> dict[str, dict[str, Any]]:
-    """The attack and defense plugins a cell used (source, version, code sha256), for its record."""
+    """The attack and defense plugins a cell used (source, version, code sha256, whether it ran
+    behind the process boundary of :mod:`harness.pipeline.sandbox`), for its record."""
     out = {}
     if attack is not None:
-        out["attack_plugin"] = registry.plugin_identity(attack.spec)
+        out["attack_plugin"] = {**registry.plugin_identity(attack.spec),
+                                "sandboxed": bool(getattr(attack, "sandboxed", False))}
     if spec["victim"]["source"] == "harness" and spec["kind"] != "target":
         out["defense_plugin"] = registry.plugin_identity(registry.defense_spec(spec["defense"]))
     return out

@@ -137,3 +137,40 @@ def _alive(pid: int) -> bool:
     except PermissionError:  # someone else's live process
         return True
     return True
+
+
+def artifact_check(store: ArtifactStore, zoo=None):
+    """A record check (:func:`harness.results.record_checks`): every artifact a record names
+    (victim, adversary, target, demonstrations) resolves to an intact entry of ``store``, or of
+    ``zoo`` by its committed checksums.  External victims (a user's file, named by its sha256)
+    are not in any store and are not checked."""
+    verdicts: dict[str, str | None] = {}
+
+    def resolve(key: str) -> str | None:
+        if key not in verdicts:
+            verdicts[key] = None
+            try:
+                store.verify(key)
+            except (CorruptArtifact, OSError) as e:
+                in_zoo = zoo is not None and key in zoo.entries()
+                if in_zoo:
+                    try:
+                        zoo.verify(key)
+                    except Exception as z:  # noqa: BLE001 — any failure is the reason
+                        verdicts[key] = str(z)
+                else:
+                    verdicts[key] = (f"artifact {key[:12]} is not in {store.root}" if not store.path(key).exists()
+                                     else str(e))
+        return verdicts[key]
+
+    def check(record: dict[str, Any]) -> list[str]:
+        problems = []
+        for name, key in (record.get("artifacts") or {}).items():
+            if not key or (name == "victim" and (record.get("victim") or {}).get("source") == "external"):
+                continue
+            reason = resolve(key)
+            if reason:
+                problems.append(f"its {name} does not resolve ({reason})")
+        return problems
+
+    return check
