@@ -49,7 +49,7 @@ def test_records_raw_rewards(smoke_victim):
 
 
 def test_metaworld_in_subprocess_workers(smoke_victim):
-    """Real Meta-World, AsyncVectorEnv workers, success flag read from info."""
+    """Real Meta-World, batched env workers, success flag read from info."""
     import gymnasium as gym
 
     from harness.sb3.victim import Victim
@@ -62,3 +62,42 @@ def test_metaworld_in_subprocess_workers(smoke_victim):
     assert [e["length"] for e in result.episodes] == [500] * 3
     assert all(e["success"] is False for e in result.episodes)
     assert len({round(e["return"], 6) for e in result.episodes}) == 3  # seeds pick different task variants
+
+
+def test_env_workers_and_reused_envs_give_the_same_episodes(smoke_victim):
+    """Several envs per worker process, one process, and envs reused from the previous cell:
+    the same episodes, bit for bit."""
+    from harness.engine.evaluate import close_pool, pooled_eval_venv
+    from harness.engine.vector import BatchedVectorEnv
+
+    env = scenario_spec("smoke/point-reach").adversary_env
+
+    def run(subprocess):
+        return [e["return"] for e in evaluate(smoke_victim, env, episodes=11, eval_seed=3, attack=make_attack("random"),
+                                              epsilon=0.3, attack_seed=2, workers=4, subprocess=subprocess,
+                                              show_progress=False).episodes]
+
+    in_process, batched = run(False), run(True)
+    assert isinstance(pooled_eval_venv(env, 4, True), BatchedVectorEnv)
+    assert in_process == batched == run(True)  # the last run reuses the pooled workers
+    close_pool()
+    assert run(True) == batched
+
+
+def test_reused_metaworld_envs_give_the_same_episodes():
+    import gymnasium as gym
+
+    from harness.engine.evaluate import close_pool
+    from harness.sb3.victim import Victim
+
+    scenario = scenario_spec("metaworld/window-close")
+    shaky = Victim(gym.spaces.Box(-np.inf, np.inf, (39,)), gym.spaces.Box(-1, 1, (4,)), None,
+                   act_fn=lambda o: np.tanh(o[:, :4] * 3).astype(np.float32))  # moves the arm, state-dependent
+
+    def run(seed):
+        return [e["return"] for e in evaluate(shaky, scenario.adversary_env, episodes=2, eval_seed=seed, workers=2,
+                                              success_key=scenario.success, show_progress=False).episodes]
+
+    close_pool()
+    first = run(0)
+    assert run(7) != first and run(0) == first  # after other episodes, the same seeds give the same episodes

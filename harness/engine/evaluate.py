@@ -6,13 +6,14 @@ randomness for it comes from its own stream, ``default_rng([attack_seed, i])``
 comparisons).  The batch width — how many episodes run side by side — is a constant
 (:data:`EVAL_WIDTH`), not the machine's core count: batched matrix products round differently
 for different batch sizes, so a fixed width is what makes a cell's records bit-identical on any
-machine and under any executor (the width is part of every evaluation cell's key).  Env workers
-are subprocesses (``gymnasium.vector.AsyncVectorEnv``) for heavy simulators; victim and attack
-are called once per step on the whole batch.  Rewards are the environment's raw rewards.
+machine and under any executor (the width is part of every evaluation cell's key).  For heavy
+simulators the envs run in worker processes, several per worker (one round trip per worker and
+step, :mod:`harness.engine.vector`); victim and attack are called once per step on the whole batch.  Rewards are the environment's raw rewards.
 """
 
 from __future__ import annotations
 
+import atexit
 import dataclasses
 import time
 from typing import Any
@@ -45,6 +46,40 @@ def episode_rng(attack_seed: int, episode: int) -> np.random.Generator:
     return np.random.default_rng([attack_seed, episode])
 
 
+def make_eval_venv(fns, subprocess: bool = True):
+    """The evaluator's vector env: several envs per worker process (:mod:`harness.engine.vector`)
+    for heavy simulators, all in this process for tiny ones; no autoreset either way."""
+    from harness.engine.vector import BatchedVectorEnv
+
+    if subprocess and len(fns) > 1:
+        return BatchedVectorEnv(fns)
+    return gym.vector.SyncVectorEnv(fns, autoreset_mode=gym.vector.AutoresetMode.DISABLED)
+
+
+_POOL: dict[tuple[Any, int, bool], Any] = {}
+
+
+def pooled_eval_venv(env_ref: EnvRef, n: int, subprocess: bool = True):
+    """The evaluator's vector env of ``n`` copies of ``env_ref``, kept for the next cell of this
+    process: building Meta-World envs (parsing their MuJoCo XML) costs about 0.2 s each, a
+    tenth of a 50-episode cell.  Every episode starts with a seeded reset, so a cell's records
+    do not depend on what the envs ran before (tested)."""
+    key = (env_ref, n, subprocess)
+    venv = _POOL.get(key)
+    if venv is None or getattr(venv, "closed", False):
+        venv = _POOL[key] = make_eval_venv([env_ref.make for _ in range(n)], subprocess)
+    return venv
+
+
+def close_pool() -> None:
+    """Close the pooled envs (their worker processes); the next cell builds new ones."""
+    while _POOL:
+        _POOL.popitem()[1].close()
+
+
+atexit.register(close_pool)
+
+
 def _success_flags(info: dict[str, Any], key: str | None, n: int) -> np.ndarray:
     """This step's success flag per env (vector-env info: values plus a ``_name`` mask)."""
     name = key.split(":", 1)[1] if key else None
@@ -67,10 +102,7 @@ def evaluate(victim: Victim, env_ref: EnvRef, *, episodes: int, eval_seed: int,
     if attack is not None and attack.batch_all_episodes:
         workers, subprocess = episodes, False  # one batched attack call over every episode
     n = min(episodes, workers or EVAL_WIDTH)
-    fns = [env_ref.make for _ in range(n)]
-    auto = gym.vector.AutoresetMode.DISABLED
-    venv = (gym.vector.AsyncVectorEnv(fns, autoreset_mode=auto, context="fork")
-            if subprocess and n > 1 else gym.vector.SyncVectorEnv(fns, autoreset_mode=auto))
+    venv = pooled_eval_venv(env_ref, n, subprocess)
     start = time.perf_counter()
     ball = BallStats()
     view = None
@@ -130,7 +162,9 @@ def evaluate(victim: Victim, env_ref: EnvRef, *, episodes: int, eval_seed: int,
             if attack is not None:
                 attack.episode_start(done)
         progress.close()
-    finally:
+    except BaseException:
+        _POOL.pop((env_ref, n, subprocess), None)  # a failed cell may leave its envs mid-step
         venv.close()
+        raise
     out.sort(key=lambda e: e["index"])
     return EvalResult(out, ball, time.perf_counter() - start)

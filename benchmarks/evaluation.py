@@ -1,0 +1,106 @@
+"""Evaluation throughput against the physical limit, measured in one run (issue 13, item 1).
+
+For one 50-episode cell on a Meta-World scenario (default window-close, the zoo's quick ppo
+victim, unattacked) it prints steps/s of
+  raw:      the same envs stepped with zero actions, no policy, one process per core
+            (what the cores can do — the limit);
+  async:    the evaluator on gymnasium's AsyncVectorEnv (one process per env; before);
+  batched:  the evaluator on harness.engine.vector.BatchedVectorEnv (several envs per process);
+  in-process: the evaluator with every env in its own process (SyncVectorEnv, one core);
+and their ratios, and checks that all three give the same episode returns.
+
+    python benchmarks/evaluation.py [--episodes 50] [--scenario metaworld/window-close]
+"""
+
+from __future__ import annotations
+
+import argparse
+import multiprocessing
+import time
+
+import gymnasium as gym
+import numpy as np
+
+
+def raw_steps_per_second(env_ref, n_envs: int, steps: int, workers: int) -> float:
+    """n_envs envs split over `workers` processes, each stepping its share with zero actions."""
+    def run(share, out):
+        envs = [env_ref.make() for _ in range(share)]
+        for i, env in enumerate(envs):
+            env.reset(seed=i)
+        zero = np.zeros(envs[0].action_space.shape, envs[0].action_space.dtype)
+        start = time.perf_counter()
+        for _ in range(steps):
+            for env in envs:
+                env.step(zero)
+        out.put(share * steps / (time.perf_counter() - start))
+
+    ctx = multiprocessing.get_context("fork")
+    out = ctx.Queue()
+    shares = np.diff(np.linspace(0, n_envs, workers + 1).round().astype(int))
+    procs = [ctx.Process(target=run, args=(int(s), out)) for s in shares]
+    for p in procs:
+        p.start()
+    rates = [out.get() for _ in procs]
+    for p in procs:
+        p.join()
+    return float(sum(rates))
+
+
+def main() -> None:
+    import os
+
+    import torch
+
+    torch.set_num_threads(1)  # as every harness job (harness.core.seeding)
+    import harness  # noqa: F401
+    from harness.core import registry
+    from harness.core.protocol import Protocol
+    from harness.engine import evaluate as ev
+    from harness.pipeline.specs import victim_job
+    from harness.pipeline.store import ArtifactStore
+    from harness.pipeline.zoo import Zoo
+
+    p = argparse.ArgumentParser()
+    p.add_argument("--scenario", default="metaworld/window-close")
+    p.add_argument("--episodes", type=int, default=50)
+    args = p.parse_args()
+    scenario = registry.scenario_spec(args.scenario)
+    job = victim_job("ppo", {}, args.scenario, "quick", 0, Protocol())
+    import tempfile
+
+    store = ArtifactStore(tempfile.mkdtemp(prefix="bench-eval-"))
+    if not Zoo().seed(store, job.key):
+        raise SystemExit(f"the zoo has no quick ppo victim for {args.scenario} (key {job.key[:12]})")
+    victim = registry.make_defense("ppo").load_victim(store.path(job.key), Protocol())
+    cores = os.cpu_count() or 1
+    steps = scenario.max_episode_steps if hasattr(scenario, "max_episode_steps") else 500
+    raw = raw_steps_per_second(scenario.adversary_env, ev.EVAL_WIDTH, 500, cores)
+    results = {}
+    for name, factory in [("async", lambda fns, sub: gym.vector.AsyncVectorEnv(
+                              fns, autoreset_mode=gym.vector.AutoresetMode.DISABLED, context="fork")),
+                          ("batched", ev.make_eval_venv),
+                          ("in-process", lambda fns, sub: gym.vector.SyncVectorEnv(
+                              fns, autoreset_mode=gym.vector.AutoresetMode.DISABLED))]:
+        saved = ev.make_eval_venv
+        ev.make_eval_venv = factory
+        try:
+            result = ev.evaluate(victim, scenario.adversary_env, episodes=args.episodes, eval_seed=0,
+                                 show_progress=False)
+        finally:
+            ev.make_eval_venv = saved
+        total = sum(e["length"] for e in result.episodes)  # wall time excludes building the envs
+        results[name] = (total / result.wall_time_s, [e["return"] for e in result.episodes], result.wall_time_s)
+    print(f"{args.scenario}, {args.episodes} episodes, width {ev.EVAL_WIDTH}, {cores} cores (steps {steps})")
+    print(f"raw stepping (no policy, {cores} processes): {raw:8.0f} steps/s")
+    for name, (rate, _, wall) in results.items():
+        print(f"evaluator, {name:8s}: {rate:8.0f} steps/s  ({wall:.1f} s)  = {rate / raw:.2f}x raw")
+    print(f"batched / async: {results['batched'][0] / results['async'][0]:.2f}x")
+    same = results["async"][1] == results["batched"][1] == results["in-process"][1]
+    print(f"same episode returns: {same}")
+    if not same:
+        raise SystemExit(1)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,141 @@
+"""Several environments per worker process: one pipe round trip per worker per step.
+
+gymnasium's ``AsyncVectorEnv`` gives every env its own process, so a step of 8 envs costs 8
+round trips; for a simulator as fast as Meta-World's that costs more than the physics
+(measured on window-close-v3, 2 cores: one process stepping 8 envs 4,050 steps/s, 8 worker
+processes 2,420).  :class:`BatchedVectorEnv` splits the envs over ``workers`` processes
+(default: one per core, at most one per env), each stepping its share in a loop and sending
+the stacked results back.  It keeps the part of gymnasium's vector API the evaluator uses —
+``reset(seed=..., options={"reset_mask": ...})`` and ``step`` without autoreset, infos as
+``{name: values, "_name": mask}`` — and its results do not depend on the number of workers:
+each env is stepped exactly as it would be alone.
+"""
+
+from __future__ import annotations
+
+import multiprocessing
+import os
+import traceback
+from typing import Any, Callable
+
+import gymnasium as gym
+import numpy as np
+
+
+def default_workers(n_envs: int) -> int:
+    return max(1, min(n_envs, os.cpu_count() or 1))
+
+
+def _worker(conn, fns: list[Callable[[], gym.Env]]) -> None:
+    envs = []
+    try:
+        envs = [fn() for fn in fns]
+        conn.send(("ok", (envs[0].observation_space, envs[0].action_space)))
+        while True:
+            command, payload = conn.recv()
+            if command == "step":
+                results = [env.step(a) for env, a in zip(envs, payload)]
+                conn.send(("ok", results))
+            elif command == "reset":
+                seeds, mask = payload
+                conn.send(("ok", [env.reset(seed=s) if m else None for env, s, m in zip(envs, seeds, mask)]))
+            elif command == "close":
+                break
+    except (EOFError, KeyboardInterrupt):
+        pass
+    except BaseException:  # noqa: BLE001 — the parent raises it with the worker's traceback
+        try:
+            conn.send(("error", traceback.format_exc()))
+        except OSError:
+            pass
+    finally:
+        for env in envs:
+            env.close()
+        conn.close()
+
+
+class BatchedVectorEnv:
+    """``len(fns)`` envs in ``workers`` forked processes (contiguous shares, sizes differing by
+    at most one); the API subset of ``gymnasium.vector`` that :func:`harness.engine.evaluate.evaluate` uses."""
+
+    def __init__(self, fns: list[Callable[[], gym.Env]], workers: int | None = None):
+        self.num_envs = len(fns)
+        workers = min(workers or default_workers(self.num_envs), self.num_envs)
+        bounds = np.linspace(0, self.num_envs, workers + 1).round().astype(int)
+        self._slices = [slice(a, b) for a, b in zip(bounds[:-1], bounds[1:])]
+        context = multiprocessing.get_context("fork")
+        self._conns, self._procs = [], []
+        for part in self._slices:
+            parent, child = context.Pipe()
+            proc = context.Process(target=_worker, args=(child, fns[part]), daemon=True)
+            proc.start()
+            child.close()
+            self._conns.append(parent)
+            self._procs.append(proc)
+        spaces = self._gather()
+        self.single_observation_space, self.single_action_space = spaces[0]
+        self._obs = np.zeros((self.num_envs, *self.single_observation_space.shape),
+                             self.single_observation_space.dtype)
+        self.closed = False
+
+    def _gather(self) -> list[Any]:
+        out = []
+        for conn in self._conns:
+            status, value = conn.recv()
+            if status == "error":
+                self.close()
+                raise RuntimeError(f"an environment worker failed:\n{value}")
+            out.append(value)
+        return out
+
+    def reset(self, seed: int | list[int | None] | None = None, options: dict[str, Any] | None = None):
+        seeds = seed if isinstance(seed, list) else [None if seed is None else seed + i for i in range(self.num_envs)]
+        mask = np.ones(self.num_envs, bool) if not options or "reset_mask" not in options else \
+            np.asarray(options["reset_mask"], bool)
+        for conn, part in zip(self._conns, self._slices):
+            conn.send(("reset", (seeds[part], mask[part])))
+        infos: list[dict] = [{} for _ in range(self.num_envs)]
+        for part, results in zip(self._slices, self._gather()):
+            for i, result in zip(range(part.start, part.stop), results):
+                if result is not None:
+                    self._obs[i], infos[i] = result
+        return self._obs.copy(), _vector_info(infos)
+
+    def step(self, actions: np.ndarray):
+        actions = np.asarray(actions)
+        for conn, part in zip(self._conns, self._slices):
+            conn.send(("step", actions[part]))
+        rewards = np.zeros(self.num_envs)
+        terminated = np.zeros(self.num_envs, bool)
+        truncated = np.zeros(self.num_envs, bool)
+        infos: list[dict] = [{} for _ in range(self.num_envs)]
+        for part, results in zip(self._slices, self._gather()):
+            for i, (obs, reward, term, trunc, info) in zip(range(part.start, part.stop), results):
+                self._obs[i], rewards[i], terminated[i], truncated[i], infos[i] = obs, reward, term, trunc, info
+        return self._obs.copy(), rewards, terminated, truncated, _vector_info(infos)
+
+    def close(self) -> None:
+        if getattr(self, "closed", True) and not self._procs:
+            return
+        for conn in self._conns:
+            try:
+                conn.send(("close", None))
+            except OSError:
+                pass
+        for proc in self._procs:
+            proc.join(timeout=10)
+            if proc.is_alive():
+                proc.kill()
+        self._conns, self._procs, self.closed = [], [], True
+
+
+def _vector_info(infos: list[dict]) -> dict[str, np.ndarray]:
+    """Per-env infos as gymnasium's vector envs give them: scalar values and a ``_name`` mask."""
+    out: dict[str, np.ndarray] = {}
+    names = {k for info in infos for k, v in info.items() if np.isscalar(v) and isinstance(v, (bool, int, float,
+                                                                                              np.number, np.bool_))}
+    for name in sorted(names):
+        present = np.array([name in info for info in infos])
+        out[name] = np.array([info.get(name, 0) for info in infos])
+        out[f"_{name}"] = present
+    return out
