@@ -52,8 +52,8 @@ def test_serial_local_and_ray_give_identical_records(tmp_path):
 
 def test_the_executor_options_are_checked(bench):
     rc, _, err = bench("run", *GRID, "--executor", "dask")
-    assert rc == 2 and "Valid executor ids: serial, local, ray" in err
-    rc, _, err = bench("run", *GRID, "--workers", "4")
+    assert rc == 2 and "Valid executor ids: auto, serial, local, ray" in err
+    rc, _, err = bench("run", *GRID, "--executor", "serial", "--workers", "4")
     assert rc == 2 and "--workers needs --executor local or ray" in err
     rc, _, err = bench("run", *GRID, "--ray-address", "auto")
     assert rc == 2 and "--ray-address needs --executor ray" in err
@@ -155,3 +155,26 @@ def test_the_progress_line_counts_jobs_and_estimates_what_is_left():
     line = progress_line(status, total=10, running=2, elapsed=75, ran=[30.0, 90.0], slots=2)
     assert "2 done · 2 running · 2 failed · 4 left · 1m15s elapsed, ~3m00s left" in line  # 60 s × 6 / 2
     assert "left" not in progress_line({"a": "done"}, 1, 0, 5, [5.0], 1).split("elapsed")[1]
+
+
+def test_auto_runs_side_by_side_only_what_a_worker_can_make_and_is_worth_a_pool(tmp_path, monkeypatch):
+    from harness.core import registry
+    from harness.core.protocol import Protocol
+    from harness.pipeline.executor import resolve_auto
+    from harness.pipeline.plan import RunRequest, plan
+    from harness.pipeline.runners import JobContext
+
+    ctx = JobContext(store_root=str(tmp_path / "cache"), results_dir=str(tmp_path / "results"), zoo=None)
+
+    def jobs(budget, attacks=("random",), defenses=("ppo",), scenario="metaworld/window-close"):
+        return plan(RunRequest(tuple((d, {}) for d in defenses), tuple((a, {}) for a in attacks), (scenario,),
+                               budget, (0,), Protocol()))
+
+    monkeypatch.setattr("os.cpu_count", lambda: 2)
+    assert resolve_auto(jobs("quick"), ctx) == "local"  # minutes of work on two cores
+    assert resolve_auto(jobs("smoke", scenario="smoke/point-reach"), ctx) == "serial"  # seconds: no pool
+    monkeypatch.setattr(registry, "attack_registry", registry.attack_registry.copy())
+    registry.register_attack("by-hand", "tests.test_threat:Crash", "registered in this process", "no-box", "none")
+    assert resolve_auto(jobs("quick", attacks=("random", "by-hand")), ctx) == "serial"  # a worker could not make it
+    monkeypatch.setattr("os.cpu_count", lambda: 1)
+    assert resolve_auto(jobs("quick"), ctx) == "serial"

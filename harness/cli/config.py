@@ -89,8 +89,9 @@ def add_run_flags(p: argparse.ArgumentParser) -> None:
     group.add_argument("--scenarios", default=None, help="comma-separated scenario ids")
     p.add_argument("--budget", default="quick", help="budget profile: smoke, quick, paper (default: quick)")
     p.add_argument("--seeds", type=csv_ints, default=(0,), help="comma-separated training seeds (default: 0)")
-    p.add_argument("--executor", default="serial",
-                   help="serial (default: this process), local (a process pool on this machine) or ray "
+    p.add_argument("--executor", default="auto",
+                   help="auto (default: local when there are several cores and jobs to compute, else serial), "
+                        "serial (this process), local (a process pool on this machine) or ray "
                         "(Ray tasks; pip install -e '.[ray]')")
     p.add_argument("--workers", type=positive_int, default=None,
                    help="jobs at a time for local / ray (default: the machine's or the Ray cluster's CPUs)")
@@ -120,7 +121,7 @@ class RunConfig:
     request: RunRequest
     cache: str
     results: str
-    executor: str = "serial"
+    executor: str = "auto"
     force: bool = False
     show_progress: bool = True
     dry_run: bool = False

@@ -214,7 +214,23 @@ def load_external_plugins(submissions_dir: str | Path | None = "submissions", on
             spec.loader.exec_module(module)
             _attach_metadata(plugin.parent / "submission.toml", name)
     after = set(attack_registry) | {f"defense:{d}" for d in defense_registry}
+    EXTERNAL.update(after - before)
     return sorted(x.removeprefix("defense:") for x in after - before)
+
+
+EXTERNAL: set[str] = set()
+"""Ids that :func:`load_external_plugins` registered (defenses as ``defense:<id>``): a fresh
+worker process finds them the same way."""
+
+
+def portable(kind: str, id: str) -> bool:
+    """Whether a fresh worker process can make plugin ``id`` (``kind`` "attack" or "defense"): the
+    harness's own, or loaded from an entry point or ``submissions/`` — not one registered by hand
+    in this process (a script's or a test's)."""
+    reg = attack_registry if kind == "attack" else defense_registry
+    spec = reg.get(id)
+    return spec is not None and (spec.entry_point.startswith("harness.") or
+                                 (id if kind == "attack" else f"defense:{id}") in EXTERNAL)
 
 
 SHOWN_METADATA = ("name", "authors", "paper_url", "code_url", "license")

@@ -1,4 +1,4 @@
-"""Defense plugins: how a victim is trained (``ppo``; later ``sa-ppo``, ``tdrt``, ...)."""
+"""Defense plugins: how a victim is trained (``ppo``, ``tdrt``, ``sa-ppo``, ``atla-ppo``)."""
 
 from harness.core.registry import register_defense
 
@@ -8,3 +8,5 @@ register_defense("tdrt", "harness.defenses.smoothing:TDRTDefense",
                  "TDRT-PPO (paper): PPO + λ·mean γ^t max-KL smoothing, favouring early timesteps")
 register_defense("sa-ppo", "harness.defenses.smoothing:SAPPODefense",
                  "SA-PPO: PPO + λ·mean max-KL smoothing with uniform weights")
+register_defense("atla-ppo", "harness.defenses.atla:ATLADefense",
+                 "ATLA-PPO: PPO trained against an adversary (SA-RL style, on M̂) that trains against it, 1:1")

@@ -48,11 +48,14 @@ def episode_rng(attack_seed: int, episode: int) -> np.random.Generator:
 
 def make_eval_venv(fns, subprocess: bool = True):
     """The evaluator's vector env: several envs per worker process (:mod:`harness.engine.vector`)
-    for heavy simulators, all in this process for tiny ones; no autoreset either way."""
-    from harness.engine.vector import BatchedVectorEnv
+    for heavy simulators, all in this process for tiny ones or when this job has one core; no
+    autoreset either way (and the same episodes either way)."""
+    from harness.engine.vector import BatchedVectorEnv, default_workers
 
-    if subprocess and len(fns) > 1:
+    if subprocess and len(fns) > 1 and default_workers(len(fns)) > 1:
         return BatchedVectorEnv(fns)
+    # one core for this job (e.g. one of two side by side on two cores): workers would only add
+    # round trips, so the envs step here
     return gym.vector.SyncVectorEnv(fns, autoreset_mode=gym.vector.AutoresetMode.DISABLED)
 
 

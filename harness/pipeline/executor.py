@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import dataclasses
 import datetime
+import os
 import sys
 import time
 from pathlib import Path
@@ -99,7 +100,36 @@ class SerialBackend(Backend):
         return [(h, self.outcomes.pop(h)) for h in handles]
 
 
-EXECUTORS = ("serial", "local", "ray")
+EXECUTORS = ("auto", "serial", "local", "ray")
+
+
+def resolve_auto(jobs: list[Job], ctx: JobContext) -> str:
+    """What ``--executor auto`` (the default) runs on: ``local`` — one job per core, side by side —
+    when this machine has several cores and at least two jobs are left to compute; ``serial`` for
+    a run whose work is seconds (nothing left to compute, smoke budgets: starting a pool of worker
+    processes, each importing torch and the simulators, costs more than it saves), for victims
+    passed as Python objects, and for plugins registered by hand in this process (a worker could
+    not make them)."""
+    from harness.core import registry
+    from harness.pipeline.runners import _zoo, is_done
+
+    if (os.cpu_count() or 1) < 2 or ctx.victims:
+        return "serial"
+    for job in jobs:
+        defense, attack = job.spec.get("defense"), job.spec.get("attack")
+        if job.spec.get("victim", {}).get("source", "harness") == "harness" and defense and job.kind != "train_target" \
+                and not registry.portable("defense", defense):
+            return "serial"
+        if attack and not registry.portable("attack", attack):
+            return "serial"
+    zoo = _zoo(ctx)
+    def budget(job: Job) -> str | None:
+        b = job.spec.get("budget")
+        return b.get("name") if isinstance(b, dict) else b
+
+    pending = [j for j in jobs if budget(j) != "smoke" and not is_done(j, ctx, repair=False)
+               and not (j.kind != "evaluate" and zoo is not None and j.key in zoo.entries())]
+    return "local" if len(pending) >= 2 else "serial"
 
 
 def check_executor(name: str) -> None:
@@ -130,11 +160,13 @@ def save_run(ctx: JobContext, config: dict, jobs: list[Job], executor: str) -> P
 def run_jobs(jobs: list[Job], ctx: JobContext, executor: str = "serial", echo: Echo = _stderr,
              summary: bool = True, workers: int | None = None, address: str | None = None) -> RunResult:
     check_executor(executor)
-    if ctx.victims and executor != "serial":
+    if ctx.victims and executor not in ("serial", "auto"):
         raise UnsupportedError("victims passed as Python objects run only on the serial executor")
     start = time.perf_counter()
     for tmp in ctx.store.clean_stale_temporaries():
         echo(f"note: removed {tmp}, left by a build whose process died")
+    if executor == "auto":
+        executor = "local" if workers not in (None, 1) else resolve_auto(jobs, ctx)
     status = run_graph(jobs, ctx, executor, echo, workers, address)
     count = {s: sum(v == s for v in status.values()) for s in ("cached", "zoo", "failed", "skipped")}
     ran = len(jobs) - sum(count.values())

@@ -44,7 +44,10 @@ def run_one(job: Job, ctx: JobContext, threads: int | None = None) -> Outcome:
     if threads:
         import torch
 
+        from harness.engine import vector
+
         torch.set_num_threads(threads)
+        vector.set_cores(threads)  # the evaluator's env workers use this job's share of the cores
     try:
         state, seconds = execute(job, ctx)
         return Outcome(job.key, state, seconds)

@@ -1,0 +1,192 @@
+"""ATLA-PPO (Zhang et al. 2021, "Robust RL on state observations with learned optimal
+adversary"), one of the paper's defense baselines: the victim trains against an adversary that
+trains against it.
+
+Each iteration (REFERENCE-NOTES, "ATLA"):
+
+1. one victim PPO update, on a rollout collected with every observation falsified by the current
+   adversary, ŝ = s + ε·tanh(a) (a Gaussian policy with one output per observation dimension),
+   projected into the ε-ball around the victim's normalised state — the space where the
+   protocol measures ε;
+2. ``adv_updates`` adversary PPO updates (default 1: the paper's 1:1 ratio), each on a fresh
+   rollout of M̂ (:mod:`harness.engine.mhat`) with the current victim inside (acting as it does
+   in training, sampling its actions) and the negative victim reward, normalised as SB3's
+   VecNormalize normalises rewards.
+
+The adversary in use at the end of training is saved beside the victim (``adversary.zip``).
+Settings and the paper's search space are data (``harness/configs/atla.toml``).
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from stable_baselines3 import PPO
+from stable_baselines3.common.vec_env import VecEnv, VecEnvWrapper, VecNormalize
+
+from harness.configs import hyperparameters
+from harness.core.errors import ConfigError
+from harness.core.progress import bar
+from harness.core.seeding import seed_everything
+from harness.core.threat import project
+from harness.defenses.base import TrainContext
+from harness.defenses.ppo import PPODefense
+from harness.engine.mhat import MHatVecEnv
+from harness.sb3.build import make_train_venv, ppo_kwargs
+from harness.sb3.normalization import FlooredVecNormalize, ObsNormalizer
+from harness.sb3.victim import parameter_digest
+
+
+class TanhActions(VecEnvWrapper):
+    """The adversary's Gaussian action squashed into (-1, 1) before M̂ scales it by ε.  Its action
+    space is [-4, 4] (SB3 needs finite bounds and clips sampled actions to them): a [-1, 1] space
+    would cap the perturbation at tanh(1)·ε ≈ 0.76ε; tanh(4) = 0.9993."""
+
+    BOUND = 4.0
+
+    def __init__(self, venv: VecEnv):
+        shape = venv.action_space.shape
+        super().__init__(venv, action_space=gym.spaces.Box(-self.BOUND, self.BOUND, shape, np.float32))
+
+    def reset(self):
+        return self.venv.reset()
+
+    def step_async(self, actions: np.ndarray) -> None:
+        self.venv.step_async(np.tanh(actions))
+
+    def step_wait(self):
+        return self.venv.step_wait()
+
+
+class AdversaryObservations(VecEnvWrapper):
+    """The victim's training env under the current adversary: every observation the victim sees
+    is ŝ = project(s, s + ε·tanh(a)), a ~ adversary(s) (sampled, as in training)."""
+
+    def __init__(self, venv: VecEnv, epsilon: float):
+        super().__init__(venv)
+        self.epsilon, self.adversary = epsilon, None
+        self.max_linf = 0.0  # the largest ‖ŝ − s‖∞ the victim saw since the last read (:meth:`take_max_linf`)
+
+    def perturb(self, s: np.ndarray) -> np.ndarray:
+        if self.adversary is None:
+            return s
+        a, _ = self.adversary.predict(s, deterministic=False)
+        s_hat = project(s, s + self.epsilon * np.tanh(a).reshape(s.shape), self.epsilon)
+        self.max_linf = max(self.max_linf, float(np.abs(s_hat - s).max()))
+        return s_hat
+
+    def take_max_linf(self) -> float:
+        value, self.max_linf = self.max_linf, 0.0
+        return value
+
+    def reset(self):
+        return self.perturb(self.venv.reset())
+
+    def step_async(self, actions: np.ndarray) -> None:
+        self.venv.step_async(actions)
+
+    def step_wait(self):
+        obs, reward, done, infos = self.venv.step_wait()
+        return self.perturb(obs), reward, done, infos
+
+
+def adversary_env(ctx: TrainContext, n_envs: int, victim_act, normalize, epsilon: float) -> VecEnv:
+    """The adversary's MDP: M̂ over the victim's task with the current victim inside, its reward the
+    negative victim reward, its Gaussian action tanh-squashed."""
+    mhat = MHatVecEnv(make_train_venv(ctx.scenario, n_envs, ctx.seed + 1, ctx.env_ref), victim_act, normalize,
+                      epsilon, reward_fn=lambda s, a, s2, r: -r,
+                      pixel_range=(0.0, 1.0) if ctx.scenario.image_obs else None)
+    return TanhActions(mhat)
+
+
+class ATLADefense(PPODefense):
+    """``atla-ppo``: alternating victim and adversary PPO updates (module docstring)."""
+
+    SETTINGS = ("epsilon", "adv_updates", "adv_lr", "adv_log_std_init")
+
+    def __init__(self, spec, **config: Any):
+        super().__init__(spec, **config)
+        self.atla_settings()  # typed and range-checked before any job runs
+
+    @classmethod
+    def settings(cls) -> set[str]:
+        return set(cls.SETTINGS)
+
+    def atla_settings(self) -> dict[str, Any]:
+        values = {"epsilon": None, **hyperparameters("atla", "default"), **{k: v for k, v in self.config.items() if k in self.SETTINGS}}
+        checks = {"epsilon": lambda v: v is None or (isinstance(v, (int, float)) and 0 < v < float("inf")),
+                  "adv_updates": lambda v: isinstance(v, int) and not isinstance(v, bool) and v >= 1,
+                  "adv_lr": lambda v: isinstance(v, (int, float)) and 0 < v < 1,
+                  "adv_log_std_init": lambda v: isinstance(v, (int, float))}
+        for key, ok in checks.items():
+            if not ok(values[key]):
+                raise ConfigError(f"{self.spec.id}: {key} = {values[key]!r} is not valid "
+                                  "(epsilon > 0 or unset, adv_updates a whole number ≥ 1, 0 < adv_lr < 1)")
+        return values
+
+    def cache_config(self, scenario) -> dict[str, Any]:
+        return {**super().cache_config(scenario), "atla": self.atla_settings()}
+
+    def train(self, ctx: TrainContext) -> dict[str, Any]:
+        seed_everything(ctx.seed)
+        cfg = self.atla_settings()
+        epsilon = cfg["epsilon"] or ctx.protocol.epsilon_for(ctx.scenario.image_obs)
+        hp = self.hyperparameters(ctx.scenario)
+        norm = FlooredVecNormalize(make_train_venv(ctx.scenario, hp["n_envs"], ctx.seed, ctx.env_ref),
+                                   std_floor=ctx.protocol.obs_std_floor,
+                                   norm_obs=hp["norm_obs"] and not ctx.scenario.image_obs,
+                                   norm_reward=hp["norm_reward"], clip_obs=ctx.protocol.obs_clip, gamma=hp["gamma"])
+        victim_env = AdversaryObservations(norm, epsilon)
+        victim = PPO(**ppo_kwargs(hp, victim_env, ctx.seed))
+
+        def victim_act(obs: np.ndarray) -> np.ndarray:
+            return victim.policy.predict(obs, deterministic=False)[0]
+
+        adv_env = VecNormalize(adversary_env(ctx, hp["n_envs"], victim_act, norm.normalize_obs, epsilon),
+                               norm_obs=False, norm_reward=True, gamma=hp["gamma"])
+        adv_hp = {**hp, "learning_rate": cfg["adv_lr"], "log_std_init": cfg["adv_log_std_init"], "policy": "MlpPolicy"}
+        adversary = PPO(**ppo_kwargs(adv_hp, adv_env, ctx.seed + 1))
+        victim_env.adversary = adversary
+        rollout = hp["n_steps"] * hp["n_envs"]
+        iterations = max(1, ctx.total_steps // rollout)
+        progress = bar(iterations, f"train {self.spec.id} victim (victim/adversary updates)", ctx.show_progress,
+                       unit="iteration")
+        history: list[dict[str, Any]] = []
+        start = time.perf_counter()
+        try:
+            for i in range(iterations):
+                victim.learn(rollout, reset_num_timesteps=i == 0)  # one rollout under the adversary, one update
+                for k in range(cfg["adv_updates"]):
+                    adversary.learn(rollout, reset_num_timesteps=i == 0 and k == 0)
+                history.append({"victim_steps": int(victim.num_timesteps), "adversary_steps": int(adversary.num_timesteps),
+                                "victim_max_linf": victim_env.take_max_linf(),
+                                "adversary_digest": parameter_digest(adversary),
+                                # raw episode rewards of the victim's task: in the victim's rollouts,
+                                # and in the adversary's (whose own reward is their negative)
+                                "victim_reward": _mean_reward(victim),
+                                "victim_reward_in_adversary_rollouts": _mean_reward(adversary)})
+                progress.update(1)
+        finally:
+            progress.close()
+            victim_env.close()
+            adv_env.close()
+        wall = time.perf_counter() - start
+        victim.save(ctx.out_dir / "model.zip")
+        adversary.save(ctx.out_dir / "adversary.zip")
+        normalizer = ObsNormalizer.from_vec_normalize(norm, ctx.protocol.obs_std_floor)
+        (ctx.out_dir / "normalizer.json").write_text(json.dumps(normalizer.to_dict()))
+        (ctx.out_dir / "atla_history.json").write_text(json.dumps(history))
+        return {"timesteps": int(victim.num_timesteps), "adversary_timesteps": int(adversary.num_timesteps),
+                "train_wall_time_s": wall, "algorithm": "PPO", "iterations": iterations, "epsilon": epsilon,
+                **{k: v for k, v in cfg.items() if k != "epsilon"},
+                "zero_variance_dims": normalizer.zero_variance_dims()}
+
+
+def _mean_reward(model) -> float | None:
+    """Mean raw episode reward of the model's recent episodes (SB3's ep_info_buffer; None before any ended)."""
+    buffer = getattr(model, "ep_info_buffer", None) or []
+    return float(np.mean([e["r"] for e in buffer])) if buffer else None
