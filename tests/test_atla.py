@@ -13,20 +13,20 @@ from harness.pipeline.runners import JobContext, run_train_victim
 from harness.pipeline.specs import victim_job
 
 
-def _train(tmp_path, **config):
+def _train(tmp_path, defense="atla-ppo", **config):
     ctx = JobContext(store_root=str(tmp_path / "cache"), results_dir=str(tmp_path / "results"), show_progress=False)
-    job = victim_job("atla-ppo", config, "smoke/point-reach", "smoke", 0, Protocol())
+    job = victim_job(defense, config, "smoke/point-reach", "smoke", 0, Protocol())
     run_train_victim(job, ctx)
     return ctx.store.path(job.key), ctx.store.manifest(job.key)
 
 
-@pytest.mark.parametrize("adv_updates", [1, 2])
-def test_the_adversary_alternates_with_the_victim_and_perturbs_its_rollouts(tmp_path, adv_updates):
+@pytest.mark.parametrize("defense, adv_updates", [("atla-ppo", 1), ("atla-ppo", 2), ("pa-atla-ppo", 1)])
+def test_the_adversary_alternates_with_the_victim_and_perturbs_its_rollouts(tmp_path, defense, adv_updates):
     from stable_baselines3 import PPO
 
     from harness.sb3.victim import parameter_digest
 
-    folder, manifest = _train(tmp_path, adv_updates=adv_updates)
+    folder, manifest = _train(tmp_path, defense, adv_updates=adv_updates)
     history = json.loads((folder / "atla_history.json").read_text())
     rollout = history[0]["victim_steps"]
     assert len(history) == manifest["result"]["iterations"] >= 3
@@ -39,7 +39,7 @@ def test_the_adversary_alternates_with_the_victim_and_perturbs_its_rollouts(tmp_
     assert parameter_digest(adversary) == digests[-1]
     result = manifest["result"]
     assert result["train_wall_time_s"] > 0 and result["adv_updates"] == adv_updates and result["epsilon"] == 0.3
-    victim = registry.make_defense("atla-ppo").load_victim(folder, Protocol())
+    victim = registry.make_defense(defense).load_victim(folder, Protocol())
     assert victim.act(np.zeros((2, 2), np.float32)).shape == (2, 2)
 
 
@@ -60,9 +60,30 @@ def test_the_adversarys_reward_is_the_negative_victim_reward(tmp_path):
     assert env.action_space.high.min() >= 4  # SB3 clips samples to the space: wide bounds, tanh squashes
 
 
-@pytest.mark.parametrize("setting, needle", [("adv_updates=0", "adv_updates = 0"), ("adv_lr=2", "adv_lr = 2"),
-                                             ("epsilon=-1", "epsilon = -1")])
-def test_atla_settings_are_checked(bench, setting, needle):
-    rc, _, err = bench("run", "--defense", "atla-ppo", "--defense-set", setting, "--attacks", "random",
+@pytest.mark.parametrize("defense, setting, needle", [
+    ("atla-ppo", "adv_updates=0", "adv_updates = 0"), ("atla-ppo", "adv_lr=2", "adv_lr = 2"),
+    ("atla-ppo", "epsilon=-1", "epsilon = -1"), ("pa-atla-ppo", "actor_steps=0", "actor_steps = 0"),
+    ("pa-atla-ppo", "sa_lam=-1", "sa_lam = -1")])
+def test_atla_settings_are_checked(bench, defense, setting, needle):
+    rc, _, err = bench("run", "--defense", defense, "--defense-set", setting, "--attacks", "random",
                        "--suite", "smoke", "--budget", "smoke", "--no-progress")
     assert rc == 2 and needle in err
+
+
+def test_pa_atla_carries_the_sa_regulariser_and_its_actor_is_pa_ads(tmp_path):
+    from harness.defenses.smoothing import SmoothedPPO
+
+    folder, _ = _train(tmp_path, "pa-atla-ppo")
+    model = SmoothedPPO.load(folder / "model.zip", device="cpu")
+    assert model.smoothing.weighting == "uniform" and model.smoothing.lam > 0  # SA-PPO's regulariser
+    assert registry.make_defense("pa-atla-ppo", sa_lam=0).smoothing().lam == 0
+
+
+def test_the_adversarial_training_defenses_run_through_the_cli(bench, tmp_path):
+    from harness.results import load_records
+
+    rc, _, err = bench("run", "--defense", "atla-ppo,pa-atla-ppo", "--attacks", "random", "--suite", "smoke",
+                       "--budget", "smoke", "--episodes", "2", "--no-progress", "--reference", "none")
+    assert rc == 0, err
+    cells = load_records(tmp_path / "results")
+    assert set(cells["defense"]) == {"atla-ppo", "pa-atla-ppo"} and len(cells) == 4  # clean and random each

@@ -1,4 +1,4 @@
-"""Defense plugins: how a victim is trained (``ppo``, ``tdrt``, ``sa-ppo``, ``atla-ppo``)."""
+"""Defense plugins: how a victim is trained (``ppo``, ``tdrt``, ``sa-ppo``, ``atla-ppo``, ``pa-atla-ppo``)."""
 
 from harness.core.registry import register_defense
 
@@ -10,3 +10,5 @@ register_defense("sa-ppo", "harness.defenses.smoothing:SAPPODefense",
                  "SA-PPO: PPO + λ·mean max-KL smoothing with uniform weights")
 register_defense("atla-ppo", "harness.defenses.atla:ATLADefense",
                  "ATLA-PPO: PPO trained against an adversary (SA-RL style, on M̂) that trains against it, 1:1")
+register_defense("pa-atla-ppo", "harness.defenses.atla:PAATLADefense",
+                 "PA-ATLA-PPO: ATLA with a PA-AD adversary (director + PGD actor), plus the SA regulariser")

@@ -35,6 +35,7 @@ from harness.core.seeding import seed_everything
 from harness.core.threat import project
 from harness.defenses.base import TrainContext
 from harness.defenses.ppo import PPODefense
+from harness.defenses.smoothing.algorithm import SmoothedPPO
 from harness.engine.mhat import MHatVecEnv
 from harness.sb3.build import make_train_venv, ppo_kwargs
 from harness.sb3.normalization import FlooredVecNormalize, ObsNormalizer
@@ -68,14 +69,14 @@ class AdversaryObservations(VecEnvWrapper):
 
     def __init__(self, venv: VecEnv, epsilon: float):
         super().__init__(venv)
-        self.epsilon, self.adversary = epsilon, None
+        self.epsilon = epsilon
+        self.falsify = None  # s -> proposed ŝ (the current adversary's), set once the adversary exists
         self.max_linf = 0.0  # the largest ‖ŝ − s‖∞ the victim saw since the last read (:meth:`take_max_linf`)
 
     def perturb(self, s: np.ndarray) -> np.ndarray:
-        if self.adversary is None:
+        if self.falsify is None:
             return s
-        a, _ = self.adversary.predict(s, deterministic=False)
-        s_hat = project(s, s + self.epsilon * np.tanh(a).reshape(s.shape), self.epsilon)
+        s_hat = project(s, self.falsify(s), self.epsilon)
         self.max_linf = max(self.max_linf, float(np.abs(s_hat - s).max()))
         return s_hat
 
@@ -131,6 +132,17 @@ class ATLADefense(PPODefense):
     def cache_config(self, scenario) -> dict[str, Any]:
         return {**super().cache_config(scenario), "atla": self.atla_settings()}
 
+    def adversary_env(self, ctx: TrainContext, n_envs: int, victim, victim_act, normalize, epsilon: float) -> VecEnv:
+        """The adversary's MDP (ATLA: M̂ with a tanh-squashed Gaussian action)."""
+        return adversary_env(ctx, n_envs, victim_act, normalize, epsilon)
+
+    def falsifier(self, adversary, victim, epsilon: float):
+        """What the victim's rollouts see: ŝ = s + ε·tanh(a), a sampled from the adversary."""
+        def falsify(s: np.ndarray) -> np.ndarray:
+            a, _ = adversary.predict(s, deterministic=False)
+            return s + epsilon * np.tanh(a).reshape(s.shape)
+        return falsify
+
     def train(self, ctx: TrainContext) -> dict[str, Any]:
         seed_everything(ctx.seed)
         cfg = self.atla_settings()
@@ -141,16 +153,16 @@ class ATLADefense(PPODefense):
                                    norm_obs=hp["norm_obs"] and not ctx.scenario.image_obs,
                                    norm_reward=hp["norm_reward"], clip_obs=ctx.protocol.obs_clip, gamma=hp["gamma"])
         victim_env = AdversaryObservations(norm, epsilon)
-        victim = PPO(**ppo_kwargs(hp, victim_env, ctx.seed))
+        victim = self.build_model(victim_env, hp, ctx)
 
         def victim_act(obs: np.ndarray) -> np.ndarray:
             return victim.policy.predict(obs, deterministic=False)[0]
 
-        adv_env = VecNormalize(adversary_env(ctx, hp["n_envs"], victim_act, norm.normalize_obs, epsilon),
+        adv_env = VecNormalize(self.adversary_env(ctx, hp["n_envs"], victim, victim_act, norm.normalize_obs, epsilon),
                                norm_obs=False, norm_reward=True, gamma=hp["gamma"])
         adv_hp = {**hp, "learning_rate": cfg["adv_lr"], "log_std_init": cfg["adv_log_std_init"], "policy": "MlpPolicy"}
         adversary = PPO(**ppo_kwargs(adv_hp, adv_env, ctx.seed + 1))
-        victim_env.adversary = adversary
+        victim_env.falsify = self.falsifier(adversary, victim, epsilon)
         rollout = hp["n_steps"] * hp["n_envs"]
         iterations = max(1, ctx.total_steps // rollout)
         progress = bar(iterations, f"train {self.spec.id} victim (victim/adversary updates)", ctx.show_progress,
@@ -190,3 +202,63 @@ def _mean_reward(model) -> float | None:
     """Mean raw episode reward of the model's recent episodes (SB3's ep_info_buffer; None before any ended)."""
     buffer = getattr(model, "ep_info_buffer", None) or []
     return float(np.mean([e["r"] for e in buffer])) if buffer else None
+
+
+class PAATLADefense(ATLADefense):
+    """``pa-atla-ppo`` (Sun et al. 2022): ATLA's alternation with a PA-AD adversary — a director
+    PPO policy choosing a direction d in the victim's action space, and PA-AD's actor
+    (:func:`harness.engine.directed.pa_ad_actor`, PGD on the current victim's policy) turning d
+    into ŝ; the director's reward is the negative victim reward.  As PA-AD's public configs do,
+    the victim also carries the SA regulariser (SA-PPO's uniform max-KL smoothing, settings from
+    ``smoothing.toml``); ``sa_lam = 0`` turns it off."""
+
+    SETTINGS = ATLADefense.SETTINGS + ("actor_steps", "sa_lam")
+    algorithm = SmoothedPPO
+
+    def atla_settings(self) -> dict[str, Any]:
+        values = super().atla_settings()
+        values = {**values, "actor_steps": self.config.get("actor_steps", values.get("actor_steps", 10)),
+                  "sa_lam": self.config.get("sa_lam", values.get("sa_lam"))}
+        if not isinstance(values["actor_steps"], int) or isinstance(values["actor_steps"], bool) or \
+                values["actor_steps"] < 1:
+            raise ConfigError(f"{self.spec.id}: actor_steps = {values['actor_steps']!r} is not a whole number ≥ 1")
+        if values["sa_lam"] is not None and (not isinstance(values["sa_lam"], (int, float)) or values["sa_lam"] < 0):
+            raise ConfigError(f"{self.spec.id}: sa_lam = {values['sa_lam']!r} must be a number ≥ 0")
+        return values
+
+    def smoothing(self):
+        from harness.configs import smoothing_defaults
+        from harness.defenses.smoothing import SmoothingConfig
+
+        defaults = smoothing_defaults()
+        lam = self.atla_settings()["sa_lam"]
+        return SmoothingConfig(weighting="uniform", **{**defaults, **({} if lam is None else {"lam": float(lam)})})
+
+    def cache_config(self, scenario) -> dict[str, Any]:
+        import dataclasses
+
+        return {**super().cache_config(scenario), "smoothing": dataclasses.asdict(self.smoothing())}
+
+    def build_model(self, venv: VecEnv, hp: dict[str, Any], ctx: TrainContext) -> PPO:
+        return SmoothedPPO(**ppo_kwargs(hp, venv, ctx.seed), smoothing=self.smoothing())
+
+    def adversary_env(self, ctx: TrainContext, n_envs: int, victim, victim_act, normalize, epsilon: float) -> VecEnv:
+        from harness.engine.directed import DirectorVecEnv
+
+        mhat = MHatVecEnv(make_train_venv(ctx.scenario, n_envs, ctx.seed + 1, ctx.env_ref), victim_act, normalize,
+                          epsilon, reward_fn=lambda s, a, s2, r: -r)
+        return DirectorVecEnv(mhat, victim.policy, self.atla_settings()["actor_steps"])
+
+    def falsifier(self, adversary, victim, epsilon: float):
+        import torch as th
+
+        from harness.engine.directed import pa_ad_actor
+
+        steps = self.atla_settings()["actor_steps"]
+
+        def falsify(s: np.ndarray) -> np.ndarray:
+            d, _ = adversary.predict(s, deterministic=False)
+            x = pa_ad_actor(victim.policy, th.as_tensor(s, dtype=th.float32),
+                            th.as_tensor(np.clip(d, -1, 1), dtype=th.float32), epsilon, steps)
+            return x.numpy()
+        return falsify
