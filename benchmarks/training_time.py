@@ -1,7 +1,10 @@
-"""Benchmark: wall time of ``tdrt`` (and ``sa-ppo``) training vs ``ppo`` at equal steps.
+"""Benchmark: wall time of each defense's training vs ``ppo`` at equal victim steps (``tdrt``,
+``sa-ppo``, and the adversarial-training baselines ``atla-ppo`` and ``pa-atla-ppo``, whose
+adversary trains as many steps again beside the victim).
 
 Prints the ratios measured in this one run, on this machine (issue goal: ≤ 1.5× with the
-PGD regulariser, ≤ 1.3× with the bound-based ones; the paper reports 4.5 h vs 2.2 h = 2.05× on an H100).
+PGD regulariser, ≤ 1.3× with the bound-based ones; the paper reports, 3M steps on an H100: PPO 2.2 h, ATLA 7.8 h, PA-ATLA 8.0 h, RAD 4.9 h, WocaR 6.0 h,
+SA 3.8 h, TDRT 4.5 h).
 
     python benchmarks/training_time.py --scenario metaworld/window-close --steps 40000
 """
@@ -20,7 +23,7 @@ from harness.core.registry import make_defense, scenario_spec
 from harness.defenses.base import TrainContext
 
 VARIANTS = [("ppo", {}), ("tdrt", {"solver": "pgd"}), ("tdrt", {"solver": "ibp"}), ("tdrt", {"solver": "crown-ibp"}),
-            ("sa-ppo", {"solver": "pgd"})]
+            ("sa-ppo", {"solver": "pgd"}), ("atla-ppo", {}), ("pa-atla-ppo", {})]
 
 
 def measure(scenario_id: str = "metaworld/window-close", steps: int = 40_000,
@@ -30,7 +33,7 @@ def measure(scenario_id: str = "metaworld/window-close", steps: int = 40_000,
     budget = Budget("benchmark", scenario.family, steps)
     times = {}
     for defense_id, config in VARIANTS:
-        if defense_id != "ppo" and config["solver"] not in solvers:
+        if "solver" in config and config["solver"] not in solvers:
             continue
         defense = make_defense(defense_id, **config)
         with tempfile.TemporaryDirectory() as tmp:

@@ -172,6 +172,7 @@ def test_auto_runs_side_by_side_only_what_a_worker_can_make_and_is_worth_a_pool(
 
     monkeypatch.setattr("os.cpu_count", lambda: 2)
     assert resolve_auto(jobs("quick"), ctx) == "local"  # minutes of work on two cores
+    assert resolve_auto(jobs("quick", attacks=("random", "targeted-pgd")), ctx) == "local"  # a target policy too
     assert resolve_auto(jobs("smoke", scenario="smoke/point-reach"), ctx) == "serial"  # seconds: no pool
     monkeypatch.setattr(registry, "attack_registry", registry.attack_registry.copy())
     registry.register_attack("by-hand", "tests.test_threat:Crash", "registered in this process", "no-box", "none")

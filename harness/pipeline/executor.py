@@ -117,8 +117,10 @@ def resolve_auto(jobs: list[Job], ctx: JobContext) -> str:
         return "serial"
     for job in jobs:
         defense, attack = job.spec.get("defense"), job.spec.get("attack")
-        if job.spec.get("victim", {}).get("source", "harness") == "harness" and defense and job.kind != "train_target" \
-                and not registry.portable("defense", defense):
+        trained_by_a_defense = job.kind == "train_victim" or (job.kind in ("fit_adversary", "evaluate") and
+                                                              job.spec.get("kind") != "target" and
+                                                              job.spec.get("victim", {}).get("source") == "harness")
+        if trained_by_a_defense and defense and not registry.portable("defense", defense):
             return "serial"
         if attack and not registry.portable("attack", attack):
             return "serial"
