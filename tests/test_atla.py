@@ -34,7 +34,9 @@ def test_the_adversary_alternates_with_the_victim_and_perturbs_its_rollouts(tmp_
     assert [h["adversary_steps"] for h in history] == [adv_updates * rollout * (i + 1) for i in range(len(history))]
     digests = [h["adversary_digest"] for h in history]
     assert len(set(digests)) == len(digests)  # the adversary's parameters change between victim updates
-    assert all(0.2 < h["victim_max_linf"] <= 0.3 + 1e-6 for h in history)  # perturbed, inside ε = 0.3
+    eps = [h["epsilon"] for h in history]  # ramped from 0 over the first 75% of the iterations, then ε = 0.3
+    assert eps == sorted(eps) and 0 < eps[0] < 0.3 and eps[-1] == 0.3
+    assert all(0.6 * h["epsilon"] < h["victim_max_linf"] <= h["epsilon"] + 1e-6 for h in history)  # perturbed, in the ball
     adversary = PPO.load(folder / "adversary.zip", device="cpu")  # the adversary of the last iteration is kept
     assert parameter_digest(adversary) == digests[-1]
     result = manifest["result"]

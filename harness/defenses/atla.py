@@ -4,6 +4,9 @@ trains against it.
 
 Each iteration (REFERENCE-NOTES, "ATLA"):
 
+0. ε ramps linearly from 0 to its value over the first ``eps_ramp`` of the iterations (as the
+   smoothing defenses' does; measured at the quick budget on window-open, a full-ε adversary from
+   the first update left the victim at a clean reward of 861 ± 929, PPO's is 4413);
 1. one victim PPO update, on a rollout collected with every observation falsified by the current
    adversary, ŝ = s + ε·tanh(a) (a Gaussian policy with one output per observation dimension),
    projected into the ε-ball around the victim's normalised state — the space where the
@@ -76,7 +79,7 @@ class AdversaryObservations(VecEnvWrapper):
     def perturb(self, s: np.ndarray) -> np.ndarray:
         if self.falsify is None:
             return s
-        s_hat = project(s, self.falsify(s), self.epsilon)
+        s_hat = project(s, self.falsify(s, self.epsilon), self.epsilon)
         self.max_linf = max(self.max_linf, float(np.abs(s_hat - s).max()))
         return s_hat
 
@@ -107,7 +110,7 @@ def adversary_env(ctx: TrainContext, n_envs: int, victim_act, normalize, epsilon
 class ATLADefense(PPODefense):
     """``atla-ppo``: alternating victim and adversary PPO updates (module docstring)."""
 
-    SETTINGS = ("epsilon", "adv_updates", "adv_lr", "adv_log_std_init")
+    SETTINGS = ("epsilon", "eps_ramp", "adv_updates", "adv_lr", "adv_log_std_init")
 
     def __init__(self, spec, **config: Any):
         super().__init__(spec, **config)
@@ -122,11 +125,13 @@ class ATLADefense(PPODefense):
         checks = {"epsilon": lambda v: v is None or (isinstance(v, (int, float)) and 0 < v < float("inf")),
                   "adv_updates": lambda v: isinstance(v, int) and not isinstance(v, bool) and v >= 1,
                   "adv_lr": lambda v: isinstance(v, (int, float)) and 0 < v < 1,
-                  "adv_log_std_init": lambda v: isinstance(v, (int, float))}
+                  "adv_log_std_init": lambda v: isinstance(v, (int, float)),
+                  "eps_ramp": lambda v: isinstance(v, (int, float)) and not isinstance(v, bool) and 0 <= v <= 1}
         for key, ok in checks.items():
             if not ok(values[key]):
                 raise ConfigError(f"{self.spec.id}: {key} = {values[key]!r} is not valid "
-                                  "(epsilon > 0 or unset, adv_updates a whole number ≥ 1, 0 < adv_lr < 1)")
+                                  "(epsilon > 0 or unset, 0 ≤ eps_ramp ≤ 1, adv_updates a whole number ≥ 1, "
+                                  "0 < adv_lr < 1)")
         return values
 
     def cache_config(self, scenario) -> dict[str, Any]:
@@ -136,9 +141,9 @@ class ATLADefense(PPODefense):
         """The adversary's MDP (ATLA: M̂ with a tanh-squashed Gaussian action)."""
         return adversary_env(ctx, n_envs, victim_act, normalize, epsilon)
 
-    def falsifier(self, adversary, victim, epsilon: float):
+    def falsifier(self, adversary, victim):
         """What the victim's rollouts see: ŝ = s + ε·tanh(a), a sampled from the adversary."""
-        def falsify(s: np.ndarray) -> np.ndarray:
+        def falsify(s: np.ndarray, epsilon: float) -> np.ndarray:
             a, _ = adversary.predict(s, deterministic=False)
             return s + epsilon * np.tanh(a).reshape(s.shape)
         return falsify
@@ -162,7 +167,8 @@ class ATLADefense(PPODefense):
                                norm_obs=False, norm_reward=True, gamma=hp["gamma"])
         adv_hp = {**hp, "learning_rate": cfg["adv_lr"], "log_std_init": cfg["adv_log_std_init"], "policy": "MlpPolicy"}
         adversary = PPO(**ppo_kwargs(adv_hp, adv_env, ctx.seed + 1))
-        victim_env.falsify = self.falsifier(adversary, victim, epsilon)
+        victim_env.falsify = self.falsifier(adversary, victim)
+        mhat = adv_env.venv.venv  # VecNormalize → TanhActions / DirectorVecEnv → M̂
         rollout = hp["n_steps"] * hp["n_envs"]
         iterations = max(1, ctx.total_steps // rollout)
         progress = bar(iterations, f"train {self.spec.id} victim (victim/adversary updates)", ctx.show_progress,
@@ -171,11 +177,14 @@ class ATLADefense(PPODefense):
         start = time.perf_counter()
         try:
             for i in range(iterations):
+                # ε ramps from 0 over the first eps_ramp of the iterations, as the smoothing defenses' does
+                current = epsilon * (min(1.0, (i + 1) / (cfg["eps_ramp"] * iterations)) if cfg["eps_ramp"] else 1.0)
+                victim_env.epsilon = mhat.epsilon = current
                 victim.learn(rollout, reset_num_timesteps=i == 0)  # one rollout under the adversary, one update
                 for k in range(cfg["adv_updates"]):
                     adversary.learn(rollout, reset_num_timesteps=i == 0 and k == 0)
                 history.append({"victim_steps": int(victim.num_timesteps), "adversary_steps": int(adversary.num_timesteps),
-                                "victim_max_linf": victim_env.take_max_linf(),
+                                "epsilon": current, "victim_max_linf": victim_env.take_max_linf(),
                                 "adversary_digest": parameter_digest(adversary),
                                 # raw episode rewards of the victim's task: in the victim's rollouts,
                                 # and in the adversary's (whose own reward is their negative)
@@ -249,14 +258,14 @@ class PAATLADefense(ATLADefense):
                           epsilon, reward_fn=lambda s, a, s2, r: -r)
         return DirectorVecEnv(mhat, victim.policy, self.atla_settings()["actor_steps"])
 
-    def falsifier(self, adversary, victim, epsilon: float):
+    def falsifier(self, adversary, victim):
         import torch as th
 
         from harness.engine.directed import pa_ad_actor
 
         steps = self.atla_settings()["actor_steps"]
 
-        def falsify(s: np.ndarray) -> np.ndarray:
+        def falsify(s: np.ndarray, epsilon: float) -> np.ndarray:
             d, _ = adversary.predict(s, deterministic=False)
             x = pa_ad_actor(victim.policy, th.as_tensor(s, dtype=th.float32),
                             th.as_tensor(np.clip(d, -1, 1), dtype=th.float32), epsilon, steps)
