@@ -296,3 +296,18 @@ def test_bench_report_writes_reproduction_md(bench, mw_results, tmp_path):
     text = (tmp_path / "R.md").read_text()
     assert "## metaworld/window-close" in text and "TDRT's clean reward ≥ SA-PPO's" in text
     assert text.count("| **") >= 5  # one verdict per claim
+
+
+def test_the_epsilon_sweep_keeps_every_epsilon_of_a_cell():
+    """One record per (cell, ε): the one-record-per-cell rule of the claims must not collapse a sweep."""
+    import pandas as pd
+
+    from harness.reports.reproduction import epsilon_sweep
+
+    row = {"scenario": "metaworld/window-close", "variant": "ppo", "attack": "targeted-pgd", "kind": "attack",
+           "attack_config": {}, "seed": 0}
+    cells = pd.DataFrame([{**row, "epsilon": e, "reward_mean": r, "created": c, "key": k}
+                          for e, r, c, k in [(0.1, 432.0, "1", "a"), (0.3, 491.5, "2", "b"), (3.0, 3235.5, "3", "c"),
+                                             (3.0, 9999.0, "0", "d")]])  # an older record at ε = 3 loses
+    (sweep,) = epsilon_sweep(cells)
+    assert sweep["by_epsilon"] == {0.1: 432.0, 0.3: 491.5, 3.0: 3235.5}

@@ -30,6 +30,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import pandas as pd
 
 from harness.reports.query import CellIndex
 from harness.reports.stats import bootstrap_ci
@@ -179,12 +180,15 @@ def claims(index: CellIndex, reported: dict, curves_figure: str | None = None) -
     return out
 
 
-def epsilon_sweep(index_any: CellIndex) -> list[dict[str, Any]]:
-    """Attack reward by ε (records at any ε, including non-protocol ones), per scenario and victim."""
-    cells = index_any.cells
+def epsilon_sweep(cells: pd.DataFrame) -> list[dict[str, Any]]:
+    """Attack reward by ε (records at any ε, including non-protocol ones), per scenario and victim:
+    the newest record of each (cell, ε).  Not through :class:`CellIndex`, whose one-record-per-cell
+    rule would keep one ε of the sweep."""
     if cells.empty:
         return []
     attacked = cells[(cells["kind"] == "attack") & cells["attack_config"].apply(lambda c: not c)]
+    attacked = attacked.sort_values(["created", "key"]).drop_duplicates(
+        ["scenario", "variant", "attack", "seed", "epsilon"], keep="last")
     rows = []
     for (scenario, variant, attack), g in attacked.groupby(["scenario", "variant", "attack"]):
         by_eps = g.groupby("epsilon")["reward_mean"].mean().to_dict()
@@ -202,7 +206,7 @@ def write_report(results_dir: str | Path, out: str | Path, any_protocol: bool = 
     plain = cells[cells["attack_config"].apply(lambda c: not c)] if len(cells) else cells
     index = CellIndex(plain, episodes, standard_only=not any_protocol)
     found = claims(index, load_reported(), "figures/learning_curves.png")
-    sweep = epsilon_sweep(CellIndex(plain, episodes, standard_only=False))
+    sweep = epsilon_sweep(plain)
     atomic_write_text(Path(out), render_markdown(found, sweep, len(index.cells), any_protocol))
     return Path(out)
 
