@@ -43,7 +43,7 @@ def measure(scenario_id: str = "metaworld/window-close", steps: int = 40_000,
     base = times[("ppo", None)]
     return {"scenario": scenario_id, "steps": steps,
             "seconds": {f"{d}:{s or '-'}": w for (d, s), w in times.items()},
-            "ratio_to_ppo": {f"{d}:{s}": w / base for (d, s), w in times.items() if d != "ppo"}}
+            "ratio_to_ppo": {f"{d}:{s or '-'}": w / base for (d, s), w in times.items() if d != "ppo"}}
 
 
 def report(m: dict) -> str:
