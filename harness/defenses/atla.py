@@ -101,9 +101,8 @@ class AdversaryObservations(VecEnvWrapper):
 def adversary_env(ctx: TrainContext, n_envs: int, victim_act, normalize, epsilon: float) -> VecEnv:
     """The adversary's MDP: M̂ over the victim's task with the current victim inside, its reward the
     negative victim reward, its Gaussian action tanh-squashed."""
-    mhat = MHatVecEnv(make_train_venv(ctx.scenario, n_envs, ctx.seed + 1, ctx.env_ref), victim_act, normalize,
-                      epsilon, reward_fn=lambda s, a, s2, r: -r,
-                      pixel_range=(0.0, 1.0) if ctx.scenario.image_obs else None)
+    mhat = MHatVecEnv.for_scenario(make_train_venv(ctx.scenario, n_envs, ctx.seed + 1, ctx.env_ref), ctx.scenario,
+                                   victim_act, normalize, epsilon, reward_fn=lambda s, a, s2, r: -r)
     return TanhActions(mhat)
 
 
@@ -254,8 +253,8 @@ class PAATLADefense(ATLADefense):
     def adversary_env(self, ctx: TrainContext, n_envs: int, victim, victim_act, normalize, epsilon: float) -> VecEnv:
         from harness.engine.directed import DirectorVecEnv
 
-        mhat = MHatVecEnv(make_train_venv(ctx.scenario, n_envs, ctx.seed + 1, ctx.env_ref), victim_act, normalize,
-                          epsilon, reward_fn=lambda s, a, s2, r: -r)
+        mhat = MHatVecEnv.for_scenario(make_train_venv(ctx.scenario, n_envs, ctx.seed + 1, ctx.env_ref),
+                                       ctx.scenario, victim_act, normalize, epsilon, reward_fn=lambda s, a, s2, r: -r)
         return DirectorVecEnv(mhat, victim.policy, self.atla_settings()["actor_steps"])
 
     def falsifier(self, adversary, victim):

@@ -51,6 +51,12 @@ class MHatVecEnv(VecEnvWrapper):
         self._s: np.ndarray | None = None
         self._pending: tuple[np.ndarray, np.ndarray] | None = None
 
+    @classmethod
+    def for_scenario(cls, venv: VecEnv, scenario, victim_act, normalize, epsilon: float, **kwargs) -> "MHatVecEnv":
+        """M̂ over ``venv`` for a scenario: image scenarios keep ŝ in the [0, 1] pixel range."""
+        return cls(venv, victim_act, normalize, epsilon, pixel_range=(0.0, 1.0) if scenario.image_obs else None,
+                   **kwargs)
+
     @property
     def states(self) -> np.ndarray:
         """The current true states s (victim-normalised), the centre of each env's ball."""

@@ -149,9 +149,8 @@ def run_fit_adversary(job: Job, ctx: JobContext) -> dict[str, Any]:
 
     def wrap_mhat(venv):
         """The harness's M̂ with the real victim inside (no victim actions for no-box)."""
-        return MHatVecEnv(venv, victim.act, victim.normalize, epsilon,
-                          pixel_range=(0.0, 1.0) if scenario.image_obs else None,
-                          report_victim_actions=attack.access is not AccessModel.NO_BOX)
+        return MHatVecEnv.for_scenario(venv, scenario, victim.act, victim.normalize, epsilon,
+                                       report_victim_actions=attack.access is not AccessModel.NO_BOX)
 
     def build(out: Path) -> dict[str, Any]:
         seed_everything(spec["seed"])
@@ -228,11 +227,8 @@ def _evaluate_cell(job, ctx, spec, protocol, scenario, victim, cleanup) -> dict[
     if isinstance(attack, sandbox.SandboxedAttack):
         _check_copy(attack, victim, digest)
     if parameter_digest(victim) != digest:
-        from harness.core.errors import PluginContractError
-
         victim.policy.load_state_dict(saved)  # the next cell (and an in-process caller) sees the intact victim
-        raise PluginContractError(f"{spec.get('attack')} changed the victim's parameters during its cell; no record "
-                                  "is written (an attack may read the victim, never modify it)")
+        raise _victim_changed(spec.get("attack"))
     record = build_record(job, scenario, protocol, result, attack_spec=attack.spec if attack else None,
                           attack_seed=attack_seed, victim_settings=victim_settings(spec, ctx),
                           adversary=adversary_summary(spec, ctx), command=ctx.command,
@@ -247,13 +243,18 @@ def _evaluate_cell(job, ctx, spec, protocol, scenario, victim, cleanup) -> dict[
 
 def _check_copy(attack, victim, digest: str | None = None) -> None:
     """A sandboxed white-box attack must leave the copy of the victim it was given unchanged."""
-    from harness.core.errors import PluginContractError
     from harness.sb3.victim import parameter_digest
 
     copy = attack.copy_digest()
     if copy is not None and copy != (digest or parameter_digest(victim)):
-        raise PluginContractError(f"{attack.spec.id} changed the victim's parameters during its cell; no record "
-                                  "is written (an attack may read the victim, never modify it)")
+        raise _victim_changed(attack.spec.id)
+
+
+def _victim_changed(attack_id: str | None):
+    from harness.core.errors import PluginContractError
+
+    return PluginContractError(f"{attack_id} changed the victim's parameters during its cell; no record is written "
+                               "(an attack may read the victim, never modify it)")
 
 
 def plugin_identities(spec: dict[str, Any], attack) -> dict[str, dict[str, Any]]:

@@ -35,6 +35,7 @@ are re-evaluated by the harness from the submitted code.
 from __future__ import annotations
 
 import dataclasses
+import itertools
 import multiprocessing
 import os
 import sys
@@ -161,6 +162,8 @@ class SandboxedAttack:
         self._channel: Channel | None = None
         self._victim = None
         self._mhats: dict[int, Any] = {}
+        self._handles = itertools.count(1)
+        self._fit_ctx = None
         self._copy_dir: tempfile.TemporaryDirectory | None = None
 
     @property
@@ -243,6 +246,7 @@ class SandboxedAttack:
         return self._call("perturb", s, raw)
 
     def fit(self, ctx) -> dict[str, Any]:
+        self._fit_ctx = ctx
         curve = ctx.curve
         handlers = self._channel.handlers if self._channel else {}
         if curve is not None:
@@ -259,18 +263,14 @@ class SandboxedAttack:
         return self._call("digest")
 
     # -- serving M̂ to a no-box child --
-    def _mhat_open(self, n_envs: int, scenario_id: str, seed: int, epsilon: float):
-        from harness.engine.mhat import MHatVecEnv
-        from harness.sb3.build import make_train_venv
-
-        scenario = registry.scenario_spec(scenario_id)
-        victim = self._victim
-        venv = MHatVecEnv(make_train_venv(scenario, n_envs, seed, scenario.adversary_env), victim.act,
-                          victim.normalize, epsilon, pixel_range=(0.0, 1.0) if scenario.image_obs else None,
-                          report_victim_actions=self.access is not AccessModel.NO_BOX)
-        handle = len(self._mhats) + 1
+    def _mhat_open(self, n_envs: int):
+        """``ctx.mhat(n_envs)`` of the harness's own FitContext (the victim inside), kept here."""
+        if self._fit_ctx is None:
+            raise AccessDenied("M̂ is served while the attack fits, not during evaluation")
+        venv = self._fit_ctx.mhat(n_envs)
+        handle = next(self._handles)
         self._mhats[handle] = venv
-        return handle, venv.observation_space, venv.action_space, venv.num_envs, epsilon
+        return handle, venv.observation_space, venv.action_space, venv.num_envs, venv.epsilon
 
     ENV_METHODS = ("reset", "step", "close", "seed", "get_attr", "ball")
 
@@ -478,8 +478,8 @@ def _fit(state: _ChildState, data: dict[str, Any]) -> dict[str, Any]:
         if access is AccessModel.NO_BOX:
             raise AccessDenied("a no-box attack trains on ctx.mhat(n_envs), the M̂ the harness serves; it cannot "
                                "wrap an env of its own around the victim")
-        return MHatVecEnv(venv, lambda obs: channel.call("victim_act", obs), state.normalize, epsilon,
-                          pixel_range=(0.0, 1.0) if scenario.image_obs else None)
+        return MHatVecEnv.for_scenario(venv, scenario, lambda obs: channel.call("victim_act", obs), state.normalize,
+                                       epsilon)
 
     curve = None if data["curve"] is None else _RemoteCurve(channel, **data["curve"])
     ctx = SandboxFitContext(scenario, state.attack.protocol, data["budget"], state.view, epsilon, data["seed"],
@@ -502,8 +502,7 @@ class SandboxFitContext(FitContext):
     channel: Any = None
 
     def mhat(self, n_envs: int):
-        return RemoteVecEnv(self.channel, *self.channel.call("mhat_open", n_envs, self.scenario.id, self.seed,
-                                                             self.epsilon))
+        return RemoteVecEnv(self.channel, *self.channel.call("mhat_open", n_envs))
 
 
 class _RemoteCurve:
