@@ -102,3 +102,47 @@ def test_learned_attacks_beat_random_where_it_is_easy(bench, tmp_path):
     df = load_records(tmp_path / "results")
     reward = df[df["kind"] == "attack"].set_index("attack")["reward_mean"]
     assert reward["sa-rl"] > reward["random"] + 1.0 and reward["pa-ad"] > reward["random"] + 1.0
+
+
+def test_pa_ad_actor_steers_a_discrete_victims_action_probabilities():
+    """MiniGrid victims are discrete: the director's d lives in the action-probability space."""
+    import torch.nn.functional as F
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.env_util import make_vec_env
+
+    from harness.engine.directed import direction_dim, steered_output
+    from harness.scenarios.minigrid import make_minigrid
+
+    policy = PPO("MlpPolicy", make_vec_env(lambda: make_minigrid(8, "coords"), n_envs=1, seed=0), seed=0,
+                 device="cpu", policy_kwargs={"net_arch": [32, 32]}).policy
+    n = policy.action_space.n
+    assert direction_dim(policy) == n
+    s = th.as_tensor(np.random.default_rng(1).normal(size=(64, policy.observation_space.shape[0])), dtype=th.float32)
+    d = th.as_tensor(np.random.default_rng(2).normal(size=(64, n)), dtype=th.float32)
+    x = pa_ad_actor(policy, s, d, 0.3, steps=10)
+    with th.no_grad():
+        probs = steered_output(policy, s)
+        delta = steered_output(policy, x) - probs
+    assert th.allclose(probs, F.softmax(action_params(policy, s), -1))
+    cos = F.cosine_similarity(delta, d, dim=-1)
+    assert (x - s).abs().max() <= 0.3 + 1e-6
+    assert cos.mean() > 0.3 and (cos > 0).float().mean() > 0.8
+
+
+def test_image_adversaries_stop_their_updates_before_the_ratio_overflows():
+    """12,288-dimensional Gaussians made every learned attack NaN on MiniGrid RGB; target_kl is
+    set for image families only, so no other adversary's cache key changes."""
+    from harness.attacks.learned import IMAGE_TARGET_KL, adversary_hyperparameters
+    from harness.sb3.build import ppo_kwargs
+
+    image = adversary_hyperparameters("minigrid-image", {})
+    assert image["target_kl"] == IMAGE_TARGET_KL and image["policy"] == "MlpPolicy"
+    for family in ("minigrid", "metaworld", "mujoco", "smoke"):
+        assert "target_kl" not in adversary_hyperparameters(family, {})
+    from stable_baselines3.common.env_util import make_vec_env
+
+    from harness.scenarios.smoke import make_point_reach
+
+    venv = make_vec_env(make_point_reach, n_envs=1)
+    assert ppo_kwargs(image, venv, 0)["target_kl"] == IMAGE_TARGET_KL
+    assert "target_kl" not in ppo_kwargs(adversary_hyperparameters("smoke", {}), venv, 0)

@@ -20,12 +20,25 @@ from harness.sb3.progress import TqdmCallback
 NOISE_BETA_MAX = 4.0
 
 
+IMAGE_TARGET_KL = 0.05
+"""SB3's ``target_kl`` for adversaries of image victims (see :func:`adversary_hyperparameters`)."""
+
+
 def adversary_hyperparameters(family: str, overrides: dict[str, Any]) -> dict[str, Any]:
     """The victim recipe for the family (REFERENCE-NOTES), with the attack's overrides.
 
     Adversaries act on M̂, whose observations are flat vectors, so their policy is an MLP
-    whatever the victim's is."""
-    return {**ppo_hyperparameters(family, overrides), "policy": "MlpPolicy"}
+    whatever the victim's is.  Against an image victim the adversary's Gaussian has one
+    dimension per pixel and channel (12,288 for MiniGrid's 64×64 RGB): its log-probability is a
+    sum over all of them, so after one Adam step PPO's ratio exp(log π − log π_old) overflows and
+    the loss turns NaN (measured on minigrid/empty-8x8-rgb: every learned attack failed with NaN
+    action means in the first rollouts).  For those families SB3's ``target_kl`` ends an update's
+    epochs before the ratio leaves a finite range (SB3 checks the KL before each minibatch's
+    step); it enters those adversaries' cache keys only, so no other key changes."""
+    hp = {**ppo_hyperparameters(family, overrides), "policy": "MlpPolicy"}
+    if family.endswith("-image"):
+        hp.setdefault("target_kl", IMAGE_TARGET_KL)
+    return hp
 
 
 def noise_beta(attack_id: str, config: dict[str, Any]) -> float:

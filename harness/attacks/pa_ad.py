@@ -7,7 +7,8 @@ adversary task's reward through M̂ with the actor inside its dynamics.
 
 REFERENCE-NOTES: the public MuJoCo code's FGSM sign looks inverted relative to the Atari
 code.  Here the actor *descends* the loss above, so the victim's action moves toward d;
-``tests/test_attacks.py`` pins the sign.
+``tests/test_attacks.py`` pins the sign.  For a discrete-action victim (MiniGrid) d lives in the
+space of the victim's action probabilities (:mod:`harness.engine.directed`).
 """
 
 from __future__ import annotations
@@ -15,13 +16,11 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
-import gymnasium as gym
 import numpy as np
 from stable_baselines3 import PPO
 
 from harness.attacks.base import Attack, FitContext
 from harness.attacks.learned import adversary_hyperparameters, exploration_key, noise_beta, train_ppo_adversary
-from harness.core.errors import UnsupportedError
 from harness.engine.directed import DirectorVecEnv, pa_ad_actor, pa_ad_perturb  # noqa: F401  (the actor lives in the engine)
 from harness.sb3.victim import require_actor_critic
 
@@ -42,8 +41,6 @@ class PAADAttack(Attack):
                 **exploration_key(self.spec.id, self.config)}
 
     def check_victim(self, victim) -> None:
-        if isinstance(victim.action_space, gym.spaces.Discrete):
-            raise UnsupportedError("pa-ad is implemented for continuous-action victims")
         require_actor_critic(victim, self.spec.id)
 
     def fit(self, ctx: FitContext) -> dict[str, Any]:

@@ -85,7 +85,8 @@ def policy_kwargs(hp: dict[str, Any], action_space: gym.Space) -> dict[str, Any]
 def ppo_kwargs(hp: dict[str, Any], venv: VecEnv, seed: int) -> dict[str, Any]:
     """Every argument of ``PPO(...)`` (or a subclass) for ``venv`` under hyperparameters ``hp``."""
     return {"policy": hp.get("policy", "MlpPolicy"), "env": venv, "seed": seed, "device": "cpu", "verbose": 0,
-            "policy_kwargs": policy_kwargs(hp, venv.action_space), **{k: hp[k] for k in PPO_KEYS}}
+            "policy_kwargs": policy_kwargs(hp, venv.action_space), **{k: hp[k] for k in PPO_KEYS},
+            **({"target_kl": hp["target_kl"]} if hp.get("target_kl") is not None else {})}
 
 
 def sac_kwargs(hp: dict[str, Any], venv: VecEnv, seed: int, learning_rate: float) -> dict[str, Any]:
