@@ -1,6 +1,7 @@
 """Benchmark: wall time of each defense's training vs ``ppo`` at equal victim steps (``tdrt``,
-``sa-ppo``, and the adversarial-training baselines ``atla-ppo`` and ``pa-atla-ppo``, whose
-adversary trains as many steps again beside the victim).
+``sa-ppo``, the adversarial-training baselines ``atla-ppo`` and ``pa-atla-ppo``, whose
+adversary trains as many steps again beside the victim, and the worst-case-critic baselines
+``wocar-ppo`` and ``rad-ppo``).
 
 Prints the ratios measured in this one run, on this machine (issue goal: ≤ 1.5× with the
 PGD regulariser, ≤ 1.3× with the bound-based ones; the paper reports, 3M steps on an H100: PPO 2.2 h, ATLA 7.8 h, PA-ATLA 8.0 h, RAD 4.9 h, WocaR 6.0 h,
@@ -23,7 +24,8 @@ from harness.core.registry import make_defense, scenario_spec
 from harness.defenses.base import TrainContext
 
 VARIANTS = [("ppo", {}), ("tdrt", {"solver": "pgd"}), ("tdrt", {"solver": "ibp"}), ("tdrt", {"solver": "crown-ibp"}),
-            ("sa-ppo", {"solver": "pgd"}), ("atla-ppo", {}), ("pa-atla-ppo", {})]
+            ("sa-ppo", {"solver": "pgd"}), ("atla-ppo", {}), ("pa-atla-ppo", {}),
+            ("wocar-ppo", {}), ("rad-ppo", {})]
 
 
 def measure(scenario_id: str = "metaworld/window-close", steps: int = 40_000,

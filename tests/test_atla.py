@@ -80,12 +80,4 @@ def test_pa_atla_carries_the_sa_regulariser_and_its_actor_is_pa_ads(tmp_path):
     assert model.smoothing.weighting == "uniform" and model.smoothing.lam > 0  # SA-PPO's regulariser
     assert registry.make_defense("pa-atla-ppo", sa_lam=0).smoothing().lam == 0
 
-
-def test_the_adversarial_training_defenses_run_through_the_cli(bench, tmp_path):
-    from harness.results import load_records
-
-    rc, _, err = bench("run", "--defense", "atla-ppo,pa-atla-ppo", "--attacks", "random", "--suite", "smoke",
-                       "--budget", "smoke", "--episodes", "2", "--no-progress", "--reference", "none")
-    assert rc == 0, err
-    cells = load_records(tmp_path / "results")
-    assert set(cells["defense"]) == {"atla-ppo", "pa-atla-ppo"} and len(cells) == 4  # clean and random each
+# The four baseline defenses together through the CLI: tests/test_worst_case.py.

@@ -1,4 +1,5 @@
-"""Defense plugins: how a victim is trained (``ppo``, ``tdrt``, ``sa-ppo``, ``atla-ppo``, ``pa-atla-ppo``)."""
+"""Defense plugins: how a victim is trained (``ppo``, ``tdrt``, ``sa-ppo``, ``atla-ppo``, ``pa-atla-ppo``,
+``wocar-ppo``, ``rad-ppo``)."""
 
 from harness.core.registry import register_defense
 
@@ -12,3 +13,7 @@ register_defense("atla-ppo", "harness.defenses.atla:ATLADefense",
                  "ATLA-PPO: PPO trained against an adversary (SA-RL style, on M̂) that trains against it, 1:1")
 register_defense("pa-atla-ppo", "harness.defenses.atla:PAATLADefense",
                  "PA-ATLA-PPO: ATLA with a PA-AD adversary (director + PGD actor), plus the SA regulariser")
+register_defense("wocar-ppo", "harness.defenses.worst_case:WorstCaseDefense",
+                 "WocaR-PPO: PPO + worst-case critic Q̲ (IBP action set, PGD min) in the advantage, importance-weighted SA reg")
+register_defense("rad-ppo", "harness.defenses.worst_case:WorstCaseDefense",
+                 "RAD-PPO: PPO − w·norm(CCER), a regret network on top of the worst-case critic")

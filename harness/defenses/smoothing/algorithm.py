@@ -31,11 +31,28 @@ class SmoothedPPO(PPO):
     def current_epsilon(self) -> float:
         return self.smoothing.epsilon * self._ramp()
 
+    def before_update(self) -> None:
+        """Called at the start of every update, before the rollout buffer is read (a hook for
+        defenses that learn from the rollout too: WocaR's and RAD's critics)."""
+
+    def minibatch_advantages(self, batch) -> th.Tensor:
+        """The advantages PPO's clipped objective uses for ``batch`` (SB3's: normalised per minibatch)."""
+        advantages = batch.advantages
+        if self.normalize_advantage and len(advantages) > 1:
+            advantages = (advantages - advantages.mean()) / (advantages.std() + 1e-8)
+        return advantages
+
+    def minibatch_regulariser(self, batch, epsilon: float, discount: float, beta: float) -> th.Tensor:
+        """R for ``batch`` (TDRT's w_t = γ^t, or SA-PPO's w_t = 1)."""
+        return smoothing_regularizer(self.policy, batch.observations, batch.timesteps, self.smoothing,
+                                     epsilon, discount, beta)
+
     def train(self) -> None:
         """SB3's ``PPO.train`` (clipped value loss, ``target_kl`` early stop and the same logs)
         with λ·R added to the loss of every minibatch."""
         self.policy.set_training_mode(True)
         self._update_learning_rate(self.policy.optimizer)
+        self.before_update()
         clip_range = self.clip_range(self._current_progress_remaining)  # type: ignore[operator]
         clip_range_vf = None
         if self.clip_range_vf is not None:
@@ -55,9 +72,7 @@ class SmoothedPPO(PPO):
                     actions = actions.long().flatten()
                 values, log_prob, entropy = self.policy.evaluate_actions(batch.observations, actions)
                 values = values.flatten()
-                advantages = batch.advantages
-                if self.normalize_advantage and len(advantages) > 1:
-                    advantages = (advantages - advantages.mean()) / (advantages.std() + 1e-8)
+                advantages = self.minibatch_advantages(batch)
                 ratio = th.exp(log_prob - batch.old_log_prob)
                 policy_loss = -th.min(advantages * ratio,
                                       advantages * th.clamp(ratio, 1 - clip_range, 1 + clip_range)).mean()
@@ -65,8 +80,7 @@ class SmoothedPPO(PPO):
                     values = batch.old_values + th.clamp(values - batch.old_values, -clip_range_vf, clip_range_vf)
                 value_loss = F.mse_loss(batch.returns, values)
                 entropy_loss = -th.mean(-log_prob) if entropy is None else -th.mean(entropy)
-                reg = smoothing_regularizer(self.policy, batch.observations, batch.timesteps, cfg,
-                                            epsilon, discount, beta)
+                reg = self.minibatch_regulariser(batch, epsilon, discount, beta)
                 loss = policy_loss + self.ent_coef * entropy_loss + self.vf_coef * value_loss + cfg.lam * reg
                 with th.no_grad():
                     log_ratio = log_prob - batch.old_log_prob
@@ -102,3 +116,7 @@ class SmoothedPPO(PPO):
             self.logger.record("train/clip_range_vf", clip_range_vf)
         self.logger.record("train/smoothing_regularizer", np.mean(reg_values))
         self.logger.record("train/smoothing_epsilon", epsilon)
+        self.after_update()
+
+    def after_update(self) -> None:
+        """Called at the end of every update (extra logs)."""

@@ -84,10 +84,12 @@ def smoothing_weights(timesteps: th.Tensor, weighting: str, discount: float) -> 
 
 
 def smoothing_regularizer(policy: ActorCriticPolicy, obs: th.Tensor, timesteps: th.Tensor,
-                          cfg: SmoothingConfig, epsilon: float, discount: float, beta: float = 1.0) -> th.Tensor:
+                          cfg: SmoothingConfig, epsilon: float, discount: float, beta: float = 1.0,
+                          weights: th.Tensor | None = None) -> th.Tensor:
     """R = mean_i w_{t_i} · max_ŝ KL(π(·|s_i) ‖ π(·|ŝ)) for one minibatch (differentiable).
 
     ``beta`` mixes IBP into CROWN-IBP for ``solver="crown-ibp"`` (ramped 0 → 1 in training).
+    ``weights`` (one per state) replace the timestep weights (WocaR's state-importance weights).
     """
     if epsilon <= 0:
         return th.zeros((), device=obs.device)
@@ -99,4 +101,6 @@ def smoothing_regularizer(policy: ActorCriticPolicy, obs: th.Tensor, timesteps: 
         kl = policy_kl(policy, clean, action_params(policy, s_hat))
     else:
         kl = bound_kl(policy, obs, clean, epsilon, cfg.solver, beta)
-    return (smoothing_weights(timesteps, cfg.weighting, discount) * kl).mean()
+    if weights is None:
+        weights = smoothing_weights(timesteps, cfg.weighting, discount)
+    return (weights * kl).mean()
