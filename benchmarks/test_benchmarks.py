@@ -15,6 +15,7 @@ import os
 
 import adversary_training
 import targeted_pgd
+import training_throughput
 import training_time
 
 SCENARIO = os.environ.get("BENCH_SCENARIO", "metaworld/window-close")
@@ -32,7 +33,8 @@ def _run(benchmark, module, **kwargs) -> dict:
 def test_training_time_ratio_to_ppo(benchmark):
     """Each defense's victim training time as a ratio to ``ppo`` at equal steps."""
     result = _run(benchmark, training_time, scenario_id=SCENARIO, steps=STEPS)
-    assert set(result["ratio_to_ppo"]) == {"tdrt:pgd", "tdrt:ibp", "tdrt:crown-ibp", "sa-ppo:pgd"}
+    assert set(result["ratio_to_ppo"]) == {"tdrt:pgd", "tdrt:ibp", "tdrt:crown-ibp", "sa-ppo:pgd", "atla-ppo:-",
+                                           "pa-atla-ppo:-", "wocar-ppo:-", "rad-ppo:-"}
     assert all(r > 0 for r in result["ratio_to_ppo"].values())
 
 
@@ -46,3 +48,9 @@ def test_targeted_pgd_batching(benchmark):
     """Targeted PGD evaluation batched over all episodes vs one episode at a time."""
     result = _run(benchmark, targeted_pgd, scenario_id=SCENARIO, episodes=EPISODES, sequential=2)
     assert result["speedup"] > 0
+
+
+def test_training_throughput_batched_vs_subproc(benchmark):
+    """PPO's steps/s on several envs per worker (and in-process) as a ratio to one process per env."""
+    result = _run(benchmark, training_throughput, scenario_id=SCENARIO, steps=STEPS)
+    assert result["identical_policies"] and set(result["ratio_to_subproc"]) == {"batched", "dummy", "dummy x2"}

@@ -14,27 +14,13 @@ each env is stepped exactly as it would be alone.
 from __future__ import annotations
 
 import multiprocessing
-import os
 import traceback
 from typing import Any, Callable
 
 import gymnasium as gym
 import numpy as np
 
-
-_CORES: int | None = None
-
-
-def set_cores(cores: int | None) -> None:
-    """The cores this process may use for env workers (an executor running several jobs side by
-    side gives each its share); None: all of the machine's."""
-    global _CORES
-    _CORES = cores
-
-
-def default_workers(n_envs: int) -> int:
-    """Env worker processes for ``n_envs`` envs: one per core of this process's share."""
-    return max(1, min(n_envs, _CORES or os.cpu_count() or 1))
+from harness.core.cores import default_workers, set_cores  # noqa: F401  (re-exported: executors set a job's share)
 
 
 def _worker(conn, fns: list[Callable[[], gym.Env]]) -> None:

@@ -12,10 +12,12 @@ from typing import Any
 import gymnasium as gym
 import torch
 from stable_baselines3.common.env_util import make_vec_env
-from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecEnv
+from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv
 
 from harness.configs import hyperparameters
+from harness.core.cores import default_workers
 from harness.core.specs import EnvRef, ScenarioSpec
+from harness.sb3.batched import BatchedSubprocVecEnv
 
 ACTIVATIONS = {"tanh": torch.nn.Tanh, "relu": torch.nn.ReLU}
 PPO_KEYS = ("n_steps", "batch_size", "n_epochs", "learning_rate", "gamma", "gae_lambda", "clip_range",
@@ -96,9 +98,25 @@ def sac_kwargs(hp: dict[str, Any], venv: VecEnv, seed: int, learning_rate: float
             "policy_kwargs": {"net_arch": list(hp["net_arch_pi"]), "activation_fn": ACTIVATIONS[hp["activation"]]}}
 
 
+MIN_TRAIN_WORKERS = 3
+"""Fewest cores for which training steps its envs in worker processes.  Measured on 2 cores
+(``python benchmarks/training_throughput.py``, window-close, 40k PPO steps): SB3's SubprocVecEnv
+1,197 steps/s, two batched workers 1,601 (1.34×), all 8 envs in the training process 1,799
+(1.50×): PPO's update and the policy's forward pass run while the workers wait, so two workers
+cannot beat no pipe at all.  With more cores the envs' share of a step grows; 3 is where worker
+processes are expected to pay (not measured here: this machine has 2 cores)."""
+
+
 def make_train_venv(scenario: ScenarioSpec, n_envs: int, seed: int, env_ref: EnvRef | None = None) -> VecEnv:
-    """``n_envs`` seeded copies of ``env_ref`` (default: the victim's task), in subprocesses
-    for heavy simulators."""
+    """``n_envs`` seeded copies of ``env_ref`` (default: the victim's task).
+
+    Heavy simulators (``vec_env = "subproc"``) step in one worker process per core of this
+    job's share, several envs each (:class:`harness.sb3.batched.BatchedSubprocVecEnv`), when the
+    job has at least :data:`MIN_TRAIN_WORKERS` cores, else in this process; the others always in
+    this process.  The trajectories are the same either way."""
     env_ref = env_ref or scenario.victim_env
-    cls = SubprocVecEnv if scenario.vec_env == "subproc" and n_envs > 1 else DummyVecEnv
-    return make_vec_env(env_ref.make, n_envs=n_envs, seed=seed, vec_env_cls=cls)
+    workers = default_workers(n_envs)
+    if scenario.vec_env == "subproc" and n_envs > 1 and workers >= MIN_TRAIN_WORKERS:
+        return make_vec_env(env_ref.make, n_envs=n_envs, seed=seed, vec_env_cls=BatchedSubprocVecEnv,
+                            vec_env_kwargs={"workers": workers})
+    return make_vec_env(env_ref.make, n_envs=n_envs, seed=seed, vec_env_cls=DummyVecEnv)

@@ -1,0 +1,91 @@
+"""Training throughput of the victim recipe, measured in one run (issue 13, item 1).
+
+SB3 PPO with the Meta-World recipe of ``ppo.toml`` (8 envs, 500-step rollouts, 10 epochs) trains
+for the same steps and seed on three VecEnvs:
+  subproc:  SB3's SubprocVecEnv, one process per env (what training used before);
+  batched:  harness.sb3.batched.BatchedSubprocVecEnv, one worker per core, several envs each
+            (what ``make_train_venv`` uses when a job has several cores);
+  dummy:    SB3's DummyVecEnv, every env in the training process (what it uses with fewer cores);
+  dummy x2: two such trainings side by side in two processes (what the local executor does with
+            two jobs ready on two cores), their summed steps/s;
+and prints steps/s, the ratios to ``subproc``, and whether the trained policies are identical
+(they must be: same envs, same seeds, same updates — equal learning curves).
+
+    python benchmarks/training_throughput.py [--steps 40000] [--scenario metaworld/window-close]
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import time
+
+
+def _train(scenario_id: str, variant: str, steps: int, out=None) -> tuple[float, str]:
+    """steps/s and the trained policy's digest of one training on the ``variant`` VecEnv."""
+    import torch
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.env_util import make_vec_env
+    from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
+
+    import harness  # noqa: F401
+    from harness.core.registry import scenario_spec
+    from harness.sb3.batched import BatchedSubprocVecEnv
+    from harness.sb3.build import ppo_hyperparameters, ppo_kwargs
+    from harness.sb3.victim import parameter_digest
+
+    torch.set_num_threads(1)  # as every harness job
+    scenario = scenario_spec(scenario_id)
+    hp = ppo_hyperparameters(scenario.family)
+    cls, kwargs = {"subproc": (SubprocVecEnv, {}), "batched": (BatchedSubprocVecEnv, {"workers": os.cpu_count() or 1}),
+                   "dummy": (DummyVecEnv, {})}[variant]
+    venv = make_vec_env(scenario.victim_env.make, n_envs=hp["n_envs"], seed=0, vec_env_cls=cls, vec_env_kwargs=kwargs)
+    model = PPO(**ppo_kwargs(hp, venv, 0))
+    start = time.perf_counter()
+    model.learn(steps)
+    result = (model.num_timesteps / (time.perf_counter() - start), parameter_digest(model))
+    venv.close()
+    if out is not None:
+        out.put(result)
+    return result
+
+
+def measure(scenario_id: str = "metaworld/window-close", steps: int = 40_000) -> dict:
+    import multiprocessing
+
+    rates, digests = {}, {}
+    for variant in ("subproc", "batched", "dummy"):
+        rates[variant], digests[variant] = _train(scenario_id, variant, steps)
+    ctx = multiprocessing.get_context("spawn")
+    out = ctx.Queue()
+    procs = [ctx.Process(target=_train, args=(scenario_id, "dummy", steps, out)) for _ in range(2)]
+    for proc in procs:
+        proc.start()
+    pair = [out.get() for _ in procs]
+    for proc in procs:
+        proc.join()
+    rates["dummy x2"] = sum(rate for rate, _ in pair)
+    digests.update({f"dummy x2 #{i}": digest for i, (_, digest) in enumerate(pair)})
+    return {"scenario": scenario_id, "steps": steps, "cores": os.cpu_count(), "steps_per_s": rates,
+            "ratio_to_subproc": {k: v / rates["subproc"] for k, v in rates.items() if k != "subproc"},
+            "identical_policies": len(set(digests.values())) == 1}
+
+
+def report(m: dict) -> str:
+    lines = [f"{name:>8}: {rate:7.0f} steps/s" for name, rate in m["steps_per_s"].items()]
+    lines.append(f"scenario {m['scenario']}, {m['steps']} PPO steps, {m['cores']} cores, one run:")
+    lines += [f"  {name} / subproc = {r:.2f}x" for name, r in m["ratio_to_subproc"].items()]
+    lines.append(f"  identical trained policies: {m['identical_policies']}")
+    return "\n".join(lines)
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__)
+    p.add_argument("--scenario", default="metaworld/window-close")
+    p.add_argument("--steps", type=int, default=40_000)
+    args = p.parse_args()
+    print(report(measure(args.scenario, args.steps)))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,23 @@
+"""How many cores this process may use for env worker processes.
+
+An executor running several jobs side by side gives each its share (:func:`set_cores`); the
+evaluator (:mod:`harness.engine.vector`) and the training envs (:mod:`harness.sb3.batched`) size
+their worker pools from it.
+"""
+
+from __future__ import annotations
+
+import os
+
+_CORES: int | None = None
+
+
+def set_cores(cores: int | None) -> None:
+    """The cores this process may use for env workers; None: all of the machine's."""
+    global _CORES
+    _CORES = cores
+
+
+def default_workers(n_envs: int) -> int:
+    """Env worker processes for ``n_envs`` envs: one per core of this process's share."""
+    return max(1, min(n_envs, _CORES or os.cpu_count() or 1))

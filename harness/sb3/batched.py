@@ -1,0 +1,182 @@
+"""An SB3 ``VecEnv`` with several environments per worker process, for training.
+
+SB3's ``SubprocVecEnv`` gives every env its own process, so one step of 8 envs costs 8 pipe round
+trips, and on a 2-core machine 8 processes take turns on 2 cores; for a simulator as fast as
+Meta-World's the round trips cost more than the physics (``harness/engine/vector.py`` measured the
+same for evaluation).  :class:`BatchedSubprocVecEnv` splits the envs over ``workers`` processes
+(contiguous shares, sizes differing by at most one), each holding its share in SB3's own
+``DummyVecEnv`` — so auto-reset, ``terminal_observation`` and ``TimeLimit.truncated`` are SB3's —
+and answering one message per step with the stacked results.  Every env is stepped exactly as it
+would be alone, so a training run gives the same result with any number of workers, and the same
+as ``DummyVecEnv`` and ``SubprocVecEnv`` (``tests/test_batched_vec_env.py``): cache keys do not
+depend on it.
+"""
+
+from __future__ import annotations
+
+import multiprocessing
+import traceback
+from typing import Any, Callable, Sequence
+
+import gymnasium as gym
+import numpy as np
+from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv
+from stable_baselines3.common.vec_env.base_vec_env import CloudpickleWrapper
+
+
+def _worker(remote, parent_remote, fns: CloudpickleWrapper) -> None:
+    parent_remote.close()
+    venv = None
+    try:
+        venv = DummyVecEnv(fns.var)
+        remote.send(("ok", (venv.observation_space, venv.action_space)))
+        while True:
+            command, data = remote.recv()
+            if command == "step":
+                venv.step_async(data)
+                remote.send(("ok", venv.step_wait()))
+            elif command == "reset":
+                seeds, options = data
+                venv._seeds, venv._options = list(seeds), list(options)  # DummyVecEnv.reset reads and clears them
+                remote.send(("ok", venv.reset()))
+            elif command == "get_attr":
+                name, indices = data
+                remote.send(("ok", venv.get_attr(name, indices)))
+            elif command == "set_attr":
+                name, value, indices = data
+                remote.send(("ok", venv.set_attr(name, value, indices)))
+            elif command == "env_method":
+                name, args, kwargs, indices = data
+                remote.send(("ok", venv.env_method(name, *args, indices=indices, **kwargs)))
+            elif command == "is_wrapped":
+                cls, indices = data
+                remote.send(("ok", venv.env_is_wrapped(cls, indices)))
+            elif command == "close":
+                break
+    except (EOFError, KeyboardInterrupt):
+        pass
+    except BaseException:  # noqa: BLE001 — the parent raises it with the worker's traceback
+        try:
+            remote.send(("error", traceback.format_exc()))
+        except OSError:
+            pass
+    finally:
+        if venv is not None:
+            venv.close()
+        remote.close()
+
+
+class BatchedSubprocVecEnv(VecEnv):
+    """``len(env_fns)`` envs in ``workers`` processes, one round trip per worker per step."""
+
+    def __init__(self, env_fns: list[Callable[[], gym.Env]], workers: int, start_method: str | None = None):
+        n_envs = len(env_fns)
+        workers = max(1, min(workers, n_envs))
+        bounds = np.linspace(0, n_envs, workers + 1).round().astype(int)
+        self._slices = [slice(int(a), int(b)) for a, b in zip(bounds[:-1], bounds[1:])]
+        if start_method is None:  # SB3's choice: forkserver where available (no fork of a threaded parent)
+            start_method = "forkserver" if "forkserver" in multiprocessing.get_all_start_methods() else "spawn"
+        ctx = multiprocessing.get_context(start_method)
+        self.remotes, self.processes = [], []
+        for part in self._slices:
+            remote, child = ctx.Pipe()
+            proc = ctx.Process(target=_worker, args=(child, remote, CloudpickleWrapper(env_fns[part])), daemon=True)
+            proc.start()
+            child.close()
+            self.remotes.append(remote)
+            self.processes.append(proc)
+        self.waiting, self.closed = False, False
+        observation_space, action_space = self._gather(self.remotes[:1])[0]
+        self._gather(self.remotes[1:])
+        super().__init__(n_envs, observation_space, action_space)
+
+    @property
+    def workers(self) -> int:
+        return len(self.remotes)
+
+    def _gather(self, remotes) -> list[Any]:
+        out = []
+        for remote in remotes:
+            status, value = remote.recv()
+            if status == "error":
+                self.close()
+                raise RuntimeError(f"an environment worker failed:\n{value}")
+            out.append(value)
+        return out
+
+    def _shares(self, indices) -> list[tuple[int, list[int], list[int]]]:
+        """(worker, positions in the request, env indices local to that worker) for ``indices``."""
+        wanted = list(self._get_indices(indices))
+        shares = []
+        for w, part in enumerate(self._slices):
+            pos = [k for k, i in enumerate(wanted) if part.start <= i < part.stop]
+            if pos:
+                shares.append((w, pos, [wanted[k] - part.start for k in pos]))
+        return shares
+
+    def _call(self, command: str, make_payload, indices) -> list[Any]:
+        shares = self._shares(indices)
+        for w, _, local in shares:
+            self.remotes[w].send((command, make_payload(local)))
+        results: list[Any] = [None] * len(list(self._get_indices(indices)))
+        for (w, pos, _), values in zip(shares, self._gather([self.remotes[w] for w, _, _ in shares])):
+            for k, value in zip(pos, values if values is not None else [None] * len(pos)):
+                results[k] = value
+        return results
+
+    def step_async(self, actions: np.ndarray) -> None:
+        for remote, part in zip(self.remotes, self._slices):
+            remote.send(("step", actions[part]))
+        self.waiting = True
+
+    def step_wait(self):
+        results = self._gather(self.remotes)
+        self.waiting = False
+        obs = np.concatenate([r[0] for r in results])
+        rewards = np.concatenate([r[1] for r in results])
+        dones = np.concatenate([r[2] for r in results])
+        infos = [info for r in results for info in r[3]]
+        return obs, rewards, dones, infos
+
+    def reset(self):
+        for remote, part in zip(self.remotes, self._slices):
+            remote.send(("reset", (self._seeds[part], self._options[part])))
+        obs = np.concatenate(self._gather(self.remotes))
+        self._reset_seeds()
+        self._reset_options()
+        return obs
+
+    def close(self) -> None:
+        if self.closed:
+            return
+        if self.waiting:
+            for remote in self.remotes:
+                try:
+                    remote.recv()
+                except (EOFError, OSError):
+                    pass
+        for remote in self.remotes:
+            try:
+                remote.send(("close", None))
+            except OSError:
+                pass
+        for proc in self.processes:
+            proc.join(timeout=10)
+            if proc.is_alive():
+                proc.kill()
+        self.closed = True
+
+    def get_attr(self, attr_name: str, indices=None) -> list[Any]:
+        return self._call("get_attr", lambda local: (attr_name, local), indices)
+
+    def set_attr(self, attr_name: str, value: Any, indices=None) -> None:
+        self._call("set_attr", lambda local: (attr_name, value, local), indices)
+
+    def env_method(self, method_name: str, *method_args, indices=None, **method_kwargs) -> list[Any]:
+        return self._call("env_method", lambda local: (method_name, method_args, method_kwargs, local), indices)
+
+    def env_is_wrapped(self, wrapper_class: type[gym.Wrapper], indices=None) -> list[bool]:
+        return self._call("is_wrapped", lambda local: (wrapper_class, local), indices)
+
+    def get_images(self) -> Sequence[np.ndarray | None]:
+        return self.env_method("render")

@@ -1,0 +1,80 @@
+"""The training VecEnv with several envs per worker (harness/sb3/batched.py) steps every env
+exactly as SB3's DummyVecEnv / SubprocVecEnv do, auto-resets and terminal observations included,
+so a training run's result does not depend on it."""
+
+import numpy as np
+import pytest
+from stable_baselines3 import PPO
+from stable_baselines3.common.env_util import make_vec_env
+from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
+
+from harness.core.registry import scenario_spec
+from harness.sb3.batched import BatchedSubprocVecEnv
+from harness.sb3.victim import parameter_digest
+from harness.scenarios.minigrid import make_minigrid
+
+
+def _rollout(venv, steps=300, seed=0):
+    rng = np.random.default_rng(seed)
+    out = [venv.reset()]
+    for _ in range(steps):
+        actions = np.array([venv.action_space.sample() for _ in range(venv.num_envs)])
+        actions = rng.integers(0, venv.action_space.n, venv.num_envs) if hasattr(venv.action_space, "n") else \
+            rng.uniform(-1, 1, (venv.num_envs, *venv.action_space.shape)).astype(np.float32)
+        obs, rew, done, infos = venv.step(actions)
+        terminal = [info.get("terminal_observation") for info in infos]
+        out.append((obs, rew, done, [t for t in terminal if t is not None],
+                    [info.get("TimeLimit.truncated", False) for info in infos]))
+    venv.close()
+    return out
+
+
+def _same(a, b):
+    assert np.array_equal(a[0], b[0])
+    for x, y in zip(a[1:], b[1:]):
+        assert np.array_equal(x[0], y[0]) and np.array_equal(x[1], y[1]) and np.array_equal(x[2], y[2])
+        assert len(x[3]) == len(y[3]) and all(np.array_equal(p, q) for p, q in zip(x[3], y[3]))
+        assert x[4] == y[4]
+
+
+@pytest.mark.parametrize("workers", [1, 2, 3])
+def test_batched_envs_step_exactly_like_dummy_vec_env(workers):
+    fn = lambda: make_minigrid(8, "coords")  # noqa: E731  (episodes end often: auto-resets are exercised)
+    reference = _rollout(make_vec_env(fn, n_envs=5, seed=3, vec_env_cls=DummyVecEnv))
+    batched = make_vec_env(fn, n_envs=5, seed=3, vec_env_cls=BatchedSubprocVecEnv, vec_env_kwargs={"workers": workers})
+    assert batched.workers == workers
+    got = _rollout(batched)
+    _same(reference, got)
+    assert sum(len(x[3]) for x in got[1:]) > 0  # some episodes ended
+
+
+@pytest.mark.slow  # ~20 s on a quiet machine: three trainings, Meta-World envs in subprocesses
+def test_meta_world_training_is_identical_with_batched_subproc_and_dummy_envs():
+    """Same seed, same steps: the same PPO parameters from all three VecEnvs."""
+    scenario = scenario_spec("metaworld/window-close")
+
+    def train(cls, **kwargs):
+        venv = make_vec_env(scenario.victim_env.make, n_envs=4, seed=0, vec_env_cls=cls, vec_env_kwargs=kwargs)
+        model = PPO("MlpPolicy", venv, n_steps=64, batch_size=128, n_epochs=1, seed=0, device="cpu",
+                    policy_kwargs={"net_arch": [32]})
+        model.learn(512)
+        venv.close()
+        return parameter_digest(model)
+
+    digest = train(DummyVecEnv)
+    assert train(BatchedSubprocVecEnv, workers=2) == digest
+    assert train(SubprocVecEnv) == digest
+
+
+def test_attribute_calls_reach_the_right_env_and_worker_errors_surface():
+    venv = make_vec_env(lambda: make_minigrid(8, "coords"), n_envs=4, seed=0, vec_env_cls=BatchedSubprocVecEnv,
+                        vec_env_kwargs={"workers": 2})
+    try:
+        venv.set_attr("bench_tag", 7, indices=[1, 2])
+        assert venv.get_attr("bench_tag", indices=[1, 2]) == [7, 7]
+        assert len(venv.env_method("reset", indices=[3])) == 1
+        assert venv.env_is_wrapped(DummyVecEnv) == [False] * 4
+        with pytest.raises(RuntimeError, match="worker failed"):
+            venv.get_attr("no_such_attribute", indices=[0])
+    finally:
+        venv.close()
