@@ -84,6 +84,26 @@ def test_env_workers_and_reused_envs_give_the_same_episodes(smoke_victim):
     assert run(True) == batched
 
 
+def test_a_narrower_in_process_cell_steps_the_leading_envs_of_the_wider_pool(smoke_victim):
+    """Batch-all attacks pool 50 envs, the others 8: one pool per env_ref, the same episodes."""
+    from harness.engine.evaluate import _POOL, close_pool, pooled_eval_venv
+
+    env = scenario_spec("smoke/point-reach").adversary_env
+
+    def run(width):
+        return [e["return"] for e in evaluate(smoke_victim, env, episodes=6, eval_seed=5, attack=make_attack("random"),
+                                              epsilon=0.3, attack_seed=1, workers=width, subprocess=False,
+                                              show_progress=False).episodes]
+
+    close_pool()
+    fresh = run(3)
+    close_pool()
+    wide = pooled_eval_venv(env, 6, False)
+    assert run(3) == fresh and run(6) == fresh  # 3 of the 6 pooled envs, then all 6
+    assert list(_POOL.values()) == [wide] and wide.num_envs == 6  # no second pool for the narrower width
+    close_pool()
+
+
 def test_reused_metaworld_envs_give_the_same_episodes():
     import gymnasium as gym
 

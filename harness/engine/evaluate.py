@@ -59,19 +59,47 @@ def make_eval_venv(fns, subprocess: bool = True):
     return gym.vector.SyncVectorEnv(fns, autoreset_mode=gym.vector.AutoresetMode.DISABLED)
 
 
-_POOL: dict[tuple[Any, int, bool], Any] = {}
+_POOL: dict[tuple[Any, str, int | None], Any] = {}
+
+
+def _pool_key(env_ref: EnvRef, n: int, subprocess: bool) -> tuple[Any, str, int | None]:
+    """In-process envs of one env_ref share one pooled venv whatever the width (a narrower request
+    uses its leading envs); subprocess-batched ones are pooled per width."""
+    from harness.engine.vector import default_workers
+
+    batched = subprocess and n > 1 and default_workers(n) > 1
+    return (env_ref, "batched", n) if batched else (env_ref, "sync", None)
 
 
 def pooled_eval_venv(env_ref: EnvRef, n: int, subprocess: bool = True):
     """The evaluator's vector env of ``n`` copies of ``env_ref``, kept for the next cell of this
     process: building Meta-World envs (parsing their MuJoCo XML) costs about 0.2 s each, a
     tenth of a 50-episode cell.  Every episode starts with a seeded reset, so a cell's records
-    do not depend on what the envs ran before (tested)."""
-    key = (env_ref, n, subprocess)
+    do not depend on what the envs ran before (tested).
+
+    In-process envs are kept once per env_ref at the widest width asked for: the attacks that
+    batch every episode ask for 50, the others for 8, which then step the first 8 of the 50 —
+    a Meta-World env holds about 22 MB, and two pools per env_ref had put the default job's peak
+    memory over 4 GiB (``python benchmarks/run_cost.py quick``)."""
+    key = _pool_key(env_ref, n, subprocess)
     venv = _POOL.get(key)
-    if venv is None or getattr(venv, "closed", False):
-        venv = _POOL[key] = make_eval_venv([env_ref.make for _ in range(n)], subprocess)
+    if venv is not None and not getattr(venv, "closed", False):
+        if venv.num_envs == n:
+            return venv
+        if key[1] == "sync" and venv.num_envs > n:
+            return gym.vector.SyncVectorEnv([lambda e=e: e for e in venv.envs[:n]],
+                                            autoreset_mode=gym.vector.AutoresetMode.DISABLED)
+        venv.close()
+    venv = _POOL[key] = make_eval_venv([env_ref.make for _ in range(n)], subprocess)
     return venv
+
+
+def _discard_pooled(env_ref: EnvRef, n: int, subprocess: bool, venv) -> None:
+    """A failed cell may leave its envs mid-step: close them (and the pooled venv they belong to)."""
+    pooled = _POOL.pop(_pool_key(env_ref, n, subprocess), None)
+    for v in (venv, pooled):
+        if v is not None and not getattr(v, "closed", False):
+            v.close()
 
 
 def close_pool() -> None:
@@ -166,8 +194,7 @@ def evaluate(victim: Victim, env_ref: EnvRef, *, episodes: int, eval_seed: int,
                 attack.episode_start(done)
         progress.close()
     except BaseException:
-        _POOL.pop((env_ref, n, subprocess), None)  # a failed cell may leave its envs mid-step
-        venv.close()
+        _discard_pooled(env_ref, n, subprocess, venv)
         raise
     out.sort(key=lambda e: e["index"])
     return EvalResult(out, ball, time.perf_counter() - start)
