@@ -1,7 +1,10 @@
 """Executors measured in one run: serial vs local vs Ray on a grid of independent jobs, the
 cost of a cached re-run, and peak memory.  Prints ratios (run on a quiet machine).
 
-    python benchmarks/executors.py [--defenses ppo,tdrt,sa-ppo] [--workers 2]
+    python benchmarks/executors.py [--defenses ppo,tdrt,sa-ppo] [--workers 2] [--scenarios smoke/point-reach]
+
+The default grid is seconds of work per job, where a pool's start-up shows; ``--scenarios
+metaworld/window-close --episodes 10`` gives jobs of 5-15 s, closer to real ones.
 """
 
 from __future__ import annotations
@@ -30,9 +33,13 @@ def main() -> None:
     p.add_argument("--defenses", default="ppo,tdrt,sa-ppo")
     p.add_argument("--workers", default="2")
     p.add_argument("--executors", default="serial,local,ray")
+    p.add_argument("--scenarios", default="smoke/point-reach")
+    p.add_argument("--episodes", default=None, help="episodes per cell (default: the protocol's 50)")
     args = p.parse_args()
-    grid = ["run", "--defense", args.defenses, "--reference", "none", "--attacks", "random", "--suite", "smoke",
-            "--budget", "smoke", "--no-progress", "--zoo", "none"]
+    grid = ["run", "--defense", args.defenses, "--reference", "none", "--attacks", "random", "--scenarios",
+            args.scenarios, "--budget", "smoke", "--no-progress", "--zoo", "none"]
+    if args.episodes:
+        grid += ["--episodes", args.episodes]
     with tempfile.TemporaryDirectory() as tmp:
         times = {}
         for executor in args.executors.split(","):
