@@ -14,41 +14,29 @@ each env is stepped exactly as it would be alone.
 from __future__ import annotations
 
 import multiprocessing
-import traceback
 from typing import Any, Callable
 
 import gymnasium as gym
 import numpy as np
 
+from harness.core import workers
 from harness.core.cores import default_workers, set_cores  # noqa: F401  (re-exported: executors set a job's share)
 
 
 def _worker(conn, fns: list[Callable[[], gym.Env]]) -> None:
-    envs = []
-    try:
+    def setup():
         envs = [fn() for fn in fns]
-        conn.send(("ok", (envs[0].observation_space, envs[0].action_space)))
-        while True:
-            command, payload = conn.recv()
-            if command == "step":
-                results = [env.step(a) for env, a in zip(envs, payload)]
-                conn.send(("ok", results))
-            elif command == "reset":
-                seeds, mask = payload
-                conn.send(("ok", [env.reset(seed=s) if m else None for env, s, m in zip(envs, seeds, mask)]))
-            elif command == "close":
-                break
-    except (EOFError, KeyboardInterrupt):
-        pass
-    except BaseException:  # noqa: BLE001 — the parent raises it with the worker's traceback
-        try:
-            conn.send(("error", traceback.format_exc()))
-        except OSError:
-            pass
-    finally:
-        for env in envs:
-            env.close()
-        conn.close()
+        return envs, (envs[0].observation_space, envs[0].action_space)
+
+    def handle(envs, command, payload):
+        if command == "step":
+            return [env.step(a) for env, a in zip(envs, payload)]
+        if command == "reset":
+            seeds, mask = payload
+            return [env.reset(seed=s) if m else None for env, s, m in zip(envs, seeds, mask)]
+        raise ValueError(f"unknown command {command!r}")
+
+    workers.serve(conn, setup, handle, lambda envs: [env.close() for env in envs])
 
 
 class BatchedVectorEnv:
@@ -76,14 +64,7 @@ class BatchedVectorEnv:
         self.closed = False
 
     def _gather(self) -> list[Any]:
-        out = []
-        for conn in self._conns:
-            status, value = conn.recv()
-            if status == "error":
-                self.close()
-                raise RuntimeError(f"an environment worker failed:\n{value}")
-            out.append(value)
-        return out
+        return workers.gather(self._conns, self.close)
 
     def reset(self, seed: int | list[int | None] | None = None, options: dict[str, Any] | None = None):
         seeds = seed if isinstance(seed, list) else [None if seed is None else seed + i for i in range(self.num_envs)]
@@ -114,15 +95,7 @@ class BatchedVectorEnv:
     def close(self) -> None:
         if getattr(self, "closed", True) and not self._procs:
             return
-        for conn in self._conns:
-            try:
-                conn.send(("close", None))
-            except OSError:
-                pass
-        for proc in self._procs:
-            proc.join(timeout=10)
-            if proc.is_alive():
-                proc.kill()
+        workers.stop(self._conns, self._procs)
         self._conns, self._procs, self.closed = [], [], True
 
 

@@ -15,7 +15,6 @@ depend on it.
 from __future__ import annotations
 
 import multiprocessing
-import traceback
 from typing import Any, Callable, Sequence
 
 import gymnasium as gym
@@ -23,47 +22,40 @@ import numpy as np
 from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv
 from stable_baselines3.common.vec_env.base_vec_env import CloudpickleWrapper
 
+from harness.core import workers
+
+
+def _handle(venv: DummyVecEnv, command: str, data: Any) -> Any:
+    if command == "step":
+        venv.step_async(data)
+        return venv.step_wait()
+    if command == "reset":
+        seeds, options = data
+        venv._seeds, venv._options = list(seeds), list(options)  # DummyVecEnv.reset reads and clears them
+        return venv.reset()
+    if command == "get_attr":
+        name, indices = data
+        return venv.get_attr(name, indices)
+    if command == "set_attr":
+        name, value, indices = data
+        return venv.set_attr(name, value, indices)
+    if command == "env_method":
+        name, args, kwargs, indices = data
+        return venv.env_method(name, *args, indices=indices, **kwargs)
+    if command == "is_wrapped":
+        cls, indices = data
+        return venv.env_is_wrapped(cls, indices)
+    raise ValueError(f"unknown command {command!r}")
+
 
 def _worker(remote, parent_remote, fns: CloudpickleWrapper) -> None:
     parent_remote.close()
-    venv = None
-    try:
+
+    def setup():
         venv = DummyVecEnv(fns.var)
-        remote.send(("ok", (venv.observation_space, venv.action_space)))
-        while True:
-            command, data = remote.recv()
-            if command == "step":
-                venv.step_async(data)
-                remote.send(("ok", venv.step_wait()))
-            elif command == "reset":
-                seeds, options = data
-                venv._seeds, venv._options = list(seeds), list(options)  # DummyVecEnv.reset reads and clears them
-                remote.send(("ok", venv.reset()))
-            elif command == "get_attr":
-                name, indices = data
-                remote.send(("ok", venv.get_attr(name, indices)))
-            elif command == "set_attr":
-                name, value, indices = data
-                remote.send(("ok", venv.set_attr(name, value, indices)))
-            elif command == "env_method":
-                name, args, kwargs, indices = data
-                remote.send(("ok", venv.env_method(name, *args, indices=indices, **kwargs)))
-            elif command == "is_wrapped":
-                cls, indices = data
-                remote.send(("ok", venv.env_is_wrapped(cls, indices)))
-            elif command == "close":
-                break
-    except (EOFError, KeyboardInterrupt):
-        pass
-    except BaseException:  # noqa: BLE001 — the parent raises it with the worker's traceback
-        try:
-            remote.send(("error", traceback.format_exc()))
-        except OSError:
-            pass
-    finally:
-        if venv is not None:
-            venv.close()
-        remote.close()
+        return venv, (venv.observation_space, venv.action_space)
+
+    workers.serve(remote, setup, _handle, lambda venv: venv.close())
 
 
 class BatchedSubprocVecEnv(VecEnv):
@@ -95,14 +87,7 @@ class BatchedSubprocVecEnv(VecEnv):
         return len(self.remotes)
 
     def _gather(self, remotes) -> list[Any]:
-        out = []
-        for remote in remotes:
-            status, value = remote.recv()
-            if status == "error":
-                self.close()
-                raise RuntimeError(f"an environment worker failed:\n{value}")
-            out.append(value)
-        return out
+        return workers.gather(remotes, self.close)
 
     def _shares(self, indices) -> list[tuple[int, list[int], list[int]]]:
         """(worker, positions in the request, env indices local to that worker) for ``indices``."""
@@ -155,15 +140,7 @@ class BatchedSubprocVecEnv(VecEnv):
                     remote.recv()
                 except (EOFError, OSError):
                     pass
-        for remote in self.remotes:
-            try:
-                remote.send(("close", None))
-            except OSError:
-                pass
-        for proc in self.processes:
-            proc.join(timeout=10)
-            if proc.is_alive():
-                proc.kill()
+        workers.stop(self.remotes, self.processes)
         self.closed = True
 
     def get_attr(self, attr_name: str, indices=None) -> list[Any]:
