@@ -29,13 +29,15 @@ VARIANTS = [("ppo", {}), ("tdrt", {"solver": "pgd"}), ("tdrt", {"solver": "ibp"}
 
 
 def measure(scenario_id: str = "metaworld/window-close", steps: int = 40_000,
-            solvers: tuple[str, ...] = ("pgd", "ibp", "crown-ibp")) -> dict:
+            solvers: tuple[str, ...] = ("pgd", "ibp", "crown-ibp"), defenses: tuple[str, ...] | None = None) -> dict:
     """Training wall time of each defense variant and its ratio to ``ppo`` at equal steps, in this one run."""
     scenario = scenario_spec(scenario_id)
     budget = Budget("benchmark", scenario.family, steps)
     times = {}
     for defense_id, config in VARIANTS:
         if "solver" in config and config["solver"] not in solvers:
+            continue
+        if defenses is not None and defense_id not in defenses and defense_id != "ppo":  # ppo: the baseline
             continue
         defense = make_defense(defense_id, **config)
         with tempfile.TemporaryDirectory() as tmp:
@@ -60,8 +62,10 @@ def main() -> None:
     p.add_argument("--scenario", default="metaworld/window-close")
     p.add_argument("--steps", type=int, default=40_000)
     p.add_argument("--solvers", default="pgd,ibp,crown-ibp", help="tdrt solvers to time (sa-ppo: pgd)")
+    p.add_argument("--defenses", default=None, help="comma-separated defenses to time beside ppo (default: all)")
     args = p.parse_args()
-    print(report(measure(args.scenario, args.steps, tuple(args.solvers.split(",")))))
+    print(report(measure(args.scenario, args.steps, tuple(args.solvers.split(",")),
+                         tuple(args.defenses.split(",")) if args.defenses else None)))
 
 
 if __name__ == "__main__":
