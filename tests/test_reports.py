@@ -92,6 +92,16 @@ def test_tables_from_records(bench, mw_results, tmp_path):
     assert "\\textit{4543}" in strict and "$\\pm$" not in strict.split("\\midrule")[1]  # 2-episode records excluded
 
 
+def test_tables_from_a_run_without_the_ppo_row(bench, tmp_path):
+    """A run with --reference none has no ppo attack records: the plots are skipped, not a crash."""
+    rc, _, err = bench("run", "--defense", "tdrt", "--reference", "none", "--attacks", "random", "--suite", "smoke",
+                       "--budget", "smoke", "--episodes", "2", "--no-progress")
+    assert rc == 0, err
+    rc, _, err = bench("tables", "--results", str(tmp_path / "results"), "--out", str(tmp_path / "t"), "--any-protocol")
+    assert rc == 0, err
+    assert (tmp_path / "t" / "training_time.tex").exists()
+
+
 def test_bolding_follows_the_papers_rule(mw_results, tmp_path):
     from harness.reports.tables import Results, render_table, table_attack
     from harness.results import load_episodes, load_records

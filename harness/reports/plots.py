@@ -36,6 +36,8 @@ def _plot(df: pd.DataFrame, x: str, attacks: list[str], xlabel: str, out: Path, 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    if df.empty or "attack" not in df:
+        return []
     df = df[df["attack"].isin(attacks)]
     if df.empty:
         return []
@@ -95,11 +97,12 @@ def write_plots(results_dir: str | Path, out: str | Path, standard_only: bool = 
     attacked = df[(df["kind"] == "attack") & (df["defense"] == "ppo")].copy()
     out = Path(out)
     paths = []
-    plain = attacked[attacked["attack_config"].apply(lambda c: not c)]
+    # (an empty frame's apply returns a frame, not a mask: a run with --reference none has no ppo attacks)
+    plain = attacked[attacked["attack_config"].apply(lambda c: not c).astype(bool)] if len(attacked) else attacked
     paths += _plot(plain, "epsilon", ["bia-ilfd", "bia-ilfo"], "attack budget ε", out, "bia_vs_epsilon")
     paths += _plot(plain, "epsilon", ["targeted-pgd"], "attack budget ε", out, "targeted_pgd_vs_epsilon")
     demos = attacked.copy()
-    demos["demo_episodes"] = demos["attack_config"].apply(lambda c: (c or {}).get("demo_episodes", 20))
+    demos["demo_episodes"] = [(c or {}).get("demo_episodes", 20) for c in demos["attack_config"]]
     demos = demos[demos["attack"].isin(["bia-ilfd", "bia-ilfo"]) & (demos["epsilon"] == 0.3)]
     paths += _plot(demos, "demo_episodes", ["bia-ilfd", "bia-ilfo"], "demonstration episodes", out, "bia_vs_demos")
     curves = load_curves(results_dir)
