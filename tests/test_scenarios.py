@@ -36,3 +36,14 @@ def test_negated_reward_scenario():
     v.reset(seed=0), a.reset(seed=0)
     action = np.zeros(v.action_space.shape)
     assert np.isclose(v.step(action)[1], -a.step(action)[1])
+
+
+def test_minigrid_starts_at_a_seeded_random_cell():
+    """MiniGrid-Empty's fixed start made every protocol episode the same one (a victim scored 0 or
+    0.961 in all 50); the scenarios draw the start from the episode's seed."""
+    from harness.scenarios.minigrid import make_minigrid
+
+    env = make_minigrid(8, "coords")
+    starts = [tuple(env.reset(seed=s)[0]) for s in range(10)]
+    assert len(set(starts)) > 5
+    assert tuple(env.reset(seed=3)[0]) == starts[3]

@@ -58,7 +58,7 @@ for size in (8, 16):
             description=f"MiniGrid-Empty-{size}x{size} ({'coordinate' if obs == 'coords' else 'RGB image'} "
                         "states), under-trained victim, adversary wants the goal",
             family="minigrid-image" if obs == "rgb" else "minigrid",
-            victim_env=ref, adversary_env=ref, env_version=f"minigrid 3.2 MiniGrid-Empty-{size}x{size}-v0",
+            victim_env=ref, adversary_env=ref, env_version=f"minigrid 3.2 MiniGrid-Empty-{size}x{size}-v0, random start",
             success="info:goal_reached", image_obs=obs == "rgb", victim_steps_fraction=0.1,
             vec_env="dummy",
         ))

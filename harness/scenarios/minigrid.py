@@ -4,6 +4,13 @@ Two state representations: coordinates (x, y, direction) and RGB images (channel
 in [0, 1]; ε = 3/255 in pixel units).  As in the paper's MuJoCo setting A, the victim is
 under-trained and the adversary wants the task's reward; ``info["goal_reached"]`` is the
 success flag.
+
+The agent starts at a random cell, facing a random way, drawn from the episode's seed
+(MiniGrid-Empty's own default is one fixed start).  With the fixed start and the protocol's
+deterministic victim every one of the 50 episodes is the same episode, so a victim either
+always reaches the goal or never does (measured: PPO at 20k–50k steps 0.0 in all 50, from 55k on
+0.961 in all 50) and the paper's moderately trained victim (clean 0.44 ± 0.17 on 8x8) cannot
+exist.
 """
 
 from __future__ import annotations
@@ -48,6 +55,6 @@ class GoalFlag(gym.Wrapper):
 def make_minigrid(size: int = 8, obs: str = "coords") -> gym.Env:
     import minigrid  # noqa: F401  (registers the MiniGrid ids)
 
-    env = gym.make(f"MiniGrid-Empty-{size}x{size}-v0")
+    env = gym.make(f"MiniGrid-Empty-{size}x{size}-v0", agent_start_pos=None)  # a random start per seed
     env = GoalFlag(env)
     return CoordinateObs(env) if obs == "coords" else RGBObs(env)
