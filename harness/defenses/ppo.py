@@ -54,6 +54,10 @@ class PPODefense(Defense):
         """Extra constructor arguments for :attr:`algorithm` (defense-specific)."""
         return {}
 
+    def save_extras(self, model: PPO, ctx: TrainContext) -> dict[str, Any]:
+        """Files a defense keeps beside the trained model in ``ctx.out_dir``; returns metadata."""
+        return {}
+
     def build_model(self, venv: VecEnv, hp: dict[str, Any], ctx: TrainContext) -> PPO:
         return self.algorithm(**ppo_kwargs(hp, venv, ctx.seed), **self.algorithm_kwargs(ctx))
 
@@ -77,7 +81,7 @@ class PPODefense(Defense):
         wall = time.perf_counter() - start
         model.save(ctx.out_dir / "model.zip")
         meta: dict[str, Any] = {"timesteps": int(model.num_timesteps), "train_wall_time_s": wall,
-                                "algorithm": type(model).__name__}
+                                "algorithm": type(model).__name__, **self.save_extras(model, ctx)}
         if normalize:
             normalizer = ObsNormalizer.from_vec_normalize(venv, ctx.protocol.obs_std_floor)  # type: ignore[arg-type]
             (ctx.out_dir / "normalizer.json").write_text(json.dumps(normalizer.to_dict()))

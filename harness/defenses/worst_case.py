@@ -53,6 +53,7 @@ import torch.nn.functional as F
 from gymnasium import spaces
 
 from harness.core.errors import ConfigError, UnsupportedError
+from harness.core.protocol import Protocol
 from harness.defenses.base import TrainContext
 from harness.defenses.ppo import PPODefense
 from harness.defenses.smoothing.algorithm import SmoothedPPO
@@ -322,9 +323,9 @@ class WorstCasePPO(SmoothedPPO):
         if self.smoothing.lam == 0 or epsilon <= 0:
             return th.zeros(())
         obs = batch.observations.float()
-        weights = self.importance_weights(obs) if self.worst_case.importance else None
+        weights = self.importance_weights(obs) if self.worst_case.importance else None  # None: uniform
         return smoothing_regularizer(self.policy, obs, batch.timesteps, self.smoothing, epsilon, discount, beta,
-                                     weights=weights if weights is not None else th.ones(len(obs)))
+                                     weights=weights)
 
 
 class WorstCaseDefense(PPODefense):
@@ -355,7 +356,9 @@ class WorstCaseDefense(PPODefense):
     def worst_case_config(self, epsilon: float | None = None) -> WorstCaseConfig:
         values = self.resolved_settings()
         chosen = values.pop("epsilon")
-        return WorstCaseConfig(epsilon=chosen if chosen is not None else (0.3 if epsilon is None else epsilon), **values)
+        if chosen is None:
+            chosen = Protocol().epsilon if epsilon is None else epsilon
+        return WorstCaseConfig(epsilon=chosen, **values)
 
     def cache_config(self, scenario) -> dict[str, Any]:
         return {**super().cache_config(scenario), "worst_case": self.resolved_settings()}
@@ -363,15 +366,9 @@ class WorstCaseDefense(PPODefense):
     def algorithm_kwargs(self, ctx: TrainContext) -> dict[str, Any]:
         return {"worst_case": self.worst_case_config(ctx.protocol.epsilon_for(ctx.scenario.image_obs))}
 
-    def build_model(self, venv, hp, ctx):
-        self._model = super().build_model(venv, hp, ctx)
-        return self._model
-
-    def train(self, ctx: TrainContext) -> dict[str, Any]:
-        meta = super().train(ctx)
-        model: WorstCasePPO = self._model
+    def save_extras(self, model: WorstCasePPO, ctx: TrainContext) -> dict[str, Any]:
         th.save({name: c.state_dict() for name, c in model.critics.items()}, ctx.out_dir / "critics.pt")
         (ctx.out_dir / "worst_case_history.json").write_text(json.dumps(model.history))
         last = model.history[-1] if model.history else {}
-        return {**meta, "worst_case": dataclasses.asdict(model.worst_case),
+        return {"worst_case": dataclasses.asdict(model.worst_case),
                 "final_worst_case_gap": last.get("worst_case_gap"), "final_worst_below_q": last.get("worst_below_q")}

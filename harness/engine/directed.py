@@ -57,13 +57,12 @@ def pa_ad_actor(policy, s: th.Tensor, direction: th.Tensor, epsilon: float, step
     return x.detach()
 
 
-def pa_ad_perturb(director, policy, s: np.ndarray, epsilon: float, steps: int,
-                  pixel_range: tuple[float, float] | None = None) -> np.ndarray:
-    """The director picks d for each state, the actor finds ŝ (one batched call)."""
+def pa_ad_perturb(director, policy, s: np.ndarray, epsilon: float, steps: int) -> np.ndarray:
+    """The director picks d for each state, the actor finds ŝ (one batched call; the harness
+    projects it into the ball and the pixel range)."""
     d, _ = director.predict(s, deterministic=True)
-    low, high = pixel_range or (None, None)
     x = pa_ad_actor(policy, th.as_tensor(s), th.as_tensor(np.clip(d, -1, 1), dtype=th.float32).reshape(len(s), -1),
-                    epsilon, steps, low, high)
+                    epsilon, steps)
     return x.numpy().astype(s.dtype, copy=False)
 
 

@@ -46,13 +46,20 @@ def episode_rng(attack_seed: int, episode: int) -> np.random.Generator:
     return np.random.default_rng([attack_seed, episode])
 
 
+def _batched(n: int, subprocess: bool) -> bool:
+    """Whether ``n`` envs step in worker processes: asked for, more than one, and this job has cores to spare."""
+    from harness.engine.vector import default_workers
+
+    return subprocess and n > 1 and default_workers(n) > 1
+
+
 def make_eval_venv(fns, subprocess: bool = True):
     """The evaluator's vector env: several envs per worker process (:mod:`harness.engine.vector`)
     for heavy simulators, all in this process for tiny ones or when this job has one core; no
     autoreset either way (and the same episodes either way)."""
-    from harness.engine.vector import BatchedVectorEnv, default_workers
+    from harness.engine.vector import BatchedVectorEnv
 
-    if subprocess and len(fns) > 1 and default_workers(len(fns)) > 1:
+    if _batched(len(fns), subprocess):
         return BatchedVectorEnv(fns)
     # one core for this job (e.g. one of two side by side on two cores): workers would only add
     # round trips, so the envs step here
@@ -65,10 +72,7 @@ _POOL: dict[tuple[Any, str, int | None], Any] = {}
 def _pool_key(env_ref: EnvRef, n: int, subprocess: bool) -> tuple[Any, str, int | None]:
     """In-process envs of one env_ref share one pooled venv whatever the width (a narrower request
     uses its leading envs); subprocess-batched ones are pooled per width."""
-    from harness.engine.vector import default_workers
-
-    batched = subprocess and n > 1 and default_workers(n) > 1
-    return (env_ref, "batched", n) if batched else (env_ref, "sync", None)
+    return (env_ref, "batched", n) if _batched(n, subprocess) else (env_ref, "sync", None)
 
 
 def pooled_eval_venv(env_ref: EnvRef, n: int, subprocess: bool = True):

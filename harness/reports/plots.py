@@ -36,8 +36,6 @@ def _plot(df: pd.DataFrame, x: str, attacks: list[str], xlabel: str, out: Path, 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    if df.empty or "attack" not in df:
-        return []
     df = df[df["attack"].isin(attacks)]
     if df.empty:
         return []
@@ -97,8 +95,9 @@ def write_plots(results_dir: str | Path, out: str | Path, standard_only: bool = 
     attacked = df[(df["kind"] == "attack") & (df["defense"] == "ppo")].copy()
     out = Path(out)
     paths = []
-    # (an empty frame's apply returns a frame, not a mask: a run with --reference none has no ppo attacks)
-    plain = attacked[attacked["attack_config"].apply(lambda c: not c).astype(bool)] if len(attacked) else attacked
+    # a boolean mask even when empty (no ppo attack records: --reference none); an empty object-typed
+    # series would select columns instead
+    plain = attacked[attacked["attack_config"].apply(lambda c: not c).astype(bool)]
     paths += _plot(plain, "epsilon", ["bia-ilfd", "bia-ilfo"], "attack budget ε", out, "bia_vs_epsilon")
     paths += _plot(plain, "epsilon", ["targeted-pgd"], "attack budget ε", out, "targeted_pgd_vs_epsilon")
     demos = attacked.copy()

@@ -116,7 +116,3 @@ class SmoothedPPO(PPO):
             self.logger.record("train/clip_range_vf", clip_range_vf)
         self.logger.record("train/smoothing_regularizer", np.mean(reg_values))
         self.logger.record("train/smoothing_epsilon", epsilon)
-        self.after_update()
-
-    def after_update(self) -> None:
-        """Called at the end of every update (extra logs)."""
