@@ -208,3 +208,41 @@ def test_bia_with_gradient_penalty_fits_on_the_smoke_scenario(bench, tmp_path):
     training = record["adversary"]["training"]
     assert training["disc_grad_penalty"] == 10.0 and len(training["disc_accuracy"]) == training["rounds"]
     assert record["attack_variant"] == "bia-ilfd[disc_grad_penalty=10]"
+
+
+@pytest.mark.parametrize("gen_reward", ["gail", "logit"])
+def test_the_generators_reward_is_gails_or_the_discriminators_logit(gen_reward):
+    """GAIL's −log(1 − D) = softplus(logit) is ≈ e^logit on rows the discriminator is sure are the
+    generator's, so their differences vanish; ``gen_reward="logit"`` (DAC's log D − log(1 − D))
+    hands the generator the logit itself."""
+    import gymnasium as gym
+    from imitation.data.types import Trajectory
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
+    from harness.attacks.bia import _gail_class, make_reward_net
+
+    venv = DummyVecEnv([lambda: gym.make("Pendulum-v1")])
+    rng = np.random.default_rng(0)
+    demos = [Trajectory(obs=rng.normal(size=(11, 3)).astype(np.float32),
+                        acts=rng.uniform(-2, 2, size=(10, 1)).astype(np.float32), infos=None, terminal=True)]
+    net = make_reward_net(venv.observation_space, venv.action_space, use_action=True, discriminator="gail",
+                          hidden=[8], discount=0.99)
+    with th.no_grad():
+        for p in net.parameters():
+            p.normal_(0, 3)  # logits far from 0, where the two rewards differ most
+    trainer = _gail_class()(wrap_train=lambda v: v, gen_reward=gen_reward, demonstrations=demos, demo_batch_size=10,
+                            venv=venv, gen_algo=PPO("MlpPolicy", venv, n_steps=16, batch_size=16),
+                            reward_net=net, allow_variable_horizon=True)
+    s, a, s2 = rng.normal(size=(64, 3)), rng.uniform(-2, 2, size=(64, 1)), rng.normal(size=(64, 3))
+    done = np.zeros(64, bool)
+    logits = net.predict(s, a, s2, done)
+    given = trainer.venv_wrapped.reward_fn(s, a, s2, done)  # what the generator's env hands out
+    expected = logits if gen_reward == "logit" else np.logaddexp(0, logits)
+    np.testing.assert_allclose(given, expected, rtol=1e-5, atol=1e-6)
+    assert logits.min() < -5  # where GAIL's reward is flat and the logit is not
+
+
+def test_an_unknown_generator_reward_is_refused():
+    with pytest.raises(ValueError, match="gen_reward must be one of gail, logit"):
+        make_attack("bia-ilfd", gen_reward="wasserstein")

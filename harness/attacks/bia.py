@@ -20,6 +20,11 @@ GAIL discriminator.  AIRL's log π term is left out: it needs the composite poli
 log-probability of the victim's action, which a black-box adversary cannot compute (it
 does not know the victim's action distribution).  Generator: PPO (default) or SAC.
 
+The generator's reward (``gen_reward``): GAIL's −log(1 − D) (default, imitation's), which
+vanishes where the discriminator is sure — e^logit on the generator's rows — or DAC's
+log D − log(1 − D), the logit itself, which keeps ranking the generator's transitions when the
+discriminator separates them all.
+
 ``disc_grad_penalty`` (default 0: off) adds DAC's gradient penalty (Kostrikov et al., the
 paper's ILfD algorithm) to the discriminator loss: λ·E[(‖∇D(x̂)‖ − 1)²] at mixtures x̂ of
 demonstration and generator rows, with the gradient taken in the discriminator's normalised
@@ -79,10 +84,21 @@ def _gail_class():
         generator's reward normaliser) there, above imitation's wrappers.
         """
 
-        def __init__(self, *, wrap_train, grad_penalty: float = 0.0, **kwargs):
+        def __init__(self, *, wrap_train, grad_penalty: float = 0.0, gen_reward: str = "gail", **kwargs):
             self._wrap_train = wrap_train
             self.grad_penalty = grad_penalty
+            self.gen_reward = gen_reward
             super().__init__(**kwargs)
+
+        @property
+        def reward_train(self):
+            """The generator's reward: GAIL's −log(1 − D) (imitation's), or with
+            ``gen_reward="logit"`` the discriminator's logit log D − log(1 − D) (DAC's)."""
+            return self._reward_net if self.gen_reward == "logit" else self._processed_reward
+
+        @property
+        def reward_test(self):
+            return self.reward_train
 
         @property
         def venv_train(self) -> VecEnv:
@@ -216,12 +232,16 @@ class BIAAttack(Attack):
     observes_victim_actions = True  # ILfD
 
     SETTINGS = ("discriminator", "generator", "disc_lr", "disc_updates", "demo_batch_size", "disc_hidden",
-                "gen_lr", "sac_round_steps", "demo_episodes", "disc_grad_penalty", "noise_beta", "ppo")
+                "gen_lr", "sac_round_steps", "demo_episodes", "disc_grad_penalty", "gen_reward", "noise_beta", "ppo")
+    GEN_REWARDS = ("gail", "logit")
 
     def __init__(self, spec, **config: Any):
         check_imitation()
         super().__init__(spec, **config)
         noise_beta(spec.id, self.config)
+        if self.config.get("gen_reward", "gail") not in self.GEN_REWARDS:
+            raise ConfigError(f"{spec.id}: gen_reward must be one of {', '.join(self.GEN_REWARDS)}, "
+                              f"got {self.config['gen_reward']!r}")
         if self.config.get("generator") == "sac" and self.config.get("noise_beta"):
             raise ConfigError(f"{spec.id}: noise_beta applies to the PPO generator (generator = 'ppo')")
 
@@ -269,7 +289,7 @@ class BIAAttack(Attack):
         trainer = _gail_class()(
             wrap_train=wrap, demonstrations=demos, demo_batch_size=batch, venv=trainer_venv,
             gen_algo=gen_algo, reward_net=reward_net, n_disc_updates_per_round=cfg["disc_updates"],
-            grad_penalty=float(cfg.get("disc_grad_penalty", 0.0)),
+            grad_penalty=float(cfg.get("disc_grad_penalty", 0.0)), gen_reward=cfg.get("gen_reward", "gail"),
             disc_opt_kwargs={"lr": cfg["disc_lr"]}, gen_train_timesteps=round_steps,
             allow_variable_horizon=True, log_dir=log_dir,
             custom_logger=imitation_logger.configure(log_dir, format_strs=["csv"]))
@@ -303,6 +323,7 @@ class BIAAttack(Attack):
                 "generator": cfg["generator"].upper(), "discriminator": cfg["discriminator"],
                 "disc_lr": cfg["disc_lr"], "gen_lr": cfg["gen_lr"], "disc_updates": cfg["disc_updates"],
                 "disc_grad_penalty": float(cfg.get("disc_grad_penalty", 0.0)), "noise_beta": beta,
+                "gen_reward": cfg.get("gen_reward", "gail"),
                 "demo_episodes": len(demos), "disc_accuracy": accuracy}
 
     @staticmethod
