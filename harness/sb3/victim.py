@@ -22,6 +22,36 @@ from harness.sb3.normalization import ObsNormalizer
 SB3_ALGOS = ("ppo", "a2c", "sac", "td3", "ddpg", "dqn")
 
 
+def _deterministic_mean_action(policy) -> Callable[[np.ndarray], np.ndarray] | None:
+    """SB3's ``predict(obs, deterministic=True)`` for a Gaussian actor-critic on vector
+    observations, without the distribution objects and checks it builds on every call (three
+    quarters of its time on a 256×256 actor, by profile): the same modules in the same order —
+    features, actor latent, ``action_net`` (the mean), clipped to the action space — so the same
+    numbers (tests/test_victim_io.py).  None where another policy class or layout needs SB3's path."""
+    from stable_baselines3.common.distributions import DiagGaussianDistribution
+    from stable_baselines3.common.policies import ActorCriticPolicy
+    from stable_baselines3.common.torch_layers import FlattenExtractor
+
+    if (type(policy) is not ActorCriticPolicy or not isinstance(policy.action_dist, DiagGaussianDistribution)
+            or policy.squash_output or not isinstance(policy.action_space, gym.spaces.Box)
+            or not isinstance(policy.observation_space, gym.spaces.Box)
+            or not isinstance(policy.pi_features_extractor, FlattenExtractor)):
+        return None
+    obs_shape, act_shape = policy.observation_space.shape, policy.action_space.shape
+    low, high = policy.action_space.low, policy.action_space.high
+
+    @torch.no_grad()
+    def act(obs: np.ndarray) -> np.ndarray:
+        obs = np.asarray(obs)
+        single = obs.shape == obs_shape
+        x = torch.as_tensor(obs.reshape((-1, *obs_shape)), device=policy.device).float()
+        mean = policy.action_net(policy.mlp_extractor.forward_actor(policy.pi_features_extractor(x)))
+        actions = np.clip(mean.cpu().numpy().reshape((-1, *act_shape)), low, high)
+        return actions[0] if single else actions
+
+    return act
+
+
 class Victim:
     def __init__(self, observation_space: gym.Space, action_space: gym.Space,
                  normalizer: ObsNormalizer | Callable[[np.ndarray], np.ndarray] | None,
@@ -36,6 +66,7 @@ class Victim:
         self.policy = policy
         self.deterministic = deterministic
         self._act_fn = act_fn
+        self._mean_action = _deterministic_mean_action(policy) if deterministic and act_fn is None else None
         if isinstance(normalizer, ObsNormalizer):
             shape = observation_space.shape
             self.observation_space = gym.spaces.Box(-normalizer.clip, normalizer.clip, shape, np.float32)
@@ -52,6 +83,8 @@ class Victim:
         """Batched actions on normalised observations."""
         if self._act_fn is not None:
             return np.asarray(self._act_fn(obs))
+        if self._mean_action is not None:
+            return self._mean_action(obs)
         actions, _ = self.policy.predict(obs, deterministic=self.deterministic)  # type: ignore[union-attr]
         return actions
 
