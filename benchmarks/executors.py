@@ -2,9 +2,12 @@
 cost of a cached re-run, and peak memory.  Prints ratios (run on a quiet machine).
 
     python benchmarks/executors.py [--defenses ppo,tdrt,sa-ppo] [--workers 2] [--scenarios smoke/point-reach]
+                                   [--attacks random] [--budget smoke]
 
 The default grid is seconds of work per job, where a pool's start-up shows; ``--scenarios
-metaworld/window-close --episodes 10`` gives jobs of 5-15 s, closer to real ones.
+metaworld/window-close --episodes 10`` gives jobs of 5-15 s, closer to real ones; ``--scenarios
+minigrid/empty-8x8-coords --budget quick --attacks random,targeted-pgd,mad --defenses ppo,tdrt``
+is a real grid (victims and target trained, 50-episode cells), minutes per executor.
 """
 
 from __future__ import annotations
@@ -35,9 +38,11 @@ def main() -> None:
     p.add_argument("--executors", default="serial,local,ray")
     p.add_argument("--scenarios", default="smoke/point-reach")
     p.add_argument("--episodes", default=None, help="episodes per cell (default: the protocol's 50)")
+    p.add_argument("--attacks", default="random")
+    p.add_argument("--budget", default="smoke")
     args = p.parse_args()
-    grid = ["run", "--defense", args.defenses, "--reference", "none", "--attacks", "random", "--scenarios",
-            args.scenarios, "--budget", "smoke", "--no-progress", "--zoo", "none"]
+    grid = ["run", "--defense", args.defenses, "--reference", "none", "--attacks", args.attacks, "--scenarios",
+            args.scenarios, "--budget", args.budget, "--no-progress", "--zoo", "none"]
     if args.episodes:
         grid += ["--episodes", args.episodes]
     with tempfile.TemporaryDirectory() as tmp:
