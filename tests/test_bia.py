@@ -246,3 +246,23 @@ def test_the_generators_reward_is_gails_or_the_discriminators_logit(gen_reward):
 def test_an_unknown_generator_reward_is_refused():
     with pytest.raises(ValueError, match="gen_reward must be one of gail, logit"):
         make_attack("bia-ilfd", gen_reward="wasserstein")
+
+
+def test_imitation_steps_train_the_generator_that_long(bench, tmp_path, monkeypatch):
+    import harness.configs as configs
+
+    real = configs._load
+
+    def load(name):
+        table = real(name)
+        if name == "budgets":
+            table = {**table, "smoke": {**table["smoke"], "smoke": {**table["smoke"]["smoke"], "imitation_steps": 4096}}}
+        return table
+
+    monkeypatch.setattr(configs, "_load", load)
+    rc, _, err = bench("run", "--defense", "ppo", "--attacks", "bia-ilfd,sa-rl", "--suite", "smoke", "--budget", "smoke",
+                       "--episodes", "2", "--no-progress", "--executor", "serial")
+    assert rc == 0, err
+    steps = {r["attack"]: r["adversary"]["training"]["timesteps"] for r in iter_records(tmp_path / "results")
+             if r["kind"] == "attack"}
+    assert steps == {"bia-ilfd": 4096, "sa-rl": 2048}

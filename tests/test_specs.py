@@ -74,3 +74,34 @@ def test_every_job_key_is_its_spec_hash():
         assert all(d in {j.key for j in jobs} for d in job.deps)  # the graph is closed
     kinds = [j.spec.get("kind") for j in jobs if j.kind == "evaluate"]
     assert kinds.count("unattacked") == 1 and kinds.count("target") == 1
+
+
+def test_imitation_steps_set_the_bia_generators_budget_only(monkeypatch):
+    """budgets.toml's ``imitation_steps`` trains BIA's generator that long (its fit key and its
+    recorded steps move); SA-RL and PA-AD keep ``adversary_steps``; absent, nothing moves."""
+    import harness.configs as configs
+
+    def fits(extra):
+        real = configs._load
+
+        def load(name):
+            table = real(name)
+            if name == "budgets":
+                table = {**table, "quick": {**table["quick"], **extra}}
+            return table
+
+        monkeypatch.setattr(configs, "_load", load)
+        request = RunRequest((("ppo", {}),), (("sa-rl", {}), ("pa-ad", {}), ("bia-ilfd", {}), ("bia-ilfo", {})),
+                             ("metaworld/window-close",), "quick", (0,), Protocol())
+        jobs = {j.label: j for j in plan(request) if j.kind == "fit_adversary"}
+        monkeypatch.undo()
+        return jobs
+
+    default, longer = fits({}), fits({"imitation_steps": 1_500_000})
+    for label, job in default.items():
+        bia = "bia-" in label
+        assert (longer[label].key != job.key) == bia, label
+        assert longer[label].spec["adversary_steps"] == (1_500_000 if bia else 300_000), label
+        assert job.spec["adversary_steps"] == 300_000
+    assert default["fit bia-ilfd adversary against ppo on metaworld/window-close (seed 0)"].key.startswith(
+        "48c2b5a79172")  # the zoo's: unchanged while imitation_steps is unset

@@ -123,6 +123,11 @@ class Attack:
         """Raise :class:`harness.core.errors.UnsupportedError` (with the reason) for a victim the
         attack cannot run against; the harness calls it for external victims before any job runs."""
 
+    def fit_budget(self, budget):
+        """The budget this attack's adversary trains under (``budget.adversary_steps`` steps);
+        an attack whose adversary learns another way may take another profile entry."""
+        return budget
+
     def fit(self, ctx: FitContext) -> dict[str, Any]:
         raise NotImplementedError(f"attack {self.spec.id!r} has needs_fit but no fit()")
 

@@ -35,6 +35,7 @@ is flat; REFERENCE-NOTES).
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from importlib import metadata
 from pathlib import Path
@@ -244,6 +245,13 @@ class BIAAttack(Attack):
                               f"got {self.config['gen_reward']!r}")
         if self.config.get("generator") == "sac" and self.config.get("noise_beta"):
             raise ConfigError(f"{spec.id}: noise_beta applies to the PPO generator (generator = 'ppo')")
+
+    def fit_budget(self, budget):
+        """The generator trains ``imitation_steps`` (budgets.toml) where the profile sets them:
+        imitating demonstrations through a discriminator learns slower than SA-RL's task reward."""
+        if not budget.imitation_steps:
+            return budget
+        return dataclasses.replace(budget, adversary_steps=budget.imitation_steps)
 
     def resolved_settings(self, family: str) -> dict[str, Any]:
         return {**bia_settings(family), **{k: v for k, v in self.config.items() if k != "ppo"}}

@@ -30,6 +30,8 @@ class Budget:
     victim_steps: int
     target_steps: int = 0
     adversary_steps: int = 0
+    imitation_steps: int = 0
+    """Generator steps of an adversary learned by imitation (BIA); 0: ``adversary_steps``."""
     curve_points: int = 0
     """Points of a learned adversary's learning curve (0: none); they do not change the adversary."""
     curve_episodes: int = 0
@@ -46,7 +48,7 @@ def load_budget(name: str, family: str) -> Budget:
     values.update(profile.get(family, {}))
     return Budget(name=name, family=family, victim_steps=int(values["victim_steps"]),
                   target_steps=int(values["target_steps"]), adversary_steps=int(values["adversary_steps"]),
-                  curve_points=int(values.get("curve_points", 0)), curve_episodes=int(values.get("curve_episodes", 0)))
+                  imitation_steps=int(values.get("imitation_steps", 0)), curve_points=int(values.get("curve_points", 0)), curve_episodes=int(values.get("curve_episodes", 0)))
 
 
 def budget_description(name: str) -> str:

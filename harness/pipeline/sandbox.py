@@ -173,6 +173,9 @@ class SandboxedAttack:
     def cache_config(self, scenario) -> dict[str, Any]:
         return self._plan.cache_config(scenario)
 
+    def fit_budget(self, budget):
+        return getattr(self._plan, "fit_budget", lambda b: b)(budget)
+
     def demo_episodes(self, protocol) -> int:
         return self._plan.demo_episodes(protocol)
 
