@@ -22,6 +22,12 @@ def test_zoo_round_trip_seeds_a_fresh_cache_with_identical_results(bench, tmp_pa
                for e in manifest["artifacts"])
     rc, out, _ = bench("zoo", "verify", "--zoo-dir", str(zoo))
     assert rc == 0 and "2 artifacts" in out
+    # a second run's export keeps what the zoo holds: its files and the command that built it
+    before = (zoo / "manifest.json").read_text()
+    rc, out, err = bench("zoo", "add", "--defense", "ppo", "--attacks", "random,sa-rl,pa-ad", *RUN[4:], "--episodes", "3",
+                         "--cache", str(tmp_path / "cache"), "--zoo-dir", str(zoo))
+    assert rc == 0, err
+    assert out.count("kept") == 2 and (zoo / "manifest.json").read_text() == before
 
     rc, _, err = bench("run", *RUN, "--episodes", "3", "--no-progress", "--zoo", str(zoo),
                        cache=tmp_path / "fresh", results=tmp_path / "fresh-results")

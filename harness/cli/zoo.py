@@ -73,6 +73,7 @@ def verify(args: argparse.Namespace) -> int:
 def add(args: argparse.Namespace) -> int:
     from harness.pipeline.plan import plan
     from harness.pipeline.store import ArtifactStore
+    from harness.pipeline.zoo import ZooChecksumError
 
     config = RunConfig.from_cli(args)
     store, zoo = ArtifactStore(config.cache), _zoo(args)
@@ -87,6 +88,14 @@ def add(args: argparse.Namespace) -> int:
         if not store.has(job.key):
             print(f"skipped (not in the cache): {job.label}; run: {command}", file=sys.stderr)
             continue
+        if job.key in zoo.entries():
+            try:
+                zoo.verify(job.key)
+            except ZooChecksumError:
+                pass  # a damaged entry is exported again
+            else:  # keep the command and commit that built it
+                print(f"kept {job.key[:12]}  {job.label} (already in the zoo)")
+                continue
         zoo.add(store, job.key, job.label, command)
         print(f"added {job.key[:12]}  {job.label}")
         added += 1
