@@ -1,0 +1,52 @@
+"""The BIA separability diagnostic (benchmarks/bia_separability.py) measures what it says."""
+
+import importlib.util
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+
+_spec = importlib.util.spec_from_file_location(
+    "bia_separability", Path(__file__).parent.parent / "benchmarks" / "bia_separability.py")
+sep = importlib.util.module_from_spec(_spec)
+_spec.loader.exec_module(sep)
+
+
+def _episodes(rng, n, shift=0.0, constant=0.5):
+    eps = []
+    for _ in range(n):
+        s = rng.normal(size=(50, 3)).astype(np.float32)
+        s[:, 0] += shift   # dimension 0 separates when shifted
+        s[:, 2] = constant  # dimension 2 is the same constant on both sides
+        a = rng.uniform(-1, 1, size=(50, 1)).astype(np.float32)
+        eps.append([s, a, s + 0.01])
+    return eps
+
+
+def test_single_features_ignore_ties_and_find_the_shifted_dimension():
+    rng = np.random.default_rng(0)
+    demos, shifted = _episodes(rng, 6), _episodes(rng, 6, shift=6.0)
+    scores = dict(sep.best_single_features(demos, shifted, top=3))
+    assert scores[0] > 0.99 and scores[2] == 0.5  # a constant shared by both sides separates nothing
+    assert max(a for _, a in sep.best_single_features(demos, _episodes(rng, 6), top=3)) < 0.6
+
+
+def test_held_out_accuracy_is_chance_for_the_same_distribution_and_high_for_another():
+    import torch
+
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)  # as the script and every harness job run; 2 threads on 2 busy cores are 15× slower
+    try:
+        _check_held_out_accuracy()
+    finally:
+        torch.set_num_threads(threads)
+
+
+def _check_held_out_accuracy():
+    rng = np.random.default_rng(1)
+    env = gym.make("Pendulum-v1")
+    demos = _episodes(rng, 10)
+    same = sep.held_out_accuracy(env, demos, _episodes(rng, 10), steps=200, seed=0)
+    other = sep.held_out_accuracy(env, demos, _episodes(rng, 10, shift=4.0), steps=200, seed=0)
+    assert abs(same - 0.5) < 0.15 and other > 0.9
+    assert sep.held_out_accuracy(env, demos, _episodes(rng, 10, shift=4.0), steps=200, seed=0, use_action=False) > 0.9
