@@ -321,3 +321,28 @@ def test_the_epsilon_sweep_keeps_every_epsilon_of_a_cell():
                                              (3.0, 9999.0, "0", "d")]])  # an older record at ε = 3 loses
     (sweep,) = epsilon_sweep(cells)
     assert sweep["by_epsilon"] == {0.1: 432.0, 0.3: 491.5, 3.0: 3235.5}
+
+
+def test_the_negated_mujoco_table_shows_the_victims_own_reward_under_the_best_attack():
+    """The paper's reward-minimisation table reports the victim's reward under the best attack
+    (higher: held better); our records hold the adversary's, its negation."""
+    from harness.reports.tables import Results, build_tables
+
+    cells, episodes = _synthetic({"sa-rl": -170.0, "random": -2000.0}, u=-3300.0, t=3.0)
+    cells["scenario"] = "mujoco/hopper-negated"
+    clean = cells.iloc[[1]].assign(kind="clean", key="c" * 64, reward_mean=3300.0)
+    episodes = pd_concat(episodes, [{"key": "c" * 64, "episode": i, "return": 3300.0 + i} for i in range(50)])
+    results = Results(pd_concat(cells, clean.to_dict("records")), episodes)
+    table = next(t for t in build_tables(results, load_reported()) if t.name == "mujoco_defense")
+    (row,) = [r for r in table.rows if r.label == ["hopper-negated", "PPO"]]
+    clean_cell, best = row.cells
+    assert clean_cell.mean == pytest.approx(3324.5)
+    assert "sa-rl" in best.note  # the attack that lowers the victim's reward most
+    assert best.mean == pytest.approx(-episodes[episodes["key"] == cells.iloc[2]["key"]]["return"].mean())
+    assert best.mean > 0 and best.ci[0] < best.mean < best.ci[1] and best.reported == 820
+
+
+def pd_concat(frame, rows):
+    import pandas as pd
+
+    return pd.concat([frame, pd.DataFrame(rows)], ignore_index=True)

@@ -250,13 +250,28 @@ def _family_table(results: Results, reported: dict[str, Any], name: str, defense
                       + [ATTACK_TITLES["avg"]], rows, better="none")
 
 
+def _victim_reward(cell: Cell) -> Cell:
+    """A negated-reward scenario's attack cell as the victim's own reward (−attack reward), the
+    paper's convention in that table (higher: the victim held better)."""
+    if cell.mean is not None:
+        cell.mean = -cell.mean
+    if cell.ci is not None:
+        cell.ci = (-cell.ci[1], -cell.ci[0])
+    return cell
+
+
 def table_defense_best(results: Results, reported: dict[str, Any], name: str, label: str,
-                       caption: str) -> TableModel:
+                       caption: str, negated: bool = False) -> TableModel:
+    """Clean and best-attack rewards per defense.  ``negated``: the adversary's reward is the
+    victim's negated one, and the paper reports the victim's own reward under the best attack
+    there, so the reproduced cell is shown the same way (the best attack is still the one with
+    the highest attack reward, i.e. the lowest victim reward)."""
     rep = _reported(reported, name)
     scenarios = sorted({e["scenario_id"] for e in reported["tables"][name]["entries"]})
+    flip = _victim_reward if negated else (lambda c: c)
     rows = [Row([sid.split("/")[1], DEFENSE_TITLES[d]],
                 [_with_reported(results.cell(sid, "clean", d), rep.get((sid, d, None, "clean"))),
-                 _with_reported(results.best_attack(sid, d), rep.get((sid, d, None, "best")))])
+                 _with_reported(flip(results.best_attack(sid, d)), rep.get((sid, d, None, "best")))])
             for sid in scenarios for d in ("ppo", "sa-ppo", "tdrt")]
     return TableModel(name, label, caption, ["Task", "Method"], [ATTACK_TITLES["clean"], ATTACK_TITLES["best"]],
                       rows, better="none")
@@ -298,7 +313,8 @@ def build_tables(results: Results, reported: dict[str, Any]) -> list[TableModel]
         _family_table(results, reported, "mujoco", ["ppo", "tdrt"], columns("mujoco")[1:-1],
                       "tab:mujoco", "MuJoCo, under-trained victims (setting A)"),
         table_defense_best(results, reported, "mujoco_defense", "tab:mujoco_defense",
-                           "MuJoCo, negated-reward target (setting B)"),
+                           "MuJoCo, negated-reward target (setting B); best attack: the victim's own reward "
+                           "under the attack that lowers it most", negated=True),
         _family_table(results, reported, "minigrid_coords", ["ppo", "tdrt"], columns("minigrid_coords")[1:-1],
                       "tab:minigrid_coords", "MiniGrid with coordinate states"),
         _family_table(results, reported, "minigrid_rgb", ["ppo", "tdrt"], columns("minigrid_rgb")[1:-1],
