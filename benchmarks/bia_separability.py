@@ -9,7 +9,7 @@ close the gap at this ε.  This script rolls out, on held-out seeds of the adver
 
   target      the target policy itself (the control: a discriminator should stay near 0.5),
   unattacked  the victim with no attack,
-  sa-rl, pa-ad  the victim under the zoo's adversaries,
+  sa-rl, pa-ad, bia-ilfd  the victim under the zoo's adversaries,
 
 trains a fresh discriminator per group against the demonstrations (BIA's reward net: 64×64 MLP
 with a RunningNorm input on (s, a, s'), Adam 3e-4, BCE; 4/5 of the episodes), and prints its
@@ -17,7 +17,9 @@ accuracy on the held-out fifth (on (s, a, s′) as BIA-ILfD's, and on (s, s′) 
 each group's mean return in the adversary's task and the state dimensions that separate best
 alone (one threshold).
 
-    python benchmarks/bia_separability.py [--episodes 20] [--steps 3000]
+    python benchmarks/bia_separability.py [--episodes 20] [--steps 3000] [--defense ppo] [--cache DIR]
+
+The artifacts come from the zoo, or from ``--cache`` (a run's cache) for victims the zoo lacks.
 """
 
 from __future__ import annotations
@@ -117,21 +119,24 @@ def main() -> None:
     p.add_argument("--scenario", default="metaworld/window-close")
     p.add_argument("--episodes", type=int, default=20, help="rollouts per group (held-out seeds)")
     p.add_argument("--steps", type=int, default=3000, help="discriminator updates per group")
+    p.add_argument("--defense", default="ppo", help="the victim (its quick-budget artifact)")
+    p.add_argument("--cache", default=None, help="a cache holding the artifacts (default: the zoo's only)")
     args = p.parse_args()
     protocol = Protocol()
     scenario = registry.scenario_spec(args.scenario)
-    request = RunRequest((("ppo", {}),), (("sa-rl", {}), ("pa-ad", {}), ("bia-ilfd", {})), (args.scenario,), "quick",
+    request = RunRequest(((args.defense, {}),), (("sa-rl", {}), ("pa-ad", {}), ("bia-ilfd", {})), (args.scenario,), "quick",
                          (0,), protocol)
     jobs = {j.label: j for j in plan(request)}
-    store, zoo = ArtifactStore(tempfile.mkdtemp(prefix="bench-sep-")), Zoo()
+    store, zoo = ArtifactStore(args.cache or tempfile.mkdtemp(prefix="bench-sep-")), Zoo()
 
     def artifact(label):
         key = jobs[f"{label} on {args.scenario} (seed 0)"].key
-        if not zoo.seed(store, key):
-            raise SystemExit(f"the zoo has no {label!r} (key {key[:12]}): run the default job first")
+        if not store.has(key) and not zoo.seed(store, key):
+            raise SystemExit(f"neither the zoo nor the cache has {label!r} (key {key[:12]}): run "
+                             f"`bench run --defense {args.defense} --attacks sa-rl,pa-ad --budget quick` first")
         return store.path(key)
 
-    victim = registry.make_defense("ppo").load_victim(artifact("train ppo victim"), protocol)
+    victim = registry.make_defense(args.defense).load_victim(artifact(f"train {args.defense} victim"), protocol)
     target = registry.make_defense("ppo").load_victim(artifact("train target policy"), protocol)
     demos = load_demos(artifact(f"collect {protocol.demo_episodes} demonstrations of the target"))
     demo_eps = [[t.obs[:-1], np.asarray(t.acts, np.float32), t.obs[1:]] for t in demos]
@@ -139,7 +144,7 @@ def main() -> None:
 
     def attacked(attack_id):
         attack = registry.make_attack(attack_id)
-        attack.load(artifact(f"fit {attack_id} adversary against ppo"), {})
+        attack.load(artifact(f"fit {attack_id} adversary against {args.defense}"), {})
         attack.reset(1, np.random.default_rng(0), eps)
 
         def act(raw):
@@ -150,7 +155,7 @@ def main() -> None:
 
     groups = {"target": lambda raw: target.act(target.normalize(raw[None]))[0],
               "unattacked": lambda raw: victim.act(victim.normalize(raw[None]))[0],
-              "sa-rl": attacked("sa-rl"), "pa-ad": attacked("pa-ad")}
+              "sa-rl": attacked("sa-rl"), "pa-ad": attacked("pa-ad"), "bia-ilfd": attacked("bia-ilfd")}
     seed = protocol.eval_seed + 50_000  # neither the demonstrations' seeds nor the protocol's episodes
     env = scenario.adversary_env.make()
     print(f"{args.scenario}, ε = {eps}, {args.episodes} episodes per group, discriminator: {args.steps} updates")
