@@ -265,6 +265,7 @@ class BIAAttack(Attack):
         from harness.engine.demos import load_demos
 
         cfg = self.resolved_settings(ctx.scenario.family)
+        gen_reward = cfg.get("gen_reward", "gail")
         hp = adversary_hyperparameters(ctx.scenario.family, {"learning_rate": cfg["gen_lr"],
                                                               **self.config.get("ppo", {})})
         demos = load_demos(ctx.upstream["demos"], self.demo_episodes(ctx.protocol))
@@ -297,7 +298,7 @@ class BIAAttack(Attack):
         trainer = _gail_class()(
             wrap_train=wrap, demonstrations=demos, demo_batch_size=batch, venv=trainer_venv,
             gen_algo=gen_algo, reward_net=reward_net, n_disc_updates_per_round=cfg["disc_updates"],
-            grad_penalty=float(cfg.get("disc_grad_penalty", 0.0)), gen_reward=cfg.get("gen_reward", "gail"),
+            grad_penalty=float(cfg.get("disc_grad_penalty", 0.0)), gen_reward=gen_reward,
             disc_opt_kwargs={"lr": cfg["disc_lr"]}, gen_train_timesteps=round_steps,
             allow_variable_horizon=True, log_dir=log_dir,
             custom_logger=imitation_logger.configure(log_dir, format_strs=["csv"]))
@@ -331,7 +332,7 @@ class BIAAttack(Attack):
                 "generator": cfg["generator"].upper(), "discriminator": cfg["discriminator"],
                 "disc_lr": cfg["disc_lr"], "gen_lr": cfg["gen_lr"], "disc_updates": cfg["disc_updates"],
                 "disc_grad_penalty": float(cfg.get("disc_grad_penalty", 0.0)), "noise_beta": beta,
-                "gen_reward": cfg.get("gen_reward", "gail"),
+                "gen_reward": gen_reward,
                 "demo_episodes": len(demos), "disc_accuracy": accuracy}
 
     @staticmethod

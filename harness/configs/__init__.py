@@ -48,7 +48,8 @@ def load_budget(name: str, family: str) -> Budget:
     values.update(profile.get(family, {}))
     return Budget(name=name, family=family, victim_steps=int(values["victim_steps"]),
                   target_steps=int(values["target_steps"]), adversary_steps=int(values["adversary_steps"]),
-                  imitation_steps=int(values.get("imitation_steps", 0)), curve_points=int(values.get("curve_points", 0)), curve_episodes=int(values.get("curve_episodes", 0)))
+                  imitation_steps=int(values.get("imitation_steps", 0)),
+                  curve_points=int(values.get("curve_points", 0)), curve_episodes=int(values.get("curve_episodes", 0)))
 
 
 def budget_description(name: str) -> str:

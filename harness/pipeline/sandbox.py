@@ -174,7 +174,7 @@ class SandboxedAttack:
         return self._plan.cache_config(scenario)
 
     def fit_budget(self, budget):
-        return getattr(self._plan, "fit_budget", lambda b: b)(budget)
+        return self._plan.fit_budget(budget)
 
     def demo_episodes(self, protocol) -> int:
         return self._plan.demo_episodes(protocol)

@@ -27,7 +27,7 @@ def _deterministic_mean_action(policy) -> Callable[[np.ndarray], np.ndarray] | N
     observations, without the distribution objects and checks it builds on every call (three
     quarters of its time on a 256×256 actor, by profile): the same modules in the same order —
     features, actor latent, ``action_net`` (the mean), clipped to the action space — so the same
-    numbers (tests/test_victim_io.py).  None where another policy class or layout needs SB3's path."""
+    numbers (tests/test_victim.py).  None where another policy class or layout needs SB3's path."""
     from stable_baselines3.common.distributions import DiagGaussianDistribution
     from stable_baselines3.common.policies import ActorCriticPolicy
     from stable_baselines3.common.torch_layers import FlattenExtractor
@@ -39,12 +39,13 @@ def _deterministic_mean_action(policy) -> Callable[[np.ndarray], np.ndarray] | N
         return None
     obs_shape, act_shape = policy.observation_space.shape, policy.action_space.shape
     low, high = policy.action_space.low, policy.action_space.high
+    device = policy.device  # a loaded victim stays where it is; SB3's property walks the parameters
 
     @torch.no_grad()
     def act(obs: np.ndarray) -> np.ndarray:
         obs = np.asarray(obs)
         single = obs.shape == obs_shape
-        x = torch.as_tensor(obs.reshape((-1, *obs_shape)), device=policy.device).float()
+        x = torch.as_tensor(obs.reshape((-1, *obs_shape)), device=device).float()
         mean = policy.action_net(policy.mlp_extractor.forward_actor(policy.pi_features_extractor(x)))
         actions = np.clip(mean.cpu().numpy().reshape((-1, *act_shape)), low, high)
         return actions[0] if single else actions
