@@ -5,9 +5,11 @@ victim, unattacked) it prints steps/s of
   raw:      the same envs stepped with zero actions, no policy, one process per core
             (what the cores can do — the limit);
   async:    the evaluator on gymnasium's AsyncVectorEnv (one process per env; before);
-  batched:  the evaluator on harness.engine.vector.BatchedVectorEnv (several envs per process);
+  batched:  the evaluator on harness.engine.vector.BatchedVectorEnv (one share of the envs in the
+            evaluator's process, the others in worker processes, several envs each: the default);
+  procs:    the same with every share in a worker process (the default before);
   in-process: the evaluator with every env in its own process (SyncVectorEnv, one core);
-and their ratios, and checks that all three give the same episode returns.
+and their ratios, and checks that all give the same episode returns.
 
     python benchmarks/evaluation.py [--episodes 50] [--scenario metaworld/window-close]
 """
@@ -57,6 +59,7 @@ def main() -> None:
     from harness.core import registry
     from harness.core.protocol import Protocol
     from harness.engine import evaluate as ev
+    from harness.engine.vector import BatchedVectorEnv
     from harness.pipeline.specs import victim_job
     from harness.pipeline.store import ArtifactStore
     from harness.pipeline.zoo import Zoo
@@ -80,9 +83,11 @@ def main() -> None:
     for name, factory in [("async", lambda fns, sub: gym.vector.AsyncVectorEnv(
                               fns, autoreset_mode=gym.vector.AutoresetMode.DISABLED, context="fork")),
                           ("batched", ev.make_eval_venv),
+                          ("procs", lambda fns, sub: BatchedVectorEnv(fns, in_process=False)),
                           ("in-process", lambda fns, sub: gym.vector.SyncVectorEnv(
                               fns, autoreset_mode=gym.vector.AutoresetMode.DISABLED))]:
         saved = ev.make_eval_venv
+        ev.close_pool()  # else the envs pooled by the previous variant would be measured again
         ev.make_eval_venv = factory
         try:
             result = ev.evaluate(victim, scenario.adversary_env, episodes=args.episodes, eval_seed=0,
@@ -95,8 +100,10 @@ def main() -> None:
     print(f"raw stepping (no policy, {cores} processes): {raw:8.0f} steps/s")
     for name, (rate, _, wall) in results.items():
         print(f"evaluator, {name:8s}: {rate:8.0f} steps/s  ({wall:.1f} s)  = {rate / raw:.2f}x raw")
-    print(f"batched / async: {results['batched'][0] / results['async'][0]:.2f}x")
-    same = results["async"][1] == results["batched"][1] == results["in-process"][1]
+    print(f"batched / async: {results['batched'][0] / results['async'][0]:.2f}x, "
+          f"batched / procs: {results['batched'][0] / results['procs'][0]:.2f}x, "
+          f"batched / in-process: {results['batched'][0] / results['in-process'][0]:.2f}x")
+    same = len({tuple(returns) for _, returns, _ in results.values()}) == 1
     print(f"same episode returns: {same}")
     if not same:
         raise SystemExit(1)

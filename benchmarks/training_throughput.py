@@ -3,8 +3,10 @@
 SB3 PPO with the Meta-World recipe of ``ppo.toml`` (8 envs, 500-step rollouts, 10 epochs) trains
 for the same steps and seed on three VecEnvs:
   subproc:  SB3's SubprocVecEnv, one process per env (what training used before);
-  batched:  harness.sb3.batched.BatchedSubprocVecEnv, one worker per core, several envs each
-            (what ``make_train_venv`` uses when a job has several cores);
+  batched:  harness.sb3.batched.BatchedSubprocVecEnv, one share of the envs per core, the first in
+            the training process, the others in worker processes (what ``make_train_venv`` uses
+            when a job has several cores);
+  procs:    the same with every share in a worker process;
   dummy:    SB3's DummyVecEnv, every env in the training process (what it uses with fewer cores);
   dummy x2: two such trainings side by side in two processes (what the local executor does with
             two jobs ready on two cores), their summed steps/s;
@@ -38,6 +40,7 @@ def _train(scenario_id: str, variant: str, steps: int, out=None) -> tuple[float,
     scenario = scenario_spec(scenario_id)
     hp = ppo_hyperparameters(scenario.family)
     cls, kwargs = {"subproc": (SubprocVecEnv, {}), "batched": (BatchedSubprocVecEnv, {"workers": os.cpu_count() or 1}),
+                   "procs": (BatchedSubprocVecEnv, {"workers": os.cpu_count() or 1, "in_process": False}),
                    "dummy": (DummyVecEnv, {})}[variant]
     venv = make_vec_env(scenario.victim_env.make, n_envs=hp["n_envs"], seed=0, vec_env_cls=cls, vec_env_kwargs=kwargs)
     model = PPO(**ppo_kwargs(hp, venv, 0))
@@ -54,7 +57,7 @@ def measure(scenario_id: str = "metaworld/window-close", steps: int = 40_000) ->
     import multiprocessing
 
     rates, digests = {}, {}
-    for variant in ("subproc", "batched", "dummy"):
+    for variant in ("subproc", "batched", "procs", "dummy"):
         rates[variant], digests[variant] = _train(scenario_id, variant, steps)
     ctx = multiprocessing.get_context("spawn")
     out = ctx.Queue()

@@ -37,12 +37,14 @@ def _same(a, b):
         assert x[4] == y[4]
 
 
-@pytest.mark.parametrize("workers", [1, 2, 3])
-def test_batched_envs_step_exactly_like_dummy_vec_env(workers):
+@pytest.mark.parametrize("workers,in_process", [(1, True), (2, True), (3, True), (1, False), (2, False)])
+def test_batched_envs_step_exactly_like_dummy_vec_env(workers, in_process):
     fn = lambda: make_minigrid(8, "coords")  # noqa: E731  (episodes end often: auto-resets are exercised)
     reference = _rollout(make_vec_env(fn, n_envs=5, seed=3, vec_env_cls=DummyVecEnv))
-    batched = make_vec_env(fn, n_envs=5, seed=3, vec_env_cls=BatchedSubprocVecEnv, vec_env_kwargs={"workers": workers})
+    batched = make_vec_env(fn, n_envs=5, seed=3, vec_env_cls=BatchedSubprocVecEnv,
+                           vec_env_kwargs={"workers": workers, "in_process": in_process})
     assert batched.workers == workers
+    assert len(batched.processes) == workers - in_process  # the first share steps here
     got = _rollout(batched)
     _same(reference, got)
     assert sum(len(x[3]) for x in got[1:]) > 0  # some episodes ended
@@ -75,6 +77,38 @@ def test_attribute_calls_reach_the_right_env_and_worker_errors_surface():
         assert len(venv.env_method("reset", indices=[3])) == 1
         assert venv.env_is_wrapped(DummyVecEnv) == [False] * 4
         with pytest.raises(RuntimeError, match="worker failed"):
-            venv.get_attr("no_such_attribute", indices=[0])
+            venv.get_attr("no_such_attribute", indices=[0])  # the share stepped in this process
     finally:
         venv.close()
+    venv = make_vec_env(lambda: make_minigrid(8, "coords"), n_envs=4, seed=0, vec_env_cls=BatchedSubprocVecEnv,
+                        vec_env_kwargs={"workers": 2})
+    try:
+        with pytest.raises(RuntimeError, match="worker failed"):
+            venv.get_attr("no_such_attribute", indices=[3])  # the worker process's share
+    finally:
+        venv.close()
+    assert not any(proc.is_alive() for proc in venv.processes)
+
+
+def test_training_envs_use_a_worker_process_from_two_cores_on():
+    """One core: every env in the training process; two: one share here, one in a worker."""
+    from harness.core.cores import set_cores
+    from harness.sb3.build import make_train_venv
+
+    scenario = scenario_spec("metaworld/window-close")  # vec_env = "subproc"
+    venvs = []
+    try:
+        for cores in (1, 2):
+            set_cores(cores)
+            venvs.append(make_train_venv(scenario, n_envs=2, seed=0))
+        one, two = venvs
+        assert isinstance(one, DummyVecEnv)
+        assert isinstance(two, BatchedSubprocVecEnv) and two.workers == 2 and len(two.processes) == 1
+        action = np.zeros((2, *one.action_space.shape), np.float32)
+        one.reset()
+        two.reset()
+        assert np.array_equal(one.step(action)[0], two.step(action)[0])
+    finally:
+        set_cores(None)
+        for venv in venvs:
+            venv.close()

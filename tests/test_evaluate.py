@@ -78,10 +78,21 @@ def test_env_workers_and_reused_envs_give_the_same_episodes(smoke_victim):
                                               show_progress=False).episodes]
 
     in_process, batched = run(False), run(True)
-    assert isinstance(pooled_eval_venv(env, 4, True), BatchedVectorEnv)
+    pooled = pooled_eval_venv(env, 4, True)
+    assert isinstance(pooled, BatchedVectorEnv) and len(pooled._procs) == len(pooled._slices) - 1  # a share steps here
     assert in_process == batched == run(True)  # the last run reuses the pooled workers
     close_pool()
     assert run(True) == batched
+    from harness.engine import evaluate as ev
+
+    saved = ev.make_eval_venv
+    ev.make_eval_venv = lambda fns, subprocess: BatchedVectorEnv(fns, workers=2, in_process=False)
+    try:
+        close_pool()
+        assert run(True) == batched  # every share in a worker process
+    finally:
+        ev.make_eval_venv = saved
+        close_pool()
 
 
 def test_a_narrower_in_process_cell_steps_the_leading_envs_of_the_wider_pool(smoke_victim):

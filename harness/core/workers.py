@@ -3,16 +3,40 @@
 A worker answers every ``(command, payload)`` message with ``("ok", value)``, or once with
 ``("error", traceback)`` when something raised, and stops on ``"close"``; the parent gathers one
 answer per worker and raises a worker's error with the worker's traceback.
+
+A pool may keep one share of its envs in the calling process (:class:`LocalShare`, same
+protocol, no pipe): the caller steps that share while the workers step theirs, so on 2 cores one
+worker process and the caller share the envs.
+
+Both ends poll for up to :data:`SPIN_S` before they block on the pipe.  On this machine's
+virtual CPUs a process that blocks between two steps is woken up late: one worker stepping 8
+Meta-World envs answered in 2.43 ms where the same envs step in 1.73 ms in-process, while an
+empty round trip costs 0.09 ms.  Polling keeps the waiting side awake through the short gap
+between two steps (the policy's forward pass) and gives up before it costs a core.
 """
 
 from __future__ import annotations
 
+import time
 import traceback
 from typing import Any, Callable
 
+SPIN_S = 0.002
+"""Seconds a worker or the caller polls its pipe before blocking on it."""
+
+
+def _await(conn, spin_s: float) -> None:
+    """Return once ``conn`` has data or ``spin_s`` has passed (then the caller's recv blocks)."""
+    if spin_s <= 0 or conn.poll(0):
+        return
+    deadline = time.perf_counter() + spin_s
+    while time.perf_counter() < deadline:
+        if conn.poll(0):
+            return
+
 
 def serve(conn, setup: Callable[[], tuple[Any, Any]], handle: Callable[[Any, str, Any], Any],
-          teardown: Callable[[Any], None]) -> None:
+          teardown: Callable[[Any], None], spin_s: float = SPIN_S) -> None:
     """A worker's loop: ``setup()`` returns (state, first answer); then each message is answered
     with ``handle(state, command, payload)`` until ``"close"``; ``teardown(state)`` at the end."""
     state = None
@@ -20,6 +44,7 @@ def serve(conn, setup: Callable[[], tuple[Any, Any]], handle: Callable[[Any, str
         state, first = setup()
         conn.send(("ok", first))
         while True:
+            _await(conn, spin_s)
             command, payload = conn.recv()
             if command == "close":
                 break
@@ -37,11 +62,52 @@ def serve(conn, setup: Callable[[], tuple[Any, Any]], handle: Callable[[Any, str
         conn.close()
 
 
-def gather(conns, on_error: Callable[[], None]) -> list[Any]:
+class LocalShare:
+    """A worker's end of the protocol run in the calling process: ``send`` keeps the message,
+    ``recv`` handles it there and then.  Put it first in a pool's connections so that the caller
+    steps its share while the worker processes step theirs."""
+
+    def __init__(self, setup: Callable[[], tuple[Any, Any]], handle: Callable[[Any, str, Any], Any],
+                 teardown: Callable[[Any], None]):
+        self._handle, self._teardown = handle, teardown
+        self._state, first = setup()
+        self._pending: list[tuple[str, Any]] = []
+        self._answers: list[tuple[str, Any]] = [("ok", first)]
+        self.closed = False
+
+    def poll(self, timeout: float = 0) -> bool:
+        return True
+
+    def send(self, message: tuple[str, Any]) -> None:
+        command, _ = message
+        if command == "close":
+            self.close()
+        else:
+            self._pending.append(message)
+
+    def recv(self) -> tuple[str, Any]:
+        if self._answers:
+            return self._answers.pop(0)
+        if self.closed or not self._pending:
+            raise EOFError("no request pending for the in-process share")
+        command, payload = self._pending.pop(0)
+        try:
+            return "ok", self._handle(self._state, command, payload)
+        except Exception:  # noqa: BLE001 — reported like a worker's error
+            return "error", traceback.format_exc()
+
+    def close(self) -> None:
+        if not self.closed:
+            self.closed = True
+            self._teardown(self._state)
+
+
+def gather(conns, on_error: Callable[[], None], spin_s: float = SPIN_S) -> list[Any]:
     """One answer from each of ``conns``; a worker's error calls ``on_error()`` (close the pool),
     then raises ``RuntimeError`` with its traceback."""
     out = []
     for conn in conns:
+        _await(conn, spin_s)
         status, value = conn.recv()
         if status == "error":
             on_error()

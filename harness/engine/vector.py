@@ -19,38 +19,49 @@ from typing import Any, Callable
 import gymnasium as gym
 import numpy as np
 
-from harness.core import workers
+from harness.core import workers as workers_protocol
 from harness.core.cores import default_workers, set_cores  # noqa: F401  (re-exported: executors set a job's share)
 
 
+def _setup(fns: list[Callable[[], gym.Env]]):
+    envs = [fn() for fn in fns]
+    return envs, (envs[0].observation_space, envs[0].action_space)
+
+
+def _handle(envs, command, payload):
+    if command == "step":
+        return [env.step(a) for env, a in zip(envs, payload)]
+    if command == "reset":
+        seeds, mask = payload
+        return [env.reset(seed=s) if m else None for env, s, m in zip(envs, seeds, mask)]
+    raise ValueError(f"unknown command {command!r}")
+
+
+def _close(envs) -> None:
+    for env in envs:
+        env.close()
+
+
 def _worker(conn, fns: list[Callable[[], gym.Env]]) -> None:
-    def setup():
-        envs = [fn() for fn in fns]
-        return envs, (envs[0].observation_space, envs[0].action_space)
-
-    def handle(envs, command, payload):
-        if command == "step":
-            return [env.step(a) for env, a in zip(envs, payload)]
-        if command == "reset":
-            seeds, mask = payload
-            return [env.reset(seed=s) if m else None for env, s, m in zip(envs, seeds, mask)]
-        raise ValueError(f"unknown command {command!r}")
-
-    workers.serve(conn, setup, handle, lambda envs: [env.close() for env in envs])
+    workers_protocol.serve(conn, lambda: _setup(fns), _handle, _close)
 
 
 class BatchedVectorEnv:
-    """``len(fns)`` envs in ``workers`` forked processes (contiguous shares, sizes differing by
-    at most one); the API subset of ``gymnasium.vector`` that :func:`harness.engine.evaluate.evaluate` uses."""
+    """``len(fns)`` envs in ``workers`` shares (contiguous, sizes differing by at most one), the
+    first stepped in this process (``in_process``) while forked worker processes step the others;
+    the API subset of ``gymnasium.vector`` that :func:`harness.engine.evaluate.evaluate` uses."""
 
-    def __init__(self, fns: list[Callable[[], gym.Env]], workers: int | None = None):
+    def __init__(self, fns: list[Callable[[], gym.Env]], workers: int | None = None, in_process: bool = True):
         self.num_envs = len(fns)
         workers = min(workers or default_workers(self.num_envs), self.num_envs)
         bounds = np.linspace(0, self.num_envs, workers + 1).round().astype(int)
         self._slices = [slice(a, b) for a, b in zip(bounds[:-1], bounds[1:])]
         context = multiprocessing.get_context("fork")
         self._conns, self._procs = [], []
-        for part in self._slices:
+        if in_process:
+            local = self._slices[0]
+            self._conns.append(workers_protocol.LocalShare(lambda: _setup(fns[local]), _handle, _close))
+        for part in self._slices[len(self._conns):]:
             parent, child = context.Pipe()
             proc = context.Process(target=_worker, args=(child, fns[part]), daemon=True)
             proc.start()
@@ -64,7 +75,7 @@ class BatchedVectorEnv:
         self.closed = False
 
     def _gather(self) -> list[Any]:
-        return workers.gather(self._conns, self.close)
+        return workers_protocol.gather(self._conns, self.close)
 
     def reset(self, seed: int | list[int | None] | None = None, options: dict[str, Any] | None = None):
         seeds = seed if isinstance(seed, list) else [None if seed is None else seed + i for i in range(self.num_envs)]
@@ -95,7 +106,7 @@ class BatchedVectorEnv:
     def close(self) -> None:
         if getattr(self, "closed", True) and not self._procs:
             return
-        workers.stop(self._conns, self._procs)
+        workers_protocol.stop(self._conns, self._procs)
         self._conns, self._procs, self.closed = [], [], True
 
 

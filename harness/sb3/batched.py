@@ -22,7 +22,7 @@ import numpy as np
 from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv
 from stable_baselines3.common.vec_env.base_vec_env import CloudpickleWrapper
 
-from harness.core import workers
+from harness.core import workers as workers_protocol
 
 
 def _handle(venv: DummyVecEnv, command: str, data: Any) -> Any:
@@ -48,20 +48,25 @@ def _handle(venv: DummyVecEnv, command: str, data: Any) -> Any:
     raise ValueError(f"unknown command {command!r}")
 
 
+def _setup(fns: list[Callable[[], gym.Env]]):
+    venv = DummyVecEnv(fns)
+    return venv, (venv.observation_space, venv.action_space)
+
+
 def _worker(remote, parent_remote, fns: CloudpickleWrapper) -> None:
     parent_remote.close()
-
-    def setup():
-        venv = DummyVecEnv(fns.var)
-        return venv, (venv.observation_space, venv.action_space)
-
-    workers.serve(remote, setup, _handle, lambda venv: venv.close())
+    workers_protocol.serve(remote, lambda: _setup(fns.var), _handle, lambda venv: venv.close())
 
 
 class BatchedSubprocVecEnv(VecEnv):
-    """``len(env_fns)`` envs in ``workers`` processes, one round trip per worker per step."""
+    """``len(env_fns)`` envs in ``workers`` shares, one round trip per worker process per step.
 
-    def __init__(self, env_fns: list[Callable[[], gym.Env]], workers: int, start_method: str | None = None):
+    With ``in_process`` (default) the first share steps in this process while the worker
+    processes step the others (:class:`harness.core.workers.LocalShare`): ``workers`` shares
+    then start ``workers - 1`` processes, and 1 share is all envs here, as ``DummyVecEnv``."""
+
+    def __init__(self, env_fns: list[Callable[[], gym.Env]], workers: int, start_method: str | None = None,
+                 in_process: bool = True):
         n_envs = len(env_fns)
         workers = max(1, min(workers, n_envs))
         bounds = np.linspace(0, n_envs, workers + 1).round().astype(int)
@@ -70,7 +75,10 @@ class BatchedSubprocVecEnv(VecEnv):
             start_method = "forkserver" if "forkserver" in multiprocessing.get_all_start_methods() else "spawn"
         ctx = multiprocessing.get_context(start_method)
         self.remotes, self.processes = [], []
-        for part in self._slices:
+        if in_process:
+            self.remotes.append(workers_protocol.LocalShare(lambda: _setup(env_fns[self._slices[0]]), _handle,
+                                                            lambda venv: venv.close()))
+        for part in self._slices[len(self.remotes):]:
             remote, child = ctx.Pipe()
             proc = ctx.Process(target=_worker, args=(child, remote, CloudpickleWrapper(env_fns[part])), daemon=True)
             proc.start()
@@ -84,10 +92,11 @@ class BatchedSubprocVecEnv(VecEnv):
 
     @property
     def workers(self) -> int:
+        """Shares of envs (the one in this process included)."""
         return len(self.remotes)
 
     def _gather(self, remotes) -> list[Any]:
-        return workers.gather(remotes, self.close)
+        return workers_protocol.gather(remotes, self.close)
 
     def _shares(self, indices) -> list[tuple[int, list[int], list[int]]]:
         """(worker, positions in the request, env indices local to that worker) for ``indices``."""
@@ -140,7 +149,7 @@ class BatchedSubprocVecEnv(VecEnv):
                     remote.recv()
                 except (EOFError, OSError):
                     pass
-        workers.stop(self.remotes, self.processes)
+        workers_protocol.stop(self.remotes, self.processes)
         self.closed = True
 
     def get_attr(self, attr_name: str, indices=None) -> list[Any]:

@@ -98,22 +98,23 @@ def sac_kwargs(hp: dict[str, Any], venv: VecEnv, seed: int, learning_rate: float
             "policy_kwargs": {"net_arch": list(hp["net_arch_pi"]), "activation_fn": ACTIVATIONS[hp["activation"]]}}
 
 
-MIN_TRAIN_WORKERS = 3
-"""Fewest cores for which training steps its envs in worker processes.  Measured on 2 cores
-(``python benchmarks/training_throughput.py``, window-close, 40k PPO steps): SB3's SubprocVecEnv
-1,197 steps/s, two batched workers 1,601 (1.34×), all 8 envs in the training process 1,799
-(1.50×): PPO's update and the policy's forward pass run while the workers wait, so two workers
-cannot beat no pipe at all.  With more cores the envs' share of a step grows; 3 is where worker
-processes are expected to pay (not measured here: this machine has 2 cores)."""
+MIN_TRAIN_WORKERS = 2
+"""Fewest cores for which training steps its envs in worker processes.  With 2 cores one share
+of the envs steps in the training process and one in a worker process, both polling through the
+short gaps between steps (:mod:`harness.core.workers`).  Measured in one run on 2 cores
+(``python benchmarks/training_throughput.py``, window-close, 40k PPO steps; figures in the
+README): that layout beats all envs in the training process, which beats SB3's SubprocVecEnv;
+two worker processes and the training process on 2 cores lose to all three."""
 
 
 def make_train_venv(scenario: ScenarioSpec, n_envs: int, seed: int, env_ref: EnvRef | None = None) -> VecEnv:
     """``n_envs`` seeded copies of ``env_ref`` (default: the victim's task).
 
-    Heavy simulators (``vec_env = "subproc"``) step in one worker process per core of this
-    job's share, several envs each (:class:`harness.sb3.batched.BatchedSubprocVecEnv`), when the
-    job has at least :data:`MIN_TRAIN_WORKERS` cores, else in this process; the others always in
-    this process.  The trajectories are the same either way."""
+    Heavy simulators (``vec_env = "subproc"``) step in one share per core of this job's share,
+    several envs each, the first in this process and the others in worker processes
+    (:class:`harness.sb3.batched.BatchedSubprocVecEnv`), when the job has at least
+    :data:`MIN_TRAIN_WORKERS` cores, else all in this process; the others always in this
+    process.  The trajectories are the same either way."""
     env_ref = env_ref or scenario.victim_env
     workers = default_workers(n_envs)
     if scenario.vec_env == "subproc" and n_envs > 1 and workers >= MIN_TRAIN_WORKERS:

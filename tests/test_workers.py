@@ -1,0 +1,62 @@
+"""The env workers' message protocol (harness/core/workers.py): a share of envs stepped in the
+calling process answers like a worker process, errors included, and a pool closes it."""
+
+import multiprocessing
+
+import pytest
+
+from harness.core import workers
+
+
+def _setup():
+    return {"n": 0, "closed": False}, "ready"
+
+
+def _handle(state, command, payload):
+    if command == "add":
+        state["n"] += payload
+        return state["n"]
+    raise ValueError(f"unknown command {command!r}")
+
+
+def _teardown(state):
+    state["closed"] = True
+
+
+def _serve(conn):
+    workers.serve(conn, _setup, _handle, _teardown)
+
+
+def test_a_local_share_answers_like_a_worker_process():
+    parent, child = multiprocessing.get_context("fork").Pipe()
+    proc = multiprocessing.get_context("fork").Process(target=_serve, args=(child,), daemon=True)
+    proc.start()
+    child.close()
+    local = workers.LocalShare(_setup, _handle, _teardown)
+    conns = [local, parent]
+    assert workers.gather(conns, lambda: None) == ["ready", "ready"]
+    for conn in conns:
+        conn.send(("add", 2))
+    for conn in conns:
+        conn.send(("add", 3))
+    assert workers.gather(conns, lambda: None) == [2, 2]  # answers come in the order asked
+    assert workers.gather(conns, lambda: None) == [5, 5]
+    for conn in conns:
+        conn.send(("bad", None))
+    closed = []
+    with pytest.raises(RuntimeError, match="unknown command 'bad'"):
+        workers.gather(conns, lambda: closed.append(True))
+    assert closed == [True]
+    state = local._state
+    workers.stop(conns, [proc])
+    assert state["closed"] and local.closed and not proc.is_alive()
+    with pytest.raises(EOFError):
+        local.recv()
+
+
+def test_polling_gives_up_and_blocks_when_no_answer_comes():
+    parent, child = multiprocessing.Pipe()
+    workers._await(parent, 0.01)  # returns after the spin although nothing came
+    child.send(("ok", 1))
+    workers._await(parent, 10.0)  # returns at once: data is there
+    assert parent.recv() == ("ok", 1)
