@@ -156,15 +156,46 @@ def record_checks(*checks):
             _EXTRA_CHECKS.remove(c)
 
 
+_BUDGET: list[str | None] = []
+
+
+@contextlib.contextmanager
+def only_budget(budget: str | None):
+    """While the block runs, the loaders below see only the records of training budget
+    ``budget`` (None: all): a report shows one budget, never quick- and paper-budget cells mixed
+    in one table (:func:`harness.reports.query.report_budget` picks which)."""
+    _BUDGET.append(budget)
+    try:
+        yield
+    finally:
+        _BUDGET.pop()
+
+
+def budget_counts(results: str | Path) -> dict[str, int]:
+    """How many readable records each training budget has in a results folder."""
+    counts: dict[str, int] = {}
+    for path in sorted((results_folder(results) / RECORDS_DIR).glob("*.json")):
+        try:
+            budget = read_record(path)["budget"]
+        except (OSError, json.JSONDecodeError, InvalidRecord):
+            continue  # iter_records names it
+        counts[budget] = counts.get(budget, 0) + 1
+    return counts
+
+
 def iter_records(results: str | Path):
-    """Every readable record; one that claims protocol v1 without meeting it is named with the
-    reason and yielded as not protocol v1 (so tables and the leaderboard keep it off)."""
+    """Every readable record (of the budget :func:`only_budget` selects, if any); one that
+    claims protocol v1 without meeting it is named with the reason and yielded as not protocol
+    v1 (so tables and the leaderboard keep it off)."""
     folder = results_folder(results) / RECORDS_DIR
+    budget = _BUDGET[-1] if _BUDGET else None
     for path in sorted(folder.glob("*.json")):
         try:
             record = read_record(path)
         except (OSError, json.JSONDecodeError, InvalidRecord) as e:
             log.warning("warning: skipping %s: %s", path, e)
+            continue
+        if budget is not None and record["budget"] != budget:
             continue
         problems = protocol_claim_problems(record)
         if problems:

@@ -213,6 +213,38 @@ def test_leaderboard_in_headless_chromium(site):
         browser.close()
 
 
+def test_reports_show_one_training_budget_never_a_mix(bench, mw_results, tmp_path):
+    """A paper-budget record beside smoke-budget ones: each report shows one budget (the one most
+    records have unless --budget names another), says what it left out, and never lets the
+    newer paper-budget cell replace the smoke-budget one in the smoke tables."""
+    results = tmp_path / "results"
+    shutil.copytree(mw_results, results)
+    src = next((results / "records").glob("*__ppo__random__*.json"))
+    paper = json.loads(src.read_text())
+    paper["budget"], paper["key"], paper["created"] = "paper", "e" * 64, "2099-01-01T00:00:00+00:00"
+    for episode in paper["episodes"]:
+        episode["return"] = 987654.0
+    paper["metrics"]["reward_mean"], paper["metrics"]["reward_std"] = 987654.0, 0.0
+    (results / "records" / f"{src.stem.rsplit('__', 1)[0]}__{'e' * 12}.json").write_text(json.dumps(paper))
+
+    rc, _, err = bench("tables", "--results", str(results), "--out", str(tmp_path / "smoke"), "--any-protocol")
+    assert rc == 0, err
+    assert "budget smoke" in err and "left out: paper (1 records)" in err and "--budget paper" in err
+    assert "987654" not in (tmp_path / "smoke" / "attack.tex").read_text()
+    rc, _, err = bench("tables", "--results", str(results), "--out", str(tmp_path / "paper"), "--any-protocol",
+                       "--budget", "paper")
+    assert rc == 0, err
+    row = next(line for line in (tmp_path / "paper" / "attack.tex").read_text().splitlines()
+               if line.startswith("window-close"))
+    assert "987654" in row and row.count("$\\pm$") == 1  # the paper-budget cell alone
+    rc, _, err = bench("leaderboard", "--results", str(results), "--out", str(tmp_path / "site"), "--any-protocol",
+                       "--budget", "paper")
+    assert rc == 0, err
+    assert "training budget paper" in (tmp_path / "site" / "index.html").read_text()
+    rc, _, err = bench("report", "--results", str(results), "--out", str(tmp_path / "R.md"), "--budget", "quick")
+    assert rc != 0 and "no records of budget 'quick'" in err and "paper (1)" in err and "smoke (" in err
+
+
 def test_leaderboard_keeps_the_newest_record_per_cell(mw_results, tmp_path):
     from harness.reports.leaderboard import build_model
     from harness.results import load_episodes, load_records

@@ -8,6 +8,8 @@ from pathlib import Path
 from harness.core.errors import MissingInputError
 
 
+BUDGET_HELP = ("show the records of this training budget (default: the one most records have; "
+               "budgets are never mixed in one report)")
 CACHE_HELP = ("also check that every artifact a record names (victim, adversary, target, demonstrations) is "
               "intact in this cache or the zoo; records whose artifacts do not resolve are kept off")
 
@@ -33,6 +35,7 @@ def add_parsers(sub) -> None:
     tb.add_argument("--out", default="tables/generated", help="output folder (default: tables/generated)")
     tb.add_argument("--show", choices=["reproduced", "reported", "both"], default="both")
     tb.add_argument("--cache", default=None, metavar="DIR", help=CACHE_HELP)
+    tb.add_argument("--budget", default=None, help=BUDGET_HELP)
     tb.add_argument("--any-protocol", action="store_true", help="also use records not under protocol v1")
     tb.set_defaults(handler=tables)
 
@@ -40,6 +43,7 @@ def add_parsers(sub) -> None:
     lb.add_argument("--results", default="results")
     lb.add_argument("--out", default="leaderboard", help="output folder (default: leaderboard)")
     lb.add_argument("--cache", default=None, metavar="DIR", help=CACHE_HELP)
+    lb.add_argument("--budget", default=None, help=BUDGET_HELP)
     lb.add_argument("--any-protocol", action="store_true", help="also show records not under protocol v1")
     lb.set_defaults(handler=leaderboard)
 
@@ -47,6 +51,7 @@ def add_parsers(sub) -> None:
     rp.add_argument("--results", default="results")
     rp.add_argument("--out", default="tables/generated/REPRODUCTION.md")
     rp.add_argument("--cache", default=None, metavar="DIR", help=CACHE_HELP)
+    rp.add_argument("--budget", default=None, help=BUDGET_HELP)
     rp.add_argument("--any-protocol", action="store_true", help="also use records not under protocol v1")
     rp.set_defaults(handler=report)
 
@@ -55,6 +60,25 @@ def add_parsers(sub) -> None:
     ex.add_argument("--out", default="export")
     ex.add_argument("--format", default="csv", choices=["csv", "parquet"])
     ex.set_defaults(handler=export)
+
+
+def one_budget(args: argparse.Namespace, results: Path):
+    """The loaders restricted to the budget this report shows (a context manager); says on
+    stderr which one when the folder holds several."""
+    import sys
+
+    from harness.configs import budget_names
+    from harness.reports.query import report_budget
+    from harness.results import budget_counts, only_budget
+
+    counts = budget_counts(results)
+    budget = report_budget(counts, getattr(args, "budget", None), budget_names())
+    others = sorted(b for b in counts if b != budget)
+    if others:
+        left = ", ".join(f"{b} ({counts[b]} records)" for b in others)
+        print(f"budget {budget} ({counts[budget]} records) shown; left out: {left} — pass --budget "
+              f"{others[0]} to show {'it' if len(others) == 1 else 'another'}", file=sys.stderr)
+    return only_budget(budget)
 
 
 def existing_results(path: str) -> Path:
@@ -71,7 +95,7 @@ def tables(args: argparse.Namespace) -> int:
     from harness.reports.tables import write_tables
 
     results = existing_results(args.results)
-    with checked(args):
+    with checked(args), one_budget(args, results):
         written = write_tables(results, args.out, args.show, standard_only=not args.any_protocol)
         written += write_plots(results, Path(args.out) / "figures", standard_only=not args.any_protocol)
     for path in written:
@@ -82,8 +106,9 @@ def tables(args: argparse.Namespace) -> int:
 def leaderboard(args: argparse.Namespace) -> int:
     from harness.reports.leaderboard import write_leaderboard
 
-    with checked(args):
-        print(write_leaderboard(existing_results(args.results), args.out, args.any_protocol))
+    results = existing_results(args.results)
+    with checked(args), one_budget(args, results):
+        print(write_leaderboard(results, args.out, args.any_protocol))
     return 0
 
 
@@ -98,6 +123,7 @@ def export(args: argparse.Namespace) -> int:
 def report(args: argparse.Namespace) -> int:
     from harness.reports.reproduction import write_report
 
-    with checked(args):
-        print(write_report(existing_results(args.results), args.out, args.any_protocol))
+    results = existing_results(args.results)
+    with checked(args), one_budget(args, results):
+        print(write_report(results, args.out, args.any_protocol))
     return 0

@@ -142,7 +142,9 @@ def build_model(cells: pd.DataFrame, episodes: pd.DataFrame, any_protocol: bool 
     from harness.reports.paper import load_reported
     from harness.reports.reproduction import claims
 
+    budgets = sorted(cells["budget"].dropna().unique()) if "budget" in cells else []
     return {"defenses": defenses, "attacks": attacks, "scenarios": scenarios, "n_records": len(cells),
+            "budgets": budgets,
             "claims": claims(index, load_reported()),
             "n_excluded": total - len(cells), "any_protocol": any_protocol}
 

@@ -2,6 +2,9 @@
 
 The rules every table, page and summary applies live here once:
 
+- **one training budget**: a report shows the records of one budget (:func:`report_budget`:
+  the one asked for, else the one most records have), so quick- and paper-budget cells of the
+  same victim are never mixed, averaged or ranked against each other;
 - **which records count**: protocol-v1 records only, unless asked otherwise;
 - **newest record wins**: one record per cell identity (scenario, victim variant, kind,
   attack variant, training seed) — the most recently created, ties broken by key, so a re-run
@@ -23,6 +26,24 @@ import pandas as pd
 from harness.core.protocol import best_attack
 
 IDENTITY = ["scenario", "variant", "kind", "attack_variant", "seed"]
+
+
+def report_budget(counts: dict[str, int], asked: str | None = None, order: list[str] | None = None) -> str | None:
+    """The training budget a report shows: ``asked`` (which must have records), else the one
+    with the most records (ties: the later in ``order``, the budget profiles' order, i.e. the
+    larger).  None when there are no records.  Raises ``MissingInputError`` naming the budgets
+    that have records."""
+    from harness.core.errors import MissingInputError
+
+    if asked is not None:
+        if asked not in counts:
+            have = ", ".join(f"{b} ({n})" for b, n in sorted(counts.items())) or "none"
+            raise MissingInputError(f"no records of budget {asked!r}; budgets with records: {have}")
+        return asked
+    if not counts:
+        return None
+    rank = {b: i for i, b in enumerate(order or [])}
+    return max(counts, key=lambda b: (counts[b], rank.get(b, -1), b))
 
 
 def newest(cells: pd.DataFrame) -> pd.DataFrame:
