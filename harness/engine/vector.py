@@ -3,9 +3,10 @@
 gymnasium's ``AsyncVectorEnv`` gives every env its own process, so a step of 8 envs costs 8
 round trips; for a simulator as fast as Meta-World's that costs more than the physics
 (measured on window-close-v3, 2 cores: one process stepping 8 envs 4,050 steps/s, 8 worker
-processes 2,420).  :class:`BatchedVectorEnv` splits the envs over ``workers`` processes
-(default: one per core, at most one per env), each stepping its share in a loop and sending
-the stacked results back.  It keeps the part of gymnasium's vector API the evaluator uses —
+processes 2,420).  :class:`BatchedVectorEnv` splits the envs into ``workers`` shares (default:
+one per core, at most one per env): the first steps in the evaluator's process, each of the
+others in a worker process that steps its share in a loop and sends the stacked results back
+(:mod:`harness.core.workers`).  It keeps the part of gymnasium's vector API the evaluator uses —
 ``reset(seed=..., options={"reset_mask": ...})`` and ``step`` without autoreset, infos as
 ``{name: values, "_name": mask}`` — and its results do not depend on the number of workers:
 each env is stepped exactly as it would be alone.
@@ -58,16 +59,16 @@ class BatchedVectorEnv:
         self._slices = [slice(a, b) for a, b in zip(bounds[:-1], bounds[1:])]
         context = multiprocessing.get_context("fork")
         self._conns, self._procs = [], []
-        if in_process:
-            local = self._slices[0]
-            self._conns.append(workers_protocol.LocalShare(lambda: _setup(fns[local]), _handle, _close))
-        for part in self._slices[len(self._conns):]:
+        for part in self._slices[1 if in_process else 0:]:
             parent, child = context.Pipe()
             proc = context.Process(target=_worker, args=(child, fns[part]), daemon=True)
             proc.start()
             child.close()
             self._conns.append(parent)
             self._procs.append(proc)
+        if in_process:  # built after the forks, so that no worker inherits a copy of these envs
+            local = self._slices[0]
+            self._conns.insert(0, workers_protocol.LocalShare(lambda: _setup(fns[local]), _handle, _close))
         spaces = self._gather()
         self.single_observation_space, self.single_action_space = spaces[0]
         self._obs = np.zeros((self.num_envs, *self.single_observation_space.shape),

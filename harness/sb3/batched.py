@@ -3,10 +3,11 @@
 SB3's ``SubprocVecEnv`` gives every env its own process, so one step of 8 envs costs 8 pipe round
 trips, and on a 2-core machine 8 processes take turns on 2 cores; for a simulator as fast as
 Meta-World's the round trips cost more than the physics (``harness/engine/vector.py`` measured the
-same for evaluation).  :class:`BatchedSubprocVecEnv` splits the envs over ``workers`` processes
-(contiguous shares, sizes differing by at most one), each holding its share in SB3's own
-``DummyVecEnv`` — so auto-reset, ``terminal_observation`` and ``TimeLimit.truncated`` are SB3's —
-and answering one message per step with the stacked results.  Every env is stepped exactly as it
+same for evaluation).  :class:`BatchedSubprocVecEnv` splits the envs into ``workers`` contiguous
+shares (sizes differing by at most one), the first stepped in the training process and each other
+in a worker process (:mod:`harness.core.workers`), every share held in SB3's own ``DummyVecEnv``
+— so auto-reset, ``terminal_observation`` and ``TimeLimit.truncated`` are SB3's — and each worker
+answering one message per step with the stacked results.  Every env is stepped exactly as it
 would be alone, so a training run gives the same result with any number of workers, and the same
 as ``DummyVecEnv`` and ``SubprocVecEnv`` (``tests/test_batched_vec_env.py``): cache keys do not
 depend on it.
@@ -75,16 +76,16 @@ class BatchedSubprocVecEnv(VecEnv):
             start_method = "forkserver" if "forkserver" in multiprocessing.get_all_start_methods() else "spawn"
         ctx = multiprocessing.get_context(start_method)
         self.remotes, self.processes = [], []
-        if in_process:
-            self.remotes.append(workers_protocol.LocalShare(lambda: _setup(env_fns[self._slices[0]]), _handle,
-                                                            lambda venv: venv.close()))
-        for part in self._slices[len(self.remotes):]:
+        for part in self._slices[1 if in_process else 0:]:
             remote, child = ctx.Pipe()
             proc = ctx.Process(target=_worker, args=(child, remote, CloudpickleWrapper(env_fns[part])), daemon=True)
             proc.start()
             child.close()
             self.remotes.append(remote)
             self.processes.append(proc)
+        if in_process:
+            local = env_fns[self._slices[0]]
+            self.remotes.insert(0, workers_protocol.LocalShare(lambda: _setup(local), _handle, lambda venv: venv.close()))
         self.waiting, self.closed = False, False
         observation_space, action_space = self._gather(self.remotes[:1])[0]
         self._gather(self.remotes[1:])
