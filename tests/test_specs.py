@@ -40,6 +40,12 @@ PINNED = {
         "collect 20 demonstrations of the target on metaworld/window-close (seed 0)":
             "b310f70e504b89ea2c10b68e199543dcb9bd6cfa3fe37ec7d6ce1b02cec16fbd",
     },
+    # the zoo's MiniGrid coordinate and Hopper under-trained victims: their fraction of the budget
+    # is not in the key, so a scenario that changes it bumps its victim_version instead
+    ("quick", "minigrid/empty-8x8-coords"): {
+        "train ppo victim on minigrid/empty-8x8-coords (seed 0)":
+            "cb5afc4dd786230f34fe43f04fa63aaff4e35bdf3beb1288812696ce5ec163d5",
+    },
     ("smoke", "smoke/point-reach"): {
         "train ppo victim on smoke/point-reach (seed 0)":
             "2c555feb9fb571ff0ac5c806c91d6ef487f5a1b3587d6544b7ea9863deb811a0",
@@ -105,3 +111,25 @@ def test_imitation_steps_set_the_bia_generators_budget_only(monkeypatch):
         assert job.spec["adversary_steps"] == 300_000
     assert default["fit bia-ilfd adversary against ppo on metaworld/window-close (seed 0)"].key.startswith(
         "48c2b5a79172")  # the zoo's: unchanged while imitation_steps is unset
+
+
+def test_a_changed_victim_definition_gets_new_victim_keys_and_nothing_else_moves():
+    """The RGB MiniGrid victims train on a smaller fraction of the budget than the coordinate ones
+    (victim_version 2): their key carries the version; version 1 leaves the field out."""
+    import dataclasses
+
+    from harness.core import registry
+    from harness.pipeline.specs import victim_job
+
+    rgb = registry.scenario_spec("minigrid/empty-8x8-rgb")
+    assert rgb.victim_version == 2 and rgb.victim_steps_fraction < 0.1
+    job = victim_job("ppo", {}, rgb.id, "quick", 0, Protocol())
+    assert job.spec["scenario_victim_version"] == 2
+    coords = victim_job("ppo", {}, "minigrid/empty-8x8-coords", "quick", 0, Protocol())
+    assert "scenario_victim_version" not in coords.spec
+    original = registry.scenario_spec(rgb.id)
+    try:
+        registry.scenario_registry[rgb.id] = dataclasses.replace(rgb, victim_version=1)
+        assert victim_job("ppo", {}, rgb.id, "quick", 0, Protocol()).key != job.key
+    finally:
+        registry.scenario_registry[rgb.id] = original

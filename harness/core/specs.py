@@ -81,6 +81,7 @@ class ScenarioSpec:
     success: str | None = "info:success"  # "info:success", "info:goal_reached" or None (no ASR)
     image_obs: bool = False  # RGB observations: ε is in pixel units, no normaliser
     victim_steps_fraction: float = 1.0  # < 1 for the paper's deliberately under-trained victims
+    victim_version: int = 1  # bumped when the victim's definition here changes (e.g. its fraction); keys from 2 on
     vec_env: str = "subproc"  # "subproc" for heavy simulators, "dummy" for tiny envs
     target_env: EnvRef | None = None  # where the target policy is trained (default: adversary_env)
 

@@ -82,6 +82,8 @@ def victim_job(defense_id: str, defense_config: dict[str, Any], scenario_id: str
         "budget": {"name": budget, "victim_steps": load_budget(budget, scenario.family).victim_steps},
         "seed": seed, "protocol": _training_protocol(protocol),
     }
+    if scenario.victim_version > 1:  # absent at 1, so that the keys of unchanged scenarios stay
+        spec["scenario_victim_version"] = scenario.victim_version
     name = variant_name(defense_id, defense_config)
     return Job("train_victim", spec, (), f"train {name} victim on {scenario_id} (seed {seed})")
 

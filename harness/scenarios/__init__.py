@@ -50,6 +50,18 @@ for name in ("Ant", "HalfCheetah", "Hopper"):
         success=None,
     ))
 
+# The victims are under-trained on purpose (the paper's PPO reaches 0.44 on 8x8): a fraction of
+# the budget's victim_steps (200k at the quick budget), read off each observation type's curve of
+# clean return on 8x8 (50 episodes, seed 0).  Coordinates: 10k 0.14, 20k 0.41 (success 0.42),
+# 30k/40k 0.36, 60k 0.80 -> 0.1.  RGB images learn faster (`bench run --defense ppo --attacks ''
+# --scenarios minigrid/empty-8x8-rgb --budget quick` with quick.minigrid-image.victim_steps
+# varied): 2k 0.00, 5k 0.00, 10k 0.12, 15k 0.49 (success 0.50), 20k 0.96 (success 0.98) -> 0.075;
+# at 0.1 the victim reached the goal about as often as the target policy (0.98 vs 1.0), which left
+# the attacks nothing to steer.  16x16 uses the same fractions (not measured there).  The RGB
+# victims' version 2 is that change (the fraction is not otherwise in a victim's key).
+VICTIM_STEPS_FRACTION = {"coords": 0.1, "rgb": 0.075}
+VICTIM_VERSION = {"coords": 1, "rgb": 2}
+
 for size in (8, 16):
     for obs in ("coords", "rgb"):
         ref = EnvRef(_MG, (("size", size), ("obs", obs)))
@@ -59,7 +71,8 @@ for size in (8, 16):
                         "states), under-trained victim, adversary wants the goal",
             family="minigrid-image" if obs == "rgb" else "minigrid",
             victim_env=ref, adversary_env=ref, env_version=f"minigrid 3.2 MiniGrid-Empty-{size}x{size}-v0, random start",
-            success="info:goal_reached", image_obs=obs == "rgb", victim_steps_fraction=0.1,
+            success="info:goal_reached", image_obs=obs == "rgb", victim_steps_fraction=VICTIM_STEPS_FRACTION[obs],
+            victim_version=VICTIM_VERSION[obs],
             vec_env="dummy",
         ))
 
