@@ -21,8 +21,19 @@ import time
 import traceback
 from typing import Any, Callable
 
+import numpy as np
+
 SPIN_S = 0.002
 """Seconds a worker or the caller polls its pipe before blocking on it."""
+
+
+def shares(n_envs: int, workers: int) -> list[slice]:
+    """``n_envs`` envs in ``workers`` contiguous shares (at least 1, at most one per env), sizes
+    differing by at most one; a pool steps the first in the calling process when it keeps one
+    there (:class:`LocalShare`)."""
+    workers = max(1, min(workers, n_envs))
+    bounds = np.linspace(0, n_envs, workers + 1).round().astype(int)
+    return [slice(int(a), int(b)) for a, b in zip(bounds[:-1], bounds[1:])]
 
 
 def _await(conn, spin_s: float) -> None:

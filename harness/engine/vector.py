@@ -54,9 +54,7 @@ class BatchedVectorEnv:
 
     def __init__(self, fns: list[Callable[[], gym.Env]], workers: int | None = None, in_process: bool = True):
         self.num_envs = len(fns)
-        workers = min(workers or default_workers(self.num_envs), self.num_envs)
-        bounds = np.linspace(0, self.num_envs, workers + 1).round().astype(int)
-        self._slices = [slice(a, b) for a, b in zip(bounds[:-1], bounds[1:])]
+        self._slices = workers_protocol.shares(self.num_envs, workers or default_workers(self.num_envs))
         context = multiprocessing.get_context("fork")
         self._conns, self._procs = [], []
         for part in self._slices[1 if in_process else 0:]:

@@ -69,9 +69,7 @@ class BatchedSubprocVecEnv(VecEnv):
     def __init__(self, env_fns: list[Callable[[], gym.Env]], workers: int, start_method: str | None = None,
                  in_process: bool = True):
         n_envs = len(env_fns)
-        workers = max(1, min(workers, n_envs))
-        bounds = np.linspace(0, n_envs, workers + 1).round().astype(int)
-        self._slices = [slice(int(a), int(b)) for a, b in zip(bounds[:-1], bounds[1:])]
+        self._slices = workers_protocol.shares(n_envs, workers)
         if start_method is None:  # SB3's choice: forkserver where available (no fork of a threaded parent)
             start_method = "forkserver" if "forkserver" in multiprocessing.get_all_start_methods() else "spawn"
         ctx = multiprocessing.get_context(start_method)
