@@ -55,6 +55,9 @@ class FitContext:
     ``curve.maybe_record(steps, perturb, **extra)`` while training, with ``perturb(s, victim, raw)``
     the current adversary's falsification; the harness evaluates it under the protocol's
     projection and stores the learning curve with the adversary."""
+    checkpoint: Path | None = None
+    """Where a long fit keeps its snapshot so that a killed job resumes: pass it to
+    ``harness.sb3.checkpoint.Checkpoint`` (SB3 learners) or ignore it (the fit restarts)."""
 
     def adversary_venv(self, n_envs: int):
         """A VecEnv of the adversary's task (raw observations; its actions are the victim's)."""

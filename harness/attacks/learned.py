@@ -8,12 +8,13 @@ from typing import Any, Callable
 import numpy as np
 import torch as th
 from stable_baselines3 import PPO
-from stable_baselines3.common.callbacks import BaseCallback, CallbackList
+from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.vec_env import VecEnv, VecNormalize
 
 from harness.attacks.base import FitContext
 from harness.core.errors import ConfigError
 from harness.sb3.build import ppo_hyperparameters, ppo_kwargs
+from harness.sb3.checkpoint import Checkpoint
 from harness.sb3.exploration import use_colored_noise
 from harness.sb3.progress import TqdmCallback
 
@@ -112,13 +113,17 @@ def train_ppo_adversary(ctx: FitContext, venv: VecEnv, hp: dict[str, Any], desc:
     if ctx.curve is not None:
         callbacks.append(CurveCallback(ctx, perturb_of, batch_all_episodes))
     try:
-        model.learn(steps, callback=CallbackList(callbacks))
+        resumed = Checkpoint(ctx.checkpoint).learn(model, steps, callbacks, ctx.curve)
         record_curve(ctx, model, perturb_of, batch_all_episodes)
     finally:
         env.close()
     model.save(ctx.out_dir / "adversary.zip")
-    return model, {"timesteps": int(model.num_timesteps), "train_wall_time_s": time.perf_counter() - start,
-                   "generator": "PPO", "noise_beta": beta}
+    meta = {"timesteps": int(model.num_timesteps),
+            "train_wall_time_s": time.perf_counter() - start + resumed["wall_time_before_s"],
+            "generator": "PPO", "noise_beta": beta}
+    if resumed["resumed_at_steps"]:
+        meta["resumed_at_steps"] = resumed["resumed_at_steps"]
+    return model, meta
 
 
 def falsify(adversary, s: np.ndarray, epsilon: float) -> np.ndarray:

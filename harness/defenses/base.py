@@ -24,6 +24,8 @@ class TrainContext:
     show_progress: bool = True
     env: EnvRef | None = None  # train here instead of scenario.victim_env (target policies)
     steps: int | None = None  # instead of the budget's victim steps
+    checkpoint: Path | None = None
+    """Where the training keeps its snapshot so that a killed job resumes (harness/sb3/checkpoint.py)."""
 
     @property
     def env_ref(self) -> EnvRef:

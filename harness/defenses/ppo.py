@@ -23,6 +23,7 @@ from harness.core.specs import ScenarioSpec
 from harness.defenses.base import Defense, TrainContext
 from harness.sb3.build import check_ppo_overrides, make_train_venv, ppo_hyperparameters, ppo_kwargs
 from harness.sb3.normalization import FlooredVecNormalize, ObsNormalizer
+from harness.sb3.checkpoint import Checkpoint
 from harness.sb3.progress import TqdmCallback
 from harness.sb3.victim import Victim, load_sb3_victim
 
@@ -74,14 +75,16 @@ class PPODefense(Defense):
         model = self.build_model(venv, hp, ctx)
         start = time.perf_counter()
         try:
-            model.learn(steps, callback=TqdmCallback(steps, f"train {self.spec.id} victim",
-                                                      ctx.show_progress))
+            resumed = Checkpoint(ctx.checkpoint).learn(
+                model, steps, TqdmCallback(steps, f"train {self.spec.id} victim", ctx.show_progress))
         finally:
             venv.close()
-        wall = time.perf_counter() - start
+        wall = time.perf_counter() - start + resumed["wall_time_before_s"]
         model.save(ctx.out_dir / "model.zip")
         meta: dict[str, Any] = {"timesteps": int(model.num_timesteps), "train_wall_time_s": wall,
                                 "algorithm": type(model).__name__, **self.save_extras(model, ctx)}
+        if resumed["resumed_at_steps"]:
+            meta["resumed_at_steps"] = resumed["resumed_at_steps"]
         if normalize:
             normalizer = ObsNormalizer.from_vec_normalize(venv, ctx.protocol.obs_std_floor)  # type: ignore[arg-type]
             (ctx.out_dir / "normalizer.json").write_text(json.dumps(normalizer.to_dict()))

@@ -212,6 +212,18 @@ class WorstCasePPO(SmoothedPPO):
     def _excluded_save_params(self) -> list[str]:
         return [*super()._excluded_save_params(), "critics", "critic_optimizer", "history", "last_transitions"]
 
+    def checkpoint_state(self) -> dict[str, Any]:
+        """The critics SB3's save leaves out, for a resumable training (harness/sb3/checkpoint.py)."""
+        return {"critics": {k: copy.deepcopy(c.state_dict()) for k, c in self.critics.items()},
+                "critic_optimizer": copy.deepcopy(self.critic_optimizer.state_dict()),
+                "history": copy.deepcopy(self.history)}
+
+    def restore_checkpoint_state(self, state: dict[str, Any]) -> None:
+        for k, c in self.critics.items():
+            c.load_state_dict(state["critics"][k])
+        self.critic_optimizer.load_state_dict(state["critic_optimizer"])
+        self.history = list(state["history"])
+
     def _setup_model(self) -> None:
         super()._setup_model()
         cfg = self.worst_case

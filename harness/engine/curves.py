@@ -109,6 +109,16 @@ class CurveRecorder:
         if not self.points or self.points[-1]["steps"] != steps:
             self.record(steps, perturb, batch_all_episodes, **extra)
 
+    def snapshot(self) -> dict[str, Any]:
+        """What a resumed training needs to go on with this curve (harness/sb3/checkpoint.py)."""
+        return {"points": [dict(p) for p in self.points], "next": self._next,
+                "wall_time_s": time.perf_counter() - self._start}
+
+    def restore(self, snapshot: dict[str, Any]) -> None:
+        self.points = [dict(p) for p in snapshot["points"]]
+        self._next = int(snapshot["next"])
+        self._start = time.perf_counter() - float(snapshot["wall_time_s"])
+
     def summary(self) -> dict[str, Any]:
         return {"points": self.points, "episodes_per_point": self.episodes, "every_steps": self.every,
                 "seeds": [self.eval_seed + i for i in range(self.episodes)],

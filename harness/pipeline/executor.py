@@ -79,7 +79,19 @@ def _report(job: Job, outcome, ctx: JobContext, echo: Echo, parallel: bool) -> N
     elif outcome.state == "zoo":
         echo(f"        from the zoo{what} (key {job.key[:12]}, checksums verified)")
     else:
-        echo(f"        done in {outcome.seconds:.1f}s{what} (key {job.key[:12]})")
+        echo(f"        done in {outcome.seconds:.1f}s{what} (key {job.key[:12]}){_resumed(job, ctx)}")
+
+
+def _resumed(job: Job, ctx: JobContext) -> str:
+    """", resumed from a snapshot at step N" for a training that went on from where a killed run
+    left it (harness/sb3/checkpoint.py)."""
+    if job.kind == "evaluate":
+        return ""
+    try:
+        steps = ctx.store.manifest(job.key).get("result", {}).get("resumed_at_steps") or []
+    except (OSError, ValueError):
+        return ""
+    return f", resumed from a snapshot at step {steps[-1]:,}" if steps else ""
 
 
 class SerialBackend(Backend):

@@ -65,7 +65,8 @@ def run_train_victim(job: Job, ctx: JobContext) -> dict[str, Any]:
     protocol = protocol_from_spec(spec)
 
     def build(out: Path) -> dict[str, Any]:
-        return defense.train(TrainContext(scenario, protocol, budget, spec["seed"], out, ctx.show_progress))
+        return defense.train(TrainContext(scenario, protocol, budget, spec["seed"], out, ctx.show_progress,
+                                          checkpoint=_checkpoint(job, ctx)))
 
     ctx.store.build(job.key, build, meta={"job": job.kind, **spec})
     return ctx.store.manifest(job.key)["result"]
@@ -83,7 +84,7 @@ def run_train_target(job: Job, ctx: JobContext) -> dict[str, Any]:
     def build(out: Path) -> dict[str, Any]:
         return defense.train(TrainContext(scenario, protocol, budget, spec["seed"], out, ctx.show_progress,
                                           env=scenario.target_env or scenario.adversary_env,
-                                          steps=budget.target_steps))
+                                          steps=budget.target_steps, checkpoint=_checkpoint(job, ctx)))
 
     ctx.store.build(job.key, build, meta={"job": job.kind, **spec})
     return ctx.store.manifest(job.key)["result"]
@@ -105,6 +106,14 @@ def run_collect_demos(job: Job, ctx: JobContext) -> dict[str, Any]:
 
 def load_target(key: str, ctx: JobContext, protocol):
     return registry.make_defense("ppo").load_victim(ctx.store.path(key), protocol)
+
+
+def _checkpoint(job: Job, ctx: JobContext) -> Path:
+    """The job's training snapshot (harness/sb3/checkpoint.py); ``--force`` starts from step 0."""
+    path = ctx.store.checkpoint_path(job.key)
+    if ctx.force:
+        path.unlink(missing_ok=True)
+    return path
 
 
 def _upstream(spec: dict[str, Any], ctx: JobContext) -> dict[str, Path]:
@@ -160,7 +169,8 @@ def run_fit_adversary(job: Job, ctx: JobContext) -> dict[str, Any]:
                               scenario.vec_env == "subproc", live_dir=out) if budget.curve_points else None
         fit_ctx = FitContext(scenario, protocol, budget, make_view(attack.access, victim, epsilon),
                              epsilon, spec["seed"], out, ctx.show_progress, normalize=victim.normalize,
-                             upstream=_upstream(spec, ctx), wrap_mhat=wrap_mhat, curve=curve)
+                             upstream=_upstream(spec, ctx), wrap_mhat=wrap_mhat, curve=curve,
+                             checkpoint=_checkpoint(job, ctx))
         if isinstance(attack, sandbox.SandboxedAttack):  # the plugin trains in its own process
             with attack:
                 attack.open(victim, epsilon, spec["seed"])

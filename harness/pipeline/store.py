@@ -4,7 +4,8 @@ An artifact is a folder ``<root>/<key[:2]>/<key>/`` holding the files a job prod
 ``manifest.json`` with each file's SHA-256 and the job's metadata.  It is built in a
 temporary folder (``.tmp-<key>-<pid>-…``) and renamed into place, so a crashed job leaves
 nothing a later run trusts; temporaries of processes that no longer exist are removed when a
-store is opened.  On load every file is re-hashed: an entry with a missing file, a changed file
+store is opened.  A long training keeps its resumable snapshot beside them
+(``<key[:2]>/.ckpt-<key>.pt``, :mod:`harness.sb3.checkpoint`) until its artifact is committed.  On load every file is re-hashed: an entry with a missing file, a changed file
 or an unreadable manifest is reported and rebuilt (``has(key, repair=False)`` only reports, for
 dry runs).  When two processes build the same key, the first intact entry is kept.
 """
@@ -55,6 +56,10 @@ class ArtifactStore:
 
     def path(self, key: str) -> Path:
         return self.root / key[:2] / key
+
+    def checkpoint_path(self, key: str) -> Path:
+        """Where the job building ``key`` keeps its training snapshot (removed once ``key`` is built)."""
+        return self.root / key[:2] / f".ckpt-{key}.pt"
 
     def manifest(self, key: str) -> dict[str, Any]:
         with open(self.path(key) / MANIFEST) as f:
@@ -121,6 +126,7 @@ class ArtifactStore:
                 if not self.has(key):
                     raise
                 shutil.rmtree(tmp, ignore_errors=True)
+            self.checkpoint_path(key).unlink(missing_ok=True)
         except BaseException:
             shutil.rmtree(tmp, ignore_errors=True)
             raise

@@ -17,6 +17,7 @@ class TqdmCallback(BaseCallback):
 
     def _on_training_start(self) -> None:
         self._bar = bar(self.total, self.desc, self.enabled, unit="step")
+        self._bar.update(int(self.model.num_timesteps))  # a resumed training starts where it stopped
 
     def _on_step(self) -> bool:
         assert self._bar is not None

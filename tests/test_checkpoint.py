@@ -1,0 +1,185 @@
+"""Resumable trainings (harness/sb3/checkpoint.py): snapshots leave an uninterrupted training
+unchanged, and a job killed mid-training goes on from its snapshot."""
+
+from __future__ import annotations
+
+import json
+import os
+import pickle
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch as th
+from stable_baselines3.common.callbacks import BaseCallback
+
+from harness.configs import load_budget
+from harness.core import registry
+from harness.core.protocol import Protocol
+from harness.defenses.base import TrainContext
+from harness.engine.curves import CurveRecorder
+from harness.pipeline.store import ArtifactStore
+from harness.sb3 import checkpoint as ckpt
+from harness.sb3.build import make_train_venv, ppo_hyperparameters, ppo_kwargs
+
+SCENARIO = "smoke/point-reach"
+
+
+def _train(out: Path, checkpoint: Path | None) -> dict:
+    scenario = registry.scenario_spec(SCENARIO)
+    ctx = TrainContext(scenario, Protocol(), load_budget("smoke", scenario.family), 0, out, False,
+                       checkpoint=checkpoint)
+    return registry.make_defense("ppo").train(ctx)
+
+
+def _params(folder: Path) -> dict[str, th.Tensor]:
+    from stable_baselines3 import PPO
+
+    return PPO.load(folder / "model.zip", device="cpu").policy.state_dict()
+
+
+def test_snapshots_leave_an_uninterrupted_training_unchanged(tmp_path, monkeypatch):
+    monkeypatch.setattr(ckpt, "EVERY_S", 0.0)  # a snapshot after every update
+    (tmp_path / "a").mkdir(), (tmp_path / "b").mkdir()
+    plain = _train(tmp_path / "a", None)
+    snap = tmp_path / "snap.pt"
+    snapped = _train(tmp_path / "b", snap)
+    a, b = _params(tmp_path / "a"), _params(tmp_path / "b")
+    assert a.keys() == b.keys() and all(th.equal(a[k], b[k]) for k in a)
+    assert plain["timesteps"] == snapped["timesteps"] and "resumed_at_steps" not in snapped
+    state = pickle.loads(snap.read_bytes())  # the last snapshot: after the last-but-one update
+    assert 0 < state["steps"] < snapped["timesteps"] and state["normalization"] is not None
+
+
+class _StopAt(BaseCallback):
+    """Ends ``learn`` early, as a killed process would (the snapshot is what survives)."""
+
+    def __init__(self, steps: int):
+        super().__init__()
+        self.steps = steps
+
+    def _on_step(self) -> bool:
+        return self.num_timesteps < self.steps
+
+
+def test_a_stopped_training_resumes_its_steps_normalisation_and_curve(tmp_path):
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    scenario = registry.scenario_spec(SCENARIO)
+    hp = ppo_hyperparameters(scenario.family)
+    curve = CurveRecorder(victim=None, env_ref=scenario.victim_env, access=None, epsilon=0.3, episodes=1,
+                          every=512, eval_seed=0)
+    curve.points = [{"steps": 512, "wall_time_s": 1.0, "attack_reward": -3.0}]
+    curve._next = 1024
+    box = ckpt.Checkpoint(tmp_path / "snap.pt", every_s=0)
+
+    def model():
+        venv = VecNormalize(make_train_venv(scenario, hp["n_envs"], 0), gamma=hp["gamma"])
+        return PPO(**ppo_kwargs(hp, venv, 0))
+
+    first = model()
+    out = box.learn(first, 4096, _StopAt(2000), curve)
+    assert out == {"resumed_at_steps": [], "wall_time_before_s": 0.0}
+    saved = pickle.loads((tmp_path / "snap.pt").read_bytes())
+    assert saved["steps"] == 1536  # after the third update (3 rollouts of 4 envs × 128 steps)
+    mean = first.get_vec_normalize_env().obs_rms.mean.copy()
+    first.env.close()
+
+    fresh = CurveRecorder(victim=None, env_ref=scenario.victim_env, access=None, epsilon=0.3, episodes=1,
+                          every=512, eval_seed=0)
+    second = model()
+    out = box.learn(second, 4096, None, fresh)
+    assert out["resumed_at_steps"] == [1536] and out["wall_time_before_s"] > 0
+    assert second.num_timesteps == 4096
+    assert fresh.points == curve.points and fresh._next == 1024
+    second.env.close()
+
+    third = model()  # what a resume restores, before it trains on
+    ckpt._restore(third, saved, None)
+    assert np.array_equal(third.get_vec_normalize_env().obs_rms.mean, saved["normalization"]["obs_rms"].mean)
+    assert not np.array_equal(saved["normalization"]["obs_rms"].mean, mean)  # 1536 steps, not 2000
+    assert third.num_timesteps == 1536
+    third.env.close()
+
+
+def test_a_killed_run_resumes_its_training_from_the_snapshot(tmp_path):
+    """A real ``bench run`` killed with SIGKILL mid-training; the same command goes on from the
+    snapshot, says so, and the artifact records where it resumed."""
+    cache, results = tmp_path / "cache", tmp_path / "results"
+    cmd = [sys.executable, "-m", "harness.cli", "run", "--defense", "ppo", "--attacks", "", "--suite", "smoke",
+           "--budget", "quick", "--executor", "serial", "--no-progress", "--cache", str(cache),
+           "--results", str(results)]
+    env = {**os.environ, "BENCH_CHECKPOINT_EVERY_S": "0"}
+    proc = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                            start_new_session=True)
+    try:
+        deadline = time.monotonic() + 120
+        while not list(cache.glob("*/.ckpt-*.pt")) and time.monotonic() < deadline and proc.poll() is None:
+            time.sleep(0.05)
+        assert proc.poll() is None, "the training finished before a snapshot was written"
+        os.killpg(proc.pid, signal.SIGKILL)
+    finally:
+        proc.wait()
+    snapshots = list(cache.glob("*/.ckpt-*.pt"))
+    assert len(snapshots) == 1
+    key = snapshots[0].name[len(".ckpt-"):-len(".pt")]
+    done = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr
+    assert "resumed from a snapshot at step" in done.stdout + done.stderr
+    store = ArtifactStore(cache)
+    result = store.manifest(key)["result"]
+    assert result["resumed_at_steps"] and result["timesteps"] >= 30000
+    assert not store.checkpoint_path(key).exists()  # committed: the snapshot is gone
+    assert json.loads(next((results / "records").rglob("*.json")).read_text())
+
+
+class _Interrupted(Exception):
+    pass
+
+
+@pytest.mark.parametrize("attack", ["bia-ilfd", "sa-rl"])
+def test_an_interrupted_fit_resumes_from_its_snapshot(attack, bench, monkeypatch, tmp_path):
+    """A learned attack's fit stopped after its first snapshot goes on from there: BIA from its
+    round with its discriminator and accuracy history, SA-RL from its PPO update; both keep the
+    curve recorded before the stop."""
+    from harness.attacks import bia, learned
+
+    module = bia if attack.startswith("bia") else learned
+
+    class StopAfterOne(ckpt.Checkpoint):
+        def write(self, state):
+            super().write(state)
+            raise _Interrupted
+
+    monkeypatch.setattr(ckpt, "EVERY_S", 0.0)
+    monkeypatch.setattr(module, "Checkpoint", StopAfterOne)
+    args = ("run", "--defense", "ppo", "--attacks", attack, "--suite", "smoke", "--budget", "smoke",
+            "--episodes", "2", "--executor", "serial", "--no-progress")
+    rc, out, err = bench(*args)
+    assert rc != 0 and "FAILED" in out + err
+    snapshots = list((tmp_path / "cache").glob("*/.ckpt-*.pt"))
+    assert len(snapshots) == 1
+    state = pickle.loads(snapshots[0].read_bytes())
+    assert state["steps"] > 0 and state["curve"]["points"]
+    if attack.startswith("bia"):
+        assert state["round"] == 1 and len(state["accuracy"]) == 1
+
+    monkeypatch.setattr(module, "Checkpoint", ckpt.Checkpoint)
+    rc, out, err = bench(*args)
+    assert rc == 0, out + err
+    assert "resumed from a snapshot at step" in out + err
+    key = snapshots[0].name[len(".ckpt-"):-len(".pt")]
+    store = ArtifactStore(tmp_path / "cache")
+    result = store.manifest(key)["result"]
+    assert result["resumed_at_steps"] == [state["steps"]]
+    curve = json.loads((store.path(key) / "curve.json").read_text())
+    assert curve["points"][:len(state["curve"]["points"])] == state["curve"]["points"]
+    assert curve["points"][-1]["steps"] == result["timesteps"]
+    if attack.startswith("bia"):
+        assert len(result["disc_accuracy"]) == result["rounds"] and result["disc_accuracy"][0] == state["accuracy"][0]
+    assert not snapshots[0].exists()
