@@ -107,24 +107,51 @@ def test_a_stopped_training_resumes_its_steps_normalisation_and_curve(tmp_path):
     third.env.close()
 
 
-def test_a_killed_run_resumes_its_training_from_the_snapshot(tmp_path):
-    """A real ``bench run`` killed with SIGKILL mid-training; the same command goes on from the
-    snapshot, says so, and the artifact records where it resumed."""
+def _children(pid: int) -> list[int]:
+    """The live processes whose parent is ``pid`` (from /proc)."""
+    kids = []
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        if int(fields[1]) == pid:
+            kids.append(int(stat.parent.name))
+    return kids
+
+
+def _alive(pid: int) -> bool:
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except OSError:
+        return False
+    return state != "Z"
+
+
+def test_a_killed_run_stops_its_workers_and_resumes_their_training(tmp_path):
+    """A real ``bench run`` on the local executor, its own process killed with SIGKILL mid-training:
+    the pool worker that was training stops too (it used to train on and then idle forever), and
+    the same command goes on from the snapshot, says so, and records where it resumed."""
     cache, results = tmp_path / "cache", tmp_path / "results"
     cmd = [sys.executable, "-m", "harness.cli", "run", "--defense", "ppo", "--attacks", "", "--suite", "smoke",
-           "--budget", "quick", "--executor", "serial", "--no-progress", "--cache", str(cache),
+           "--budget", "quick", "--executor", "local", "--workers", "2", "--no-progress", "--cache", str(cache),
            "--results", str(results)]
     env = {**os.environ, "BENCH_CHECKPOINT_EVERY_S": "0"}
-    proc = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
-                            start_new_session=True)
+    proc = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
         deadline = time.monotonic() + 120
         while not list(cache.glob("*/.ckpt-*.pt")) and time.monotonic() < deadline and proc.poll() is None:
             time.sleep(0.05)
         assert proc.poll() is None, "the training finished before a snapshot was written"
-        os.killpg(proc.pid, signal.SIGKILL)
+        workers = _children(proc.pid)
+        proc.send_signal(signal.SIGKILL)
     finally:
         proc.wait()
+    assert workers
+    deadline = time.monotonic() + 30
+    while any(_alive(w) for w in workers) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    assert not any(_alive(w) for w in workers), "a pool worker outlived the killed run"
     snapshots = list(cache.glob("*/.ckpt-*.pt"))
     assert len(snapshots) == 1
     key = snapshots[0].name[len(".ckpt-"):-len(".pt")]

@@ -152,6 +152,24 @@ def progress_line(status: dict[str, str], total: int, running: int, elapsed: flo
     return line
 
 
+ORPHAN_POLL_S = 0.5
+
+
+def exit_with_parent(parent: int) -> None:
+    """A pool worker's initializer: end the worker when the ``bench`` process that started it is
+    gone.  Without it a ``bench run`` killed with SIGKILL left its workers training on (holding
+    their jobs' key locks, so the re-run waited for them) and then idling forever.  The re-run
+    resumes their trainings from their snapshots (harness/sb3/checkpoint.py)."""
+    import threading
+
+    def watch() -> None:
+        while os.getppid() == parent:
+            time.sleep(ORPHAN_POLL_S)
+        os._exit(1)
+
+    threading.Thread(target=watch, name="exit-with-parent", daemon=True).start()
+
+
 class LocalBackend(Backend):
     """A pool of ``workers`` spawned processes on this machine (spawn: no state is inherited, as
     on a cluster; each worker imports the harness and loads third-party plugins on demand)."""
@@ -162,7 +180,8 @@ class LocalBackend(Backend):
 
         self.ctx, self.slots = ctx, workers
         self.threads = max(1, (os.cpu_count() or 1) // workers)
-        self.pool = ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn"))
+        self.pool = ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn"),
+                                        initializer=exit_with_parent, initargs=(os.getpid(),))
 
     def submit(self, job: Job):
         return self.pool.submit(run_one, job, self.ctx, self.threads)
