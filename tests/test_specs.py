@@ -133,3 +133,35 @@ def test_a_changed_victim_definition_gets_new_victim_keys_and_nothing_else_moves
         assert victim_job("ppo", {}, rgb.id, "quick", 0, Protocol()).key != job.key
     finally:
         registry.scenario_registry[rgb.id] = original
+
+
+def test_the_adversary_steps_setting_trains_one_attack_longer_and_moves_only_its_keys(bench, tmp_path):
+    """``--attack-set adversary_steps=N`` overrides the budget's adversary steps (BIA's too) for the
+    attacks that learn; the chosen steps enter their fit keys, the default keys stay put, an attack
+    that learns nothing refuses the setting, and a fit trains exactly that long."""
+    from harness.core.errors import ConfigError
+    from harness.core.registry import make_attack
+
+    def fits(config):
+        request = RunRequest((("ppo", {}),), tuple((a, dict(config)) for a in ("sa-rl", "pa-ad", "bia-ilfd")),
+                             ("metaworld/window-close",), "paper", (0,), Protocol())
+        return {j.spec["attack"]: j for j in plan(request) if j.kind == "fit_adversary"}
+
+    default, longer = fits({}), fits({"adversary_steps": 3_000_000})
+    assert default["sa-rl"].key.startswith("337f7ed307bf")  # the zoo's paper SA-RL adversary
+    for attack, job in longer.items():
+        assert job.spec["adversary_steps"] == 3_000_000 and job.key != default[attack].key
+    with pytest.raises(ConfigError, match="valid: none"):
+        make_attack("random", adversary_steps=5)
+    with pytest.raises(ConfigError, match="whole number"):
+        make_attack("sa-rl", adversary_steps=0)
+
+    rc, out, err = bench("run", "--defense", "ppo", "--attacks", "sa-rl", "--suite", "smoke", "--budget", "smoke",
+                         "--episodes", "2", "--attack-set", "adversary_steps=1024", "--executor", "serial",
+                         "--no-progress")
+    assert rc == 0, out + err
+    import json
+
+    fits = [json.loads(m.read_text()) for m in (tmp_path / "cache").glob("*/*/manifest.json")]
+    fits = [m for m in fits if m["meta"]["job"] == "fit_adversary"]
+    assert len(fits) == 1 and fits[0]["result"]["timesteps"] == 1024

@@ -94,6 +94,10 @@ class Attack:
         unknown = set(config) - valid
         if unknown:
             raise ConfigError(f"unknown {spec.id} setting(s) {sorted(unknown)}; valid: {sorted(valid) or 'none'}")
+        if "adversary_steps" in config:
+            n = config["adversary_steps"]
+            if isinstance(n, bool) or not isinstance(n, int) or n < 1:
+                raise ConfigError(f"{spec.id}: adversary_steps must be a whole number ≥ 1, got {n!r}")
         if "demo_episodes" in config:
             n = config["demo_episodes"]
             if isinstance(n, bool) or not isinstance(n, int) or n < 1:
@@ -106,7 +110,8 @@ class Attack:
         """Every setting the attack accepts: its ``__init__`` keyword parameters and :attr:`SETTINGS`."""
         params = [name for name, p in inspect.signature(cls.__init__).parameters.items()
                   if name not in ("self", "spec") and p.kind in (p.POSITIONAL_OR_KEYWORD, p.KEYWORD_ONLY)]
-        return tuple(dict.fromkeys([*params, *cls.SETTINGS]))
+        fit = ("adversary_steps",) if cls.needs_fit else ()
+        return tuple(dict.fromkeys([*params, *cls.SETTINGS, *fit]))
 
     @property
     def access(self):
@@ -130,6 +135,14 @@ class Attack:
         """The budget this attack's adversary trains under (``budget.adversary_steps`` steps);
         an attack whose adversary learns another way may take another profile entry."""
         return budget
+
+    def adversary_budget(self, budget):
+        """:meth:`fit_budget`, with the steps of the ``adversary_steps`` setting when one is given
+        (``bench run --attack-set adversary_steps=3000000``: train past the budget, e.g. to see
+        where a still-rising curve levels off).  The steps are in the adversary's cache key."""
+        fitted = self.fit_budget(budget)
+        steps = self.config.get("adversary_steps")
+        return fitted if steps is None else dataclasses.replace(fitted, adversary_steps=int(steps))
 
     def fit(self, ctx: FitContext) -> dict[str, Any]:
         raise NotImplementedError(f"attack {self.spec.id!r} has needs_fit but no fit()")

@@ -154,7 +154,7 @@ def run_fit_adversary(job: Job, ctx: JobContext) -> dict[str, Any]:
     attack.protocol = protocol
     victim = load_victim(spec, ctx, protocol)
     epsilon = spec["epsilon"]
-    budget = attack.fit_budget(load_budget(spec["budget"], scenario.family))
+    budget = attack.adversary_budget(load_budget(spec["budget"], scenario.family))
 
     def wrap_mhat(venv):
         """The harness's M̂ with the real victim inside (no victim actions for no-box)."""

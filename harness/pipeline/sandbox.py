@@ -176,6 +176,9 @@ class SandboxedAttack:
     def fit_budget(self, budget):
         return self._plan.fit_budget(budget)
 
+    def adversary_budget(self, budget):
+        return self._plan.adversary_budget(budget)
+
     def demo_episodes(self, protocol) -> int:
         return self._plan.demo_episodes(protocol)
 

@@ -210,7 +210,7 @@ def attack_jobs(ref: VictimRef, scenario_id: str, budget: str | None, seed: int,
             spec["upstream"] = {n: upstream.key(k) for n, k in wanted.items()}
             deps = deps + tuple(spec["upstream"].values())
         if attack.needs_fit:
-            steps = attack.fit_budget(load_budget(budget, scenario.family)).adversary_steps if budget else None
+            steps = attack.adversary_budget(load_budget(budget, scenario.family)).adversary_steps if budget else None
             fit_spec = {**spec, "resolved_config": attack.cache_config(scenario), "adversary_steps": steps}
             fit_spec.pop("kind")
             fit = Job("fit_adversary", fit_spec, deps, f"fit {name} adversary against {where}")
