@@ -210,3 +210,45 @@ def test_an_interrupted_fit_resumes_from_its_snapshot(attack, bench, monkeypatch
     if attack.startswith("bia"):
         assert len(result["disc_accuracy"]) == result["rounds"] and result["disc_accuracy"][0] == state["accuracy"][0]
     assert not snapshots[0].exists()
+
+
+@pytest.mark.parametrize("defense", ["atla-ppo", "wocar-ppo"])
+def test_an_interrupted_victim_training_resumes_with_its_own_state(defense, bench, monkeypatch, tmp_path):
+    """ATLA's alternating training resumes at its iteration with both policies; WocaR's PPO
+    resumes with the critics SB3's save leaves out (``checkpoint_state``)."""
+    from harness.defenses import atla, ppo
+
+    module = atla if defense == "atla-ppo" else ppo
+
+    class StopAfterOne(ckpt.Checkpoint):
+        def write(self, state):
+            super().write(state)
+            raise _Interrupted
+
+    monkeypatch.setattr(ckpt, "EVERY_S", 0.0)
+    monkeypatch.setattr(module, "Checkpoint", StopAfterOne)
+    args = ("run", "--defense", defense, "--reference", "none", "--attacks", "", "--suite", "smoke",
+            "--budget", "smoke", "--episodes", "2", "--executor", "serial", "--no-progress")
+    rc, out, err = bench(*args)
+    assert rc != 0 and "FAILED" in out + err
+    snapshots = list((tmp_path / "cache").glob("*/.ckpt-*.pt"))
+    assert len(snapshots) == 1
+    state = pickle.loads(snapshots[0].read_bytes())
+    if defense == "atla-ppo":
+        assert state["iteration"] == 1 and len(state["history"]) == 1
+    else:
+        assert set(state["algorithm_state"]["critics"]) >= {"q", "q_worst"} and state["algorithm_state"]["history"]
+
+    monkeypatch.setattr(module, "Checkpoint", ckpt.Checkpoint)
+    rc, out, err = bench(*args)
+    assert rc == 0, out + err
+    assert "resumed from a snapshot at step" in out + err
+    key = snapshots[0].name[len(".ckpt-"):-len(".pt")]
+    store = ArtifactStore(tmp_path / "cache")
+    assert store.manifest(key)["result"]["resumed_at_steps"] == [state["steps"]]
+    if defense == "atla-ppo":
+        history = json.loads((store.path(key) / "atla_history.json").read_text())
+        assert history[0] == state["history"][0] and len(history) == store.manifest(key)["result"]["iterations"]
+    else:
+        history = json.loads((store.path(key) / "worst_case_history.json").read_text())
+        assert history[0] == state["algorithm_state"]["history"][0]

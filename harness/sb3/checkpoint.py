@@ -11,6 +11,8 @@ algorithm's own extra state (``checkpoint_state()``/``restore_checkpoint_state()
 WocaR's critics) and the wall time spent.  The same job on the same key finds the snapshot,
 restores it and trains the remaining steps; the artifact says where it resumed
 (``resumed_at_steps``).  The store deletes the snapshot when the artifact is committed.
+Trainings with their own loop write their own snapshot through :meth:`Checkpoint.write` with
+:func:`model_state` for each SB3 model (BIA per round, ATLA per iteration).
 
 What a resumed training does not restore: the environments' states (every env starts a new
 episode at the resume), and the random streams of the policy's sampling and of colored
