@@ -179,3 +179,27 @@ def test_auto_runs_side_by_side_only_what_a_worker_can_make_and_is_worth_a_pool(
     assert resolve_auto(jobs("quick", attacks=("random", "by-hand")), ctx) == "serial"  # a worker could not make it
     monkeypatch.setattr("os.cpu_count", lambda: 1)
     assert resolve_auto(jobs("quick"), ctx) == "serial"
+
+
+def test_long_steps_write_progress_lines_to_a_log_file(monkeypatch, capsys):
+    """Not on a terminal (a log file, a cluster job), a training's progress is a line at most every
+    BENCH_PROGRESS_EVERY_S seconds with its count, share, elapsed and estimated time left; a
+    resumed training counts from where it stopped; --no-progress / BENCH_PROGRESS=0: nothing."""
+    from harness.core import progress
+
+    monkeypatch.delenv("BENCH_PROGRESS", raising=False)
+    shown = progress.bar(1000, "fit sa-rl adversary", unit="step", initial=400)
+    assert isinstance(shown, progress.LogProgress)  # pytest's stderr is not a terminal
+    shown.every_s = 0
+    shown.update(100)
+    shown.set_postfix(disc_acc="0.97")
+    shown.update(100)
+    lines = capsys.readouterr().err.splitlines()
+    assert lines[0].startswith("        fit sa-rl adversary: 500/1,000 steps (50%) · 0m00s elapsed · ~")
+    assert lines[1].startswith("        fit sa-rl adversary: 600/1,000 steps (60%)") and lines[1].endswith("disc_acc=0.97")
+    assert "left" in lines[1]
+    assert not isinstance(progress.bar(10, "x", enabled=False), progress.LogProgress)
+    monkeypatch.setenv("BENCH_PROGRESS", "0")
+    quiet = progress.bar(10, "x")
+    quiet.update(5)
+    assert not isinstance(quiet, progress.LogProgress) and capsys.readouterr().err == ""

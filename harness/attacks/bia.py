@@ -343,8 +343,7 @@ class BIAAttack(Attack):
         snapshots = Checkpoint(ctx.checkpoint)
         first, resumed, before = _resume(snapshots, trainer, ctx.curve, accuracy)
         progress = bar(rounds, f"fit {self.spec.id} ({cfg['discriminator']}/{cfg['generator']})",
-                       ctx.show_progress, unit="round")
-        progress.update(first)
+                       ctx.show_progress, unit="round", initial=first)
         try:
             for r in range(first, rounds):
                 trainer.train_gen(round_steps)

@@ -174,13 +174,12 @@ class ATLADefense(PPODefense):
         mhat = adv_env.venv.venv  # VecNormalize → TanhActions / DirectorVecEnv → M̂
         rollout = hp["n_steps"] * hp["n_envs"]
         iterations = max(1, ctx.total_steps // rollout)
-        progress = bar(iterations, f"train {self.spec.id} victim (victim/adversary updates)", ctx.show_progress,
-                       unit="iteration")
         history: list[dict[str, Any]] = []
         start = time.perf_counter()
         snapshots = Checkpoint(ctx.checkpoint)
         first, resumed, before = _resume(snapshots, victim, adversary, history)
-        progress.update(first)
+        progress = bar(iterations, f"train {self.spec.id} victim (victim/adversary updates)", ctx.show_progress,
+                       unit="iteration", initial=first)
         try:
             for i in range(first, iterations):
                 # ε ramps from 0 over the first eps_ramp of the iterations, as the smoothing defenses' does

@@ -20,6 +20,7 @@ import traceback
 from typing import Any, Callable, Iterable
 
 from harness.core.errors import BenchError, StorageError, UnsupportedError, storage_error
+from harness.core.progress import duration as _duration
 from harness.pipeline.runners import JobContext, execute
 from harness.pipeline.specs import Job
 
@@ -132,11 +133,6 @@ def schedule(jobs: list[Job], backend: Backend, echo: Echo, report: Callable[[Jo
     finally:
         backend.close()
     return status
-
-
-def _duration(seconds: float) -> str:
-    seconds = int(seconds)
-    return f"{seconds // 3600}h{seconds // 60 % 60:02d}m" if seconds >= 3600 else f"{seconds // 60}m{seconds % 60:02d}s"
 
 
 def progress_line(status: dict[str, str], total: int, running: int, elapsed: float, ran: list[float],

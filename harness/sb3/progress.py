@@ -16,8 +16,8 @@ class TqdmCallback(BaseCallback):
         self._bar = None
 
     def _on_training_start(self) -> None:
-        self._bar = bar(self.total, self.desc, self.enabled, unit="step")
-        self._bar.update(int(self.model.num_timesteps))  # a resumed training starts where it stopped
+        # a resumed training starts where it stopped
+        self._bar = bar(self.total, self.desc, self.enabled, unit="step", initial=int(self.model.num_timesteps))
 
     def _on_step(self) -> bool:
         assert self._bar is not None
