@@ -127,6 +127,9 @@ def test_a_changed_victim_definition_gets_new_victim_keys_and_nothing_else_moves
     assert job.spec["scenario_victim_version"] == 2
     coords = victim_job("ppo", {}, "minigrid/empty-8x8-coords", "quick", 0, Protocol())
     assert "scenario_victim_version" not in coords.spec
+    big = registry.scenario_spec("minigrid/empty-16x16-coords")  # 16x16 needs 4x 8x8's steps to be moderate
+    assert big.victim_steps_fraction == 4 * registry.scenario_spec("minigrid/empty-8x8-coords").victim_steps_fraction
+    assert victim_job("ppo", {}, big.id, "quick", 0, Protocol()).spec["scenario_victim_version"] == 2
     original = registry.scenario_spec(rgb.id)
     try:
         registry.scenario_registry[rgb.id] = dataclasses.replace(rgb, victim_version=1)

@@ -57,10 +57,12 @@ for name in ("Ant", "HalfCheetah", "Hopper"):
 # --scenarios minigrid/empty-8x8-rgb --budget quick` with quick.minigrid-image.victim_steps
 # varied): 2k 0.00, 5k 0.00, 10k 0.12, 15k 0.49 (success 0.50), 20k 0.96 (success 0.98) -> 0.075;
 # at 0.1 the victim reached the goal about as often as the target policy (0.98 vs 1.0), which left
-# the attacks nothing to steer.  16x16 uses the same fractions (not measured there).  The RGB
-# victims' version 2 is that change (the fraction is not otherwise in a victim's key).
-VICTIM_STEPS_FRACTION = {"coords": 0.1, "rgb": 0.075}
-VICTIM_VERSION = {"coords": 1, "rgb": 2}
+# the attacks nothing to steer.  16x16 coordinates (the same command on minigrid/empty-16x16-coords,
+# quick.minigrid.victim_steps varied): 20k 0.04, 40k 0.08, 60k 0.08, 80k 0.55 (success 0.56), 160k
+# 0.99 -> 0.4 (the paper's 16x16 PPO: 0.46).  16x16 RGB keeps 8x8's fraction (not measured there).
+# A victim's version moves when its fraction does (the fraction is not otherwise in its key).
+VICTIM_STEPS_FRACTION = {(8, "coords"): 0.1, (8, "rgb"): 0.075, (16, "coords"): 0.4, (16, "rgb"): 0.075}
+VICTIM_VERSION = {(8, "coords"): 1, (8, "rgb"): 2, (16, "coords"): 2, (16, "rgb"): 2}
 
 for size in (8, 16):
     for obs in ("coords", "rgb"):
@@ -71,8 +73,8 @@ for size in (8, 16):
                         "states), under-trained victim, adversary wants the goal",
             family="minigrid-image" if obs == "rgb" else "minigrid",
             victim_env=ref, adversary_env=ref, env_version=f"minigrid 3.2 MiniGrid-Empty-{size}x{size}-v0, random start",
-            success="info:goal_reached", image_obs=obs == "rgb", victim_steps_fraction=VICTIM_STEPS_FRACTION[obs],
-            victim_version=VICTIM_VERSION[obs],
+            success="info:goal_reached", image_obs=obs == "rgb", victim_steps_fraction=VICTIM_STEPS_FRACTION[size, obs],
+            victim_version=VICTIM_VERSION[size, obs],
             vec_env="dummy",
         ))
 
