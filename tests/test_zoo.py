@@ -14,6 +14,9 @@ def _returns(results):
 def test_zoo_round_trip_seeds_a_fresh_cache_with_identical_results(bench, tmp_path):
     zoo = tmp_path / "zoo"
     assert bench("run", *RUN, "--episodes", "3", "--no-progress", "--zoo", "none")[0] == 0
+    rc, out, err = bench("zoo", "add", *RUN, "--episodes", "3", "--cache", str(tmp_path / "cache"), "--zoo-dir", str(zoo),
+                         "--dry-run")
+    assert rc == 0 and out.count("would add") == 2 and not zoo.exists()  # --dry-run writes nothing
     rc, out, err = bench("zoo", "add", *RUN, "--episodes", "3", "--cache", str(tmp_path / "cache"), "--zoo-dir", str(zoo))
     assert rc == 0, err
     assert out.count("added") == 2  # the victim and the sa-rl adversary

@@ -96,10 +96,16 @@ def add(args: argparse.Namespace) -> int:
             else:  # keep the command and commit that built it
                 print(f"kept {job.key[:12]}  {job.label} (already in the zoo)")
                 continue
-        zoo.add(store, job.key, job.label, command)
-        print(f"added {job.key[:12]}  {job.label}")
+        if args.dry_run:
+            print(f"would add {job.key[:12]}  {job.label}")
+        else:
+            zoo.add(store, job.key, job.label, command)
+            print(f"added {job.key[:12]}  {job.label}")
         added += 1
-    print(f"{added} artifacts added; the zoo holds {zoo.size_bytes() / 2**20:.1f} MB", file=sys.stderr)
+    if args.dry_run:
+        print(f"{added} artifacts would be added (--dry-run: the zoo is unchanged)", file=sys.stderr)
+    else:
+        print(f"{added} artifacts added; the zoo holds {zoo.size_bytes() / 2**20:.1f} MB", file=sys.stderr)
     return 0
 
 
