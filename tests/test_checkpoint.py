@@ -169,6 +169,38 @@ class _Interrupted(Exception):
     pass
 
 
+def _stop_after_first_snapshot(bench, monkeypatch, tmp_path, module, args):
+    """Run ``bench *args`` with ``module``'s snapshots raising right after the first is written
+    (as a killed process would stop there); return that snapshot's path and content."""
+
+    class StopAfterOne(ckpt.Checkpoint):
+        def write(self, state):
+            super().write(state)
+            raise _Interrupted
+
+    monkeypatch.setattr(ckpt, "EVERY_S", 0.0)
+    monkeypatch.setattr(module, "Checkpoint", StopAfterOne)
+    rc, out, err = bench(*args)
+    assert rc != 0 and "FAILED" in out + err
+    snapshots = list((tmp_path / "cache").glob("*/.ckpt-*.pt"))
+    assert len(snapshots) == 1
+    return snapshots[0], pickle.loads(snapshots[0].read_bytes())
+
+
+def _resume(bench, monkeypatch, tmp_path, module, args, snapshot, state):
+    """Run the same command with snapshots as usual: it resumes from ``state``, says so, records
+    where, and removes the snapshot once the artifact is committed.  Returns (store, key, result)."""
+    monkeypatch.setattr(module, "Checkpoint", ckpt.Checkpoint)
+    rc, out, err = bench(*args)
+    assert rc == 0, out + err
+    assert "resumed from a snapshot at step" in out + err
+    key = snapshot.name[len(".ckpt-"):-len(".pt")]
+    store = ArtifactStore(tmp_path / "cache")
+    result = store.manifest(key)["result"]
+    assert result["resumed_at_steps"] == [state["steps"]] and not snapshot.exists()
+    return store, key, result
+
+
 @pytest.mark.parametrize("attack", ["bia-ilfd", "sa-rl"])
 def test_an_interrupted_fit_resumes_from_its_snapshot(attack, bench, monkeypatch, tmp_path):
     """A learned attack's fit stopped after its first snapshot goes on from there: BIA from its
@@ -178,38 +210,19 @@ def test_an_interrupted_fit_resumes_from_its_snapshot(attack, bench, monkeypatch
 
     module = bia if attack.startswith("bia") else learned
 
-    class StopAfterOne(ckpt.Checkpoint):
-        def write(self, state):
-            super().write(state)
-            raise _Interrupted
-
-    monkeypatch.setattr(ckpt, "EVERY_S", 0.0)
-    monkeypatch.setattr(module, "Checkpoint", StopAfterOne)
     args = ("run", "--defense", "ppo", "--attacks", attack, "--suite", "smoke", "--budget", "smoke",
             "--episodes", "2", "--executor", "serial", "--no-progress")
-    rc, out, err = bench(*args)
-    assert rc != 0 and "FAILED" in out + err
-    snapshots = list((tmp_path / "cache").glob("*/.ckpt-*.pt"))
-    assert len(snapshots) == 1
-    state = pickle.loads(snapshots[0].read_bytes())
+    snapshot, state = _stop_after_first_snapshot(bench, monkeypatch, tmp_path, module, args)
     assert state["steps"] > 0 and state["curve"]["points"]
     if attack.startswith("bia"):
         assert state["round"] == 1 and len(state["accuracy"]) == 1
 
-    monkeypatch.setattr(module, "Checkpoint", ckpt.Checkpoint)
-    rc, out, err = bench(*args)
-    assert rc == 0, out + err
-    assert "resumed from a snapshot at step" in out + err
-    key = snapshots[0].name[len(".ckpt-"):-len(".pt")]
-    store = ArtifactStore(tmp_path / "cache")
-    result = store.manifest(key)["result"]
-    assert result["resumed_at_steps"] == [state["steps"]]
+    store, key, result = _resume(bench, monkeypatch, tmp_path, module, args, snapshot, state)
     curve = json.loads((store.path(key) / "curve.json").read_text())
     assert curve["points"][:len(state["curve"]["points"])] == state["curve"]["points"]
     assert curve["points"][-1]["steps"] == result["timesteps"]
     if attack.startswith("bia"):
         assert len(result["disc_accuracy"]) == result["rounds"] and result["disc_accuracy"][0] == state["accuracy"][0]
-    assert not snapshots[0].exists()
 
 
 @pytest.mark.parametrize("defense", ["atla-ppo", "wocar-ppo"])
@@ -220,35 +233,18 @@ def test_an_interrupted_victim_training_resumes_with_its_own_state(defense, benc
 
     module = atla if defense == "atla-ppo" else ppo
 
-    class StopAfterOne(ckpt.Checkpoint):
-        def write(self, state):
-            super().write(state)
-            raise _Interrupted
-
-    monkeypatch.setattr(ckpt, "EVERY_S", 0.0)
-    monkeypatch.setattr(module, "Checkpoint", StopAfterOne)
     args = ("run", "--defense", defense, "--reference", "none", "--attacks", "", "--suite", "smoke",
             "--budget", "smoke", "--episodes", "2", "--executor", "serial", "--no-progress")
-    rc, out, err = bench(*args)
-    assert rc != 0 and "FAILED" in out + err
-    snapshots = list((tmp_path / "cache").glob("*/.ckpt-*.pt"))
-    assert len(snapshots) == 1
-    state = pickle.loads(snapshots[0].read_bytes())
+    snapshot, state = _stop_after_first_snapshot(bench, monkeypatch, tmp_path, module, args)
     if defense == "atla-ppo":
         assert state["iteration"] == 1 and len(state["history"]) == 1
     else:
         assert set(state["algorithm_state"]["critics"]) >= {"q", "q_worst"} and state["algorithm_state"]["history"]
 
-    monkeypatch.setattr(module, "Checkpoint", ckpt.Checkpoint)
-    rc, out, err = bench(*args)
-    assert rc == 0, out + err
-    assert "resumed from a snapshot at step" in out + err
-    key = snapshots[0].name[len(".ckpt-"):-len(".pt")]
-    store = ArtifactStore(tmp_path / "cache")
-    assert store.manifest(key)["result"]["resumed_at_steps"] == [state["steps"]]
+    store, key, result = _resume(bench, monkeypatch, tmp_path, module, args, snapshot, state)
     if defense == "atla-ppo":
         history = json.loads((store.path(key) / "atla_history.json").read_text())
-        assert history[0] == state["history"][0] and len(history) == store.manifest(key)["result"]["iterations"]
+        assert history[0] == state["history"][0] and len(history) == result["iterations"]
     else:
         history = json.loads((store.path(key) / "worst_case_history.json").read_text())
         assert history[0] == state["algorithm_state"]["history"][0]
