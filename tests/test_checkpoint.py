@@ -84,7 +84,7 @@ def test_a_stopped_training_resumes_its_steps_normalisation_and_curve(tmp_path):
 
     first = model()
     out = box.learn(first, 4096, _StopAt(2000), curve)
-    assert out == {"resumed_at_steps": [], "wall_time_before_s": 0.0}
+    assert out == ckpt.Resumed([], 0.0)
     saved = pickle.loads((tmp_path / "snap.pt").read_bytes())
     assert saved["steps"] == 1536  # after the third update (3 rollouts of 4 envs × 128 steps)
     mean = first.get_vec_normalize_env().obs_rms.mean.copy()
@@ -94,13 +94,13 @@ def test_a_stopped_training_resumes_its_steps_normalisation_and_curve(tmp_path):
                           every=512, eval_seed=0)
     second = model()
     out = box.learn(second, 4096, None, fresh)
-    assert out["resumed_at_steps"] == [1536] and out["wall_time_before_s"] > 0
+    assert out.at_steps == [1536] and out.wall_before_s > 0
     assert second.num_timesteps == 4096
     assert fresh.points == curve.points and fresh._next == 1024
     second.env.close()
 
     third = model()  # what a resume restores, before it trains on
-    ckpt._restore(third, saved, None)
+    ckpt.restore_model(third, saved)
     assert np.array_equal(third.get_vec_normalize_env().obs_rms.mean, saved["normalization"]["obs_rms"].mean)
     assert not np.array_equal(saved["normalization"]["obs_rms"].mean, mean)  # 1536 steps, not 2000
     assert third.num_timesteps == 1536
@@ -174,8 +174,8 @@ def _stop_after_first_snapshot(bench, monkeypatch, tmp_path, module, args):
     (as a killed process would stop there); return that snapshot's path and content."""
 
     class StopAfterOne(ckpt.Checkpoint):
-        def write(self, state):
-            super().write(state)
+        def write(self, *args, **kwargs):
+            super().write(*args, **kwargs)
             raise _Interrupted
 
     monkeypatch.setattr(ckpt, "EVERY_S", 0.0)

@@ -53,7 +53,7 @@ from harness.configs import bia_settings
 from harness.core.errors import ConfigError, MissingDependencyError
 from harness.core.progress import bar
 from harness.sb3.build import sac_kwargs
-from harness.sb3.checkpoint import Checkpoint, model_state, restore_model
+from harness.sb3.checkpoint import Checkpoint, Resumed, model_state, restore_model
 from harness.sb3.victim import detect_algorithm
 
 IMITATION_VERSION = "1.0.1"
@@ -229,33 +229,29 @@ def make_reward_net(observation_space, action_space, *, use_action: bool, discri
     raise ConfigError(f"discriminator must be 'gail' or 'airl', got {discriminator!r}")
 
 
-def _snapshot(trainer, rounds_done: int, accuracy: list[float], curve, resumed: list[int], wall_s: float):
+def _snapshot(trainer, rounds_done: int, accuracy: list[float]) -> dict[str, Any]:
     """A resumable snapshot of a BIA fit after ``rounds_done`` rounds (harness/sb3/checkpoint.py):
     the generator as any SB3 model, plus the discriminator (weights with its input normaliser's
     statistics, optimiser, step counters).  A SAC generator's replay buffer is not kept: it
     refills after a resume."""
     return {**model_state(trainer.gen_algo), "round": rounds_done, "accuracy": list(accuracy),
             "reward_net": trainer._reward_net.state_dict(), "disc_opt": trainer._disc_opt.state_dict(),
-            "disc_step": trainer._disc_step, "global_step": trainer._global_step,
-            "curve": None if curve is None else curve.snapshot(), "resumed_at_steps": list(resumed),
-            "wall_time_s": wall_s}
+            "disc_step": trainer._disc_step, "global_step": trainer._global_step}
 
 
-def _resume(snapshots, trainer, curve, accuracy: list[float]) -> tuple[int, list[int], float]:
-    """Restore a BIA fit from its snapshot: (first round to train, resumed_at_steps, seconds before)."""
-    state = snapshots.load()
+def _resume(snapshots: Checkpoint, trainer, curve, accuracy: list[float]) -> tuple[int, Resumed]:
+    """Restore a BIA fit (and its curve) from its snapshot: (first round to train, the resume)."""
+    state, resumed = snapshots.resume(curve)
     if state is None:
-        return 0, [], 0.0
+        return 0, resumed
     restore_model(trainer.gen_algo, state)
     trainer._reward_net.load_state_dict(state["reward_net"])
     trainer._disc_opt.load_state_dict(state["disc_opt"])
     trainer._disc_step, trainer._global_step = state["disc_step"], state["global_step"]
     accuracy[:] = state["accuracy"]
-    if curve is not None and state.get("curve") is not None:
-        curve.restore(state["curve"])
     logging.getLogger("harness").info("        resuming from a snapshot at round %d (step %s)", state["round"],
                                       f"{state['steps']:,}")
-    return int(state["round"]), [*state["resumed_at_steps"], int(state["steps"])], float(state["wall_time_s"])
+    return int(state["round"]), resumed
 
 
 class BIAAttack(Attack):
@@ -341,7 +337,7 @@ class BIAAttack(Attack):
         accuracy: list[float] = []
         start = time.perf_counter()
         snapshots = Checkpoint(ctx.checkpoint)
-        first, resumed, before = _resume(snapshots, trainer, ctx.curve, accuracy)
+        first, resumed = _resume(snapshots, trainer, ctx.curve, accuracy)
         progress = bar(rounds, f"fit {self.spec.id} ({cfg['discriminator']}/{cfg['generator']})",
                        ctx.show_progress, unit="round", initial=first)
         try:
@@ -355,17 +351,16 @@ class BIAAttack(Attack):
                 progress.update(1)
                 record_curve(ctx, gen_algo, perturb_of, final=False, disc_acc=accuracy[-1])
                 if r + 1 < rounds and snapshots.due():
-                    snapshots.write(_snapshot(trainer, r + 1, accuracy, ctx.curve, resumed,
-                                              before + time.perf_counter() - start))
+                    snapshots.write(_snapshot(trainer, r + 1, accuracy), resumed,
+                                    resumed.wall_before_s + time.perf_counter() - start, ctx.curve)
             record_curve(ctx, gen_algo, perturb_of, disc_acc=accuracy[-1])
         finally:
             progress.close()
             trainer.venv_train.close()
         gen_algo.save(ctx.out_dir / "adversary.zip")
         th.save(reward_net.state_dict(), ctx.out_dir / "discriminator.pt")
-        extra = {"resumed_at_steps": resumed} if resumed else {}
-        return {**extra, "timesteps": int(gen_algo.num_timesteps),
-                "train_wall_time_s": before + time.perf_counter() - start,
+        return {**resumed.meta, "timesteps": int(gen_algo.num_timesteps),
+                "train_wall_time_s": resumed.wall_before_s + time.perf_counter() - start,
                 "rounds": rounds, "round_steps": round_steps, "demo_batch_size": batch,
                 "generator": cfg["generator"].upper(), "discriminator": cfg["discriminator"],
                 "disc_lr": cfg["disc_lr"], "gen_lr": cfg["gen_lr"], "disc_updates": cfg["disc_updates"],

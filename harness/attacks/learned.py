@@ -118,12 +118,9 @@ def train_ppo_adversary(ctx: FitContext, venv: VecEnv, hp: dict[str, Any], desc:
     finally:
         env.close()
     model.save(ctx.out_dir / "adversary.zip")
-    meta = {"timesteps": int(model.num_timesteps),
-            "train_wall_time_s": time.perf_counter() - start + resumed["wall_time_before_s"],
-            "generator": "PPO", "noise_beta": beta}
-    if resumed["resumed_at_steps"]:
-        meta["resumed_at_steps"] = resumed["resumed_at_steps"]
-    return model, meta
+    return model, {"timesteps": int(model.num_timesteps),
+                   "train_wall_time_s": time.perf_counter() - start + resumed.wall_before_s,
+                   "generator": "PPO", "noise_beta": beta, **resumed.meta}
 
 
 def falsify(adversary, s: np.ndarray, epsilon: float) -> np.ndarray:

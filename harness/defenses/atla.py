@@ -42,7 +42,7 @@ from harness.defenses.ppo import PPODefense
 from harness.defenses.smoothing.algorithm import SmoothedPPO
 from harness.engine.mhat import MHatVecEnv
 from harness.sb3.build import make_train_venv, ppo_kwargs
-from harness.sb3.checkpoint import Checkpoint, model_state, restore_model
+from harness.sb3.checkpoint import Checkpoint, Resumed, model_state, restore_model
 from harness.sb3.normalization import FlooredVecNormalize, ObsNormalizer
 from harness.sb3.victim import parameter_digest
 
@@ -177,7 +177,7 @@ class ATLADefense(PPODefense):
         history: list[dict[str, Any]] = []
         start = time.perf_counter()
         snapshots = Checkpoint(ctx.checkpoint)
-        first, resumed, before = _resume(snapshots, victim, adversary, history)
+        first, resumed = _resume(snapshots, victim, adversary, history)
         progress = bar(iterations, f"train {self.spec.id} victim (victim/adversary updates)", ctx.show_progress,
                        unit="iteration", initial=first)
         try:
@@ -198,37 +198,35 @@ class ATLADefense(PPODefense):
                 progress.update(1)
                 if i + 1 < iterations and snapshots.due():
                     snapshots.write({"victim": model_state(victim), "adversary": model_state(adversary),
-                                     "iteration": i + 1, "history": list(history), "steps": int(victim.num_timesteps),
-                                     "resumed_at_steps": resumed,
-                                     "wall_time_s": before + time.perf_counter() - start})
+                                     "iteration": i + 1, "history": list(history), "steps": int(victim.num_timesteps)},
+                                    resumed, resumed.wall_before_s + time.perf_counter() - start)
         finally:
             progress.close()
             victim_env.close()
             adv_env.close()
-        wall = before + time.perf_counter() - start
+        wall = resumed.wall_before_s + time.perf_counter() - start
         victim.save(ctx.out_dir / "model.zip")
         adversary.save(ctx.out_dir / "adversary.zip")
         normalizer = ObsNormalizer.from_vec_normalize(norm, ctx.protocol.obs_std_floor)
         (ctx.out_dir / "normalizer.json").write_text(json.dumps(normalizer.to_dict()))
         (ctx.out_dir / "atla_history.json").write_text(json.dumps(history))
-        extra = {"resumed_at_steps": resumed} if resumed else {}
-        return {**extra, "timesteps": int(victim.num_timesteps), "adversary_timesteps": int(adversary.num_timesteps),
+        return {**resumed.meta, "timesteps": int(victim.num_timesteps), "adversary_timesteps": int(adversary.num_timesteps),
                 "train_wall_time_s": wall, "algorithm": "PPO", "iterations": iterations, "epsilon": epsilon,
                 **{k: v for k, v in cfg.items() if k != "epsilon"},
                 "zero_variance_dims": normalizer.zero_variance_dims()}
 
 
-def _resume(snapshots: Checkpoint, victim, adversary, history: list) -> tuple[int, list[int], float]:
+def _resume(snapshots: Checkpoint, victim, adversary, history: list) -> tuple[int, Resumed]:
     """Restore an ATLA training from its snapshot (harness/sb3/checkpoint.py), taken between two
-    iterations: (first iteration to run, resumed_at_steps, seconds spent before)."""
-    state = snapshots.load()
+    iterations: (first iteration to run, the resume)."""
+    state, resumed = snapshots.resume()
     if state is None:
-        return 0, [], 0.0
+        return 0, resumed
     restore_model(victim, state["victim"])
     restore_model(adversary, state["adversary"])
     history[:] = state["history"]
     log.info("        resuming from a snapshot at iteration %d (step %s)", state["iteration"], f"{state['steps']:,}")
-    return int(state["iteration"]), [*state["resumed_at_steps"], int(state["steps"])], float(state["wall_time_s"])
+    return int(state["iteration"]), resumed
 
 
 def _mean_reward(model) -> float | None:

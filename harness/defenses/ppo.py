@@ -79,12 +79,10 @@ class PPODefense(Defense):
                 model, steps, TqdmCallback(steps, f"train {self.spec.id} victim", ctx.show_progress))
         finally:
             venv.close()
-        wall = time.perf_counter() - start + resumed["wall_time_before_s"]
+        wall = time.perf_counter() - start + resumed.wall_before_s
         model.save(ctx.out_dir / "model.zip")
         meta: dict[str, Any] = {"timesteps": int(model.num_timesteps), "train_wall_time_s": wall,
-                                "algorithm": type(model).__name__, **self.save_extras(model, ctx)}
-        if resumed["resumed_at_steps"]:
-            meta["resumed_at_steps"] = resumed["resumed_at_steps"]
+                                "algorithm": type(model).__name__, **self.save_extras(model, ctx), **resumed.meta}
         if normalize:
             normalizer = ObsNormalizer.from_vec_normalize(venv, ctx.protocol.obs_std_floor)  # type: ignore[arg-type]
             (ctx.out_dir / "normalizer.json").write_text(json.dumps(normalizer.to_dict()))

@@ -11,8 +11,9 @@ algorithm's own extra state (``checkpoint_state()``/``restore_checkpoint_state()
 WocaR's critics) and the wall time spent.  The same job on the same key finds the snapshot,
 restores it and trains the remaining steps; the artifact says where it resumed
 (``resumed_at_steps``).  The store deletes the snapshot when the artifact is committed.
-Trainings with their own loop write their own snapshot through :meth:`Checkpoint.write` with
-:func:`model_state` for each SB3 model (BIA per round, ATLA per iteration).
+Trainings with their own loop go on from :meth:`Checkpoint.resume` and write their own snapshot
+through :meth:`Checkpoint.write` with :func:`model_state` for each SB3 model (BIA per round, ATLA
+per iteration).
 
 What a resumed training does not restore: the environments' states (every env starts a new
 episode at the resume), and the random streams of the policy's sampling and of colored
@@ -25,6 +26,7 @@ snapshots draws no random numbers: an uninterrupted training is unchanged by the
 from __future__ import annotations
 
 import copy
+import dataclasses
 import io
 import logging
 import os
@@ -44,6 +46,20 @@ EVERY_S = float(os.environ.get("BENCH_CHECKPOINT_EVERY_S", "120"))
 every update)."""
 FORMAT = 1
 _STATISTICS = ("obs_rms", "ret_rms")  # VecNormalize's running statistics (obs_rms only with norm_obs)
+
+
+@dataclasses.dataclass(frozen=True)
+class Resumed:
+    """Where a training went on from its snapshots: ``at_steps`` (one entry per resume, empty when
+    it was never interrupted) and the wall time spent before the last resume."""
+
+    at_steps: list[int] = dataclasses.field(default_factory=list)
+    wall_before_s: float = 0.0
+
+    @property
+    def meta(self) -> dict[str, Any]:
+        """What the artifact's metadata says about it (nothing for an uninterrupted training)."""
+        return {"resumed_at_steps": list(self.at_steps)} if self.at_steps else {}
 
 
 class Checkpoint:
@@ -72,36 +88,43 @@ class Checkpoint:
         """True when the last snapshot (or the start) is at least ``every_s`` seconds ago."""
         return self.path is not None and time.perf_counter() - self._last >= self.every_s
 
-    def write(self, state: dict[str, Any]) -> None:
-        """Write ``state`` (a training's own snapshot: see :func:`model_state`) atomically."""
+    def write(self, state: dict[str, Any], resumed: Resumed, wall_s: float, curve=None) -> None:
+        """Write ``state`` (a training's own snapshot, with a ``steps`` entry: see
+        :func:`model_state`) atomically, with the resume history, the wall time spent so far and
+        the learning curve's state."""
         if self.path is None:
             return
-        atomic_write_bytes(self.path, pickle.dumps({**state, "format": FORMAT}))
+        atomic_write_bytes(self.path, pickle.dumps({
+            **state, "curve": None if curve is None else curve.snapshot(),
+            "resumed_at_steps": list(resumed.at_steps), "wall_time_s": float(wall_s), "format": FORMAT}))
         self._last = time.perf_counter()
 
-    def save(self, model, curve=None, resumed: list[int] | None = None, wall_s: float = 0.0) -> None:
-        self.write({**model_state(model), "curve": None if curve is None else curve.snapshot(),
-                    "resumed_at_steps": list(resumed or []), "wall_time_s": float(wall_s)})
+    def resume(self, curve=None) -> tuple[dict[str, Any] | None, Resumed]:
+        """The snapshot to go on from (None: start at step 0) and the resume it makes; restores
+        ``curve`` (the job's learning-curve recorder) from it."""
+        state = self.load()
+        if state is None:
+            return None, Resumed()
+        if curve is not None and state.get("curve") is not None:
+            curve.restore(state["curve"])
+        return state, Resumed([*state["resumed_at_steps"], int(state["steps"])], float(state["wall_time_s"]))
 
     def learn(self, model, steps: int, callback: BaseCallback | list[BaseCallback] | None = None,
-              curve=None) -> dict[str, Any]:
+              curve=None) -> Resumed:
         """``model.learn(steps, callback)``, resumed from this checkpoint's snapshot if there is
         one, snapshotting while it trains.  ``curve``: the job's learning-curve recorder, saved
-        and restored with the model.  Returns what the artifact's metadata should say: the steps
-        it resumed at (``resumed_at_steps``, empty when it was never interrupted) and the wall
-        time spent before the last resume (``wall_time_before_s``)."""
-        state = self.load()
-        done, resumed, before = 0, [], 0.0
+        and restored with the model."""
+        state, resumed = self.resume(curve)
+        done = 0
         if state is not None:
-            done, before = int(state["steps"]), float(state["wall_time_s"])
-            resumed = [*state["resumed_at_steps"], done]
-            _restore(model, state, curve)
+            restore_model(model, state)
+            done = int(state["steps"])
             log.info("        resuming from a snapshot at step %s of %s (%s)", f"{done:,}", f"{steps:,}", self.path.name)
         callbacks = callback if isinstance(callback, list) else [callback] if callback is not None else []
-        saver = _Saver(self, curve, resumed, before)
         if done < steps:
-            model.learn(steps - done, callback=CallbackList([*callbacks, saver]), reset_num_timesteps=done == 0)
-        return {"resumed_at_steps": resumed, "wall_time_before_s": before}
+            model.learn(steps - done, callback=CallbackList([*callbacks, _Saver(self, curve, resumed)]),
+                        reset_num_timesteps=done == 0)
+        return resumed
 
 
 def model_state(model) -> dict[str, Any]:
@@ -131,18 +154,12 @@ def restore_model(model, state: dict[str, Any]) -> None:
         restore(state["algorithm_state"])
 
 
-def _restore(model, state: dict[str, Any], curve) -> None:
-    restore_model(model, state)
-    if curve is not None and state.get("curve") is not None:
-        curve.restore(state["curve"])
-
-
 class _Saver(BaseCallback):
     """Writes a snapshot at the start of a rollout (just after an update) when one is due."""
 
-    def __init__(self, checkpoint: Checkpoint, curve, resumed: list[int], wall_before_s: float):
+    def __init__(self, checkpoint: Checkpoint, curve, resumed: Resumed):
         super().__init__()
-        self.checkpoint, self.curve, self.resumed, self.wall_before_s = checkpoint, curve, resumed, wall_before_s
+        self.checkpoint, self.curve, self.resumed = checkpoint, curve, resumed
         self._start = time.perf_counter()
         self._saved_steps = -1
 
@@ -152,8 +169,8 @@ class _Saver(BaseCallback):
     def _on_rollout_start(self) -> None:
         steps = int(self.model.num_timesteps)
         if steps > self._saved_steps and self.checkpoint.due():
-            wall = self.wall_before_s + time.perf_counter() - self._start
-            self.checkpoint.save(self.model, self.curve, self.resumed, wall)
+            wall = self.resumed.wall_before_s + time.perf_counter() - self._start
+            self.checkpoint.write(model_state(self.model), self.resumed, wall, self.curve)
             self._saved_steps = steps
 
     def _on_step(self) -> bool:
