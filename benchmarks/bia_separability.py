@@ -18,6 +18,12 @@ each group's mean return in the adversary's task and the state dimensions that s
 alone (one threshold).
 
     python benchmarks/bia_separability.py [--episodes 20] [--steps 3000] [--defense ppo] [--cache DIR]
+                                          [--noise 0,1,2,4]
+
+``--noise`` then trains one discriminator per instance-noise scale on the demonstrations against
+the unattacked victim (the generator's behaviour before it learns) and prints the GAIL reward it
+gives each group: a steered victim must earn more than the unattacked one for GAIL to have a
+gradient towards the target behaviour.
 
 The artifacts come from the zoo, or from ``--cache`` (a run's cache) for victims the zoo lacks.
 """
@@ -49,9 +55,15 @@ def rollouts(env_ref, act, episodes: int, seed: int):
     return data, returns
 
 
-def held_out_accuracy(env, demo_eps, other_eps, steps: int, seed: int, use_action: bool = True) -> float:
+def held_out_accuracy(env, demo_eps, other_eps, steps: int, seed: int, use_action: bool = True,
+                      noise: float = 0.0, score: dict | None = None) -> float:
     """Train BIA's discriminator on 4/5 of each side's episodes; accuracy on the other fifth
-    (``use_action=False``: BIA-ILfO's, on (s, s') only)."""
+    (``use_action=False``: BIA-ILfO's, on (s, s') only).
+
+    ``noise``: instance noise, Gaussian with ``noise`` × each input dimension's std (over the
+    training rows) added to every training batch.  ``score``: groups of episodes {name: eps} on
+    which to report the trained discriminator's mean GAIL reward −log(1 − D) — what a generator
+    would get for that behaviour; the dict's values are replaced by those means."""
     from harness.attacks.bia import make_reward_net
 
     th.manual_seed(seed)
@@ -70,9 +82,12 @@ def held_out_accuracy(env, demo_eps, other_eps, steps: int, seed: int, use_actio
                           hidden=[64, 64], discount=0.99)
     opt = th.optim.Adam(net.parameters(), lr=3e-4)
     done = th.zeros(512, dtype=th.bool)
+    spread = [th.cat([d, o]).std(0) for d, o in zip(d_train, o_train)]
     for _ in range(steps):
         i, j = rng.integers(len(d_train[0]), size=256), rng.integers(len(o_train[0]), size=256)
         batch = [th.cat([d[i], o[j]]) for d, o in zip(d_train, o_train)]
+        if noise > 0:
+            batch = [x + noise * k * th.randn_like(x) for x, k in zip(batch, spread)]
         labels = th.cat([th.ones(256), th.zeros(256)])
         loss = th.nn.functional.binary_cross_entropy_with_logits(net(*batch, done), labels)
         opt.zero_grad()
@@ -83,6 +98,10 @@ def held_out_accuracy(env, demo_eps, other_eps, steps: int, seed: int, use_actio
         def correct(x, label):
             logits = net(*x, th.zeros(len(x[0]), dtype=th.bool))
             return ((logits > 0) == label).float().mean().item()
+        for name, eps in (score or {}).items():
+            x = cat(eps)
+            logits = net(*x, th.zeros(len(x[0]), dtype=th.bool))
+            score[name] = float(th.nn.functional.softplus(logits).mean())  # −log(1 − sigmoid(logit))
         return 0.5 * (correct(d_test, True) + correct(o_test, False))
 
 
@@ -121,6 +140,9 @@ def main() -> None:
     p.add_argument("--steps", type=int, default=3000, help="discriminator updates per group")
     p.add_argument("--defense", default="ppo", help="the victim (its quick-budget artifact)")
     p.add_argument("--cache", default=None, help="a cache holding the artifacts (default: the zoo's only)")
+    p.add_argument("--noise", default="", help="comma-separated instance-noise scales (× each input's std): "
+                   "also train a discriminator against the unattacked victim with that noise and print the "
+                   "GAIL reward it gives each group (does a steered victim earn more than doing nothing?)")
     args = p.parse_args()
     protocol = Protocol()
     scenario = registry.scenario_spec(args.scenario)
@@ -161,13 +183,26 @@ def main() -> None:
     print(f"{args.scenario}, ε = {eps}, {args.episodes} episodes per group, discriminator: {args.steps} updates")
     print(f"held-out accuracy of a discriminator against the {len(demos)} demonstrations")
     print(f"{'group':>10}  {'return':>17}  {'(s, a, s′)':>10}  {'(s, s′)':>8}")
+    rolled = {}
     for name, act in groups.items():
         data, returns = rollouts(scenario.adversary_env, act, args.episodes, seed)
+        rolled[name] = data
         ilfd = held_out_accuracy(env, demo_eps, data, args.steps, seed=0)
         ilfo = held_out_accuracy(env, demo_eps, data, args.steps, seed=0, use_action=False)
         dims = ", ".join(f"obs[{d}] {a:.2f}" for d, a in best_single_features(demo_eps, data))
         print(f"{name:>10}  {np.mean(returns):8.1f} ± {np.std(returns):6.1f}  {ilfd:10.3f}  {ilfo:8.3f}   "
               f"alone: {dims}")
+    if not args.noise:
+        return
+    print("\nGAIL reward −log(1 − D) per group, D trained on the demonstrations vs the unattacked victim "
+          "(held-out accuracy in the first column)")
+    names = [n for n in rolled if n != "unattacked"]
+    print(f"{'noise':>6}  {'acc':>5}  " + "  ".join(f"{n:>10}" for n in ["unattacked", *names]))
+    for noise in (float(x) for x in args.noise.split(",")):
+        k = max(1, args.episodes // 5)
+        score = {"unattacked": rolled["unattacked"][:k], **{n: rolled[n] for n in names}}
+        acc = held_out_accuracy(env, demo_eps, rolled["unattacked"], args.steps, seed=0, noise=noise, score=score)
+        print(f"{noise:6.2f}  {acc:5.3f}  " + "  ".join(f"{score[n]:10.3f}" for n in ["unattacked", *names]))
 
 
 if __name__ == "__main__":
