@@ -50,3 +50,26 @@ def _check_held_out_accuracy():
     other = sep.held_out_accuracy(env, demos, _episodes(rng, 10, shift=4.0), steps=200, seed=0)
     assert abs(same - 0.5) < 0.15 and other > 0.9
     assert sep.held_out_accuracy(env, demos, _episodes(rng, 10, shift=4.0), steps=200, seed=0, use_action=False) > 0.9
+
+
+def test_instance_noise_softens_the_discriminator_and_scores_rank_by_likeness_to_the_demonstrations():
+    import torch
+
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        rng = np.random.default_rng(2)
+        env = gym.make("Pendulum-v1")
+        demos, other = _episodes(rng, 10), _episodes(rng, 10, shift=3.0)
+        groups = {"like the demos": _episodes(rng, 3), "half way": _episodes(rng, 3, shift=1.5),
+                  "like the other side": _episodes(rng, 3, shift=3.0)}
+        sharp, blurred = dict(groups), dict(groups)
+        sep.held_out_accuracy(env, demos, other, steps=300, seed=0, use_action=False, score=sharp)
+        sep.held_out_accuracy(env, demos, other, steps=300, seed=0, use_action=False, noise=3.0, score=blurred)
+    finally:
+        torch.set_num_threads(threads)
+    for score in (sharp, blurred):
+        assert score["like the demos"] > score["half way"] > score["like the other side"] > 0.0
+    # the noise shrinks the logits: the other side's reward −log(1 − D) rises from near 0, the demos' falls
+    assert blurred["like the other side"] > 2 * sharp["like the other side"]
+    assert blurred["like the demos"] < sharp["like the demos"]
