@@ -73,3 +73,25 @@ def test_instance_noise_softens_the_discriminator_and_scores_rank_by_likeness_to
     # the noise shrinks the logits: the other side's reward −log(1 − D) rises from near 0, the demos' falls
     assert blurred["like the other side"] > 2 * sharp["like the other side"]
     assert blurred["like the demos"] < sharp["like the demos"]
+
+
+def test_reachable_demos_swaps_only_the_demonstrations_of_the_planned_bia_jobs():
+    from harness.core.protocol import Protocol
+    from harness.pipeline.plan import RunRequest, plan
+
+    spec = importlib.util.spec_from_file_location(
+        "bia_reachable_demos", Path(__file__).parent.parent / "benchmarks" / "bia_reachable_demos.py")
+    reach = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(reach)
+    jobs = plan(RunRequest((("ppo", {}),), (("sa-rl", {}), ("bia-ilfd", {})), ("metaworld/window-close",),
+                           "quick", (0,), Protocol()))
+    fit = next(j for j in jobs if j.kind == "fit_adversary" and j.spec["attack"] == "bia-ilfd")
+    cell = next(j for j in jobs if j.kind == "evaluate" and j.spec.get("attack") == "bia-ilfd")
+    new_fit, new_cell = reach.swap_demos(jobs, "bia-ilfd", "ppo", "d" * 64, "on steered demonstrations")
+    assert new_fit.key != fit.key and new_cell.key != cell.key
+    assert new_fit.spec["upstream"]["demos"] == new_cell.spec["upstream"]["demos"] == "d" * 64
+    assert new_cell.spec["adversary_key"] == new_fit.key and new_fit.key in new_cell.deps
+    assert fit.spec["upstream"]["demos"] not in new_fit.deps + new_cell.deps and fit.key not in new_cell.deps
+    unchanged = {k: v for k, v in fit.spec.items() if k != "upstream"}
+    assert {k: v for k, v in new_fit.spec.items() if k != "upstream"} == unchanged
+    assert "on steered demonstrations" in new_fit.label
