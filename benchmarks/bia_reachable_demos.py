@@ -14,7 +14,7 @@ demonstrations show a behaviour the victim *can* be steered into.  This script r
 4. the protocol's 50-episode evaluation of that adversary, written as a normal record.
 
     python benchmarks/bia_reachable_demos.py [--attack bia-ilfd] [--source sa-rl] [--defense ppo]
-        [--cache DIR] [--results DIR] [--budget quick]
+        [--cache DIR] [--results DIR] [--budget quick] [--attack-set KEY=VALUE ...]
 
 This is a diagnostic, not a benchmark cell: the demonstrations come from an attack with more
 access than BIA has, so the record's attack reward says what the BIA machinery can do with
@@ -59,7 +59,7 @@ def swap_demos(jobs, attack: str, defense: str, demos_key: str, note: str):
     def swapped(job, **extra):
         spec = {**job.spec, "upstream": {**job.spec["upstream"], "demos": demos_key}, **extra}
         deps = tuple(demos_key if d == old else d for d in job.deps)
-        return Job(job.kind, spec, deps, job.label.replace(f"{attack} ", f"{attack} ({note}) ", 1))
+        return Job(job.kind, spec, deps, f"{job.label}, {note}")
 
     new_fit = swapped(fit)
     new_cell = swapped(cell, adversary_key=new_fit.key)
@@ -72,6 +72,7 @@ def main() -> None:
 
     th.set_num_threads(1)
     import harness  # noqa: F401
+    from harness.cli.config import parse_setting
     from harness.core import registry
     from harness.core.io import content_key
     from harness.core.protocol import Protocol
@@ -89,14 +90,18 @@ def main() -> None:
     p.add_argument("--budget", default="quick")
     p.add_argument("--cache", default=".bench-cache")
     p.add_argument("--results", default="results-diagnostics")
+    p.add_argument("--attack-set", action="append", default=[], metavar="KEY=VALUE",
+                   help="a setting of the BIA attack, as in `bench run` (e.g. adversary_steps=600000)")
     args = p.parse_args()
+    settings = dict(parse_setting(s) for s in args.attack_set)
 
     protocol = Protocol()
-    request = RunRequest(((args.defense, {}),), ((args.source, {}), (args.attack, {})), (args.scenario,),
+    request = RunRequest(((args.defense, {}),), ((args.source, {}), (args.attack, settings)), (args.scenario,),
                          args.budget, (0,), protocol)
     jobs = plan(request)
     ctx = JobContext(args.cache, args.results, command="python benchmarks/bia_reachable_demos.py "
-                     f"--attack {args.attack} --source {args.source} --defense {args.defense} --budget {args.budget}")
+                     f"--attack {args.attack} --source {args.source} --defense {args.defense} --budget {args.budget}"
+                     + "".join(f" --attack-set {s}" for s in args.attack_set))
     store = ArtifactStore(args.cache)
     needed = [j for j in jobs if j.kind == "train_victim"
               or (j.kind == "fit_adversary" and j.spec["attack"] == args.source)]
