@@ -39,6 +39,15 @@ PINNED = {
             "bd00f522e13503f459cf5ae70e2ae5884490dcf1df30f0e7e8c5830da0cf3761",
         "collect 20 demonstrations of the target on metaworld/window-close (seed 0)":
             "b310f70e504b89ea2c10b68e199543dcb9bd6cfa3fe37ec7d6ce1b02cec16fbd",
+        # the zoo's paper-budget adversaries whose curves level off within adversary_steps
+        "fit pa-ad adversary against ppo on metaworld/window-close (seed 0)":
+            "add6858900235e82e0e6f6d11b5cc67d51214accc38640a19ff151c4fea843d6",
+        "fit pa-ad adversary against tdrt on metaworld/window-close (seed 0)":
+            "d3f71a01223eb3f5fe78b654dd5da9b218da7bb427d1d132bb68a5dd212f1ba6",
+        "fit bia-ilfd adversary against ppo on metaworld/window-close (seed 0)":
+            "5fd35c0a94a3962a9af82a2b308db1af76f21341ab083d5500e76314341a78b0",
+        "fit bia-ilfd adversary against tdrt on metaworld/window-close (seed 0)":
+            "22e11ff030a5da99672ed5d296841cca13edf48569b5cf0cbd4f207b62ae4409",
     },
     # the zoo's MiniGrid coordinate and Hopper under-trained victims: their fraction of the budget
     # is not in the key, so a scenario that changes it bumps its victim_version instead
@@ -85,23 +94,10 @@ def test_every_job_key_is_its_spec_hash():
 def test_imitation_steps_set_the_bia_generators_budget_only(monkeypatch):
     """budgets.toml's ``imitation_steps`` trains BIA's generator that long (its fit key and its
     recorded steps move); SA-RL and PA-AD keep ``adversary_steps``; absent, nothing moves."""
-    import harness.configs as configs
+    attacks = [("sa-rl", {}), ("pa-ad", {}), ("bia-ilfd", {}), ("bia-ilfo", {})]
 
     def fits(extra):
-        real = configs._load
-
-        def load(name):
-            table = real(name)
-            if name == "budgets":
-                table = {**table, "quick": {**table["quick"], **extra}}
-            return table
-
-        monkeypatch.setattr(configs, "_load", load)
-        request = RunRequest((("ppo", {}),), (("sa-rl", {}), ("pa-ad", {}), ("bia-ilfd", {}), ("bia-ilfo", {})),
-                             ("metaworld/window-close",), "quick", (0,), Protocol())
-        jobs = {j.label: j for j in plan(request) if j.kind == "fit_adversary"}
-        monkeypatch.undo()
-        return jobs
+        return {j.label: j for j in _fits_with_budget(monkeypatch, extra, attacks)}
 
     default, longer = fits({}), fits({"imitation_steps": 1_500_000})
     for label, job in default.items():
@@ -168,3 +164,52 @@ def test_the_adversary_steps_setting_trains_one_attack_longer_and_moves_only_its
     fits = [json.loads(m.read_text()) for m in (tmp_path / "cache").glob("*/*/manifest.json")]
     fits = [m for m in fits if m["meta"]["job"] == "fit_adversary"]
     assert len(fits) == 1 and fits[0]["result"]["timesteps"] == 1024
+
+
+def _fits_with_budget(monkeypatch, extra, attacks, budget="quick"):
+    """The fit jobs of ``attacks`` against ppo on window-close with budgets.toml's ``budget``
+    profile extended by ``extra``."""
+    import harness.configs as configs
+
+    real = configs._load
+
+    def load(name):
+        table = real(name)
+        if name == "budgets":
+            table = {**table, budget: {**table[budget], **extra}}
+        return table
+
+    monkeypatch.setattr(configs, "_load", load)
+    try:
+        request = RunRequest((("ppo", {}),), tuple(attacks), ("metaworld/window-close",), budget, (0,), Protocol())
+        return [j for j in plan(request) if j.kind == "fit_adversary"]
+    finally:
+        monkeypatch.undo()
+
+
+def test_attack_steps_give_one_attack_its_own_budget(monkeypatch):
+    """budgets.toml's ``attack_steps`` table moves the named attack's steps and key only."""
+    attacks = [("sa-rl", {}), ("pa-ad", {}), ("bia-ilfd", {})]
+    default = _fits_with_budget(monkeypatch, {}, attacks)
+    longer = _fits_with_budget(monkeypatch, {"attack_steps": {"sa-rl": 900_000}}, attacks)
+    for before, after in zip(default, longer):
+        sa_rl = after.spec["attack"] == "sa-rl"
+        assert (before.key != after.key) == sa_rl, after.label
+        assert after.spec["adversary_steps"] == (900_000 if sa_rl else 300_000), after.label
+    # a family's table overrides the profile's entry
+    family = _fits_with_budget(monkeypatch, {"attack_steps": {"sa-rl": 900_000},
+                                             "metaworld": {"attack_steps": {"sa-rl": 600_000}}}, attacks[:1])
+    assert family[0].spec["adversary_steps"] == 600_000
+
+
+def test_an_adversary_steps_setting_equal_to_the_budget_is_the_plain_attack(monkeypatch):
+    """``sa-rl[adversary_steps=N]`` trained to find a plateau is reused as plain ``sa-rl`` once
+    the budget gives SA-RL N steps; a setting that differs keeps its own key and name."""
+    budget = {"attack_steps": {"sa-rl": 900_000}}
+    plain = _fits_with_budget(monkeypatch, budget, [("sa-rl", {})])[0]
+    same = _fits_with_budget(monkeypatch, budget, [("sa-rl", {"adversary_steps": 900_000})])[0]
+    other = _fits_with_budget(monkeypatch, budget, [("sa-rl", {"adversary_steps": 1_200_000})])[0]
+    assert same.key == plain.key and same.label == plain.label and same.spec["attack_config"] == {}
+    assert other.key != plain.key and "adversary_steps=1200000" in other.label
+    # without the budget entry, the same setting is a longer fit than the budget's: its own key
+    assert _fits_with_budget(monkeypatch, {}, [("sa-rl", {"adversary_steps": 900_000})])[0].key != plain.key

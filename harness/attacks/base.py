@@ -137,11 +137,13 @@ class Attack:
         return budget
 
     def adversary_budget(self, budget):
-        """:meth:`fit_budget`, with the steps of the ``adversary_steps`` setting when one is given
-        (``bench run --attack-set adversary_steps=3000000``: train past the budget, e.g. to see
-        where a still-rising curve levels off).  The steps are in the adversary's cache key."""
+        """:meth:`fit_budget`, with this attack's own steps where the profile's ``attack_steps``
+        names it (budgets.toml: where its learning curve levels off), and with the steps of the
+        ``adversary_steps`` setting when one is given (``bench run --attack-set
+        adversary_steps=3000000``: train past the budget, e.g. to see where a still-rising curve
+        levels off).  The steps are in the adversary's cache key."""
         fitted = self.fit_budget(budget)
-        steps = self.config.get("adversary_steps")
+        steps = self.config.get("adversary_steps", budget.attack_steps.get(self.spec.id))
         return fitted if steps is None else dataclasses.replace(fitted, adversary_steps=int(steps))
 
     def fit(self, ctx: FitContext) -> dict[str, Any]:

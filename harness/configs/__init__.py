@@ -36,6 +36,9 @@ class Budget:
     """Points of a learned adversary's learning curve (0: none); they do not change the adversary."""
     curve_episodes: int = 0
     """Episodes per curve point."""
+    attack_steps: dict[str, int] = dataclasses.field(default_factory=dict)
+    """Adversary steps for the attacks whose learning curves level off elsewhere than
+    ``adversary_steps`` (attack id -> steps; budgets.toml's ``attack_steps`` table)."""
 
 
 def load_budget(name: str, family: str) -> Budget:
@@ -45,11 +48,13 @@ def load_budget(name: str, family: str) -> Budget:
         raise UnknownPluginError("budget", name, list(profiles))
     profile = profiles[name]
     values = {k: v for k, v in profile.items() if not isinstance(v, dict) and k != "description"}
-    values.update(profile.get(family, {}))
+    values.update({k: v for k, v in profile.get(family, {}).items() if k != "attack_steps"})
+    attack_steps = {**profile.get("attack_steps", {}), **profile.get(family, {}).get("attack_steps", {})}
     return Budget(name=name, family=family, victim_steps=int(values["victim_steps"]),
                   target_steps=int(values["target_steps"]), adversary_steps=int(values["adversary_steps"]),
                   imitation_steps=int(values.get("imitation_steps", 0)),
-                  curve_points=int(values.get("curve_points", 0)), curve_episodes=int(values.get("curve_episodes", 0)))
+                  curve_points=int(values.get("curve_points", 0)), curve_episodes=int(values.get("curve_episodes", 0)),
+                  attack_steps={a: int(n) for a, n in attack_steps.items()})
 
 
 def budget_description(name: str) -> str:

@@ -188,6 +188,19 @@ def upstream_jobs(scenario_id: str, seed: int, budget: str, protocol: Protocol, 
     return Upstream(tuple(jobs), tuple(keys))
 
 
+def _without_default_steps(attack_id: str, config: dict[str, Any], budget: str | None,
+                           family: str) -> dict[str, Any]:
+    """``config`` without an ``adversary_steps`` setting that equals the budget's own steps for
+    this attack: ``sa-rl[adversary_steps=N]`` is then the same job (key, record name) as plain
+    ``sa-rl`` once budgets.toml gives it N steps, so a longer fit run to find the plateau becomes
+    the budget's adversary without retraining."""
+    if "adversary_steps" not in config or budget is None:
+        return config
+    rest = {k: v for k, v in config.items() if k != "adversary_steps"}
+    steps = registry.make_attack(attack_id, **rest).adversary_budget(load_budget(budget, family)).adversary_steps
+    return rest if int(config["adversary_steps"]) == steps else config
+
+
 def attack_jobs(ref: VictimRef, scenario_id: str, budget: str | None, seed: int, protocol: Protocol,
                 attacks: list[tuple[str, dict[str, Any]]], upstream: Upstream = Upstream()) -> list[Job]:
     """Fit (if needed) and evaluate each (attack id, config) against one victim."""
@@ -196,6 +209,7 @@ def attack_jobs(ref: VictimRef, scenario_id: str, budget: str | None, seed: int,
     epsilon = protocol.epsilon_for(scenario.image_obs)
     where = f"{ref.name} on {scenario_id} (seed {seed})"
     for attack_id, attack_config in attacks:
+        attack_config = _without_default_steps(attack_id, attack_config, budget, scenario.family)
         attack = registry.make_attack(attack_id, **attack_config)
         name = variant_name(attack_id, attack_config)
         spec = {**_common(ref, scenario_id, budget, seed, protocol), "kind": "attack", "attack": attack_id,
