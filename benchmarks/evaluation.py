@@ -3,7 +3,12 @@
 For one 50-episode cell on a Meta-World scenario (default window-close, the zoo's quick ppo
 victim, unattacked) it prints steps/s of
   raw:      the same envs stepped with zero actions, no policy, one process per core
-            (what the cores can do — the limit);
+            (what the cores can do with an arm that stays still);
+  replayed: the same episodes — the same seeds and the victim's own actions, recorded once —
+            stepped with no policy, one process per core: the limit for this cell (a moving arm
+            costs MuJoCo more contact work than a still one; measured in CPU time on one core,
+            window-close-v3: zero actions 4,445 steps/s, uniform random 4,194, the victim's
+            actions replayed 3,088);
   async:    the evaluator on gymnasium's AsyncVectorEnv (one process per env; before);
   batched:  the evaluator on harness.engine.vector.BatchedVectorEnv (one share of the envs in the
             evaluator's process, the others in worker processes, several envs each: the default);
@@ -22,6 +27,50 @@ import time
 
 import gymnasium as gym
 import numpy as np
+
+
+def record_actions(victim, env_ref, episodes: int, eval_seed: int):
+    """The victim's actions and returns, one episode at a time, on the evaluator's seeds."""
+    env = env_ref.make()
+    actions, returns = [], []
+    for i in range(episodes):
+        obs, _ = env.reset(seed=eval_seed + i)
+        acts, total, done = [], 0.0, False
+        while not done:
+            a = victim.act(victim.normalize(np.asarray(obs)[None]))[0]
+            obs, reward, term, trunc, _ = env.step(a)
+            acts.append(a)
+            total, done = total + float(reward), term or trunc
+        actions.append(np.asarray(acts))
+        returns.append(total)
+    env.close()
+    return actions, returns
+
+
+def replayed_steps_per_second(env_ref, actions: list[np.ndarray], eval_seed: int, workers: int):
+    """The recorded episodes replayed (reset with their seed, step their actions), split
+    round-robin over ``workers`` processes; the sum of the processes' rates, and the returns."""
+    def run(indices, out):
+        env = env_ref.make()
+        start, steps, returns = time.perf_counter(), 0, {}
+        for i in indices:
+            env.reset(seed=eval_seed + i)
+            total = 0.0
+            for a in actions[i]:
+                total += float(env.step(a)[1])
+            steps, returns[i] = steps + len(actions[i]), total
+        out.put((steps / (time.perf_counter() - start), returns))
+
+    ctx = multiprocessing.get_context("fork")
+    out = ctx.Queue()
+    procs = [ctx.Process(target=run, args=(list(range(w, len(actions), workers)), out)) for w in range(workers)]
+    for p in procs:
+        p.start()
+    answers = [out.get() for _ in procs]
+    for p in procs:
+        p.join()
+    returns = {i: r for _, part in answers for i, r in part.items()}
+    return float(sum(rate for rate, _ in answers)), [returns[i] for i in range(len(actions))]
 
 
 def raw_steps_per_second(env_ref, n_envs: int, steps: int, workers: int) -> float:
@@ -79,6 +128,8 @@ def main() -> None:
     cores = os.cpu_count() or 1
     steps = scenario.max_episode_steps if hasattr(scenario, "max_episode_steps") else 500
     raw = raw_steps_per_second(scenario.adversary_env, ev.EVAL_WIDTH, 500, cores)
+    recorded, recorded_returns = record_actions(victim, scenario.adversary_env, args.episodes, 0)
+    replayed, replayed_returns = replayed_steps_per_second(scenario.adversary_env, recorded, 0, cores)
     results = {}
     for name, factory in [("async", lambda fns, sub: gym.vector.AsyncVectorEnv(
                               fns, autoreset_mode=gym.vector.AutoresetMode.DISABLED, context="fork")),
@@ -97,14 +148,19 @@ def main() -> None:
         total = sum(e["length"] for e in result.episodes)  # wall time excludes building the envs
         results[name] = (total / result.wall_time_s, [e["return"] for e in result.episodes], result.wall_time_s)
     print(f"{args.scenario}, {args.episodes} episodes, width {ev.EVAL_WIDTH}, {cores} cores (steps {steps})")
-    print(f"raw stepping (no policy, {cores} processes): {raw:8.0f} steps/s")
+    print(f"raw stepping (zero actions, no policy, {cores} processes): {raw:8.0f} steps/s")
+    print(f"the cell's episodes replayed (no policy, {cores} processes): {replayed:8.0f} steps/s")
     for name, (rate, _, wall) in results.items():
-        print(f"evaluator, {name:8s}: {rate:8.0f} steps/s  ({wall:.1f} s)  = {rate / raw:.2f}x raw")
+        print(f"evaluator, {name:10s}: {rate:8.0f} steps/s  ({wall:.1f} s)  = {rate / raw:.2f}x raw, "
+              f"{rate / replayed:.2f}x replayed")
     print(f"batched / async: {results['batched'][0] / results['async'][0]:.2f}x, "
           f"batched / procs: {results['batched'][0] / results['procs'][0]:.2f}x, "
           f"batched / in-process: {results['batched'][0] / results['in-process'][0]:.2f}x")
     same = len({tuple(returns) for _, returns, _ in results.values()}) == 1
-    print(f"same episode returns: {same}")
+    replay_same = bool(np.allclose(replayed_returns, results["batched"][1])
+                       and np.allclose(recorded_returns, results["batched"][1]))
+    print(f"same episode returns: {same}; the replay is the cell's episodes: {replay_same}")
+    same = same and replay_same
     if not same:
         raise SystemExit(1)
 

@@ -132,3 +132,52 @@ def test_reused_metaworld_envs_give_the_same_episodes():
     close_pool()
     first = run(0)
     assert run(7) != first and run(0) == first  # after other episodes, the same seeds give the same episodes
+
+
+class _CountingEnvRef:
+    """An env_ref whose envs count their steps in one shared list (in-process envs only)."""
+
+    def __init__(self, env_ref):
+        self.env_ref, self.steps = env_ref, []
+
+    def make(self):
+        import gymnasium as gym
+
+        steps = self.steps
+
+        class Counting(gym.Wrapper):
+            def step(self, action):
+                steps.append(1)
+                return self.env.step(action)
+
+        return Counting(self.env_ref.make())
+
+
+def test_idle_rows_do_not_step_once_every_episode_is_handed_out(smoke_victim):
+    """7 episodes on 4 rows: the rows left without an episode stop stepping, so the envs step
+    exactly the episodes' lengths (the episodes themselves: the tests above)."""
+    from harness.engine.evaluate import close_pool
+
+    counting = _CountingEnvRef(scenario_spec("smoke/point-reach").adversary_env)
+    result = evaluate(smoke_victim, counting, episodes=7, eval_seed=3, attack=make_attack("random"), epsilon=0.3,
+                      attack_seed=2, workers=4, subprocess=False, show_progress=False)
+    close_pool()
+    assert len(counting.steps) == sum(e["length"] for e in result.episodes)
+
+
+def test_batched_vector_env_steps_only_the_active_envs():
+    from harness.engine.vector import BatchedVectorEnv
+
+    env = scenario_spec("smoke/point-reach").adversary_env
+    venv = BatchedVectorEnv([env.make for _ in range(4)], workers=2)
+    try:
+        obs, _ = venv.reset(seed=[0, 1, 2, 3])
+        actions = np.ones((4, *venv.single_action_space.shape), np.float32)
+        active = np.array([True, False, False, False])  # the worker's share (envs 2, 3) gets no message
+        stepped, reward, terminated, truncated, _ = venv.step(actions, active)
+        assert not np.allclose(stepped[0], obs[0]) and np.array_equal(stepped[1:], obs[1:])
+        assert reward[1:].tolist() == [0.0] * 3 and not (terminated[1:] | truncated[1:]).any()
+        everyone, *_ = venv.step(actions)  # the idle envs take their first step now
+        assert not np.allclose(everyone[1:], obs[1:])
+    finally:
+        venv.close()

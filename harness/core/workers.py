@@ -86,6 +86,11 @@ class LocalShare:
         self._answers: list[tuple[str, Any]] = [("ok", first)]
         self.closed = False
 
+    @property
+    def state(self) -> Any:
+        """What ``setup`` built (e.g. the share's envs)."""
+        return self._state
+
     def poll(self, timeout: float = 0) -> bool:
         return True
 

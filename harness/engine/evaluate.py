@@ -18,12 +18,12 @@ import dataclasses
 import time
 from typing import Any
 
-import gymnasium as gym
 import numpy as np
 
 from harness.core.progress import bar
 from harness.core.specs import EnvRef
 from harness.core.threat import BallStats, make_view, project
+from harness.engine.vector import BatchedVectorEnv, default_workers
 from harness.sb3.victim import Victim
 
 
@@ -48,8 +48,6 @@ def episode_rng(attack_seed: int, episode: int) -> np.random.Generator:
 
 def _batched(n: int, subprocess: bool) -> bool:
     """Whether ``n`` envs step in worker processes: asked for, more than one, and this job has cores to spare."""
-    from harness.engine.vector import default_workers
-
     return subprocess and n > 1 and default_workers(n) > 1
 
 
@@ -57,13 +55,9 @@ def make_eval_venv(fns, subprocess: bool = True):
     """The evaluator's vector env: several envs per worker process (:mod:`harness.engine.vector`)
     for heavy simulators, all in this process for tiny ones or when this job has one core; no
     autoreset either way (and the same episodes either way)."""
-    from harness.engine.vector import BatchedVectorEnv
-
-    if _batched(len(fns), subprocess):
-        return BatchedVectorEnv(fns)
     # one core for this job (e.g. one of two side by side on two cores): workers would only add
-    # round trips, so the envs step here
-    return gym.vector.SyncVectorEnv(fns, autoreset_mode=gym.vector.AutoresetMode.DISABLED)
+    # round trips, so the envs step here, in one share
+    return BatchedVectorEnv(fns, workers=None if _batched(len(fns), subprocess) else 1)
 
 
 _POOL: dict[tuple[Any, str, int | None], Any] = {}
@@ -91,8 +85,7 @@ def pooled_eval_venv(env_ref: EnvRef, n: int, subprocess: bool = True):
         if venv.num_envs == n:
             return venv
         if key[1] == "sync" and venv.num_envs > n:
-            return gym.vector.SyncVectorEnv([lambda e=e: e for e in venv.envs[:n]],
-                                            autoreset_mode=gym.vector.AutoresetMode.DISABLED)
+            return BatchedVectorEnv([lambda e=e: e for e in venv.envs[:n]], workers=1)
         venv.close()
     venv = _POOL[key] = make_eval_venv([env_ref.make for _ in range(n)], subprocess)
     return venv
@@ -168,7 +161,10 @@ def evaluate(victim: Victim, env_ref: EnvRef, *, episodes: int, eval_seed: int,
             else:
                 s_hat = s
             actions = victim.act(s_hat)
-            obs, reward, terminated, truncated, info = venv.step(actions)
+            if isinstance(venv, BatchedVectorEnv):  # rows idle after the last episode is handed out do not step
+                obs, reward, terminated, truncated, info = venv.step(actions, episode_of >= 0)
+            else:
+                obs, reward, terminated, truncated, info = venv.step(actions)
             ret += reward
             length += 1
             success |= _success_flags(info, success_key, n)

@@ -31,7 +31,8 @@ def _setup(fns: list[Callable[[], gym.Env]]):
 
 def _handle(envs, command, payload):
     if command == "step":
-        return [env.step(a) for env, a in zip(envs, payload)]
+        actions, active = payload
+        return [env.step(a) if m else None for env, a, m in zip(envs, actions, active)]
     if command == "reset":
         seeds, mask = payload
         return [env.reset(seed=s) if m else None for env, s, m in zip(envs, seeds, mask)]
@@ -73,6 +74,13 @@ class BatchedVectorEnv:
                              self.single_observation_space.dtype)
         self.closed = False
 
+    @property
+    def envs(self) -> list[gym.Env]:
+        """The envs, when every one steps in this process (one in-process share, no workers)."""
+        if self._procs or not isinstance(self._conns[0], workers_protocol.LocalShare):
+            raise AttributeError("the envs of a BatchedVectorEnv with worker processes live in those processes")
+        return self._conns[0].state
+
     def _gather(self) -> list[Any]:
         return workers_protocol.gather(self._conns, self.close)
 
@@ -89,17 +97,23 @@ class BatchedVectorEnv:
                     self._obs[i], infos[i] = result
         return self._obs.copy(), _vector_info(infos)
 
-    def step(self, actions: np.ndarray):
+    def step(self, actions: np.ndarray, active: np.ndarray | None = None):
+        """Step every env, or only those where ``active`` is true: the others are not stepped
+        (their observation stays, reward 0, not done, no info) and a share with none active is
+        not messaged — the evaluator's idle rows, once every episode has been handed out."""
         actions = np.asarray(actions)
-        for conn, part in zip(self._conns, self._slices):
-            conn.send(("step", actions[part]))
+        active = np.ones(self.num_envs, bool) if active is None else np.asarray(active, bool)
+        busy = [(conn, part) for conn, part in zip(self._conns, self._slices) if active[part].any()]
+        for conn, part in busy:
+            conn.send(("step", (actions[part], active[part])))
         rewards = np.zeros(self.num_envs)
         terminated = np.zeros(self.num_envs, bool)
         truncated = np.zeros(self.num_envs, bool)
         infos: list[dict] = [{} for _ in range(self.num_envs)]
-        for part, results in zip(self._slices, self._gather()):
-            for i, (obs, reward, term, trunc, info) in zip(range(part.start, part.stop), results):
-                self._obs[i], rewards[i], terminated[i], truncated[i], infos[i] = obs, reward, term, trunc, info
+        for (_, part), results in zip(busy, workers_protocol.gather([c for c, _ in busy], self.close)):
+            for i, result in zip(range(part.start, part.stop), results):
+                if result is not None:
+                    self._obs[i], rewards[i], terminated[i], truncated[i], infos[i] = result
         return self._obs.copy(), rewards, terminated, truncated, _vector_info(infos)
 
     def close(self) -> None:
