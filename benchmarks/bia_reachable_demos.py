@@ -16,6 +16,10 @@ demonstrations show a behaviour the victim *can* be steered into.  This script r
     python benchmarks/bia_reachable_demos.py [--attack bia-ilfd] [--source sa-rl] [--defense ppo]
         [--cache DIR] [--results DIR] [--budget quick] [--attack-set KEY=VALUE ...]
 
+Measured (window-close, quick ppo victim, ε = 0.3; bia.toml has the curve): at 300k steps 499.6 ±
+68.9, ASR 0; with ``--attack-set adversary_steps=1000000`` 2670.6 ± 677.0, ASR 0.76 — where the
+target's demonstrations give 431.6 ± 11.5 at 1M.
+
 This is a diagnostic, not a benchmark cell: the demonstrations come from an attack with more
 access than BIA has, so the record's attack reward says what the BIA machinery can do with
 reachable demonstrations, not what BIA achieves from the target's.
