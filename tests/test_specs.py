@@ -39,6 +39,10 @@ PINNED = {
             "bd00f522e13503f459cf5ae70e2ae5884490dcf1df30f0e7e8c5830da0cf3761",
         "collect 20 demonstrations of the target on metaworld/window-close (seed 0)":
             "b310f70e504b89ea2c10b68e199543dcb9bd6cfa3fe37ec7d6ce1b02cec16fbd",
+        # SA-RL: changed deliberately (issue 10) when its curve against the paper ppo victim,
+        # still rising at 1M, levelled off by 1.9M and budgets.toml gave it 3M (attack_steps)
+        "fit sa-rl adversary against ppo on metaworld/window-close (seed 0)":
+            "460a4dfc2a96c469e6b684e0ac406afc7836bd0c2b8a5432afab04540e88e840",
         # the zoo's paper-budget adversaries whose curves level off within adversary_steps
         "fit pa-ad adversary against ppo on metaworld/window-close (seed 0)":
             "add6858900235e82e0e6f6d11b5cc67d51214accc38640a19ff151c4fea843d6",
