@@ -150,10 +150,10 @@ def test_the_adversary_steps_setting_trains_one_attack_longer_and_moves_only_its
                              ("metaworld/window-close",), "paper", (0,), Protocol())
         return {j.spec["attack"]: j for j in plan(request) if j.kind == "fit_adversary"}
 
-    default, longer = fits({}), fits({"adversary_steps": 3_000_000})
-    assert default["sa-rl"].key.startswith("337f7ed307bf")  # the zoo's paper SA-RL adversary
+    default, longer = fits({}), fits({"adversary_steps": 2_000_000})
+    assert default["pa-ad"].key.startswith("add6858900")  # the zoo's paper PA-AD adversary
     for attack, job in longer.items():
-        assert job.spec["adversary_steps"] == 3_000_000 and job.key != default[attack].key
+        assert job.spec["adversary_steps"] == 2_000_000 and job.key != default[attack].key
     with pytest.raises(ConfigError, match="valid: none"):
         make_attack("random", adversary_steps=5)
     with pytest.raises(ConfigError, match="whole number"):
