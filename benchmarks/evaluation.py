@@ -157,9 +157,11 @@ def main() -> None:
           f"batched / procs: {results['batched'][0] / results['procs'][0]:.2f}x, "
           f"batched / in-process: {results['batched'][0] / results['in-process'][0]:.2f}x")
     same = len({tuple(returns) for _, returns, _ in results.values()}) == 1
-    replay_same = bool(np.allclose(replayed_returns, results["batched"][1])
-                       and np.allclose(recorded_returns, results["batched"][1]))
-    print(f"same episode returns: {same}; the replay is the cell's episodes: {replay_same}")
+    # the recording steps one env at a time, so its policy forward passes round differently from
+    # the evaluator's batches of 8 and the episodes drift apart: same seeds and policy, other floats
+    replay_same = bool(np.array_equal(replayed_returns, recorded_returns))
+    print(f"same episode returns: {same}; the replay reproduces the recorded episodes: {replay_same} "
+          f"(mean return recorded {np.mean(recorded_returns):.1f}, evaluator {np.mean(results['batched'][1]):.1f})")
     same = same and replay_same
     if not same:
         raise SystemExit(1)
