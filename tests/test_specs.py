@@ -215,5 +215,20 @@ def test_an_adversary_steps_setting_equal_to_the_budget_is_the_plain_attack(monk
     other = _fits_with_budget(monkeypatch, budget, [("sa-rl", {"adversary_steps": 1_200_000})])[0]
     assert same.key == plain.key and same.label == plain.label and same.spec["attack_config"] == {}
     assert other.key != plain.key and "adversary_steps=1200000" in other.label
-    # without the budget entry, the same setting is a longer fit than the budget's: its own key
-    assert _fits_with_budget(monkeypatch, {}, [("sa-rl", {"adversary_steps": 900_000})])[0].key != plain.key
+    # without the budget entry the setting trains past the budget: the same 900k-step fit, but a
+    # cell of its own name
+    alone = _fits_with_budget(monkeypatch, {}, [("sa-rl", {"adversary_steps": 900_000})])[0]
+    assert alone.key == plain.key and "adversary_steps=900000" in alone.label
+
+
+def test_an_adversary_steps_setting_reuses_the_adversary_trained_at_that_budget():
+    """The steps enter a fit key once, resolved: `--attack-set adversary_steps=1000000` at the
+    paper budget plans the zoo's 1M-step SA-RL adversaries, trained when the budget gave SA-RL 1M
+    steps (before its curve set 3M), so their records stay one command away."""
+    request = RunRequest((("ppo", {}), ("tdrt", {})), (("sa-rl", {"adversary_steps": 1_000_000}),),
+                         ("metaworld/window-close",), "paper", (0,), Protocol())
+    fits = {j.spec["defense"]: j for j in plan(request) if j.kind == "fit_adversary"}
+    assert fits["ppo"].key == "337f7ed307bf009613135145aeefb780d6633313264b3f272e56e192d2938bd2"
+    assert fits["tdrt"].key == "ffdfdbc11d90cfc20d5744521b29f318a35e054b8cb9f9a55636f378895d9474"
+    cells = [j for j in plan(request) if j.kind == "evaluate" and j.spec.get("attack") == "sa-rl"]
+    assert all("adversary_steps=1000000" in j.label for j in cells)  # the cell keeps its own name

@@ -155,6 +155,8 @@ def run_fit_adversary(job: Job, ctx: JobContext) -> dict[str, Any]:
     victim = load_victim(spec, ctx, protocol)
     epsilon = spec["epsilon"]
     budget = attack.adversary_budget(load_budget(spec["budget"], scenario.family))
+    if spec.get("adversary_steps") is not None:  # what the key says, `adversary_steps` setting or budget
+        budget = dataclasses.replace(budget, adversary_steps=int(spec["adversary_steps"]))
 
     def wrap_mhat(venv):
         """The harness's M̂ with the real victim inside (no victim actions for no-box)."""

@@ -191,14 +191,18 @@ def upstream_jobs(scenario_id: str, seed: int, budget: str, protocol: Protocol, 
 def _without_default_steps(attack_id: str, config: dict[str, Any], budget: str | None,
                            family: str) -> dict[str, Any]:
     """``config`` without an ``adversary_steps`` setting that equals the budget's own steps for
-    this attack: ``sa-rl[adversary_steps=N]`` is then the same job (key, record name) as plain
-    ``sa-rl`` once budgets.toml gives it N steps, so a longer fit run to find the plateau becomes
-    the budget's adversary without retraining."""
+    this attack: ``sa-rl[adversary_steps=N]`` is then the same cell (key, record name) as plain
+    ``sa-rl`` once budgets.toml gives it N steps (its fit is the same either way, see
+    :func:`attack_jobs`)."""
     if "adversary_steps" not in config or budget is None:
         return config
     rest = {k: v for k, v in config.items() if k != "adversary_steps"}
     steps = registry.make_attack(attack_id, **rest).adversary_budget(load_budget(budget, family)).adversary_steps
     return rest if int(config["adversary_steps"]) == steps else config
+
+
+def _without_steps(config: dict[str, Any]) -> dict[str, Any]:
+    return {k: v for k, v in config.items() if k != "adversary_steps"}
 
 
 def attack_jobs(ref: VictimRef, scenario_id: str, budget: str | None, seed: int, protocol: Protocol,
@@ -225,7 +229,11 @@ def attack_jobs(ref: VictimRef, scenario_id: str, budget: str | None, seed: int,
             deps = deps + tuple(spec["upstream"].values())
         if attack.needs_fit:
             steps = attack.adversary_budget(load_budget(budget, scenario.family)).adversary_steps if budget else None
-            fit_spec = {**spec, "resolved_config": attack.cache_config(scenario), "adversary_steps": steps}
+            # the steps enter the key once, resolved: an `adversary_steps` setting is not also a
+            # setting of the adversary, so sa-rl[adversary_steps=N] trains (and reuses) the same
+            # adversary as plain sa-rl under a budget that gives it N steps
+            fit_spec = {**spec, "attack_config": _without_steps(spec["attack_config"]),
+                        "resolved_config": _without_steps(attack.cache_config(scenario)), "adversary_steps": steps}
             fit_spec.pop("kind")
             fit = Job("fit_adversary", fit_spec, deps, f"fit {name} adversary against {where}")
             jobs.append(fit)
