@@ -140,6 +140,7 @@ def evaluate(victim: Victim, env_ref: EnvRef, *, episodes: int, eval_seed: int,
     low, high = (0.0, 1.0) if image_obs else (None, None)
     try:
         episode_of = np.arange(n)  # which episode each worker runs; -1 = idle
+        masked = isinstance(venv, BatchedVectorEnv)  # rows idle after the last episode is handed out do not step
         next_episode = n
         obs, _ = venv.reset(seed=[eval_seed + i for i in range(n)])
         if attack is not None:
@@ -161,10 +162,8 @@ def evaluate(victim: Victim, env_ref: EnvRef, *, episodes: int, eval_seed: int,
             else:
                 s_hat = s
             actions = victim.act(s_hat)
-            if isinstance(venv, BatchedVectorEnv):  # rows idle after the last episode is handed out do not step
-                obs, reward, terminated, truncated, info = venv.step(actions, episode_of >= 0)
-            else:
-                obs, reward, terminated, truncated, info = venv.step(actions)
+            obs, reward, terminated, truncated, info = (venv.step(actions, episode_of >= 0) if masked
+                                                        else venv.step(actions))
             ret += reward
             length += 1
             success |= _success_flags(info, success_key, n)

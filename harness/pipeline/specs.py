@@ -188,6 +188,10 @@ def upstream_jobs(scenario_id: str, seed: int, budget: str, protocol: Protocol, 
     return Upstream(tuple(jobs), tuple(keys))
 
 
+def _without_steps(config: dict[str, Any]) -> dict[str, Any]:
+    return {k: v for k, v in config.items() if k != "adversary_steps"}
+
+
 def _without_default_steps(attack_id: str, config: dict[str, Any], budget: str | None,
                            family: str) -> dict[str, Any]:
     """``config`` without an ``adversary_steps`` setting that equals the budget's own steps for
@@ -196,13 +200,9 @@ def _without_default_steps(attack_id: str, config: dict[str, Any], budget: str |
     :func:`attack_jobs`)."""
     if "adversary_steps" not in config or budget is None:
         return config
-    rest = {k: v for k, v in config.items() if k != "adversary_steps"}
+    rest = _without_steps(config)
     steps = registry.make_attack(attack_id, **rest).adversary_budget(load_budget(budget, family)).adversary_steps
     return rest if int(config["adversary_steps"]) == steps else config
-
-
-def _without_steps(config: dict[str, Any]) -> dict[str, Any]:
-    return {k: v for k, v in config.items() if k != "adversary_steps"}
 
 
 def attack_jobs(ref: VictimRef, scenario_id: str, budget: str | None, seed: int, protocol: Protocol,
