@@ -47,3 +47,57 @@ def test_minigrid_starts_at_a_seeded_random_cell():
     starts = [tuple(env.reset(seed=s)[0]) for s in range(10)]
     assert len(set(starts)) > 5
     assert tuple(env.reset(seed=3)[0]) == starts[3]
+
+
+@pytest.mark.parametrize("size,states", [(8, "rgb"), (16, "rgb"), (8, "coords")])
+def test_minigrid_states_are_minigrids_own(size, states, monkeypatch):
+    """The scenarios skip MiniGrid's egocentric view and render each RGB frame once per process:
+    step by step, the observations, rewards and ends are exactly those of MiniGrid's own env
+    (RGBImgObsWrapper's frame, channel-first, /255; or the agent's position and direction), and
+    a second pass over the same episodes renders no frame."""
+    import gymnasium as gym
+    from minigrid.wrappers import RGBImgObsWrapper
+
+    from harness.scenarios import minigrid as mg
+
+    monkeypatch.setattr(mg, "FRAMES", mg._Frames())
+    env = mg.make_minigrid(size, states)
+    reference = mg.GoalFlag(gym.make(f"MiniGrid-Empty-{size}x{size}-v0", agent_start_pos=None))
+    if states == "rgb":
+        reference = RGBImgObsWrapper(reference)
+
+    def as_obs(o):
+        if states == "rgb":
+            return np.transpose(o["image"], (2, 0, 1)).astype(np.float32) / 255.0
+        base = reference.unwrapped
+        return np.array([*base.agent_pos, base.agent_dir], np.float32)
+
+    rendered = []
+    for sweep in range(2):
+        before = mg.FRAMES.nbytes
+        rng = np.random.default_rng(0)
+        for seed in range(3):
+            obs, _ = env.reset(seed=seed)
+            ref, _ = reference.reset(seed=seed)
+            assert obs.dtype == np.float32 and np.array_equal(obs, as_obs(ref))
+            for _ in range(40):
+                action = int(rng.integers(3))
+                obs, r, term, trunc, info = env.step(action)
+                ref, r_ref, term_ref, trunc_ref, info_ref = reference.step(action)
+                assert np.array_equal(obs, as_obs(ref))
+                assert (r, term, trunc, info["goal_reached"]) == (r_ref, term_ref, trunc_ref, info_ref["goal_reached"])
+                if term or trunc:
+                    break
+        rendered.append(mg.FRAMES.nbytes - before)
+    if states == "rgb":
+        assert rendered[0] > 0 and rendered[1] == 0  # the second pass found every frame kept
+
+
+def test_the_frame_cache_stops_at_its_byte_limit(monkeypatch):
+    from harness.scenarios import minigrid as mg
+
+    frames = mg._Frames()
+    monkeypatch.setattr(mg, "FRAME_CACHE_BYTES", 3 * 100)
+    for i in range(5):
+        assert frames.get(("k", i), lambda: np.full(100, i, np.uint8))[0] == i
+    assert len(frames.frames) == 3 and frames.nbytes == 300

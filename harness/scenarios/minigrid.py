@@ -30,19 +30,59 @@ class CoordinateObs(gym.ObservationWrapper):
         return np.array([x, y, self.env.unwrapped.agent_dir], dtype=np.float32)
 
 
+FRAME_CACHE_BYTES = 64 * 2**20
+"""The most bytes of rendered frames one process keeps (:class:`RGBObs`)."""
+
+
+class _Frames:
+    """Rendered frames by what they depend on, up to :data:`FRAME_CACHE_BYTES` per process."""
+
+    def __init__(self):
+        self.frames: dict[tuple, np.ndarray] = {}
+        self.nbytes = 0
+
+    def get(self, key: tuple, render) -> np.ndarray:
+        frame = self.frames.get(key)
+        if frame is None:
+            frame = render()
+            if self.nbytes + frame.nbytes <= FRAME_CACHE_BYTES:
+                self.frames[key] = frame
+                self.nbytes += frame.nbytes
+        return frame
+
+
+FRAMES = _Frames()
+
+
 class RGBObs(gym.ObservationWrapper):
-    """Full-grid RGB render, channel-first float32 in [0, 1]."""
+    """Full-grid RGB render (the frame of MiniGrid's ``RGBImgObsWrapper``: the whole grid, the
+    agent's view highlighted), channel-first float32 in [0, 1].
+
+    Rendering that frame is most of a MiniGrid step (about 70%: a Python loop over the cells,
+    and the agent's view computed again for the highlight), yet it is a function of the grid's
+    contents, the agent's position, direction and load alone — an empty 8x8 grid has 144
+    frames.  So each is rendered once per process and kept (:data:`FRAMES`), keyed by those (the
+    grid by its encoding: every cell's type, colour and state): the same pixels
+    (tests/test_scenarios.py compares them with MiniGrid's wrapper)."""
 
     def __init__(self, env: gym.Env, tile_size: int = 8):
-        from minigrid.wrappers import RGBImgObsWrapper
-
-        env = RGBImgObsWrapper(env, tile_size=tile_size)
         super().__init__(env)
-        h, w, c = env.observation_space["image"].shape
-        self.observation_space = gym.spaces.Box(0.0, 1.0, (c, h, w), np.float32)
+        base = env.unwrapped
+        self.tile_size = tile_size
+        self.observation_space = gym.spaces.Box(0.0, 1.0, (3, base.height * tile_size, base.width * tile_size),
+                                                np.float32)
+
+    def _render(self) -> np.ndarray:
+        base = self.env.unwrapped
+        rgb = base.get_frame(highlight=base.highlight, tile_size=self.tile_size)
+        return np.ascontiguousarray(np.transpose(rgb, (2, 0, 1)))  # kept as uint8: a quarter of float32's bytes
 
     def observation(self, obs):
-        return np.transpose(obs["image"], (2, 0, 1)).astype(np.float32) / 255.0
+        base = self.env.unwrapped
+        key = (type(base).__qualname__, self.tile_size, base.highlight, base.agent_view_size, base.see_through_walls,
+               base.grid.encode().tobytes(), tuple(int(v) for v in base.agent_pos), int(base.agent_dir),
+               None if base.carrying is None else tuple(base.carrying.encode()))
+        return FRAMES.get(key, self._render).astype(np.float32) / 255.0
 
 
 class GoalFlag(gym.Wrapper):
@@ -52,9 +92,22 @@ class GoalFlag(gym.Wrapper):
         return obs, reward, terminated, truncated, info
 
 
+def _skip_partial_view(env: gym.Env) -> None:
+    """MiniGrid builds the agent's 7x7 egocentric view for every observation it returns (its
+    ``gen_obs``: the grid sliced, rotated and encoded in Python — 60% of a step once the RGB
+    frames are kept), and both state representations here throw it away: coordinates read the
+    agent's position and direction, images render the whole grid.  This env's ``gen_obs`` returns
+    a blank view instead (same space); nothing else in MiniGrid reads it, and the observations,
+    rewards and ends of every step are unchanged (tests/test_scenarios.py)."""
+    base = env.unwrapped
+    blank = np.zeros(base.observation_space["image"].shape, base.observation_space["image"].dtype)
+    base.gen_obs = lambda: {"image": blank.copy(), "direction": base.agent_dir, "mission": base.mission}
+
+
 def make_minigrid(size: int = 8, obs: str = "coords") -> gym.Env:
     import minigrid  # noqa: F401  (registers the MiniGrid ids)
 
     env = gym.make(f"MiniGrid-Empty-{size}x{size}-v0", agent_start_pos=None)  # a random start per seed
+    _skip_partial_view(env)
     env = GoalFlag(env)
     return CoordinateObs(env) if obs == "coords" else RGBObs(env)
