@@ -101,3 +101,15 @@ def test_the_frame_cache_stops_at_its_byte_limit(monkeypatch):
     for i in range(5):
         assert frames.get(("k", i), lambda: np.full(100, i, np.uint8))[0] == i
     assert len(frames.frames) == 3 and frames.nbytes == 300
+
+
+def test_a_copied_minigrid_env_builds_its_own_observations():
+    import copy
+
+    from harness.scenarios.minigrid import make_minigrid
+
+    env = make_minigrid(8, "coords")
+    env.reset(seed=0)
+    twin = copy.deepcopy(env)
+    env.step(1)  # turn right: the original's direction changes, the copy's does not
+    assert twin.unwrapped.gen_obs()["direction"] == twin.unwrapped.agent_dir != env.unwrapped.agent_dir

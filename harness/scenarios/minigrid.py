@@ -15,6 +15,8 @@ exist.
 
 from __future__ import annotations
 
+import types
+
 import gymnasium as gym
 import numpy as np
 
@@ -100,8 +102,12 @@ def _skip_partial_view(env: gym.Env) -> None:
     a blank view instead (same space); nothing else in MiniGrid reads it, and the observations,
     rewards and ends of every step are unchanged (tests/test_scenarios.py)."""
     base = env.unwrapped
-    blank = np.zeros(base.observation_space["image"].shape, base.observation_space["image"].dtype)
-    base.gen_obs = lambda: {"image": blank.copy(), "direction": base.agent_dir, "mission": base.mission}
+    base.gen_obs = types.MethodType(_blank_view, base)  # bound to the env: a deep copy binds to its copy
+
+
+def _blank_view(self) -> dict:
+    space = self.observation_space["image"]
+    return {"image": np.zeros(space.shape, space.dtype), "direction": self.agent_dir, "mission": self.mission}
 
 
 def make_minigrid(size: int = 8, obs: str = "coords") -> gym.Env:
