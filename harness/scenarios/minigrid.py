@@ -64,8 +64,8 @@ class RGBObs(gym.ObservationWrapper):
     and the agent's view computed again for the highlight), yet it is a function of the grid's
     contents, the agent's position, direction and load alone — an empty 8x8 grid has 144
     frames.  So each is rendered once per process and kept (:data:`FRAMES`), keyed by those (the
-    grid by its encoding: every cell's type, colour and state): the same pixels
-    (tests/test_scenarios.py compares them with MiniGrid's wrapper)."""
+    grid by its size and encoding: every cell's type, colour and state) and by the render's own
+    settings: the same pixels (tests/test_scenarios.py compares them with MiniGrid's wrapper)."""
 
     def __init__(self, env: gym.Env, tile_size: int = 8):
         super().__init__(env)
@@ -82,7 +82,7 @@ class RGBObs(gym.ObservationWrapper):
     def observation(self, obs):
         base = self.env.unwrapped
         key = (type(base).__qualname__, self.tile_size, base.highlight, base.agent_view_size, base.see_through_walls,
-               base.grid.encode().tobytes(), tuple(int(v) for v in base.agent_pos), int(base.agent_dir),
+               base.width, base.height, base.grid.encode().tobytes(), tuple(int(v) for v in base.agent_pos), int(base.agent_dir),
                None if base.carrying is None else tuple(base.carrying.encode()))
         return FRAMES.get(key, self._render).astype(np.float32) / 255.0
 
