@@ -59,6 +59,13 @@ PINNED = {
         "train ppo victim on minigrid/empty-8x8-coords (seed 0)":
             "cb5afc4dd786230f34fe43f04fa63aaff4e35bdf3beb1288812696ce5ec163d5",
     },
+    # the zoo's image grid: its victims (15k steps) and 11 MB SA-RL adversaries
+    ("quick", "minigrid/empty-8x8-rgb"): {
+        "train ppo victim on minigrid/empty-8x8-rgb (seed 0)":
+            "bd71d2faca4d4413e954ceb8c65b8121e2029d31b99ade1fabfb6dbe383875d5",
+        "fit sa-rl adversary against tdrt on minigrid/empty-8x8-rgb (seed 0)":
+            "908b461fc2f3d0ecded6a0af7afae3f0f07b1f08a2c8b41830aae09e8e7314a8",
+    },
     ("smoke", "smoke/point-reach"): {
         "train ppo victim on smoke/point-reach (seed 0)":
             "2c555feb9fb571ff0ac5c806c91d6ef487f5a1b3587d6544b7ea9863deb811a0",
