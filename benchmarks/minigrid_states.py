@@ -46,14 +46,11 @@ class _MiniGridRGB(gym.ObservationWrapper):
         return np.transpose(obs["image"], (2, 0, 1)).astype(np.float32) / 255.0
 
 
-class _MiniGridCoords(gym.Wrapper):
+def _minigrid_coords(size: int) -> gym.Env:
     """The coordinate states as they were: on MiniGrid's env, which builds its egocentric view."""
+    from harness.scenarios.minigrid import CoordinateObs, GoalFlag
 
-    def __init__(self, size: int):
-        from harness.scenarios.minigrid import CoordinateObs, GoalFlag
-
-        super().__init__(CoordinateObs(GoalFlag(gym.make(f"MiniGrid-Empty-{size}x{size}-v0",
-                                                         agent_start_pos=None))))
+    return CoordinateObs(GoalFlag(gym.make(f"MiniGrid-Empty-{size}x{size}-v0", agent_start_pos=None)))
 
 
 def _scenario(size: int, states: str = "rgb") -> gym.Env:
@@ -121,7 +118,7 @@ def main() -> None:
             mg.FRAMES = mg._Frames()
             train[name] = max(train.get(name, (0.0, "")), _train(make, args.train_steps))
     coords = {name: max(_step(make, args.env_steps) for _ in range(args.repeat))
-              for name, make in [("before", lambda: _MiniGridCoords(args.size)),
+              for name, make in [("before", lambda: _minigrid_coords(args.size)),
                                  ("after", lambda: _scenario(args.size, "coords"))]}
     before, after = variants
     print(f"minigrid/empty-{args.size}x{args.size}-rgb, CPU time of this process")
