@@ -2,6 +2,10 @@
 exactly as SB3's DummyVecEnv / SubprocVecEnv do, auto-resets and terminal observations included,
 so a training run's result does not depend on it."""
 
+import os
+import subprocess
+import sys
+
 import numpy as np
 import pytest
 from stable_baselines3 import PPO
@@ -112,3 +116,19 @@ def test_training_envs_use_a_worker_process_from_two_cores_on():
         set_cores(None)
         for venv in venvs:
             venv.close()
+
+
+@pytest.mark.skipif(not hasattr(os, "sched_setaffinity") or len(os.sched_getaffinity(0)) < 2,
+                    reason="needs CPU affinity and two cores")
+def test_a_process_pinned_to_one_core_steps_its_envs_itself():
+    """Under ``taskset -c 0`` (or a one-core cpuset) the harness counts one core, not the
+    machine's: its envs step in its own process and a local pool gets one worker."""
+    code = ("import os; os.sched_setaffinity(0, {min(os.sched_getaffinity(0))});"
+            "from harness.core.cores import default_workers, machine_cores;"
+            "from harness.pipeline.executors import default_workers as pool_workers;"
+            "print(machine_cores(), default_workers(8), pool_workers())")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    assert out.split() == ["1", "1", "1"]
+    from harness.core.cores import machine_cores
+
+    assert machine_cores() == len(os.sched_getaffinity(0))  # this process: every core it may use

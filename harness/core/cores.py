@@ -18,6 +18,18 @@ def set_cores(cores: int | None) -> None:
     _CORES = cores
 
 
+def machine_cores() -> int:
+    """The cores this process may run on: its CPU affinity where the OS keeps one (``taskset``, a
+    container's or a batch scheduler's cpuset), else the machine's count.  Two runs pinned to one
+    core each then step their envs in their own process instead of polling workers that compete
+    for the other run's core."""
+    count = os.cpu_count() or 1
+    try:
+        return max(1, min(count, len(os.sched_getaffinity(0))))
+    except (AttributeError, OSError):  # no affinity on this OS
+        return count
+
+
 def default_workers(n_envs: int) -> int:
     """Env worker processes for ``n_envs`` envs: one per core of this process's share."""
-    return max(1, min(n_envs, _CORES or os.cpu_count() or 1))
+    return max(1, min(n_envs, _CORES or machine_cores()))

@@ -9,12 +9,12 @@ from __future__ import annotations
 
 import dataclasses
 import datetime
-import os
 import sys
 import time
 from pathlib import Path
 from typing import Callable
 
+from harness.core.cores import machine_cores
 from harness.core.errors import StorageError, UnknownPluginError, UnsupportedError, storage_error
 from harness.core.io import atomic_write_json, atomic_write_text, content_key
 from harness.pipeline.executors import Backend, make_backend, run_one, schedule
@@ -125,7 +125,7 @@ def resolve_auto(jobs: list[Job], ctx: JobContext) -> str:
     from harness.core import registry
     from harness.pipeline.runners import _zoo, is_done
 
-    if (os.cpu_count() or 1) < 2 or ctx.victims:
+    if machine_cores() < 2 or ctx.victims:
         return "serial"
     for job in jobs:
         defense, attack = job.spec.get("defense"), job.spec.get("attack")

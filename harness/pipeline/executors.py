@@ -19,6 +19,7 @@ import time
 import traceback
 from typing import Any, Callable, Iterable
 
+from harness.core.cores import machine_cores
 from harness.core.errors import BenchError, StorageError, UnsupportedError, storage_error
 from harness.core.progress import duration as _duration
 from harness.pipeline.runners import JobContext, execute
@@ -175,7 +176,7 @@ class LocalBackend(Backend):
         from concurrent.futures import ProcessPoolExecutor
 
         self.ctx, self.slots = ctx, workers
-        self.threads = max(1, (os.cpu_count() or 1) // workers)
+        self.threads = max(1, machine_cores() // workers)
         self.pool = ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn"),
                                         initializer=exit_with_parent, initargs=(os.getpid(),))
 
@@ -229,7 +230,7 @@ class RayBackend(Backend):
 
 
 def default_workers() -> int:
-    return max(1, os.cpu_count() or 1)
+    return machine_cores()
 
 
 def make_backend(name: str, ctx: JobContext, workers: int | None, address: str | None) -> Backend:
