@@ -20,9 +20,8 @@ def set_cores(cores: int | None) -> None:
 
 def machine_cores() -> int:
     """The cores this process may run on: its CPU affinity where the OS keeps one (``taskset``, a
-    container's or a batch scheduler's cpuset), else the machine's count.  Two runs pinned to one
-    core each then step their envs in their own process instead of polling workers that compete
-    for the other run's core."""
+    container's or a batch scheduler's cpuset), else the machine's count: a run pinned to one core
+    steps its envs in its own process rather than in a worker that could only share its core."""
     count = os.cpu_count() or 1
     try:
         return max(1, min(count, len(os.sched_getaffinity(0))))
