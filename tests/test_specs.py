@@ -52,6 +52,9 @@ PINNED = {
             "5fd35c0a94a3962a9af82a2b308db1af76f21341ab083d5500e76314341a78b0",
         "fit bia-ilfd adversary against tdrt on metaworld/window-close (seed 0)":
             "22e11ff030a5da99672ed5d296841cca13edf48569b5cf0cbd4f207b62ae4409",
+        # SA-RL's 3M-step fit against tdrt: hours, trained across sessions from its snapshots
+        "fit sa-rl adversary against tdrt on metaworld/window-close (seed 0)":
+            "7f6961f02c2e58074da0c563df86e1fb8f60862bb07da00421a8ce2df58c77d1",
     },
     # the zoo's MiniGrid coordinate and Hopper under-trained victims: their fraction of the budget
     # is not in the key, so a scenario that changes it bumps its victim_version instead
@@ -65,6 +68,9 @@ PINNED = {
             "bd71d2faca4d4413e954ceb8c65b8121e2029d31b99ade1fabfb6dbe383875d5",
         "fit sa-rl adversary against tdrt on minigrid/empty-8x8-rgb (seed 0)":
             "908b461fc2f3d0ecded6a0af7afae3f0f07b1f08a2c8b41830aae09e8e7314a8",
+        # PA-AD's image fit (hours here), resumed across sessions from its snapshots
+        "fit pa-ad adversary against ppo on minigrid/empty-8x8-rgb (seed 0)":
+            "f782a018864f6a1cdd78fc166353446b3b0f12f3c63bca6e96a2d85031cc8b46",
     },
     ("smoke", "smoke/point-reach"): {
         "train ppo victim on smoke/point-reach (seed 0)":
