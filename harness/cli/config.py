@@ -94,7 +94,8 @@ def add_run_flags(p: argparse.ArgumentParser) -> None:
                         "serial (this process), local (a process pool on this machine) or ray "
                         "(Ray tasks; pip install -e '.[ray]')")
     p.add_argument("--workers", type=positive_int, default=None,
-                   help="jobs at a time for local / ray (default: the cores this process may use, or the Ray cluster's CPUs)")
+                   help="jobs at a time for local / ray (default: the cores this process may use, "
+                        "or the Ray cluster's CPUs)")
     p.add_argument("--ray-address", default=None,
                    help="join a running Ray cluster (e.g. auto, ray://head:10001); default: start a local one")
     p.add_argument("--dry-run", action="store_true", help="print the job graph and exit")
