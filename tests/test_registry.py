@@ -84,6 +84,9 @@ def test_cli_list(bench):
     assert rc == 0 and "metaworld" in out
     rc, out, _ = bench("list", "defenses")
     assert rc == 0 and out.startswith("ppo")
+    rc, out, _ = bench("list")  # no kind: every kind, each under its name
+    assert rc == 0 and out.startswith("attacks:\n") and "\ndefenses:\nppo" in out and "\nbudgets:\n" in out
+    assert "metaworld/window-close" in out and "quick" in out
 
 
 def test_one_generic_registry_refuses_collisions_and_bad_declarations(monkeypatch):
@@ -167,3 +170,16 @@ def test_records_name_the_plugin_and_third_party_code_enters_the_keys(bench, tmp
     plugin.write_text(code.format(" + 0.0  # edited, no version bump"))
     rc, _, err = bench(*args)
     assert rc == 0 and "1 run, 2 reused" in err  # the edited attack's cell is re-evaluated
+
+
+def test_cli_output_into_a_closed_pipe_ends_quietly():
+    """`bench list | head -1`: the reader goes away; bench stops without a traceback."""
+    import subprocess
+    import sys
+
+    proc = subprocess.Popen([sys.executable, "-m", "harness.cli", "list"], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE)
+    proc.stdout.close()  # before bench writes a line (it is still importing)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 141, err
+    assert b"Traceback" not in err and b"BrokenPipe" not in err
