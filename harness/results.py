@@ -15,13 +15,13 @@ import math
 import re
 from functools import lru_cache
 from pathlib import Path
-from typing import Any
-
-import jsonschema
-import pandas as pd
+from typing import TYPE_CHECKING, Any
 
 from harness.core.errors import InvalidRecord, MissingInputError
 from harness.core.io import atomic_write_json
+
+if TYPE_CHECKING:  # pandas and jsonschema load when a table is read or a record checked, not on `bench --help`
+    import pandas as pd
 
 log = logging.getLogger("harness")
 SCHEMA_VERSION = 1
@@ -30,6 +30,8 @@ RECORDS_DIR = "records"
 
 @lru_cache(maxsize=None)
 def _validator():
+    import jsonschema
+
     schema = json.loads((Path(__file__).parent / "schema" / "record-v1.schema.json").read_text())
     return jsonschema.Draft202012Validator(schema)
 
@@ -214,6 +216,8 @@ CELL_COLUMNS = ["scenario", "defense", "variant", "defense_config", "attack", "a
 
 def load_records(results: str | Path) -> pd.DataFrame:
     """All records in a results folder, one row per (scenario, defense, attack, seed) cell."""
+    import pandas as pd
+
     rows = []
     for r in iter_records(results):
         m = r["metrics"]
@@ -236,6 +240,9 @@ def load_records(results: str | Path) -> pd.DataFrame:
 
 
 def load_episodes(results: str | Path) -> pd.DataFrame:
+    """Every episode of every record, one row per episode, with its cell."""
+    import pandas as pd
+
     rows = []
     for r in iter_records(results):
         for e in r["episodes"]:
@@ -249,6 +256,8 @@ def load_episodes(results: str | Path) -> pd.DataFrame:
 
 def load_curves(results: str | Path) -> pd.DataFrame:
     """Every learned adversary's learning curve, one row per point, with its record's cell."""
+    import pandas as pd
+
     rows = []
     for r in iter_records(results):
         curve = (r.get("adversary") or {}).get("curve")

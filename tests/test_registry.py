@@ -183,3 +183,15 @@ def test_cli_output_into_a_closed_pipe_ends_quietly():
     _, err = proc.communicate(timeout=120)
     assert proc.returncode == 141, err
     assert b"Traceback" not in err and b"BrokenPipe" not in err
+
+
+def test_the_cli_loads_without_torch_or_pandas_until_a_command_needs_them():
+    """`bench --help` and argument errors answer at once: the CLI, the registry and the planner
+    import no torch, pandas or jsonschema (a command that trains, evaluates or reads tables does)."""
+    import subprocess
+    import sys
+
+    code = ("import sys, harness.cli, harness.pipeline.plan; "
+            "print(sorted(m for m in ('torch', 'pandas', 'jsonschema', 'stable_baselines3') if m in sys.modules))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    assert out.strip() == "[]"

@@ -6,7 +6,6 @@ import hashlib
 import random
 
 import numpy as np
-import torch
 
 
 def seed_everything(seed: int) -> np.random.Generator:
@@ -15,6 +14,8 @@ def seed_everything(seed: int) -> np.random.Generator:
     One torch thread is both the fastest setting for small MLPs on 2 cores (REFERENCE-NOTES)
     and what makes CPU training bit-for-bit repeatable.
     """
+    import torch  # here, not at import: `bench --help` and the planner need no torch
+
     random.seed(seed)
     np.random.seed(seed % 2**32)
     torch.manual_seed(seed)
