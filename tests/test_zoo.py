@@ -79,3 +79,26 @@ def test_prune_drops_what_its_own_command_no_longer_plans(bench, tmp_path):
     rc, out, _ = bench("zoo", "prune", "--zoo-dir", str(zoo_dir))
     entries = Zoo(zoo_dir).entries()
     assert rc == 0 and stale["key"] not in entries and live["key"] in entries and not (zoo_dir / stale["key"]).exists()
+
+
+def test_zoo_add_takes_the_runs_selection_and_records_it_in_the_rebuild_command(bench, tmp_path):
+    """`bench zoo add` accepts what `bench run` selected cells with (--reference, --attack-set,
+    --defense-set), exports what that run trained, and its rebuild command (with --episodes, which enters
+    every key of the run) plans the same keys, so `bench zoo prune` keeps them."""
+    from harness.cli.zoo import planned_keys
+    from harness.pipeline.zoo import Zoo
+
+    zoo = tmp_path / "zoo"
+    run = ("--defense", "tdrt", "--reference", "none", "--attacks", "sa-rl", "--attack-set", "adversary_steps=1024",
+           *RUN[4:])
+    run += ("--episodes", "2")
+    assert bench("run", *run, "--no-progress", "--zoo", "none")[0] == 0
+    rc, out, err = bench("zoo", "add", *run, "--cache", str(tmp_path / "cache"), "--zoo-dir", str(zoo))
+    assert rc == 0, err
+    assert out.count("added") == 2 and "against ppo" not in out  # the tdrt victim and its 1,024-step adversary
+    entries = Zoo(zoo).entries()
+    (command,) = {e["command"] for e in entries.values()}
+    assert "--reference none" in command and "--attack-set=adversary_steps=1024" in command
+    assert set(entries) <= planned_keys(command)  # so `bench zoo prune` keeps them
+    rc, out, _ = bench("zoo", "prune", "--zoo-dir", str(zoo), "--dry-run")
+    assert rc == 0 and "would remove" not in out

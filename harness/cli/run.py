@@ -11,18 +11,24 @@ from harness.cli.config import RunConfig, add_run_flags
 
 def add_parser(sub) -> None:
     p = sub.add_parser("run", help="train what is needed, evaluate every cell, write records")
+    add_selection_flags(p)
+    add_run_flags(p)
+    p.set_defaults(handler=main)
+
+
+def add_selection_flags(p, reference: str = "ppo") -> None:
+    """Which cells: defenses, attacks, the reference row and their settings (``bench run`` and
+    ``bench zoo add``, which exports what the same selection trained)."""
     p.add_argument("--defense", "--defenses", dest="defenses", default="ppo",
                    help="comma-separated defense ids, or 'all' (default: ppo)")
     p.add_argument("--attacks", default="all", help="comma-separated attack ids, or 'all' (default)")
-    p.add_argument("--reference", default="ppo",
-                   help="the undefended reference row added when --defense does not include it (default: ppo; "
+    p.add_argument("--reference", default=reference,
+                   help=f"the undefended reference row added when --defense does not include it (default: {reference}; "
                         "'none': only the chosen defenses)")
     p.add_argument("--defense-set", action="append", default=[], metavar="KEY=VALUE",
                    help="a defense setting for every chosen defense, e.g. solver=ibp or lam=0.1 (repeatable)")
     p.add_argument("--attack-set", action="append", default=[], metavar="KEY=VALUE",
                    help="an attack setting for every chosen attack, e.g. generator=sac (repeatable)")
-    add_run_flags(p)
-    p.set_defaults(handler=main)
 
 
 def execute(config: RunConfig) -> int:

@@ -7,6 +7,7 @@ import shlex
 import sys
 
 from harness.cli.config import RunConfig, add_run_flags
+from harness.cli.run import add_selection_flags
 
 ZOO_LIMIT_BYTES = 100 * 2**20
 
@@ -21,8 +22,7 @@ def add_parser(sub) -> None:
     ve.add_argument("--zoo-dir", default=None)
     ve.set_defaults(handler=verify)
     ad = zsub.add_parser("add", help="export the artifacts of a run (same options as bench run) from the cache")
-    ad.add_argument("--defense", "--defenses", dest="defenses", default="ppo")
-    ad.add_argument("--attacks", default="all")
+    add_selection_flags(ad, reference="none")
     ad.add_argument("--zoo-dir", default=None)
     add_run_flags(ad)
     ad.set_defaults(handler=add, defense_set=[], attack_set=[])
@@ -78,9 +78,15 @@ def add(args: argparse.Namespace) -> int:
     config = RunConfig.from_cli(args)
     store, zoo = ArtifactStore(config.cache), _zoo(args)
     command = shlex.join(["bench", "run", "--defense", args.defenses, "--attacks", args.attacks,
+                          *(["--reference", args.reference] if args.reference != "ppo" else []),
+                          *[f"--defense-set={t}" for t in args.defense_set],
+                          *[f"--attack-set={t}" for t in args.attack_set],
                           *(["--suite", args.suite] if args.suite else []),
                           *(["--scenarios", args.scenarios] if args.scenarios else []),
-                          "--budget", args.budget, "--seeds", ",".join(map(str, args.seeds))])
+                          "--budget", args.budget, "--seeds", ",".join(map(str, args.seeds)),
+                          # both enter every key of the run (an adversary's too), so its rebuild repeats them
+                          *(["--episodes", str(args.episodes)] if args.episodes is not None else []),
+                          *(["--epsilon", str(args.epsilon)] if args.epsilon is not None else [])])
     added = 0
     for job in plan(config.request):
         if job.kind == "evaluate":
