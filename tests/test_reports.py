@@ -70,7 +70,10 @@ def mw_results(tmp_path_factory):
     root = tmp_path_factory.mktemp("reports")
     args = ["--scenarios", "metaworld/window-close", "--budget", "smoke", "--episodes", "2", "--no-progress",
             "--cache", str(root / "cache"), "--results", str(root / "results")]
-    assert main(["run", "--defense", "ppo,tdrt,sa-ppo", "--attacks", "random,targeted-pgd", *args]) == 0
+    # two pool workers: the same records as serial (tests/test_executors.py); the suite's longest step,
+    # 129 s serial in `.ci/run` on a slow 2-core machine, 101 s this way on the same machine
+    assert main(["run", "--defense", "ppo,tdrt,sa-ppo", "--attacks", "random,targeted-pgd", *args,
+                 "--executor", "local", "--workers", "2"]) == 0
     return root / "results"
 
 
