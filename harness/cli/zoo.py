@@ -25,7 +25,7 @@ def add_parser(sub) -> None:
     add_selection_flags(ad, reference="none")
     ad.add_argument("--zoo-dir", default=None)
     add_run_flags(ad)
-    ad.set_defaults(handler=add, defense_set=[], attack_set=[])
+    ad.set_defaults(handler=add)
     pr = zsub.add_parser("prune", help="drop artifacts their own rebuild command no longer plans (a recipe or "
                                        "budget changed their key)")
     pr.add_argument("--zoo-dir", default=None)
