@@ -5,13 +5,13 @@ from __future__ import annotations
 import argparse
 
 
+KINDS = ["attacks", "defenses", "scenarios", "suites", "budgets"]
+
+
 def add_parser(sub) -> None:
     p = sub.add_parser("list", help="list registered plugins")
     p.add_argument("what", nargs="?", choices=KINDS, help="one kind (default: every kind, each under its name)")
     p.set_defaults(handler=main)
-
-
-KINDS = ["attacks", "defenses", "scenarios", "suites", "budgets"]
 
 
 def main(args: argparse.Namespace) -> int:
