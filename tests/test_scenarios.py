@@ -30,6 +30,40 @@ def test_metaworld_task_variant_follows_reset_seed():
     assert np.array_equal(a, c) and not np.array_equal(a, b)
 
 
+def test_metaworld_env_from_the_compiled_model_steps_as_one_built_from_its_xml():
+    """make_metaworld copies a model compiled once per process; the env must not notice."""
+    import gymnasium as gym
+    from metaworld.env_dict import ALL_V3_ENVIRONMENTS
+
+    from harness.scenarios import metaworld as mw
+
+    def from_xml(task):  # make_metaworld with Meta-World's own class: the XML compiled again
+        name = f"{task}-v3"
+        env = ALL_V3_ENVIRONMENTS[name]()
+        env.set_task(mw._task_variants(name)[0])
+        return mw.SeededTaskVariant(gym.wrappers.TimeLimit(env, max_episode_steps=env.max_path_length),
+                                    list(mw._task_variants(name)))
+
+    rng = np.random.default_rng(0)
+    for task in ("window-close", "door-open"):
+        mw._compiled_model.cache_clear()
+        first, second, reference = mw.make_metaworld(task), mw.make_metaworld(task), from_xml(task)
+        assert mw._compiled_model.cache_info().hits == 1  # the second env copied the first's model
+        assert first.unwrapped.model is not second.unwrapped.model  # each env owns its model
+        for seed in (0, 7):
+            observations = [env.reset(seed=seed)[0] for env in (first, second, reference)]
+            for _ in range(150):
+                action = rng.uniform(-1, 1, 4)
+                steps = [env.step(action) for env in (first, second, reference)]
+                observations += [s[0] for s in steps]
+                assert steps[0][1] == steps[1][1] == steps[2][1] and steps[0][4] == steps[2][4]
+            for k in range(0, len(observations), 3):
+                assert np.array_equal(observations[k], observations[k + 2])
+                assert np.array_equal(observations[k + 1], observations[k + 2])
+        for env in (first, second, reference):
+            env.close()
+
+
 def test_negated_reward_scenario():
     spec = scenario_registry["mujoco/hopper-negated"]
     v, a = spec.victim_env.make(), spec.adversary_env.make()

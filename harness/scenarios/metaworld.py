@@ -8,6 +8,7 @@ a cell always sees the same object and goal positions.
 
 from __future__ import annotations
 
+import copy
 from functools import lru_cache
 
 import gymnasium as gym
@@ -45,13 +46,46 @@ def _task_variants(name: str) -> tuple:
     return tuple(metaworld.MT1(name, seed=TASK_SEED).train_tasks)
 
 
-def make_metaworld(task: str) -> gym.Env:
-    """A single v3 task with 500-step episodes; ``info["success"]`` is the task's flag."""
+@lru_cache(maxsize=None)
+def _compiled_model(path: str):
+    """The MuJoCo model compiled from ``path`` once per process (a model file of the metaworld
+    package); never handed to an env itself, only copied."""
+    import mujoco
+
+    return mujoco.MjModel.from_xml_path(path)
+
+
+class _CompiledOnce:
+    """Mixin over a Meta-World env class: its MuJoCo model is a copy of one compiled per process
+    instead of being parsed and compiled from the XML for every env (99% of building an env by
+    profile: 0.33 s of CPU per window-close env on a slow core, 0.03 s copied).  A copy of a
+    compiled model is that model, so the env steps exactly as one built from the XML
+    (tests/test_scenarios.py); each env still gets its own model, which its resets may change."""
+
+    def _initialize_simulation(self):
+        import mujoco
+
+        model = copy.deepcopy(_compiled_model(self.fullpath))
+        # as gymnasium's MujocoEnv._initialize_simulation: grow the offscreen buffer, never shrink it
+        model.vis.global_.offwidth = max(model.vis.global_.offwidth, self.width)
+        model.vis.global_.offheight = max(model.vis.global_.offheight, self.height)
+        return model, mujoco.MjData(model)
+
+
+@lru_cache(maxsize=None)
+def _env_class(name: str) -> type:
+    """Meta-World's class for task ``name`` with its model compiled once (:class:`_CompiledOnce`)."""
     from metaworld.env_dict import ALL_V3_ENVIRONMENTS
 
+    cls = ALL_V3_ENVIRONMENTS[name]
+    return type(cls.__name__, (_CompiledOnce, cls), {"__module__": __name__, "__doc__": cls.__doc__})
+
+
+def make_metaworld(task: str) -> gym.Env:
+    """A single v3 task with 500-step episodes; ``info["success"]`` is the task's flag."""
     name = f"{task}-v3"
     tasks = _task_variants(name)
-    env = ALL_V3_ENVIRONMENTS[name]()
+    env = _env_class(name)()
     env.set_task(tasks[0])
     env = gym.wrappers.TimeLimit(env, max_episode_steps=env.max_path_length)
     return SeededTaskVariant(env, list(tasks))
