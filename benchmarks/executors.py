@@ -52,7 +52,8 @@ def main() -> None:
             wall, peak = bench(*grid, "--executor", executor, *extra, "--cache", f"{tmp}/{executor}/c",
                                "--results", f"{tmp}/{executor}/r")
             times[executor] = wall
-            print(f"{executor:>6}: {wall:6.1f} s for the grid, peak RSS of one process {peak:.0f} MiB")
+            print(f"{executor:>6}: {wall:6.1f} s for the grid, peak RSS of one process it reaped {peak:.0f} MiB "
+                  "(pool workers fork from a server it does not reap: benchmarks/run_cost.py counts them)")
         for executor, wall in times.items():
             if executor != "serial":
                 print(f"{executor} speed-up over serial with {args.workers} workers: {times['serial'] / wall:.2f}x")

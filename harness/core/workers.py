@@ -17,6 +17,7 @@ between two steps (the policy's forward pass) and gives up before it costs a cor
 
 from __future__ import annotations
 
+import multiprocessing
 import time
 import traceback
 from typing import Any, Callable
@@ -25,6 +26,26 @@ import numpy as np
 
 SPIN_S = 0.002
 """Seconds a worker or the caller polls its pipe before blocking on it."""
+
+
+SERVER_PRELOAD = ("harness.sb3.batched", "harness.pipeline.sandbox")
+"""The modules whose functions the harness's forkserver children run: training env workers and
+attack sandboxes (named, not imported: the server imports them)."""
+
+
+def child_context(*modules: str):
+    """The start method of the harness's child processes that must not inherit this process's
+    memory (a victim's weights, locks, open files): ``forkserver``, whose server imports
+    :data:`SERVER_PRELOAD` and ``modules`` once when it starts, so that each child forks from it
+    with torch, SB3 and the env's package already loaded — starting a training env worker took
+    4-7 s of imports on a slow core, ~0.5 s after the first (``python benchmarks/
+    training_throughput.py``).  One server serves the whole process: ``modules`` asked for after
+    it started are imported by each child instead.  ``spawn`` where there is no forkserver."""
+    if "forkserver" not in multiprocessing.get_all_start_methods():
+        return multiprocessing.get_context("spawn")
+    context = multiprocessing.get_context("forkserver")
+    context.set_forkserver_preload(list(dict.fromkeys((*SERVER_PRELOAD, *modules))))
+    return context
 
 
 def shares(n_envs: int, workers: int) -> list[slice]:

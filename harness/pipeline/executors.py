@@ -153,14 +153,27 @@ ORPHAN_POLL_S = 0.5
 
 
 def exit_with_parent(parent: int) -> None:
-    """A pool worker's initializer: end the worker when the ``bench`` process that started it is
-    gone.  Without it a ``bench run`` killed with SIGKILL left its workers training on (holding
-    their jobs' key locks, so the re-run waited for them) and then idling forever.  The re-run
-    resumes their trainings from their snapshots (harness/sb3/checkpoint.py)."""
+    """A pool worker's initializer: end the worker when the ``bench`` process ``parent`` that
+    started the pool is gone.  Without it a ``bench run`` killed with SIGKILL left its workers
+    training on (holding their jobs' key locks, so the re-run waited for them) and then idling
+    forever.  The re-run resumes their trainings from their snapshots (harness/sb3/checkpoint.py).
+    The worker's own parent is the forkserver it forked from, which exits with ``bench``; either
+    going away ends the worker."""
     import threading
 
+    starter = os.getppid()
+
+    def alive() -> bool:
+        try:
+            os.kill(parent, 0)
+        except ProcessLookupError:
+            return False
+        except PermissionError:  # a process of another user now holds the pid
+            return False
+        return os.getppid() == starter
+
     def watch() -> None:
-        while os.getppid() == parent:
+        while alive():
             time.sleep(ORPHAN_POLL_S)
         os._exit(1)
 
@@ -168,16 +181,22 @@ def exit_with_parent(parent: int) -> None:
 
 
 class LocalBackend(Backend):
-    """A pool of ``workers`` spawned processes on this machine (spawn: no state is inherited, as
-    on a cluster; each worker imports the harness and loads third-party plugins on demand)."""
+    """A pool of ``workers`` processes on this machine, forked from a server process that has
+    imported the harness once (:func:`harness.core.workers.child_context`; no state of this
+    process is inherited, as on a cluster): a worker starts in milliseconds instead of paying a
+    fresh interpreter's imports of torch, SB3 and the simulators (seconds of CPU each, which the
+    serial executor pays once).  Each worker loads third-party plugins on demand."""
 
     def __init__(self, ctx: JobContext, workers: int):
-        import multiprocessing
         from concurrent.futures import ProcessPoolExecutor
+
+        from harness.core import workers as workers_protocol
 
         self.ctx, self.slots = ctx, workers
         self.threads = max(1, machine_cores() // workers)
-        self.pool = ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn"),
+        self.pool = ProcessPoolExecutor(max_workers=workers,
+                                        mp_context=workers_protocol.child_context(
+                                            "harness.pipeline.runners", "harness.sb3.build", "harness.engine.evaluate"),
                                         initializer=exit_with_parent, initargs=(os.getpid(),))
 
     def submit(self, job: Job):

@@ -36,7 +36,6 @@ from __future__ import annotations
 
 import dataclasses
 import itertools
-import multiprocessing
 import os
 import sys
 import tempfile
@@ -49,6 +48,7 @@ from stable_baselines3.common.vec_env import VecEnv
 
 from harness.attacks.base import FitContext
 from harness.core import registry
+from harness.core import workers as workers_protocol
 from harness.core.errors import AccessDenied, BenchError
 from harness.core.specs import AccessModel, AttackSpec
 
@@ -329,14 +329,9 @@ class SandboxedAttack:
 
 
 def _context():
-    """Children fork from a server process that imported only the harness (``forkserver`` with the
-    harness preloaded: starting a child takes milliseconds, not a fresh interpreter's seconds, and
-    the server never held a victim); ``spawn`` where there is no forkserver."""
-    if "forkserver" not in multiprocessing.get_all_start_methods():
-        return multiprocessing.get_context("spawn")
-    context = multiprocessing.get_context("forkserver")
-    context.set_forkserver_preload([__name__])
-    return context
+    """Children fork from a server process that imported the harness, never this process's
+    memory (the server never held a victim): :func:`harness.core.workers.child_context`."""
+    return workers_protocol.child_context(__name__)
 
 
 def _module_file(spec: AttackSpec) -> str | None:

@@ -62,17 +62,20 @@ def _worker(remote, parent_remote, fns: CloudpickleWrapper) -> None:
 class BatchedSubprocVecEnv(VecEnv):
     """``len(env_fns)`` envs in ``workers`` shares, one round trip per worker process per step.
 
+    ``preload`` names modules the env functions need (their factories' packages), imported once
+    by the forkserver the workers start from (:func:`harness.core.workers.child_context`).
     With ``in_process`` (default) the first share steps in this process while the worker
     processes step the others (:class:`harness.core.workers.LocalShare`): ``workers`` shares
     then start ``workers - 1`` processes, and 1 share is all envs here, as ``DummyVecEnv``."""
 
     def __init__(self, env_fns: list[Callable[[], gym.Env]], workers: int, start_method: str | None = None,
-                 in_process: bool = True):
+                 in_process: bool = True, preload: Sequence[str] = ()):
         n_envs = len(env_fns)
         self._slices = workers_protocol.shares(n_envs, workers)
-        if start_method is None:  # SB3's choice: forkserver where available (no fork of a threaded parent)
-            start_method = "forkserver" if "forkserver" in multiprocessing.get_all_start_methods() else "spawn"
-        ctx = multiprocessing.get_context(start_method)
+        # by default a forkserver that has imported the harness and ``preload`` (the envs' modules)
+        # once: no fork of this (threaded, victim-holding) process, and no fresh imports per worker
+        ctx = workers_protocol.child_context(*preload) if start_method is None else \
+            multiprocessing.get_context(start_method)
         self.remotes, self.processes = [], []
         for part in self._slices[1 if in_process else 0:]:
             remote, child = ctx.Pipe()

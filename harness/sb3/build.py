@@ -119,5 +119,5 @@ def make_train_venv(scenario: ScenarioSpec, n_envs: int, seed: int, env_ref: Env
     workers = default_workers(n_envs)
     if scenario.vec_env == "subproc" and n_envs > 1 and workers >= MIN_TRAIN_WORKERS:
         return make_vec_env(env_ref.make, n_envs=n_envs, seed=seed, vec_env_cls=BatchedSubprocVecEnv,
-                            vec_env_kwargs={"workers": workers})
+                            vec_env_kwargs={"workers": workers, "preload": [env_ref.entry_point.partition(":")[0]]})
     return make_vec_env(env_ref.make, n_envs=n_envs, seed=seed, vec_env_cls=DummyVecEnv)
