@@ -32,6 +32,8 @@ def test_metaworld_task_variant_follows_reset_seed():
 
 def test_metaworld_env_from_the_compiled_model_steps_as_one_built_from_its_xml():
     """make_metaworld copies a model compiled once per process; the env must not notice."""
+    import pickle
+
     import gymnasium as gym
     from metaworld.env_dict import ALL_V3_ENVIRONMENTS
 
@@ -60,7 +62,11 @@ def test_metaworld_env_from_the_compiled_model_steps_as_one_built_from_its_xml()
             for k in range(0, len(observations), 3):
                 assert np.array_equal(observations[k], observations[k + 2])
                 assert np.array_equal(observations[k + 1], observations[k + 2])
-        for env in (first, second, reference):
+        # it pickles as with Meta-World's own class (whose unpickled envs differ from fresh ones)
+        copied, copied_reference = (pickle.loads(pickle.dumps(env)) for env in (first, reference))
+        assert type(copied.unwrapped) is type(first.unwrapped)
+        assert np.array_equal(copied.reset(seed=3)[0], copied_reference.reset(seed=3)[0])
+        for env in (first, second, reference, copied, copied_reference):
             env.close()
 
 

@@ -37,9 +37,9 @@ def child_context(*modules: str):
     """The start method of the harness's child processes that must not inherit this process's
     memory (a victim's weights, locks, open files): ``forkserver``, whose server imports
     :data:`SERVER_PRELOAD` and ``modules`` once when it starts, so that each child forks from it
-    with torch, SB3 and the env's package already loaded — starting a training env worker took
-    4-7 s of imports on a slow core, ~0.5 s after the first (``python benchmarks/
-    training_throughput.py``).  One server serves the whole process: ``modules`` asked for after
+    with torch, SB3 and the env's module already loaded (``python benchmarks/worker_start.py`` on
+    a slow pair: a training vec env's later starts 7.5 -> 3.6 s, a local pool of two workers
+    5.0 -> 0.16 s).  One server serves the whole process: ``modules`` asked for after
     it started are imported by each child instead.  ``spawn`` where there is no forkserver."""
     if "forkserver" not in multiprocessing.get_all_start_methods():
         return multiprocessing.get_context("spawn")

@@ -72,8 +72,9 @@ def _pool_key(env_ref: EnvRef, n: int, subprocess: bool) -> tuple[Any, str, int 
 def pooled_eval_venv(env_ref: EnvRef, n: int, subprocess: bool = True):
     """The evaluator's vector env of ``n`` copies of ``env_ref``, kept for the next cell of this
     process: building Meta-World envs cost about 0.2 s each (a tenth of a 50-episode cell) when
-    each compiled its MuJoCo XML, and still ~0.03 s copying a compiled model.  Every episode starts with a seeded reset, so a cell's records
-    do not depend on what the envs ran before (tested).
+    each compiled its MuJoCo XML, and still ~0.03 s copying a compiled model.  Every episode
+    starts with a seeded reset, so a cell's records do not depend on what the envs ran before
+    (tested).
 
     In-process envs are kept once per env_ref at the widest width asked for: the attacks that
     batch every episode ask for 50, the others for 8, which then step the first 8 of the 50 —

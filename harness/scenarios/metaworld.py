@@ -81,6 +81,18 @@ def _env_class(name: str) -> type:
     return type(cls.__name__, (_CompiledOnce, cls), {"__module__": __name__, "__doc__": cls.__doc__})
 
 
+def __getattr__(name: str) -> type:
+    """Where pickle finds an :func:`_env_class` class by its name (``SawyerWindowCloseEnvV3``), in
+    any process: a Meta-World env pickles as it did with Meta-World's own class."""
+    if name.startswith("Sawyer"):
+        from metaworld.env_dict import ALL_V3_ENVIRONMENTS
+
+        for env_name, cls in ALL_V3_ENVIRONMENTS.items():
+            if cls.__name__ == name:
+                return _env_class(env_name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
 def make_metaworld(task: str) -> gym.Env:
     """A single v3 task with 500-step episodes; ``info["success"]`` is the task's flag."""
     name = f"{task}-v3"
