@@ -184,8 +184,9 @@ class LocalBackend(Backend):
     """A pool of ``workers`` processes on this machine, forked from a server process that has
     imported the harness once (:func:`harness.core.workers.child_context`; no state of this
     process is inherited, as on a cluster): a worker starts in milliseconds instead of paying a
-    fresh interpreter's imports of torch, SB3 and the simulators (seconds of CPU each, which the
-    serial executor pays once).  Each worker loads third-party plugins on demand."""
+    fresh interpreter's imports of the harness, torch and SB3 (seconds of CPU each, which the
+    serial executor pays once; ``python benchmarks/worker_start.py``).  Each worker imports the
+    simulators and third-party plugins its jobs need."""
 
     def __init__(self, ctx: JobContext, workers: int):
         from concurrent.futures import ProcessPoolExecutor
