@@ -48,10 +48,13 @@ def pool_start(context) -> float:
 
 
 def _job(_: int) -> int:
-    import harness.engine.evaluate  # noqa: F401  (what a job imports first: torch, SB3, gymnasium)
-    import harness.pipeline.runners  # noqa: F401
-    import harness.sb3.build  # noqa: F401
+    """Import what a job imports first (torch, SB3, gymnasium, the job runner)."""
+    import importlib
 
+    from harness.pipeline.executors import POOL_PRELOAD
+
+    for module in POOL_PRELOAD:
+        importlib.import_module(module)
     return os.getpid()
 
 
@@ -59,6 +62,7 @@ def main() -> None:
     import harness  # noqa: F401
     from harness.core import workers
     from harness.core.registry import scenario_spec
+    from harness.pipeline.executors import POOL_PRELOAD
 
     p = argparse.ArgumentParser()
     p.add_argument("--scenario", default="metaworld/window-open")
@@ -73,8 +77,7 @@ def main() -> None:
     later = sum(server[1:]) / max(1, len(server) - 1)
     print(f"  each later start: {sum(fresh) / len(fresh) / later:.1f}x faster from the server")
     spawned = pool_start(multiprocessing.get_context("spawn"))
-    forked = pool_start(workers.child_context("harness.pipeline.runners", "harness.sb3.build",
-                                              "harness.engine.evaluate"))
+    forked = pool_start(workers.child_context(*POOL_PRELOAD))
     print(f"local executor's pool of 2 workers, until both ran a job: fresh {spawned:.2f} s, "
           f"server {forked:.2f} s (the server had started above)")
 

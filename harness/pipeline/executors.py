@@ -166,9 +166,7 @@ def exit_with_parent(parent: int) -> None:
     def alive() -> bool:
         try:
             os.kill(parent, 0)
-        except ProcessLookupError:
-            return False
-        except PermissionError:  # a process of another user now holds the pid
+        except (ProcessLookupError, PermissionError):  # gone, or its pid now another user's process
             return False
         return os.getppid() == starter
 
@@ -178,6 +176,10 @@ def exit_with_parent(parent: int) -> None:
         os._exit(1)
 
     threading.Thread(target=watch, name="exit-with-parent", daemon=True).start()
+
+
+POOL_PRELOAD = ("harness.pipeline.runners", "harness.sb3.build", "harness.engine.evaluate")
+"""What the local pool's server imports for its workers (torch, SB3, gymnasium and the job runner)."""
 
 
 class LocalBackend(Backend):
@@ -196,8 +198,7 @@ class LocalBackend(Backend):
         self.ctx, self.slots = ctx, workers
         self.threads = max(1, machine_cores() // workers)
         self.pool = ProcessPoolExecutor(max_workers=workers,
-                                        mp_context=workers_protocol.child_context(
-                                            "harness.pipeline.runners", "harness.sb3.build", "harness.engine.evaluate"),
+                                        mp_context=workers_protocol.child_context(*POOL_PRELOAD),
                                         initializer=exit_with_parent, initargs=(os.getpid(),))
 
     def submit(self, job: Job):
