@@ -35,6 +35,7 @@ def test_metaworld_env_from_the_compiled_model_steps_as_one_built_from_its_xml()
     import pickle
 
     import gymnasium as gym
+    import mujoco
     from metaworld.env_dict import ALL_V3_ENVIRONMENTS
 
     from harness.scenarios import metaworld as mw
@@ -52,6 +53,8 @@ def test_metaworld_env_from_the_compiled_model_steps_as_one_built_from_its_xml()
         first, second, reference = mw.make_metaworld(task), mw.make_metaworld(task), from_xml(task)
         assert mw._compiled_model.cache_info().hits == 1  # the second env copied the first's model
         assert first.unwrapped.model is not second.unwrapped.model  # each env owns its model
+        # no render_mode: the model leaves out the textures, which only rendering reads
+        assert first.unwrapped.model.ntex == 0 < reference.unwrapped.model.ntex
         for seed in (0, 7):
             observations = [env.reset(seed=seed)[0] for env in (first, second, reference)]
             for _ in range(150):
@@ -68,6 +71,9 @@ def test_metaworld_env_from_the_compiled_model_steps_as_one_built_from_its_xml()
         assert np.array_equal(copied.reset(seed=3)[0], copied_reference.reset(seed=3)[0])
         for env in (first, second, reference, copied, copied_reference):
             env.close()
+    rendering = mw._env_class("window-close-v3")(render_mode="rgb_array")
+    assert rendering.model.ntex == mujoco.MjModel.from_xml_path(rendering.fullpath).ntex > 0  # it keeps them
+    rendering.close()
 
 
 def test_negated_reward_scenario():

@@ -47,12 +47,21 @@ def _task_variants(name: str) -> tuple:
 
 
 @lru_cache(maxsize=None)
-def _compiled_model(path: str):
+def _compiled_model(path: str, textures: bool = True):
     """The MuJoCo model compiled from ``path`` once per process (a model file of the metaworld
-    package); never handed to an env itself, only copied."""
+    package); never handed to an env itself, only copied.  Without ``textures`` the model has no
+    texture images (a quarter of a Sawyer model: window-close 20.4 -> 15.2 MB, copied for every
+    env), which only rendering reads: the physics arrays are the same."""
     import mujoco
 
-    return mujoco.MjModel.from_xml_path(path)
+    if textures:
+        return mujoco.MjModel.from_xml_path(path)
+    spec = mujoco.MjSpec.from_file(path)
+    for material in spec.materials:
+        material.textures = [""] * len(material.textures)
+    for texture in list(spec.textures):
+        texture.delete()
+    return spec.compile()
 
 
 class _CompiledOnce:
@@ -60,12 +69,19 @@ class _CompiledOnce:
     instead of being parsed and compiled from the XML for every env (99% of building an env by
     profile: 0.33 s of CPU per window-close env on a slow core, 0.03 s copied).  A copy of a
     compiled model is that model, so the env steps exactly as one built from the XML
-    (tests/test_scenarios.py); each env still gets its own model, which its resets may change."""
+    (tests/test_scenarios.py); each env still gets its own model, which its resets may change.
+    An env that cannot render (no ``render_mode``, as every env the harness builds) gets the model
+    without its textures."""
+
+    def __init__(self, *args, **kwargs):
+        # Meta-World's v3 envs take render_mode first; MujocoEnv sets it only after the model is built
+        self._renders = (args[0] if args else kwargs.get("render_mode")) is not None
+        super().__init__(*args, **kwargs)
 
     def _initialize_simulation(self):
         import mujoco
 
-        model = copy.deepcopy(_compiled_model(self.fullpath))
+        model = copy.deepcopy(_compiled_model(self.fullpath, textures=self._renders))
         # as gymnasium's MujocoEnv._initialize_simulation: grow the offscreen buffer, never shrink it
         model.vis.global_.offwidth = max(model.vis.global_.offwidth, self.width)
         model.vis.global_.offheight = max(model.vis.global_.offheight, self.height)
