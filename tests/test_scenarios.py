@@ -76,6 +76,21 @@ def test_metaworld_env_from_the_compiled_model_steps_as_one_built_from_its_xml()
     rendering.close()
 
 
+def test_metaworld_models_without_textures_have_the_same_physics_on_every_scenario_task():
+    """Leaving the textures out changes only texture and name-table arrays, on all ten tasks."""
+    from harness.configs import metaworld_pairs
+    from harness.scenarios import metaworld as mw
+
+    for task in sorted({task for pair in metaworld_pairs() for task in pair}):
+        path = mw._env_class(f"{task}-v3").model_name.fget(None)  # the XML Meta-World builds the env from
+        textured, plain = mw._compiled_model(path, textures=True), mw._compiled_model(path, textures=False)
+        assert plain.ntex == 0 < textured.ntex
+        for name in dir(textured):
+            value = getattr(textured, name)
+            if isinstance(value, np.ndarray) and not name.startswith(("_", "tex_", "name_", "names", "mat_texid")):
+                assert np.array_equal(value, getattr(plain, name), equal_nan=True), (task, name)
+
+
 def test_negated_reward_scenario():
     spec = scenario_registry["mujoco/hopper-negated"]
     v, a = spec.victim_env.make(), spec.adversary_env.make()
