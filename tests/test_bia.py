@@ -194,8 +194,8 @@ def test_the_gradient_penalty_is_taken_in_the_normalised_input_space():
     logits = lambda s, a, s2: net(s, a, s2, done)  # noqa: E731
     scale = normalised_input_scale(net, inputs)
     assert [None if k is None else len(k) for k in scale] == [2, 1, 2]
-    assert float(gradient_penalty(logits, inputs, others, scale)) == pytest.approx(0.0, abs=1e-4)
-    assert float(gradient_penalty(logits, inputs, others)) > 100  # raw space: ‖w/σ‖ ≈ 60
+    assert gradient_penalty(logits, inputs, others, scale).item() == pytest.approx(0.0, abs=1e-4)
+    assert gradient_penalty(logits, inputs, others).item() > 100  # raw space: ‖w/σ‖ ≈ 60
 
 
 def test_bia_with_gradient_penalty_fits_on_the_smoke_scenario(bench, tmp_path):
