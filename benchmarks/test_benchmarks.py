@@ -53,4 +53,7 @@ def test_targeted_pgd_batching(benchmark):
 def test_training_throughput_batched_vs_subproc(benchmark):
     """PPO's steps/s on several envs per worker (and in-process) as a ratio to one process per env."""
     result = _run(benchmark, training_throughput, scenario_id=SCENARIO, steps=STEPS)
-    assert result["identical_policies"] and set(result["ratio_to_subproc"]) == {"batched", "dummy", "dummy x2"}
+    assert result["identical_policies"] and set(result["ratio_to_subproc"]) == {"batched", "procs", "dummy", "dummy x2"}
+    assert 0 < result["update_share"]["dummy"] < 1
+    # nothing one job runs can beat the ceiling by more than this machine's noise
+    assert result["steps_per_s"]["batched"] < 1.25 * result["one_job_ceiling"]["steps_per_s"]

@@ -11,7 +11,11 @@ for the same steps and seed on three VecEnvs:
   dummy x2: two such trainings side by side in two processes (what the local executor does with
             two jobs ready on two cores), their summed steps/s;
 and prints steps/s, the ratios to ``subproc``, and whether the trained policies are identical
-(they must be: same envs, same seeds, same updates — equal learning curves).
+(they must be: same envs, same seeds, same updates — equal learning curves).  It also prints the
+most one job can reach on these cores (Amdahl's law): PPO's update runs on one thread so that a
+victim is the same on any number of cores, so its share of the one-process run (``dummy``) stays
+serial however the envs are spread — everything else is counted as perfectly parallel, so the
+true ceiling is lower (the rollout's forward pass is serial too).
 
     python benchmarks/training_throughput.py [--steps 40000] [--scenario metaworld/window-close]
 """
@@ -23,8 +27,9 @@ import os
 import time
 
 
-def _train(scenario_id: str, variant: str, steps: int, out=None) -> tuple[float, str]:
-    """steps/s and the trained policy's digest of one training on the ``variant`` VecEnv."""
+def _train(scenario_id: str, variant: str, steps: int, out=None) -> tuple[float, str, float]:
+    """steps/s, the trained policy's digest and the fraction of the time spent in PPO's update
+    of one training on the ``variant`` VecEnv."""
     import torch
     from stable_baselines3 import PPO
     from stable_baselines3.common.env_util import make_vec_env
@@ -44,9 +49,19 @@ def _train(scenario_id: str, variant: str, steps: int, out=None) -> tuple[float,
                    "dummy": (DummyVecEnv, {})}[variant]
     venv = make_vec_env(scenario.victim_env.make, n_envs=hp["n_envs"], seed=0, vec_env_cls=cls, vec_env_kwargs=kwargs)
     model = PPO(**ppo_kwargs(hp, venv, 0))
+    update_s, update = 0.0, model.train
+
+    def timed_update() -> None:
+        nonlocal update_s
+        t = time.perf_counter()
+        update()
+        update_s += time.perf_counter() - t
+
+    model.train = timed_update
     start = time.perf_counter()
     model.learn(steps)
-    result = (model.num_timesteps / (time.perf_counter() - start), parameter_digest(model))
+    elapsed = time.perf_counter() - start
+    result = (model.num_timesteps / elapsed, parameter_digest(model), update_s / elapsed)
     venv.close()
     if out is not None:
         out.put(result)
@@ -56,9 +71,9 @@ def _train(scenario_id: str, variant: str, steps: int, out=None) -> tuple[float,
 def measure(scenario_id: str = "metaworld/window-close", steps: int = 40_000) -> dict:
     import multiprocessing
 
-    rates, digests = {}, {}
+    rates, digests, update_share = {}, {}, {}
     for variant in ("subproc", "batched", "procs", "dummy"):
-        rates[variant], digests[variant] = _train(scenario_id, variant, steps)
+        rates[variant], digests[variant], update_share[variant] = _train(scenario_id, variant, steps)
     ctx = multiprocessing.get_context("spawn")
     out = ctx.Queue()
     procs = [ctx.Process(target=_train, args=(scenario_id, "dummy", steps, out)) for _ in range(2)]
@@ -67,11 +82,15 @@ def measure(scenario_id: str = "metaworld/window-close", steps: int = 40_000) ->
     pair = [out.get() for _ in procs]
     for proc in procs:
         proc.join()
-    rates["dummy x2"] = sum(rate for rate, _ in pair)
-    digests.update({f"dummy x2 #{i}": digest for i, (_, digest) in enumerate(pair)})
-    return {"scenario": scenario_id, "steps": steps, "cores": os.cpu_count(), "steps_per_s": rates,
+    rates["dummy x2"] = sum(rate for rate, _, _ in pair)
+    digests.update({f"dummy x2 #{i}": digest for i, (_, digest, _) in enumerate(pair)})
+    cores = os.cpu_count() or 1
+    serial = update_share["dummy"]
+    ceiling = rates["dummy"] / (serial + (1 - serial) / cores)
+    return {"scenario": scenario_id, "steps": steps, "cores": cores, "steps_per_s": rates,
             "ratio_to_subproc": {k: v / rates["subproc"] for k, v in rates.items() if k != "subproc"},
-            "identical_policies": len(set(digests.values())) == 1}
+            "identical_policies": len(set(digests.values())) == 1, "update_share": update_share,
+            "one_job_ceiling": {"steps_per_s": ceiling, "ratio_to_subproc": ceiling / rates["subproc"]}}
 
 
 def report(m: dict) -> str:
@@ -79,6 +98,9 @@ def report(m: dict) -> str:
     lines.append(f"scenario {m['scenario']}, {m['steps']} PPO steps, {m['cores']} cores, one run:")
     lines += [f"  {name} / subproc = {r:.2f}x" for name, r in m["ratio_to_subproc"].items()]
     lines.append(f"  identical trained policies: {m['identical_policies']}")
+    c = m["one_job_ceiling"]
+    lines.append(f"  one job's ceiling on {m['cores']} cores with the update on one thread ({m['update_share']['dummy']:.0%} "
+                 f"of dummy's time): {c['steps_per_s']:.0f} steps/s = {c['ratio_to_subproc']:.2f}x subproc")
     return "\n".join(lines)
 
 
