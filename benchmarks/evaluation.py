@@ -14,7 +14,11 @@ victim, unattacked) it prints steps/s of
             evaluator's process, the others in worker processes, several envs each: the default);
   procs:    the same with every share in a worker process (the default before);
   in-process: the evaluator with every env in its own process (SyncVectorEnv, one core);
-and their ratios, and checks that all give the same episode returns.
+and their ratios, and checks that all give the same episode returns.  From the in-process run,
+whose envs' own step and reset time it clocks, it prints the most the evaluator could reach on
+these cores (Amdahl's law): the victim's forward pass and the loop between steps run on the
+whole batch in one process (a fixed width is what keeps records bit-identical), so that part
+stays serial, while the envs are counted as stepping as fast as replayed on every core at once.
 
     python benchmarks/evaluation.py [--episodes 50] [--scenario metaworld/window-close]
 """
@@ -98,6 +102,27 @@ def raw_steps_per_second(env_ref, n_envs: int, steps: int, workers: int) -> floa
     return float(sum(rates))
 
 
+class _Clocked(gym.Wrapper):
+    """An env whose step and reset time add up in ``clock[0]`` (seconds), its steps in ``clock[1]``."""
+
+    def __init__(self, env: gym.Env, clock: list[float]):
+        super().__init__(env)
+        self.clock = clock
+
+    def step(self, action):
+        t = time.perf_counter()
+        out = self.env.step(action)
+        self.clock[0] += time.perf_counter() - t
+        self.clock[1] += 1
+        return out
+
+    def reset(self, **kwargs):
+        t = time.perf_counter()
+        out = self.env.reset(**kwargs)
+        self.clock[0] += time.perf_counter() - t
+        return out
+
+
 def main() -> None:
     import os
 
@@ -131,12 +156,14 @@ def main() -> None:
     recorded, recorded_returns = record_actions(victim, scenario.adversary_env, args.episodes, 0)
     replayed, replayed_returns = replayed_steps_per_second(scenario.adversary_env, recorded, 0, cores)
     results = {}
+    env_clock = [0.0, 0]  # the in-process run's seconds inside its envs' step and reset, and its env steps
     for name, factory in [("async", lambda fns, sub: gym.vector.AsyncVectorEnv(
                               fns, autoreset_mode=gym.vector.AutoresetMode.DISABLED, context="fork")),
                           ("batched", ev.make_eval_venv),
                           ("procs", lambda fns, sub: BatchedVectorEnv(fns, in_process=False)),
                           ("in-process", lambda fns, sub: gym.vector.SyncVectorEnv(
-                              fns, autoreset_mode=gym.vector.AutoresetMode.DISABLED))]:
+                              [lambda fn=fn: _Clocked(fn(), env_clock) for fn in fns],
+                              autoreset_mode=gym.vector.AutoresetMode.DISABLED))]:
         saved = ev.make_eval_venv
         ev.close_pool()  # else the envs pooled by the previous variant would be measured again
         ev.make_eval_venv = factory
@@ -153,6 +180,16 @@ def main() -> None:
     for name, (rate, _, wall) in results.items():
         print(f"evaluator, {name:10s}: {rate:8.0f} steps/s  ({wall:.1f} s)  = {rate / raw:.2f}x raw, "
               f"{rate / replayed:.2f}x replayed")
+    # Amdahl: the forward pass and the loop (the in-process run's time outside its envs) stay
+    # serial; the cell's env steps at best take what they take replayed on every core at once
+    # (two busy cores each step slower than one alone, so the one-core run's env time would flatter)
+    wall, total = results["in-process"][2], sum(e["length"] for e in result.episodes)
+    serial_s = wall - env_clock[0]
+    ceiling = total / (serial_s + total / replayed)
+    print(f"ceiling with the forward pass and loop in one process ({serial_s:.1f} s, {serial_s / wall:.0%} of the "
+          f"in-process run) and the envs as fast as replayed: {ceiling:8.0f} steps/s = {ceiling / replayed:.2f}x replayed "
+          f"(an env step and its resets: {1e3 * env_clock[0] / env_clock[1]:.2f} ms in the in-process run, alone on a "
+          f"core; {1e3 * cores / replayed:.2f} ms replayed on {cores} busy cores)")
     print(f"batched / async: {results['batched'][0] / results['async'][0]:.2f}x, "
           f"batched / procs: {results['batched'][0] / results['procs'][0]:.2f}x, "
           f"batched / in-process: {results['batched'][0] / results['in-process'][0]:.2f}x")
