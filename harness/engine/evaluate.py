@@ -78,8 +78,9 @@ def pooled_eval_venv(env_ref: EnvRef, n: int, subprocess: bool = True):
 
     In-process envs are kept once per env_ref at the widest width asked for: the attacks that
     batch every episode ask for 50, the others for 8, which then step the first 8 of the 50 —
-    a Meta-World env held about 22 MB (17 since its model has no textures), and two pools per env_ref had put the default job's peak
-    memory over 4 GiB (``python benchmarks/run_cost.py quick``)."""
+    a Meta-World env held about 22 MB (17 since its model has no textures), and two pools per
+    env_ref had put the default job's peak memory over 4 GiB (``python benchmarks/run_cost.py
+    quick``)."""
     key = _pool_key(env_ref, n, subprocess)
     venv = _POOL.get(key)
     if venv is not None and not getattr(venv, "closed", False):
