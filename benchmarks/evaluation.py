@@ -183,8 +183,8 @@ def main() -> None:
     # Amdahl: the forward pass and the loop (the in-process run's time outside its envs) stay
     # serial; the cell's env steps at best take what they take replayed on every core at once
     # (two busy cores each step slower than one alone, so the one-core run's env time would flatter)
-    wall, total = results["in-process"][2], sum(e["length"] for e in result.episodes)
-    serial_s = wall - env_clock[0]
+    rate, _, wall = results["in-process"]
+    total, serial_s = rate * wall, wall - env_clock[0]  # the cell's env steps; the serial seconds
     ceiling = total / (serial_s + total / replayed)
     print(f"ceiling with the forward pass and loop in one process ({serial_s:.1f} s, {serial_s / wall:.0%} of the "
           f"in-process run) and the envs as fast as replayed: {ceiling:8.0f} steps/s = {ceiling / replayed:.2f}x replayed "
