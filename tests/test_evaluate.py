@@ -106,11 +106,13 @@ def test_a_narrower_in_process_cell_steps_the_leading_envs_of_the_wider_pool(smo
                                               epsilon=0.3, attack_seed=1, workers=width, subprocess=False,
                                               show_progress=False).episodes]
 
-    close_pool()
-    fresh = run(3)
+    fresh = {}
+    for width in (3, 6):  # each width from envs of its own (the widths' forward passes may round apart)
+        close_pool()
+        fresh[width] = run(width)
     close_pool()
     wide = pooled_eval_venv(env, 6, False)
-    assert run(3) == fresh and run(6) == fresh  # 3 of the 6 pooled envs, then all 6
+    assert run(3) == fresh[3] and run(6) == fresh[6]  # 3 of the 6 pooled envs, then all 6
     assert list(_POOL.values()) == [wide] and wide.num_envs == 6  # no second pool for the narrower width
     close_pool()
 
@@ -181,3 +183,21 @@ def test_batched_vector_env_steps_only_the_active_envs():
         assert not np.allclose(everyone[1:], obs[1:])
     finally:
         venv.close()
+
+
+def test_vector_infos_carry_the_scalar_values_with_a_mask_per_name():
+    """What the evaluator reads its success flag from: gymnasium's ``{name: values, "_name": mask}``
+    for every Python or NumPy number or bool an env reported; other values (arrays, strings) stay out."""
+    from harness.engine.vector import _vector_info
+
+    infos = [{"success": 1.0, "flag": True, "count": np.int64(3), "pos": np.zeros(3), "name": "a"},
+             {},  # an idle row: every mask False there
+             {"success": np.float64(0.0), "flag": np.bool_(False), "count": 2}]
+    out = _vector_info(infos)
+    assert sorted(out) == ["_count", "_flag", "_success", "count", "flag", "success"]
+    assert out["success"].tolist() == [1.0, 0.0, 0.0] and out["success"].dtype == np.float64
+    assert out["flag"].tolist() == [True, False, False] and out["flag"].dtype == bool
+    assert out["count"].tolist() == [3, 0, 2] and out["count"].dtype.kind == "i"
+    for name in ("success", "flag", "count"):
+        assert out[f"_{name}"].tolist() == [True, False, True]
+    assert _vector_info([{}, {}]) == {}
