@@ -22,12 +22,19 @@ from harness.sb3.normalization import ObsNormalizer
 SB3_ALGOS = ("ppo", "a2c", "sac", "td3", "ddpg", "dqn")
 
 
+_ACTIVATIONS = {torch.nn.Tanh: torch.tanh, torch.nn.ReLU: torch.relu}
+"""The actor's activation modules the fast path calls as functions (what their ``forward`` calls)."""
+
+
 def _deterministic_mean_action(policy) -> Callable[[np.ndarray], np.ndarray] | None:
     """SB3's ``predict(obs, deterministic=True)`` for a Gaussian actor-critic on vector
     observations, without the distribution objects and checks it builds on every call (three
-    quarters of its time on a 256×256 actor, by profile): the same modules in the same order —
-    features, actor latent, ``action_net`` (the mean), clipped to the action space — so the same
-    numbers (tests/test_victim.py).  None where another policy class or layout needs SB3's path."""
+    quarters of its time on a 256×256 actor, by profile) nor the modules' call machinery (hooks,
+    dispatch: a third of what was left, 176 -> 124 µs a batch of 8 on the Meta-World victim): the
+    functions those modules' ``forward`` calls — flatten, the actor's linear layers and
+    activations in order, ``action_net`` (the mean), clipped to the action space — on the modules'
+    current parameters, so the same numbers (tests/test_victim.py).  None where another policy
+    class or layout needs SB3's path."""
     from stable_baselines3.common.distributions import DiagGaussianDistribution
     from stable_baselines3.common.policies import ActorCriticPolicy
     from stable_baselines3.common.torch_layers import FlattenExtractor
@@ -35,18 +42,27 @@ def _deterministic_mean_action(policy) -> Callable[[np.ndarray], np.ndarray] | N
     if (type(policy) is not ActorCriticPolicy or not isinstance(policy.action_dist, DiagGaussianDistribution)
             or policy.squash_output or not isinstance(policy.action_space, gym.spaces.Box)
             or not isinstance(policy.observation_space, gym.spaces.Box)
-            or not isinstance(policy.pi_features_extractor, FlattenExtractor)):
+            or type(policy.pi_features_extractor) is not FlattenExtractor
+            or not isinstance(policy.mlp_extractor.policy_net, torch.nn.Sequential)
+            or any(type(m) is not torch.nn.Linear and type(m) not in _ACTIVATIONS
+                   for m in policy.mlp_extractor.policy_net)
+            or type(policy.action_net) is not torch.nn.Linear):
         return None
     obs_shape, act_shape = policy.observation_space.shape, policy.action_space.shape
     low, high = policy.action_space.low, policy.action_space.high
     device = policy.device  # a loaded victim stays where it is; SB3's property walks the parameters
+    linear, flatten = torch.nn.functional.linear, len(obs_shape) > 1
 
-    @torch.no_grad()
     def act(obs: np.ndarray) -> np.ndarray:
         obs = np.asarray(obs)
         single = obs.shape == obs_shape
-        x = torch.as_tensor(obs.reshape((-1, *obs_shape)), device=device).float()
-        mean = policy.action_net(policy.mlp_extractor.forward_actor(policy.pi_features_extractor(x)))
+        with torch.no_grad():
+            x = torch.as_tensor(obs.reshape((-1, *obs_shape)), device=device).float()
+            if flatten:  # FlattenExtractor's nn.Flatten()
+                x = x.flatten(1)
+            for m in policy.mlp_extractor.policy_net:  # read at each call: a replaced module is used
+                x = linear(x, m.weight, m.bias) if type(m) is torch.nn.Linear else _ACTIVATIONS[type(m)](x)
+            mean = linear(x, policy.action_net.weight, policy.action_net.bias)
         actions = np.clip(mean.cpu().numpy().reshape((-1, *act_shape)), low, high)
         return actions[0] if single else actions
 
@@ -79,14 +95,14 @@ class Victim:
             return np.asarray(raw, dtype=np.float32)
         return self.normalizer(raw)
 
-    @torch.no_grad()
     def act(self, obs: np.ndarray) -> np.ndarray:
         """Batched actions on normalised observations."""
-        if self._act_fn is not None:
-            return np.asarray(self._act_fn(obs))
-        if self._mean_action is not None:
+        if self._mean_action is not None:  # no gradients there either
             return self._mean_action(obs)
-        actions, _ = self.policy.predict(obs, deterministic=self.deterministic)  # type: ignore[union-attr]
+        with torch.no_grad():
+            if self._act_fn is not None:
+                return np.asarray(self._act_fn(obs))
+            actions, _ = self.policy.predict(obs, deterministic=self.deterministic)  # type: ignore[union-attr]
         return actions
 
     @classmethod
