@@ -2,6 +2,7 @@ import json
 from pathlib import Path
 
 import pytest
+import torch
 from conftest import SMOKE_RUN
 
 from harness.results import load_episodes, load_records, read_record
@@ -25,6 +26,8 @@ def test_run_writes_valid_records_and_reuses_cache(bench, tmp_path):
     assert attack["metrics"]["max_linf"] <= 0.3 + 1e-6 and attack["metrics"]["ball_violations"] == 0
     assert attack["is_standard_protocol"] is False and attack["protocol_deviations"] == {"episodes": 6}
     assert attack["provenance"]["packages"]["stable-baselines3"].startswith("2.9")
+    hardware = attack["provenance"]["hardware"]  # what decides how the forward pass rounds
+    assert hardware["cpu"] and hardware["cpu_capability"] == torch.backends.cpu.get_cpu_capability()
     assert attack["artifacts"]["victim"] == kinds["clean"]["artifacts"]["victim"]
     assert list((tmp_path / "results" / "runs").glob("*.json"))
 

@@ -38,13 +38,31 @@ def package_versions() -> dict[str, str]:
     return out
 
 
+def cpu_model() -> str:
+    """The CPU's model name (``/proc/cpuinfo``; ``platform.processor()`` elsewhere)."""
+    try:
+        with open("/proc/cpuinfo") as f:
+            for line in f:
+                if line.startswith("model name"):
+                    return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or "unknown"
+
+
 @lru_cache(maxsize=None)
 def hardware() -> dict[str, object]:
+    """The machine, with what decides how its floats round: the CPU and the vector instructions
+    torch's kernels use on it (``cpu_capability``: e.g. AVX2, AVX512).  A cell's records are
+    bit-identical at the evaluator's fixed width on one machine under any executor or worker count;
+    on another CPU the forward pass may take other kernels and round differently (seen: the same
+    batches of 3 and 6 rows agreed on one CPU and not on an AVX2 AMD EPYC), so two records of one key
+    that differ in their last digits name different CPUs here."""
     import torch
 
     return {"platform": platform.platform(), "machine": platform.machine(),
-            "python": platform.python_version(), "cpu_count": os.cpu_count(),
-            "cuda": torch.cuda.is_available()}
+            "python": platform.python_version(), "cpu_count": os.cpu_count(), "cpu": cpu_model(),
+            "cpu_capability": torch.backends.cpu.get_cpu_capability(), "cuda": torch.cuda.is_available()}
 
 
 def provenance() -> dict[str, object]:
