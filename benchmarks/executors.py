@@ -8,6 +8,13 @@ The default grid is seconds of work per job, where a pool's start-up shows; ``--
 metaworld/window-close --episodes 10`` gives jobs of 5-15 s, closer to real ones; ``--scenarios
 minigrid/empty-8x8-coords --budget quick --attacks random,targeted-pgd,mad --defenses ppo,tdrt``
 is a real grid (victims and target trained, 50-episode cells), minutes per executor.
+
+It also prints how many cores each executor kept busy on average (the machine's busy CPU-seconds
+over the run, ``/proc/stat``, divided by its wall time) and, from the serial run's figure, the most
+any executor could gain over it on these cores doing the same CPU work: ``cores / busy cores of
+the serial run``.  A serial job is not single-threaded here — its evaluator and its trainings
+step one share of their envs in a worker process per core — so the better each job uses the
+cores alone, the less running two side by side can add.
 """
 
 from __future__ import annotations
@@ -20,15 +27,18 @@ import sys
 import tempfile
 import time
 
+from run_cost import busy_seconds
 
-def bench(*args: str) -> tuple[float, float]:
-    """Wall seconds and peak RSS (MiB) of one `bench` process tree."""
-    start = time.perf_counter()
+
+def bench(*args: str) -> tuple[float, float, float]:
+    """Wall seconds, peak RSS (MiB) of one `bench` process tree, and the machine's busy CPU-seconds
+    over it (every process it starts counts, whoever reaps it: run on a quiet machine)."""
+    busy, start = busy_seconds(), time.perf_counter()
     before = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
     subprocess.run([sys.executable, "-m", "harness.cli", *args], check=True, capture_output=True,
                    env={**os.environ, "BENCH_PROGRESS": "0"})
     peak = max(before, resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss)
-    return time.perf_counter() - start, peak / 1024
+    return time.perf_counter() - start, peak / 1024, busy_seconds() - busy
 
 
 def main() -> None:
@@ -46,18 +56,22 @@ def main() -> None:
     if args.episodes:
         grid += ["--episodes", args.episodes]
     with tempfile.TemporaryDirectory() as tmp:
-        times = {}
+        times, cores = {}, os.cpu_count() or 1
         for executor in args.executors.split(","):
             extra = [] if executor == "serial" else ["--workers", args.workers]
-            wall, peak = bench(*grid, "--executor", executor, *extra, "--cache", f"{tmp}/{executor}/c",
-                               "--results", f"{tmp}/{executor}/r")
+            wall, peak, cpu = bench(*grid, "--executor", executor, *extra, "--cache", f"{tmp}/{executor}/c",
+                                    "--results", f"{tmp}/{executor}/r")
             times[executor] = wall
-            print(f"{executor:>6}: {wall:6.1f} s for the grid, peak RSS of one process it reaped {peak:.0f} MiB "
-                  "(pool workers fork from a server it does not reap: benchmarks/run_cost.py counts them)")
+            print(f"{executor:>6}: {wall:6.1f} s for the grid, {cpu:6.1f} CPU-s ({cpu / wall:.2f} of {cores} cores "
+                  f"busy on average), peak RSS of one process it reaped {peak:.0f} MiB (pool workers fork from a "
+                  "server it does not reap: benchmarks/run_cost.py counts them)")
+            if executor == "serial":
+                print(f"        the most any executor can gain over serial with the same CPU work on {cores} cores: "
+                      f"{cores * wall / cpu:.2f}x")
         for executor, wall in times.items():
             if executor != "serial":
                 print(f"{executor} speed-up over serial with {args.workers} workers: {times['serial'] / wall:.2f}x")
-        wall, _ = bench(*grid, "--cache", f"{tmp}/serial/c", "--results", f"{tmp}/serial/r")
+        wall, _, _ = bench(*grid, "--cache", f"{tmp}/serial/c", "--results", f"{tmp}/serial/r")
         print(f"cached re-run of the finished grid (serial): {wall:.1f} s")
 
 
