@@ -15,7 +15,8 @@ def _inputs(policy, n=64):
 
 
 @pytest.mark.parametrize("policy_kwargs", [dict(net_arch=dict(pi=[64, 64], vf=[32])),
-                                           dict(net_arch=[16], share_features_extractor=False, log_std_init=-2.0)])
+                                           dict(net_arch=[16], share_features_extractor=False, log_std_init=-2.0),
+                                           dict(net_arch=[32, 32], activation_fn=torch.nn.ReLU)])
 def test_the_fast_deterministic_action_is_sb3s(policy_kwargs):
     model = PPO("MlpPolicy", make_vec_env("Pendulum-v1", n_envs=1), policy_kwargs=policy_kwargs, seed=0)
     with torch.no_grad():
