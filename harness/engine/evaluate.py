@@ -7,9 +7,10 @@ comparisons).  The batch width — how many episodes run side by side — is a c
 (:data:`EVAL_WIDTH`), not the machine's core count: batched matrix products round differently
 for different batch sizes, so a fixed width is what makes a cell's records bit-identical with any
 number of cores and under any executor (the width is part of every evaluation cell's key; another
-CPU may take other kernels, so each record's provenance names the CPU, ``harness.core.provenance``).  For heavy
-simulators the envs run in worker processes, several per worker (one round trip per worker and
-step, :mod:`harness.engine.vector`); victim and attack are called once per step on the whole batch.  Rewards are the environment's raw rewards.
+CPU may take other kernels, so each record's provenance names the CPU, ``harness.core.provenance``).
+For heavy simulators the envs run in worker processes, several per worker (one round trip per
+worker and step, :mod:`harness.engine.vector`); victim and attack are called once per step on the
+whole batch.  Rewards are the environment's raw rewards.
 """
 
 from __future__ import annotations
