@@ -13,8 +13,13 @@ victim, unattacked) it prints steps/s of
   batched:  the evaluator on harness.engine.vector.BatchedVectorEnv (one share of the envs in the
             evaluator's process, the others in worker processes, several envs each: the default);
   procs:    the same with every share in a worker process (the default before);
-  in-process: the evaluator with every env in its own process (SyncVectorEnv, one core);
-and their ratios, and checks that all give the same episode returns.  From the in-process run,
+  in-process: the evaluator with every env in the evaluator's process (SyncVectorEnv, one core);
+  side by side: one such cell per core, all at once (what ``bench run`` does when several cells
+            are ready: the local executor gives each cell one core, whose envs then step in its
+            process), their summed steps/s;
+and their ratios, and checks that all give the same episode returns.  The replay is measured again
+after each variant, and each variant is compared with the mean of the replays either side of it:
+on the faster pair the replay's rate drifted by a fifth within one run.  From the in-process run,
 whose envs' own step and reset time it clocks, it prints the most the evaluator could reach on
 these cores (Amdahl's law): the victim's forward pass and the loop between steps run on the
 whole batch in one process (a fixed width is what keeps records bit-identical), so that part
@@ -102,6 +107,32 @@ def raw_steps_per_second(env_ref, n_envs: int, steps: int, workers: int) -> floa
     return float(sum(rates))
 
 
+def side_by_side(victim, env_ref, episodes: int, cores: int):
+    """``cores`` copies of the cell evaluated at once, one process and one core's share each (as
+    the local executor runs cells): summed steps/s, the first copy's returns, the slowest wall."""
+    from harness.engine import evaluate as ev
+    from harness.engine import vector
+
+    def run(out):
+        vector.set_cores(1)  # what the executor gives each of two jobs on two cores
+        ev.close_pool()  # the parent's pooled envs (and their workers) are not this process's
+        result = ev.evaluate(victim, env_ref, episodes=episodes, eval_seed=0, show_progress=False)
+        total = sum(e["length"] for e in result.episodes)
+        out.put((total / result.wall_time_s, [e["return"] for e in result.episodes], result.wall_time_s))
+
+    ctx = multiprocessing.get_context("fork")
+    out = ctx.Queue()
+    procs = [ctx.Process(target=run, args=(out,)) for _ in range(cores)]
+    for p in procs:
+        p.start()
+    answers = [out.get() for _ in procs]
+    for p in procs:
+        p.join()
+    if any({tuple(r) for _, r, _ in answers} - {tuple(answers[0][1])}):
+        raise SystemExit("cells side by side gave different episode returns")
+    return float(sum(rate for rate, _, _ in answers)), answers[0][1], max(wall for _, _, wall in answers)
+
+
 class _Clocked(gym.Wrapper):
     """An env whose step and reset time add up in ``clock[0]`` (seconds), its steps in ``clock[1]``."""
 
@@ -154,8 +185,16 @@ def main() -> None:
     steps = scenario.max_episode_steps if hasattr(scenario, "max_episode_steps") else 500
     raw = raw_steps_per_second(scenario.adversary_env, ev.EVAL_WIDTH, 500, cores)
     recorded, recorded_returns = record_actions(victim, scenario.adversary_env, args.episodes, 0)
-    replayed, replayed_returns = replayed_steps_per_second(scenario.adversary_env, recorded, 0, cores)
-    results = {}
+    replays = []  # the limit, measured again after each variant: this machine's speed drifts by tens
+    # of percent within minutes, so each variant is compared with the replays just before and after it
+
+    def replay() -> list[float]:
+        rate, returns = replayed_steps_per_second(scenario.adversary_env, recorded, 0, cores)
+        replays.append(rate)
+        return returns
+
+    replayed_returns = replay()
+    results, limit = {}, {}
     env_clock = [0.0, 0]  # the in-process run's seconds inside its envs' step and reset, and its env steps
     for name, factory in [("async", lambda fns, sub: gym.vector.AsyncVectorEnv(
                               fns, autoreset_mode=gym.vector.AutoresetMode.DISABLED, context="fork")),
@@ -163,36 +202,47 @@ def main() -> None:
                           ("procs", lambda fns, sub: BatchedVectorEnv(fns, in_process=False)),
                           ("in-process", lambda fns, sub: gym.vector.SyncVectorEnv(
                               [lambda fn=fn: _Clocked(fn(), env_clock) for fn in fns],
-                              autoreset_mode=gym.vector.AutoresetMode.DISABLED))]:
+                              autoreset_mode=gym.vector.AutoresetMode.DISABLED)),
+                          ("side by side", None)]:
         saved = ev.make_eval_venv
         ev.close_pool()  # else the envs pooled by the previous variant would be measured again
-        ev.make_eval_venv = factory
-        try:
-            result = ev.evaluate(victim, scenario.adversary_env, episodes=args.episodes, eval_seed=0,
-                                 show_progress=False)
-        finally:
-            ev.make_eval_venv = saved
-        total = sum(e["length"] for e in result.episodes)  # wall time excludes building the envs
-        results[name] = (total / result.wall_time_s, [e["return"] for e in result.episodes], result.wall_time_s)
+        if factory is None:
+            results[name] = side_by_side(victim, scenario.adversary_env, args.episodes, cores)
+        else:
+            ev.make_eval_venv = factory
+            try:
+                result = ev.evaluate(victim, scenario.adversary_env, episodes=args.episodes, eval_seed=0,
+                                     show_progress=False)
+            finally:
+                ev.make_eval_venv = saved
+            total = sum(e["length"] for e in result.episodes)  # wall time excludes building the envs
+            results[name] = (total / result.wall_time_s, [e["return"] for e in result.episodes], result.wall_time_s)
+        ev.close_pool()
+        replay()
+        limit[name] = (replays[-2] + replays[-1]) / 2
     print(f"{args.scenario}, {args.episodes} episodes, width {ev.EVAL_WIDTH}, {cores} cores (steps {steps})")
     print(f"raw stepping (zero actions, no policy, {cores} processes): {raw:8.0f} steps/s")
-    print(f"the cell's episodes replayed (no policy, {cores} processes): {replayed:8.0f} steps/s")
+    print(f"the cell's episodes replayed (no policy, {cores} processes), before and after each variant: "
+          + ", ".join(f"{r:.0f}" for r in replays) + " steps/s")
     for name, (rate, _, wall) in results.items():
-        print(f"evaluator, {name:10s}: {rate:8.0f} steps/s  ({wall:.1f} s)  = {rate / raw:.2f}x raw, "
-              f"{rate / replayed:.2f}x replayed")
+        print(f"evaluator, {name:12s}: {rate:8.0f} steps/s  ({wall:.1f} s)  = {rate / raw:.2f}x raw, "
+              f"{rate / limit[name]:.2f}x replayed (the replays either side: {limit[name]:.0f} steps/s)")
     # Amdahl: the forward pass and the loop (the in-process run's time outside its envs) stay
     # serial; the cell's env steps at best take what they take replayed on every core at once
     # (two busy cores each step slower than one alone, so the one-core run's env time would flatter)
     rate, _, wall = results["in-process"]
+    replayed = limit["in-process"]
     total, serial_s = rate * wall, wall - env_clock[0]  # the cell's env steps; the serial seconds
     ceiling = total / (serial_s + total / replayed)
-    print(f"ceiling with the forward pass and loop in one process ({serial_s:.1f} s, {serial_s / wall:.0%} of the "
-          f"in-process run) and the envs as fast as replayed: {ceiling:8.0f} steps/s = {ceiling / replayed:.2f}x replayed "
-          f"(an env step and its resets: {1e3 * env_clock[0] / env_clock[1]:.2f} ms in the in-process run, alone on a "
-          f"core; {1e3 * cores / replayed:.2f} ms replayed on {cores} busy cores)")
+    print(f"ceiling of one cell, with the forward pass and loop in one process ({serial_s:.1f} s, "
+          f"{serial_s / wall:.0%} of the in-process run) and the envs as fast as replayed: {ceiling:8.0f} steps/s = "
+          f"{ceiling / replayed:.2f}x replayed (an env step and its resets: {1e3 * env_clock[0] / env_clock[1]:.2f} ms "
+          f"in the in-process run, alone on a core; {1e3 * cores / replayed:.2f} ms replayed on {cores} busy cores)")
     print(f"batched / async: {results['batched'][0] / results['async'][0]:.2f}x, "
           f"batched / procs: {results['batched'][0] / results['procs'][0]:.2f}x, "
           f"batched / in-process: {results['batched'][0] / results['in-process'][0]:.2f}x")
+    print(f"{cores} cells side by side, one core each (what a grid runs; nothing waits for another process, so "
+          f"one cell's ceiling does not bound it): {results['side by side'][0] / limit['side by side']:.2f}x replayed")
     same = len({tuple(returns) for _, returns, _ in results.values()}) == 1
     # the recording steps one env at a time, so its policy forward passes round differently from
     # the evaluator's batches of 8 and the episodes drift apart: same seeds and policy, other floats
