@@ -2,7 +2,8 @@
 
 SB3 PPO with the Meta-World recipe of ``ppo.toml`` (8 envs, 500-step rollouts, 10 epochs) trains
 for the same steps and seed on three VecEnvs:
-  subproc:  SB3's SubprocVecEnv, one process per env (what training used before);
+  subproc:  SB3's SubprocVecEnv, one process per env (what training used before), measured before
+            and after batched: the baseline is their mean, as this machine's speed drifts;
   batched:  harness.sb3.batched.BatchedSubprocVecEnv, one share of the envs per core, the first in
             the training process, the others in worker processes (what ``make_train_venv`` uses
             when a job has several cores);
@@ -72,8 +73,14 @@ def measure(scenario_id: str = "metaworld/window-close", steps: int = 40_000) ->
     import multiprocessing
 
     rates, digests, update_share = {}, {}, {}
-    for variant in ("subproc", "batched", "procs", "dummy"):
+    # subproc before and after batched, and their mean as the baseline: this machine's speed
+    # drifts by tens of percent within minutes (benchmarks/evaluation.py measured it)
+    subproc = []
+    for variant in ("subproc", "batched", "subproc", "procs", "dummy"):
         rates[variant], digests[variant], update_share[variant] = _train(scenario_id, variant, steps)
+        if variant == "subproc":
+            subproc.append(rates[variant])
+    rates["subproc"] = sum(subproc) / len(subproc)
     ctx = multiprocessing.get_context("spawn")
     out = ctx.Queue()
     procs = [ctx.Process(target=_train, args=(scenario_id, "dummy", steps, out)) for _ in range(2)]
@@ -87,7 +94,7 @@ def measure(scenario_id: str = "metaworld/window-close", steps: int = 40_000) ->
     cores = os.cpu_count() or 1
     serial = update_share["dummy"]
     ceiling = rates["dummy"] / (serial + (1 - serial) / cores)
-    return {"scenario": scenario_id, "steps": steps, "cores": cores, "steps_per_s": rates,
+    return {"scenario": scenario_id, "steps": steps, "cores": cores, "steps_per_s": rates, "subproc_runs": subproc,
             "ratio_to_subproc": {k: v / rates["subproc"] for k, v in rates.items() if k != "subproc"},
             "identical_policies": len(set(digests.values())) == 1, "update_share": update_share,
             "one_job_ceiling": {"steps_per_s": ceiling, "ratio_to_subproc": ceiling / rates["subproc"]}}
@@ -95,12 +102,14 @@ def measure(scenario_id: str = "metaworld/window-close", steps: int = 40_000) ->
 
 def report(m: dict) -> str:
     lines = [f"{name:>8}: {rate:7.0f} steps/s" for name, rate in m["steps_per_s"].items()]
-    lines.append(f"scenario {m['scenario']}, {m['steps']} PPO steps, {m['cores']} cores, one run:")
+    lines.append(f"scenario {m['scenario']}, {m['steps']} PPO steps, {m['cores']} cores, one run (subproc: the mean of "
+                 f"{', '.join(f'{r:.0f}' for r in m['subproc_runs'])} steps/s, before and after batched):")
     lines += [f"  {name} / subproc = {r:.2f}x" for name, r in m["ratio_to_subproc"].items()]
     lines.append(f"  identical trained policies: {m['identical_policies']}")
     c = m["one_job_ceiling"]
-    lines.append(f"  one job's ceiling on {m['cores']} cores with the update on one thread ({m['update_share']['dummy']:.0%} "
-                 f"of dummy's time): {c['steps_per_s']:.0f} steps/s = {c['ratio_to_subproc']:.2f}x subproc")
+    lines.append(f"  one job's ceiling on {m['cores']} cores with the update on one thread "
+                 f"({m['update_share']['dummy']:.0%} of dummy's time): {c['steps_per_s']:.0f} steps/s = "
+                 f"{c['ratio_to_subproc']:.2f}x subproc")
     return "\n".join(lines)
 
 
