@@ -115,7 +115,7 @@ def side_by_side(victim, env_ref, episodes: int, cores: int):
 
     def run(out):
         vector.set_cores(1)  # what the executor gives each of two jobs on two cores
-        ev.close_pool()  # the parent's pooled envs (and their workers) are not this process's
+        ev._POOL.clear()  # a pool inherited from the parent is the parent's: drop it, never close it
         result = ev.evaluate(victim, env_ref, episodes=episodes, eval_seed=0, show_progress=False)
         total = sum(e["length"] for e in result.episodes)
         out.put((total / result.wall_time_s, [e["return"] for e in result.episodes], result.wall_time_s))
