@@ -80,6 +80,7 @@ def measure(scenario_id: str = "metaworld/window-close", steps: int = 40_000) ->
         rates[variant], digests[variant], update_share[variant] = _train(scenario_id, variant, steps)
         if variant == "subproc":
             subproc.append(rates[variant])
+            digests[f"subproc #{len(subproc)}"] = digests[variant]  # both runs' policies are compared
     rates["subproc"] = sum(subproc) / len(subproc)
     ctx = multiprocessing.get_context("spawn")
     out = ctx.Queue()
