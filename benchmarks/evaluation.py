@@ -107,6 +107,12 @@ def raw_steps_per_second(env_ref, n_envs: int, steps: int, workers: int) -> floa
     return float(sum(rates))
 
 
+def _measured(result) -> tuple[float, list[float], float]:
+    """An evaluation's env steps/s (its wall time excludes building the envs), returns and wall time."""
+    total = sum(e["length"] for e in result.episodes)
+    return total / result.wall_time_s, [e["return"] for e in result.episodes], result.wall_time_s
+
+
 def side_by_side(victim, env_ref, episodes: int, cores: int):
     """``cores`` copies of the cell evaluated at once, one process and one core's share each (as
     the local executor runs cells): summed steps/s, the first copy's returns, the slowest wall."""
@@ -116,9 +122,7 @@ def side_by_side(victim, env_ref, episodes: int, cores: int):
     def run(out):
         vector.set_cores(1)  # what the executor gives each of two jobs on two cores
         ev._POOL.clear()  # a pool inherited from the parent is the parent's: drop it, never close it
-        result = ev.evaluate(victim, env_ref, episodes=episodes, eval_seed=0, show_progress=False)
-        total = sum(e["length"] for e in result.episodes)
-        out.put((total / result.wall_time_s, [e["return"] for e in result.episodes], result.wall_time_s))
+        out.put(_measured(ev.evaluate(victim, env_ref, episodes=episodes, eval_seed=0, show_progress=False)))
 
     ctx = multiprocessing.get_context("fork")
     out = ctx.Queue()
@@ -215,8 +219,7 @@ def main() -> None:
                                      show_progress=False)
             finally:
                 ev.make_eval_venv = saved
-            total = sum(e["length"] for e in result.episodes)  # wall time excludes building the envs
-            results[name] = (total / result.wall_time_s, [e["return"] for e in result.episodes], result.wall_time_s)
+            results[name] = _measured(result)
         ev.close_pool()
         replay()
         limit[name] = (replays[-2] + replays[-1]) / 2

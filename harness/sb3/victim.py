@@ -31,11 +31,10 @@ def _deterministic_mean_action(policy) -> Callable[[np.ndarray], np.ndarray] | N
     observations, without the distribution objects and checks it builds on every call (three
     quarters of its time on a 256×256 actor, by profile) nor the modules' call machinery (hooks,
     dispatch: a third of what was left, 256 -> 172 µs a batch of 8 on the Meta-World victim, median
-    of 7 rounds interleaved with the module calls on a busy pair): the
-    functions those modules' ``forward`` calls — flatten, the actor's linear layers and
-    activations in order, ``action_net`` (the mean), clipped to the action space — on the modules'
-    current parameters, so the same numbers (tests/test_victim.py).  None where another policy
-    class or layout needs SB3's path."""
+    of 7 rounds interleaved with the module calls on a busy pair): the functions those modules'
+    ``forward`` calls — flatten, the actor's linear layers and activations in order, ``action_net``
+    (the mean), clipped to the action space — on the modules' current parameters, so the same
+    numbers (tests/test_victim.py).  None where another policy class or layout needs SB3's path."""
     from stable_baselines3.common.distributions import DiagGaussianDistribution
     from stable_baselines3.common.policies import ActorCriticPolicy
     from stable_baselines3.common.torch_layers import FlattenExtractor
