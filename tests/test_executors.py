@@ -203,3 +203,44 @@ def test_long_steps_write_progress_lines_to_a_log_file(monkeypatch, capsys):
     quiet = progress.bar(10, "x")
     quiet.update(5)
     assert not isinstance(quiet, progress.LogProgress) and capsys.readouterr().err == ""
+
+
+def test_a_run_likely_on_the_local_pool_says_so_before_it_is_planned(monkeypatch):
+    """``bench run`` starts the local pool's server before it loads plugins and plans when the run
+    will likely use the pool: explicit ``local``, or ``auto`` on several cores unless smoke."""
+    from harness.pipeline.executor import likely_local
+
+    monkeypatch.setattr("os.cpu_count", lambda: 2)
+    assert likely_local("local", None, "smoke") and likely_local("auto", None, "quick")
+    assert likely_local("auto", 2, "smoke")  # several workers: auto is local
+    assert not likely_local("auto", None, "smoke")  # seconds of work: serial
+    assert not likely_local("serial", None, "quick") and not likely_local("ray", 2, "quick")
+    monkeypatch.setattr("os.cpu_count", lambda: 1)
+    assert not likely_local("auto", None, "quick") and likely_local("local", 2, "quick")
+
+
+def test_the_local_pool_server_started_early_serves_the_pool_with_its_imports_done(tmp_path):
+    """Started before this process imports torch, the server imports it itself (in parallel), and
+    the pool's workers fork from it with torch loaded."""
+    code = textwrap.dedent("""
+        import sys
+        from concurrent.futures import ProcessPoolExecutor
+        from multiprocessing import forkserver
+        from harness.core import workers
+        from harness.pipeline.executors import POOL_PRELOAD, start_local_pool_server
+
+        def loaded():
+            return "torch" in sys.modules
+
+        if __name__ == "__main__":
+            start_local_pool_server()
+            assert forkserver._forkserver._forkserver_pid is not None  # running, this process went on
+            assert "torch" not in sys.modules
+            with ProcessPoolExecutor(1, mp_context=workers.child_context(*POOL_PRELOAD)) as pool:
+                print("worker has torch:", pool.submit(loaded).result())
+    """)
+    script = tmp_path / "early.py"
+    script.write_text(code)
+    proc = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    assert "worker has torch: True" in proc.stdout

@@ -48,6 +48,18 @@ def child_context(*modules: str):
     return context
 
 
+def start_server(*modules: str) -> None:
+    """Start the forkserver of :func:`child_context` now, without waiting for it: it imports its
+    modules while this process goes on with its own start-up (on two cores the two overlap), so
+    that the first child forked later does not wait for those imports.  A no-op where there is no
+    forkserver or once one is running."""
+    context = child_context(*modules)
+    if context.get_start_method() == "forkserver":
+        from multiprocessing import forkserver
+
+        forkserver.ensure_running()
+
+
 def shares(n_envs: int, workers: int) -> list[slice]:
     """``n_envs`` envs in ``workers`` contiguous shares (at least 1, at most one per env), sizes
     differing by at most one; a pool steps the first in the calling process when it keeps one

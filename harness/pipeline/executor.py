@@ -146,6 +146,16 @@ def resolve_auto(jobs: list[Job], ctx: JobContext) -> str:
     return "local" if len(pending) >= 2 else "serial"
 
 
+def likely_local(executor: str, workers: int | None, budget: str) -> bool:
+    """Whether a run will likely run on the local pool, before it is planned: ``local``, or
+    ``auto`` with several workers, or on several cores at a budget other than smoke (what
+    :func:`resolve_auto` then picks unless everything is cached).  ``bench run`` then starts the
+    pool's server at once (:func:`harness.pipeline.executors.start_local_pool_server`), so that
+    its imports overlap the caller's start-up; a run that goes serial leaves it idle."""
+    return executor == "local" or (executor == "auto" and machine_cores() >= 2 and
+                                   (workers not in (None, 1) or budget != "smoke"))
+
+
 def check_executor(name: str) -> None:
     if name not in EXECUTORS:
         raise UnknownPluginError("executor", name, list(EXECUTORS))

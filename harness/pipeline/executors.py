@@ -182,6 +182,16 @@ POOL_PRELOAD = ("harness.pipeline.runners", "harness.sb3.build", "harness.engine
 """What the local pool's server imports for its workers (torch, SB3, gymnasium and the job runner)."""
 
 
+def start_local_pool_server() -> None:
+    """Start the local pool's server at once (:func:`harness.core.workers.start_server`): its
+    imports of torch, SB3 and the harness then overlap this process's start-up instead of holding
+    up the first job (on the EPYC pair the first submit waited 1.7 s for them after the parent's
+    own 2.3 s of imports)."""
+    from harness.core import workers as workers_protocol
+
+    workers_protocol.start_server(*POOL_PRELOAD)
+
+
 class LocalBackend(Backend):
     """A pool of ``workers`` processes on this machine, forked from a server process that has
     imported the harness once (:func:`harness.core.workers.child_context`; no state of this
