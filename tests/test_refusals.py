@@ -5,6 +5,7 @@ import json
 import os
 import subprocess
 import sys
+import textwrap
 from pathlib import Path
 
 import pytest
@@ -277,3 +278,36 @@ def test_a_full_cache_disk_is_one_line_and_loses_nothing(tmp_path):
 def test_a_demonstration_sweep_refuses_counts_that_are_not_whole(bench, values):
     rc, _, err = bench("sweep", "demos", f"--values={values}", *SMOKE, "--dry-run")
     assert rc == 2 and "demo_episodes must be a whole number ≥ 1" in err, err
+
+
+def test_bench_exits_with_its_status_after_its_exit_handlers_and_flushes_everything(tmp_path):
+    """`bench` skips the interpreter's teardown (harness.cli.entry), nothing else: the exit handlers
+    run, what it printed arrives whole through a pipe, the status is main's, and a thread still
+    running is waited for."""
+    script = tmp_path / "entry.py"
+    script.write_text(textwrap.dedent("""
+        import atexit, sys, threading, time
+        from harness import cli
+
+        atexit.register(lambda: print("exit handler ran", flush=True))
+        if sys.argv[1] == "thread":
+            threading.Thread(target=lambda: (time.sleep(0.5), print("thread finished", flush=True))).start()
+        sys.argv = ["bench", *sys.argv[2:]]
+        cli.entry()
+        print("after entry")
+    """))
+
+    def entry(*args: str) -> subprocess.CompletedProcess:
+        return subprocess.run([sys.executable, str(script), *args], capture_output=True, text=True, timeout=120)
+
+    listed = cli("list", "attacks", cwd=tmp_path)
+    plain = subprocess.run([sys.executable, "-c", "import sys; from harness.cli import main; "
+                            "sys.exit(main(['list', 'attacks']))"], cwd=tmp_path, capture_output=True, text=True)
+    assert listed.returncode == plain.returncode == 0 and listed.stdout == plain.stdout  # the interpreter's exit
+    done = entry("-", "list", "defenses")
+    assert done.returncode == 0 and "tdrt" in done.stdout and "exit handler ran" in done.stdout
+    assert "after entry" not in done.stdout
+    failed = entry("-", "run", "--defense", "nope", *SMOKE)
+    assert failed.returncode == 2 and "bench: error:" in failed.stderr and "exit handler ran" in failed.stdout
+    waited = entry("thread", "list", "suites")
+    assert waited.returncode == 0 and "thread finished" in waited.stdout and "exit handler ran" in waited.stdout

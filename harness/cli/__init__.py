@@ -75,5 +75,30 @@ def main(argv: list[str] | None = None) -> int:
         return 141  # 128 + SIGPIPE, what a shell reports for a command killed by a closed pipe
 
 
+def entry() -> None:
+    """The ``bench`` program: :func:`main`, then exit without tearing the interpreter down.
+
+    Once torch and the simulators are loaded, Python's own shutdown (freeing every module and
+    object one by one) took about a second after the last line was printed (0.85 s of CPU
+    after ``bench run`` returned, strace; 0.45 s for ``import torch`` alone), which every
+    ``bench`` command paid at its end.  The exit handlers still run (pooled env workers closed,
+    Ray shut down, logs flushed) and the streams are flushed; only the freeing is skipped, which
+    the operating system does at once.  Where a thread other than the main one is still running,
+    the interpreter's normal exit waits for it instead."""
+    import atexit
+    import threading
+
+    code = main()
+    if any(t is not threading.main_thread() and not t.daemon and t.is_alive() for t in threading.enumerate()):
+        sys.exit(code)
+    atexit._run_exitfuncs()  # what the interpreter would run first on exit
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (OSError, ValueError):  # a closed pipe or stream: nothing more can reach it
+            pass
+    os._exit(0 if code is None else code)
+
+
 if __name__ == "__main__":
     sys.exit(main())

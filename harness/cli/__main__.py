@@ -1,7 +1,5 @@
 """``python -m harness.cli`` is ``bench``."""
 
-import sys
+from harness.cli import entry
 
-from harness.cli import main
-
-sys.exit(main())
+entry()
