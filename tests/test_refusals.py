@@ -311,3 +311,7 @@ def test_bench_exits_with_its_status_after_its_exit_handlers_and_flushes_everyth
     assert failed.returncode == 2 and "bench: error:" in failed.stderr and "exit handler ran" in failed.stdout
     waited = entry("thread", "list", "suites")
     assert waited.returncode == 0 and "thread finished" in waited.stdout and "exit handler ran" in waited.stdout
+    profile = tmp_path / "bench.prof"
+    profiled = subprocess.run([sys.executable, "-m", "cProfile", "-o", str(profile), "-m", "harness.cli", "list",
+                               "suites"], cwd=tmp_path, capture_output=True, text=True, timeout=120)
+    assert profiled.returncode == 0 and profile.stat().st_size > 0  # a profiler writes after bench returns

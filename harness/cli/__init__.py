@@ -84,13 +84,15 @@ def entry() -> None:
     ``bench`` command paid at its end.  The exit handlers still run (pooled env workers closed,
     Ray shut down, logs flushed) and the streams are flushed; only the freeing is skipped, which
     the operating system does at once.  Where a thread other than the main one is still running,
-    the interpreter's normal exit waits for it instead."""
+    or a profiler or debugger is attached (``python -m cProfile -m harness.cli``), the
+    interpreter's normal exit runs instead."""
     import atexit
     import threading
 
     code = main()
-    if any(t is not threading.main_thread() and not t.daemon and t.is_alive() for t in threading.enumerate()):
-        sys.exit(code)
+    if sys.getprofile() is not None or sys.gettrace() is not None or \
+            any(t is not threading.main_thread() and not t.daemon and t.is_alive() for t in threading.enumerate()):
+        sys.exit(code)  # a profiler or debugger writes its findings after this returns
     atexit._run_exitfuncs()  # what the interpreter would run first on exit
     for stream in (sys.stdout, sys.stderr):
         try:
