@@ -54,13 +54,13 @@ def main(argv: list[str] | None = None) -> int:
     from harness.core.errors import BenchError
     from harness.core.registry import load_external_plugins
 
-    if args.handler in (run.main, sweep.main) and not args.dry_run:
-        from harness.pipeline.executor import likely_local
-        from harness.pipeline.executors import start_local_pool_server
-
-        if likely_local(args.executor, args.workers, args.budget):
-            start_local_pool_server()  # its imports overlap the plugins' below
     try:
+        if args.handler in (run.main, sweep.main) and not args.dry_run:
+            from harness.pipeline.executor import likely_local
+            from harness.pipeline.executors import start_local_pool_server
+
+            if likely_local(args.executor, args.workers, args.budget):
+                start_local_pool_server()  # its imports overlap the plugins' below
         load_external_plugins()
         return args.handler(args)
     except BenchError as e:
