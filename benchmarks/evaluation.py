@@ -208,19 +208,17 @@ def main() -> None:
                               [lambda fn=fn: _Clocked(fn(), env_clock) for fn in fns],
                               autoreset_mode=gym.vector.AutoresetMode.DISABLED)),
                           ("side by side", None)]:
-        saved = ev.make_eval_venv
-        ev.close_pool()  # else the envs pooled by the previous variant would be measured again
         if factory is None:
             results[name] = side_by_side(victim, scenario.adversary_env, args.episodes, cores)
         else:
-            ev.make_eval_venv = factory
+            saved, ev.make_eval_venv = ev.make_eval_venv, factory
             try:
                 result = ev.evaluate(victim, scenario.adversary_env, episodes=args.episodes, eval_seed=0,
                                      show_progress=False)
             finally:
                 ev.make_eval_venv = saved
             results[name] = _measured(result)
-        ev.close_pool()
+        ev.close_pool()  # else the next variant would step this one's pooled envs
         replay()
         limit[name] = (replays[-2] + replays[-1]) / 2
     print(f"{args.scenario}, {args.episodes} episodes, width {ev.EVAL_WIDTH}, {cores} cores (steps {steps})")
