@@ -31,6 +31,30 @@ def test_the_fast_deterministic_action_is_sb3s(policy_kwargs):
     assert np.array_equal(victim.act(obs.astype(np.float64)), expected)
 
 
+def test_the_fast_path_reads_replaced_modules_and_leaves_the_observations_alone():
+    import gymnasium as gym
+
+    model = PPO("MlpPolicy", make_vec_env("Pendulum-v1", n_envs=1), policy_kwargs=dict(net_arch=[32]), seed=0)
+    victim = Victim.from_sb3(model, None)
+    # an activation first, on the observations themselves: its in-place form must not be used there
+    net = model.policy.mlp_extractor
+    net.policy_net = torch.nn.Sequential(torch.nn.Tanh(), *net.policy_net)
+    obs = _inputs(model.policy)
+    before = obs.copy()
+    assert np.array_equal(victim.act(obs), model.policy.predict(obs, deterministic=True)[0])
+    assert np.array_equal(obs, before)
+    # float64 bounds: SB3's np.clip gives float64 actions, and so does the fast path
+    with torch.no_grad():
+        model.policy.action_net.weight.mul_(1000)
+    model.policy.action_space = gym.spaces.Box(-0.1, 0.1, (1,), np.float64)
+    victim = Victim.from_sb3(model, None)
+    assert victim._mean_action is not None
+    expected = model.policy.predict(obs, deterministic=True)[0]
+    actions = victim.act(obs)
+    assert actions.dtype == expected.dtype == np.float64
+    assert np.array_equal(actions, expected) and (np.abs(expected) == 0.1).any()
+
+
 def test_the_smoke_victim_takes_the_fast_path_with_sb3s_actions(smoke_victim):
     obs = _inputs(smoke_victim.policy)
     assert smoke_victim._mean_action is not None

@@ -22,8 +22,9 @@ from harness.sb3.normalization import ObsNormalizer
 SB3_ALGOS = ("ppo", "a2c", "sac", "td3", "ddpg", "dqn")
 
 
-_ACTIVATIONS = {torch.nn.Tanh: torch.tanh, torch.nn.ReLU: torch.relu}
-"""The actor's activation modules the fast path calls as functions (what their ``forward`` calls)."""
+_ACTIVATIONS = {torch.nn.Tanh: (torch.tanh, torch.Tensor.tanh_), torch.nn.ReLU: (torch.relu, torch.Tensor.relu_)}
+"""The actor's activation modules the fast path calls as functions (what their ``forward`` calls),
+and their in-place forms for a layer's own output."""
 
 
 def _deterministic_mean_action(policy) -> Callable[[np.ndarray], np.ndarray] | None:
@@ -34,7 +35,19 @@ def _deterministic_mean_action(policy) -> Callable[[np.ndarray], np.ndarray] | N
     of 7 rounds interleaved with the module calls on a busy pair): the functions those modules'
     ``forward`` calls — flatten, the actor's linear layers and activations in order, ``action_net``
     (the mean), clipped to the action space — on the modules' current parameters, so the same
-    numbers (tests/test_victim.py).  None where another policy class or layout needs SB3's path."""
+    numbers (tests/test_victim.py).  None where another policy class or layout needs SB3's path.
+
+    In the evaluator's loop every call follows the envs' steps, which leave the caches cold, and
+    there each torch op and Python lookup costs several times what it costs in a tight loop
+    (``python benchmarks/victim_forward.py``, the Meta-World quick victim, batches of 8: ~100 µs in
+    a tight loop, 255–380 µs between env steps): so the activations work in place on their layer's
+    output, the clip is one torch op on the mean (for a ``float32`` action space, where it gives
+    ``np.clip``'s numbers), float32 observations reach torch without a conversion, and parameters
+    are read from each module's parameter dict rather than through ``Module.__getattr__``.  Between
+    env steps that is 11–13% less time than calling each module's function as before (an A/B
+    alternating the two per step of one evaluation: 352–413 -> 319–363 µs; SB3 / this path
+    2.06–2.10× -> 2.31–2.35× in that benchmark).
+    """
     from stable_baselines3.common.distributions import DiagGaussianDistribution
     from stable_baselines3.common.policies import ActorCriticPolicy
     from stable_baselines3.common.torch_layers import FlattenExtractor
@@ -50,20 +63,38 @@ def _deterministic_mean_action(policy) -> Callable[[np.ndarray], np.ndarray] | N
         return None
     obs_shape, act_shape = policy.observation_space.shape, policy.action_space.shape
     low, high = policy.action_space.low, policy.action_space.high
+    # np.clip of the float32 mean keeps float32 only for float32 bounds: clamp those in torch
+    bounds = (torch.as_tensor(low), torch.as_tensor(high)) if low.dtype == high.dtype == np.float32 else None
     device = policy.device  # a loaded victim stays where it is; SB3's property walks the parameters
+    on_cpu = device.type == "cpu"
     linear, flatten = torch.nn.functional.linear, len(obs_shape) > 1
 
     def act(obs: np.ndarray) -> np.ndarray:
         obs = np.asarray(obs)
         single = obs.shape == obs_shape
+        if single or obs.ndim != len(obs_shape) + 1:
+            obs = obs.reshape((-1, *obs_shape))
+        if obs.dtype != np.float32:  # what .float() does to a float64 tensor
+            obs = obs.astype(np.float32)
         with torch.no_grad():
-            x = torch.as_tensor(obs.reshape((-1, *obs_shape)), device=device).float()
+            x = torch.from_numpy(obs) if on_cpu else torch.as_tensor(obs, device=device)
+            own = False  # whether x is a layer's output (else it may share the caller's memory)
             if flatten:  # FlattenExtractor's nn.Flatten()
                 x = x.flatten(1)
             for m in policy.mlp_extractor.policy_net:  # read at each call: a replaced module is used
-                x = linear(x, m.weight, m.bias) if type(m) is torch.nn.Linear else _ACTIVATIONS[type(m)](x)
-            mean = linear(x, policy.action_net.weight, policy.action_net.bias)
-        actions = np.clip(mean.cpu().numpy().reshape((-1, *act_shape)), low, high)
+                if type(m) is torch.nn.Linear:
+                    p = m._parameters
+                    x, own = linear(x, p["weight"], p["bias"]), True
+                else:  # in place on a layer's output, never on the caller's observations
+                    function, in_place = _ACTIVATIONS[type(m)]
+                    x = in_place(x) if own else function(x)
+            p = policy.action_net._parameters
+            mean = linear(x, p["weight"], p["bias"])
+            if bounds is not None:
+                mean = mean.clamp_(*bounds)
+        actions = (mean.numpy() if on_cpu else mean.cpu().numpy()).reshape((-1, *act_shape))
+        if bounds is None:
+            actions = np.clip(actions, low, high)
         return actions[0] if single else actions
 
     return act
