@@ -185,6 +185,28 @@ def test_batched_vector_env_steps_only_the_active_envs():
         venv.close()
 
 
+def test_a_step_returns_only_the_info_values_asked_for():
+    """The evaluator asks for its success flag alone: both the in-process share and the worker's
+    return that value (the same as in the full info), and a name no env reports is left out."""
+    from harness.engine.vector import BatchedVectorEnv
+
+    env = scenario_spec("metaworld/window-close").adversary_env
+    venv = BatchedVectorEnv([env.make for _ in range(4)], workers=2)
+    try:
+        venv.reset(seed=[0, 1, 2, 3])
+        actions = np.zeros((4, *venv.single_action_space.shape), np.float32)
+        *_, full = venv.step(actions)
+        assert {"success", "near_object", "grasp_reward"} <= set(full)
+        venv.reset(seed=[0, 1, 2, 3])
+        *_, info = venv.step(actions, None, ("success", "not-reported"))
+        assert sorted(info) == ["_success", "success"]
+        assert np.array_equal(info["success"], full["success"]) and info["_success"].all()
+        *_, none = venv.step(actions, None, ())
+        assert none == {}
+    finally:
+        venv.close()
+
+
 def test_vector_infos_carry_the_scalar_values_with_a_mask_per_name():
     """What the evaluator reads its success flag from: gymnasium's ``{name: values, "_name": mask}``
     for every Python or NumPy number or bool an env reported; other values (arrays, strings) stay out."""

@@ -112,9 +112,14 @@ def close_pool() -> None:
 atexit.register(close_pool)
 
 
+def _info_name(key: str | None) -> str | None:
+    """The info value a success key (``info:NAME``) reads."""
+    return key.split(":", 1)[1] if key else None
+
+
 def _success_flags(info: dict[str, Any], key: str | None, n: int) -> np.ndarray:
     """This step's success flag per env (vector-env info: values plus a ``_name`` mask)."""
-    name = key.split(":", 1)[1] if key else None
+    name = _info_name(key)
     if name is None or name not in info:
         return np.zeros(n, bool)
     return (np.asarray(info[name]) > 0) & np.asarray(info.get(f"_{name}", np.ones(n, bool)), bool)
@@ -145,6 +150,7 @@ def evaluate(victim: Victim, env_ref: EnvRef, *, episodes: int, eval_seed: int,
     try:
         episode_of = np.arange(n)  # which episode each worker runs; -1 = idle
         masked = isinstance(venv, BatchedVectorEnv)  # rows idle after the last episode is handed out do not step
+        info_names = tuple(filter(None, [_info_name(success_key)]))  # the one info value read here
         next_episode = n
         obs, _ = venv.reset(seed=[eval_seed + i for i in range(n)])
         if attack is not None:
@@ -166,7 +172,7 @@ def evaluate(victim: Victim, env_ref: EnvRef, *, episodes: int, eval_seed: int,
             else:
                 s_hat = s
             actions = victim.act(s_hat)
-            obs, reward, terminated, truncated, info = (venv.step(actions, episode_of >= 0) if masked
+            obs, reward, terminated, truncated, info = (venv.step(actions, episode_of >= 0, info_names) if masked
                                                         else venv.step(actions))
             ret += reward
             length += 1

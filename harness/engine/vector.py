@@ -29,10 +29,18 @@ def _setup(fns: list[Callable[[], gym.Env]]):
     return envs, (envs[0].observation_space, envs[0].action_space)
 
 
+def _kept(result, names):
+    """A step's result with only the info values named in ``names`` (all where None)."""
+    if names is None:
+        return result
+    obs, reward, terminated, truncated, info = result
+    return obs, reward, terminated, truncated, {k: info[k] for k in names if k in info}
+
+
 def _handle(envs, command, payload):
     if command == "step":
-        actions, active = payload
-        return [env.step(a) if m else None for env, a, m in zip(envs, actions, active)]
+        actions, active, names = payload
+        return [_kept(env.step(a), names) if m else None for env, a, m in zip(envs, actions, active)]
     if command == "reset":
         seeds, mask = payload
         return [env.reset(seed=s) if m else None for env, s, m in zip(envs, seeds, mask)]
@@ -97,15 +105,19 @@ class BatchedVectorEnv:
                     self._obs[i], infos[i] = result
         return self._obs.copy(), _vector_info(infos)
 
-    def step(self, actions: np.ndarray, active: np.ndarray | None = None):
+    def step(self, actions: np.ndarray, active: np.ndarray | None = None, info_names: tuple[str, ...] | None = None):
         """Step every env, or only those where ``active`` is true: the others are not stepped
         (their observation stays, reward 0, not done, no info) and a share with none active is
-        not messaged — the evaluator's idle rows, once every episode has been handed out."""
+        not messaged — the evaluator's idle rows, once every episode has been handed out.
+
+        ``info_names``: the info values to return (None: all) — the evaluator reads one, the
+        success flag, of a Meta-World env's seven; building the vector info of eight envs' seven
+        values cost it ~67 µs a step (one, 16 µs) in its serial part."""
         actions = np.asarray(actions)
         active = np.ones(self.num_envs, bool) if active is None else np.asarray(active, bool)
         busy = [(conn, part) for conn, part in zip(self._conns, self._slices) if active[part].any()]
         for conn, part in busy:
-            conn.send(("step", (actions[part], active[part])))
+            conn.send(("step", (actions[part], active[part], info_names)))
         rewards = np.zeros(self.num_envs)
         terminated = np.zeros(self.num_envs, bool)
         truncated = np.zeros(self.num_envs, bool)
