@@ -1,3 +1,6 @@
+import os
+
+import gymnasium as gym
 import numpy as np
 
 from harness.core.registry import make_attack, scenario_spec
@@ -50,7 +53,6 @@ def test_records_raw_rewards(smoke_victim):
 
 def test_metaworld_in_subprocess_workers(smoke_victim):
     """Real Meta-World, batched env workers, success flag read from info."""
-    import gymnasium as gym
 
     from harness.sb3.victim import Victim
 
@@ -118,7 +120,6 @@ def test_a_narrower_in_process_cell_steps_the_leading_envs_of_the_wider_pool(smo
 
 
 def test_reused_metaworld_envs_give_the_same_episodes():
-    import gymnasium as gym
 
     from harness.engine.evaluate import close_pool
     from harness.sb3.victim import Victim
@@ -143,8 +144,6 @@ class _CountingEnvRef:
         self.env_ref, self.steps = env_ref, []
 
     def make(self):
-        import gymnasium as gym
-
         steps = self.steps
 
         class Counting(gym.Wrapper):
@@ -175,12 +174,46 @@ def test_batched_vector_env_steps_only_the_active_envs():
     try:
         obs, _ = venv.reset(seed=[0, 1, 2, 3])
         actions = np.ones((4, *venv.single_action_space.shape), np.float32)
-        active = np.array([True, False, False, False])  # the worker's share (envs 2, 3) gets no message
+        active = np.array([True, False, True, False])  # the worker's share (envs 1, 3) gets no message
         stepped, reward, terminated, truncated, _ = venv.step(actions, active)
-        assert not np.allclose(stepped[0], obs[0]) and np.array_equal(stepped[1:], obs[1:])
-        assert reward[1:].tolist() == [0.0] * 3 and not (terminated[1:] | truncated[1:]).any()
+        idle = ~active
+        assert not np.allclose(stepped[active], obs[active]) and np.array_equal(stepped[idle], obs[idle])
+        assert reward[idle].tolist() == [0.0] * 2 and not (terminated[idle] | truncated[idle]).any()
         everyone, *_ = venv.step(actions)  # the idle envs take their first step now
-        assert not np.allclose(everyone[1:], obs[1:])
+        assert not np.allclose(everyone[idle], obs[idle])
+    finally:
+        venv.close()
+
+
+class _PidEnvRef:
+    """An env ref whose envs report the process that steps them (info ``pid``)."""
+
+    def __init__(self, env_ref):
+        self.env_ref = env_ref
+
+    def make(self):
+        class Pid(gym.Wrapper):
+            def step(self, action):
+                obs, reward, terminated, truncated, info = self.env.step(action)
+                return obs, reward, terminated, truncated, {**info, "pid": os.getpid()}
+
+        return Pid(self.env_ref.make())
+
+
+def test_the_shares_interleave_so_the_first_rows_step_in_different_processes():
+    """The evaluator's last episodes go to its first rows: with two shares, rows 0 and 1 step in
+    two processes (this one and the worker), as rows 2 and 3 do."""
+    from harness.engine.vector import BatchedVectorEnv
+
+    venv = BatchedVectorEnv([_PidEnvRef(scenario_spec("smoke/point-reach").adversary_env).make for _ in range(4)],
+                            workers=2)
+    try:
+        venv.reset(seed=[0, 1, 2, 3])
+        actions = np.zeros((4, *venv.single_action_space.shape), np.float32)
+        *_, info = venv.step(actions, np.array([True, True, False, False]), ("pid",))
+        assert info["pid"][0] == os.getpid() != info["pid"][1] and info["_pid"].tolist() == [True, True, False, False]
+        *_, info = venv.step(actions)
+        assert info["pid"].tolist() == [os.getpid(), info["pid"][1]] * 2
     finally:
         venv.close()
 

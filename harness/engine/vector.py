@@ -57,13 +57,21 @@ def _worker(conn, fns: list[Callable[[], gym.Env]]) -> None:
 
 
 class BatchedVectorEnv:
-    """``len(fns)`` envs in ``workers`` shares (contiguous, sizes differing by at most one), the
-    first stepped in this process (``in_process``) while forked worker processes step the others;
-    the API subset of ``gymnasium.vector`` that :func:`harness.engine.evaluate.evaluate` uses."""
+    """``len(fns)`` envs in ``workers`` shares, the first stepped in this process (``in_process``)
+    while forked worker processes step the others; the API subset of ``gymnasium.vector`` that
+    :func:`harness.engine.evaluate.evaluate` uses.
+
+    The shares interleave (share ``k`` holds envs ``k``, ``k + workers``, ...; sizes differ by at
+    most one): the evaluator hands its last episodes to the first rows that finish, which for a
+    fixed-length task are rows 0, 1, ..., so these fall in different processes instead of all in
+    the first share while the others idle (a 50-episode cell of width 8 on 2 cores: its last 2
+    episodes one per process, not both in this one).  Which process steps a row changes no
+    result: rows, batches and episodes are the same."""
 
     def __init__(self, fns: list[Callable[[], gym.Env]], workers: int | None = None, in_process: bool = True):
         self.num_envs = len(fns)
-        self._slices = workers_protocol.shares(self.num_envs, workers or default_workers(self.num_envs))
+        shares = max(1, min(workers or default_workers(self.num_envs), self.num_envs))
+        self._slices = [slice(k, self.num_envs, shares) for k in range(shares)]
         context = multiprocessing.get_context("fork")
         self._conns, self._procs = [], []
         for part in self._slices[1 if in_process else 0:]:
@@ -100,7 +108,7 @@ class BatchedVectorEnv:
             conn.send(("reset", (seeds[part], mask[part])))
         infos: list[dict] = [{} for _ in range(self.num_envs)]
         for part, results in zip(self._slices, self._gather()):
-            for i, result in zip(range(part.start, part.stop), results):
+            for i, result in zip(range(self.num_envs)[part], results):
                 if result is not None:
                     self._obs[i], infos[i] = result
         return self._obs.copy(), _vector_info(infos)
@@ -123,7 +131,7 @@ class BatchedVectorEnv:
         truncated = np.zeros(self.num_envs, bool)
         infos: list[dict] = [{} for _ in range(self.num_envs)]
         for (_, part), results in zip(busy, workers_protocol.gather([c for c, _ in busy], self.close)):
-            for i, result in zip(range(part.start, part.stop), results):
+            for i, result in zip(range(self.num_envs)[part], results):
                 if result is not None:
                     self._obs[i], rewards[i], terminated[i], truncated[i], infos[i] = result
         return self._obs.copy(), rewards, terminated, truncated, _vector_info(infos)
