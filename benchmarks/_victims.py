@@ -1,5 +1,5 @@
-"""Untrained SB3 policies with the paper's architecture, for timing benchmarks only
-(wall time does not depend on the weights)."""
+"""Victims for the benchmarks: untrained SB3 policies with the paper's architecture, for timing
+only (wall time does not depend on the weights), and the zoo's trained ones."""
 
 from __future__ import annotations
 
@@ -19,3 +19,21 @@ def fresh_victim(scenario, seed: int = 0) -> Victim:
     shape = env.observation_space.shape
     normalizer = ObsNormalizer(np.zeros(shape), np.ones(shape), 0.05, 10.0)
     return Victim.from_sb3(model, normalizer)
+
+
+def zoo_victim(scenario_id: str, prefix: str = "bench-") -> Victim:
+    """The zoo's quick-budget ``ppo`` victim of ``scenario_id``, seeded into a throwaway cache;
+    exits with a message where the zoo has none."""
+    import tempfile
+
+    from harness.core import registry
+    from harness.core.protocol import Protocol
+    from harness.pipeline.specs import victim_job
+    from harness.pipeline.store import ArtifactStore
+    from harness.pipeline.zoo import Zoo
+
+    job = victim_job("ppo", {}, scenario_id, "quick", 0, Protocol())
+    store = ArtifactStore(tempfile.mkdtemp(prefix=prefix))
+    if not Zoo().seed(store, job.key):
+        raise SystemExit(f"the zoo has no quick ppo victim for {scenario_id} (key {job.key[:12]})")
+    return registry.make_defense("ppo").load_victim(store.path(job.key), Protocol())

@@ -166,25 +166,17 @@ def main() -> None:
     torch.set_num_threads(1)  # as every harness job (harness.core.seeding)
     import harness  # noqa: F401
     from harness.core import registry
-    from harness.core.protocol import Protocol
     from harness.engine import evaluate as ev
     from harness.engine.vector import BatchedVectorEnv
-    from harness.pipeline.specs import victim_job
-    from harness.pipeline.store import ArtifactStore
-    from harness.pipeline.zoo import Zoo
+
+    from _victims import zoo_victim  # benchmarks/, on the path when run as a script
 
     p = argparse.ArgumentParser()
     p.add_argument("--scenario", default="metaworld/window-close")
     p.add_argument("--episodes", type=int, default=50)
     args = p.parse_args()
     scenario = registry.scenario_spec(args.scenario)
-    job = victim_job("ppo", {}, args.scenario, "quick", 0, Protocol())
-    import tempfile
-
-    store = ArtifactStore(tempfile.mkdtemp(prefix="bench-eval-"))
-    if not Zoo().seed(store, job.key):
-        raise SystemExit(f"the zoo has no quick ppo victim for {args.scenario} (key {job.key[:12]})")
-    victim = registry.make_defense("ppo").load_victim(store.path(job.key), Protocol())
+    victim = zoo_victim(args.scenario, "bench-eval-")
     cores = os.cpu_count() or 1
     steps = scenario.max_episode_steps if hasattr(scenario, "max_episode_steps") else 500
     raw = raw_steps_per_second(scenario.adversary_env, ev.EVAL_WIDTH, 500, cores)

@@ -16,7 +16,6 @@ also prints both in a tight loop on one batch (warm), and the ratio in each sett
 from __future__ import annotations
 
 import argparse
-import tempfile
 import time
 import timeit
 
@@ -29,22 +28,16 @@ def main() -> None:
     torch.set_num_threads(1)  # as every harness job (harness.core.seeding)
     import harness  # noqa: F401
     from harness.core import registry
-    from harness.core.protocol import Protocol
     from harness.engine import evaluate as ev
-    from harness.pipeline.specs import victim_job
-    from harness.pipeline.store import ArtifactStore
-    from harness.pipeline.zoo import Zoo
+
+    from _victims import zoo_victim  # benchmarks/, on the path when run as a script
 
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--scenario", default="metaworld/window-close")
     p.add_argument("--episodes", type=int, default=50)
     args = p.parse_args()
     scenario = registry.scenario_spec(args.scenario)
-    job = victim_job("ppo", {}, args.scenario, "quick", 0, Protocol())
-    store = ArtifactStore(tempfile.mkdtemp(prefix="bench-forward-"))
-    if not Zoo().seed(store, job.key):
-        raise SystemExit(f"the zoo has no quick ppo victim for {args.scenario} (key {job.key[:12]})")
-    victim = registry.make_defense("ppo").load_victim(store.path(job.key), Protocol())
+    victim = zoo_victim(args.scenario, "bench-forward-")
     if victim._mean_action is None:
         raise SystemExit("this victim does not take the fast path")
     fast = victim.act
@@ -73,13 +66,13 @@ def main() -> None:
     result = ev.evaluate(victim, scenario.adversary_env, episodes=args.episodes, eval_seed=0,
                          subprocess=False, show_progress=False)
     cold = {name: total / max(n, 1) for name, (total, n) in clock.items()}
-    obs = victim.normalize(np.stack([scenario.adversary_env.make().reset(seed=i)[0] for i in range(ev.EVAL_WIDTH)]))
+    obs = victim.normalize(np.stack([scenario.adversary_env.make().reset(seed=i)[0] for i in range(min(args.episodes, ev.EVAL_WIDTH))]))
     warm = {}
     for name in names:
         timer = timeit.Timer(lambda f=variants[name]: f(obs))
         warm[name] = min(timer.repeat(5, 200)) / 200
     steps = sum(e["length"] for e in result.episodes)
-    print(f"{args.scenario}, {args.episodes} episodes, batches of {ev.EVAL_WIDTH}, one thread; "
+    print(f"{args.scenario}, {args.episodes} episodes, batches of {min(args.episodes, ev.EVAL_WIDTH)}, one thread; "
           f"{calls[0]} forward passes between env steps ({steps} env steps)")
     for label, times in (("between env steps", cold), ("tight loop (best of 5)", warm)):
         print(f"  {label:>22}: " + ", ".join(f"{name} {1e6 * t:.0f} µs" for name, t in times.items())
