@@ -69,6 +69,14 @@ def shares(n_envs: int, workers: int) -> list[slice]:
     return [slice(int(a), int(b)) for a, b in zip(bounds[:-1], bounds[1:])]
 
 
+def interleaved(n_envs: int, workers: int) -> list[slice]:
+    """``n_envs`` envs in ``workers`` interleaved shares (share ``k``: envs ``k``, ``k + workers``,
+    ...; at least 1, at most one per env, sizes differing by at most one): the evaluator's layout,
+    whose first rows — where its last episodes go — then fall in different shares."""
+    workers = max(1, min(workers, n_envs))
+    return [slice(k, n_envs, workers) for k in range(workers)]
+
+
 def _await(conn, spin_s: float) -> None:
     """Return once ``conn`` has data or ``spin_s`` has passed (then the caller's recv blocks)."""
     if spin_s <= 0 or conn.poll(0):

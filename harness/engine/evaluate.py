@@ -150,7 +150,8 @@ def evaluate(victim: Victim, env_ref: EnvRef, *, episodes: int, eval_seed: int,
     try:
         episode_of = np.arange(n)  # which episode each worker runs; -1 = idle
         masked = isinstance(venv, BatchedVectorEnv)  # rows idle after the last episode is handed out do not step
-        info_names = tuple(filter(None, [_info_name(success_key)]))  # the one info value read here
+        success_name = _info_name(success_key)
+        info_names = (success_name,) if success_name else ()  # the one info value read here
         next_episode = n
         obs, _ = venv.reset(seed=[eval_seed + i for i in range(n)])
         if attack is not None:

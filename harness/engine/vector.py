@@ -70,8 +70,7 @@ class BatchedVectorEnv:
 
     def __init__(self, fns: list[Callable[[], gym.Env]], workers: int | None = None, in_process: bool = True):
         self.num_envs = len(fns)
-        shares = max(1, min(workers or default_workers(self.num_envs), self.num_envs))
-        self._slices = [slice(k, self.num_envs, shares) for k in range(shares)]
+        self._slices = workers_protocol.interleaved(self.num_envs, workers or default_workers(self.num_envs))
         context = multiprocessing.get_context("fork")
         self._conns, self._procs = [], []
         for part in self._slices[1 if in_process else 0:]:
