@@ -30,7 +30,7 @@ from harness.core.io import file_sha256
 from harness.core.protocol import Protocol
 from harness.pipeline.executor import run_jobs, save_run
 from harness.pipeline.runners import JobContext
-from harness.pipeline.specs import VictimRef, upstream_jobs, victim_cells
+from harness.pipeline.specs import VictimRef, unique_jobs, upstream_jobs, victim_cells
 from harness.sb3.victim import Victim, detect_algorithm, load_normalizer, parameter_digest, sb3_algorithm
 
 
@@ -133,8 +133,8 @@ def benchmark(policy: Any, scenario: str, attacks: str | list[str] = "random", *
                      command=f"harness.benchmark({name!r})", victims={vinfo["sha256"]: victim})
     ref = VictimRef(f"external:{name}", {}, vinfo)
     upstream = upstream_jobs(scenario, seed, budget, protocol, attacks_made)
-    jobs = list(upstream.jobs) + victim_cells(ref, scenario, budget, seed, protocol,
-                                              [(a, {}) for a in attack_ids], upstream)
+    jobs = unique_jobs(list(upstream.jobs) + victim_cells(ref, scenario, budget, seed, protocol,
+                                                          [(a, {}) for a in attack_ids], upstream))
     save_run(ctx, {"api": "harness.benchmark", "scenario": scenario, "attacks": attack_ids, "victim": vinfo,
                    "budget": budget, "seed": seed, "protocol": protocol.to_dict()}, jobs, executor)
     result = run_jobs(jobs, ctx, executor, echo, summary=False)

@@ -108,6 +108,21 @@ def test_every_job_key_is_its_spec_hash():
     assert kinds.count("unattacked") == 1 and kinds.count("target") == 1
 
 
+def test_a_repeated_id_or_a_second_spelling_of_one_cell_plans_each_job_once():
+    """``--seeds 0,0``, ``--defense ppo,ppo``, ``--attacks random,random`` or ``sa-rl`` beside
+    ``sa-rl[adversary_steps=N]`` at a budget of N steps: the plain request's jobs, in its order."""
+    from harness.configs import load_budget
+    from harness.core import registry
+
+    steps = registry.make_attack("sa-rl").adversary_budget(load_budget("smoke", "smoke")).adversary_steps
+    plain = plan(RunRequest((("ppo", {}),), (("random", {}), ("sa-rl", {})), ("smoke/point-reach",), "smoke"))
+    repeated = plan(RunRequest((("ppo", {}), ("ppo", {})),
+                               (("random", {}), ("sa-rl", {}), ("random", {}), ("sa-rl", {"adversary_steps": steps})),
+                               ("smoke/point-reach", "smoke/point-reach"), "smoke", seeds=(0, 0)))
+    assert [j.key for j in repeated] == [j.key for j in plain]
+    assert len(plain) == 5  # victim, clean, random, the sa-rl fit and its cell
+
+
 def test_imitation_steps_set_the_bia_generators_budget_only(monkeypatch):
     """budgets.toml's ``imitation_steps`` trains BIA's generator that long (its fit key and its
     recorded steps move); SA-RL and PA-AD keep ``adversary_steps``; absent, nothing moves."""

@@ -7,7 +7,7 @@ from typing import Any
 
 from harness.core import registry
 from harness.core.protocol import Protocol
-from harness.pipeline.specs import Job, VictimRef, upstream_jobs, victim_cells, victim_job
+from harness.pipeline.specs import Job, VictimRef, unique_jobs, upstream_jobs, victim_cells, victim_job
 
 
 @dataclasses.dataclass(frozen=True)
@@ -31,7 +31,8 @@ class RunRequest:
 
 def plan(request: RunRequest) -> list[Job]:
     """Jobs in dependency order: each scenario's target policy and demonstrations (if an
-    attack needs them), then each victim, its cells, and the adversaries they need."""
+    attack needs them), then each victim, its cells, and the adversaries they need; each job
+    once (:func:`unique_jobs`)."""
     jobs: list[Job] = []
     attacks = [registry.make_attack(a, **cfg) for a, cfg in request.attacks]
     for scenario_id in request.scenarios:
@@ -43,4 +44,4 @@ def plan(request: RunRequest) -> list[Job]:
                 jobs.append(train)
                 jobs.extend(victim_cells(VictimRef.trained(train), scenario_id, request.budget, seed,
                                          request.protocol, list(request.attacks), upstream))
-    return jobs
+    return unique_jobs(jobs)

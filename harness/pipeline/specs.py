@@ -40,6 +40,20 @@ class Job:
         return content_key({"job": self.kind, **self.spec})
 
 
+def unique_jobs(jobs: list[Job]) -> list[Job]:
+    """``jobs`` with each key once, where it first appears (so still in dependency order): a
+    repeated id (``--seeds 0,0``, ``--attacks random,random``) or two spellings of one cell
+    (``sa-rl`` and ``sa-rl[adversary_steps=N]`` under a budget that gives it N steps) plan one
+    job, not two that would each be run and counted."""
+    seen: set[str] = set()
+    out = []
+    for job in jobs:
+        if job.key not in seen:
+            seen.add(job.key)
+            out.append(job)
+    return out
+
+
 def variant_name(plugin_id: str, config: dict[str, Any]) -> str:
     """``tdrt`` or, with settings, ``tdrt[lam=0.1]`` (how tables and summaries name a variant)."""
     if not config:
