@@ -59,6 +59,22 @@ def test_the_executor_options_are_checked(bench):
     assert rc == 2 and "--ray-address needs --executor ray" in err
 
 
+@pytest.mark.timeout(120)  # ray.init alone retried such an address for minutes
+def test_a_ray_address_where_no_cluster_answers_is_a_clear_error(bench, monkeypatch):
+    pytest.importorskip("ray", reason="the Ray executor is the optional extra .[ray] (CI installs it)")
+    import socket
+
+    with socket.socket() as s:  # a port that was free a moment ago: nothing listens there
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    rc, _, err = bench("run", *GRID, "--executor", "ray", "--ray-address", f"127.0.0.1:{port}")
+    assert rc == 2 and f"--ray-address 127.0.0.1:{port}: no Ray cluster answers there" in err
+    assert "ray start --head" in err
+    monkeypatch.setenv("RAY_ADDRESS", f"ray://127.0.0.1:{port}")  # read as Ray reads it, when no option names one
+    rc, _, err = bench("run", *GRID, "--executor", "ray")
+    assert rc == 2 and f"RAY_ADDRESS=ray://127.0.0.1:{port}: no Ray cluster answers there" in err
+
+
 def test_two_processes_on_one_cache_build_each_artifact_once(tmp_path):
     args = ("run", "--defense", "ppo", "--attacks", "sa-rl", "--suite", "smoke", "--budget", "smoke",
             "--episodes", "2", "--no-progress", "--cache", str(tmp_path / "cache"))

@@ -97,7 +97,8 @@ def add_run_flags(p: argparse.ArgumentParser) -> None:
                    help="jobs at a time for local / ray (default: the cores this process may use, "
                         "or the Ray cluster's CPUs)")
     p.add_argument("--ray-address", default=None,
-                   help="join a running Ray cluster (e.g. auto, ray://head:10001); default: start a local one")
+                   help="join a running Ray cluster (e.g. auto, ray://head:10001); default: $RAY_ADDRESS, "
+                        "else start a local one for this run")
     p.add_argument("--dry-run", action="store_true", help="print the job graph and exit")
     p.add_argument("--zoo", default="default",
                    help="seed missing artifacts from this zoo folder ('none': never; default: the project's zoo/)")

@@ -20,7 +20,7 @@ import traceback
 from typing import Any, Callable, Iterable
 
 from harness.core.cores import machine_cores
-from harness.core.errors import BenchError, StorageError, UnsupportedError, storage_error
+from harness.core.errors import BenchError, ConfigError, StorageError, UnsupportedError, storage_error
 from harness.core.progress import duration as _duration
 from harness.pipeline.runners import JobContext, execute
 from harness.pipeline.specs import Job
@@ -226,9 +226,10 @@ class LocalBackend(Backend):
 
 
 class RayBackend(Backend):
-    """Ray tasks with CPU requests (:func:`job_cpus`).  ``address=None`` starts a local Ray
-    cluster of ``workers`` CPUs for this run; an address (``auto``, ``ray://host:10001``,
-    ``host:6379``) joins a running one, whose workers must see the same cache and results paths."""
+    """Ray tasks with CPU requests (:func:`job_cpus`).  An address (``auto``, ``ray://host:10001``,
+    ``host:6379``; else ``$RAY_ADDRESS``, as Ray reads it) joins a running cluster, whose workers
+    must see the same cache and results paths; with neither, a local Ray cluster of ``workers``
+    CPUs is started for this run."""
 
     def __init__(self, ctx: JobContext, workers: int | None, address: str | None):
         try:
@@ -240,8 +241,17 @@ class RayBackend(Backend):
         self.ray, self.ctx = ray, ctx
         self.started = not ray.is_initialized()
         if self.started:
-            ray.init(address=address, num_cpus=workers if address is None else None, include_dashboard=False,
-                     log_to_driver=False, configure_logging=False)
+            given = f"--ray-address {address}"
+            if not address and os.environ.get("RAY_ADDRESS"):
+                address = os.environ["RAY_ADDRESS"]
+                given = f"RAY_ADDRESS={address}"
+            if address:
+                check_ray_address(address, given)
+            try:
+                ray.init(address=address or "local", num_cpus=workers if address is None else None,
+                         include_dashboard=False, log_to_driver=False, configure_logging=False)
+            except ConnectionError as e:  # e.g. "auto" on a machine where no Ray cluster runs
+                raise ConfigError(f"{given}: {e}") from None
         cpus = int(ray.cluster_resources().get("CPU", 1))
         self.slots = min(workers, cpus) if workers else cpus
         self.cap = cpus
@@ -258,6 +268,29 @@ class RayBackend(Backend):
     def close(self) -> None:
         if self.started:
             self.ray.shutdown()
+
+
+RAY_CONNECT_TIMEOUT_S = 10.0
+"""Seconds :func:`check_ray_address` waits for a Ray head to accept a connection."""
+
+
+def check_ray_address(address: str, given: str = "") -> None:
+    """Raise :class:`ConfigError` when nothing accepts a connection at a ``host:port`` or
+    ``ray://host:port`` address: ``ray.init`` itself keeps retrying such an address for minutes
+    (Ray 2.61, a closed port on this machine: still retrying after 3 minutes), printing only its
+    own warnings.  Other forms (``auto``, a bare host) are left to Ray.  ``given``: how the user
+    gave it, for the message (default ``--ray-address ADDRESS``)."""
+    import socket
+
+    host, _, port = address.split("://", 1)[-1].rpartition(":")
+    if not host or not port.isdigit():
+        return
+    try:
+        socket.create_connection((host.strip("[]"), int(port)), timeout=RAY_CONNECT_TIMEOUT_S).close()
+    except OSError as e:
+        raise ConfigError(f"{given or '--ray-address ' + address}: no Ray cluster answers there "
+                          f"({e.strerror or e}); start its head with `ray start --head` and pass the address "
+                          "it prints, or `auto` on one of its nodes") from None
 
 
 def default_workers() -> int:
