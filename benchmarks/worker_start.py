@@ -38,12 +38,17 @@ def vec_env_start(scenario, start_method: str | None) -> float:
 
 
 def pool_start(context) -> float:
-    """Seconds until a pool of two workers has each imported the job runner and answered."""
-    from concurrent.futures import ProcessPoolExecutor
+    """Seconds until the local executor's pool of two workers has each imported the job runner
+    and answered."""
+    from harness.pipeline.pool import WorkerPool
 
     start = time.perf_counter()
-    with ProcessPoolExecutor(max_workers=2, mp_context=context) as pool:
-        list(pool.map(_job, range(2)))
+    pool = WorkerPool(2, context)
+    handles = [pool.submit(_job, i) for i in range(2)]
+    answered = 0
+    while answered < 2:
+        answered += len(pool.wait(handles))
+    pool.close()
     return time.perf_counter() - start
 
 

@@ -164,6 +164,66 @@ def test_a_failed_job_skips_its_dependents_and_the_others_finish(tmp_path, execu
     assert len(kinds) == 2  # ppo's clean and random cells ran
 
 
+KILLED_VICTIM = '''
+import os
+import signal
+
+from harness.core.registry import register_defense
+from harness.defenses.ppo import PPODefense
+
+
+class Killed(PPODefense):
+    def train(self, ctx):
+        os.kill(os.getpid(), signal.SIGKILL)  # as the out-of-memory killer ends a process
+
+
+register_defense("killed-test", f"{__name__}:Killed", "its process is killed in training",
+                 source="submissions/killed")
+'''
+
+
+@pytest.mark.parametrize("executor", ["local", "ray"])
+def test_a_job_whose_worker_process_is_killed_fails_alone(tmp_path, executor):
+    """A SIGKILLed worker (out of memory, a segfault) is its job's failure: the run goes on with a
+    fresh worker, the job's dependents are skipped and the others finish, exit 1."""
+    if executor == "ray":
+        pytest.importorskip("ray", reason="the Ray executor is the optional extra .[ray] (CI installs it)")
+    plugin = tmp_path / "submissions" / "killed" / "plugin.py"
+    plugin.parent.mkdir(parents=True)
+    plugin.write_text(KILLED_VICTIM)
+    proc = bench_cli("run", "--defense", "killed-test,ppo,tdrt", "--attacks", "random", "--suite", "smoke",
+                     "--budget", "smoke", "--episodes", "2", "--no-progress", "--executor", executor,
+                     "--workers", "2", cwd=tmp_path)
+    assert proc.returncode == 1, proc.stderr
+    assert "1 failed, 2 skipped" in proc.stderr, proc.stderr
+    expected = {"local": "WorkerDied: the job's worker process killed by SIGKILL",
+                "ray": "WorkerCrashedError: The worker died unexpectedly"}[executor]  # after Ray's retries
+    assert f"FAILED: train killed-test victim on smoke/point-reach (seed 0): {expected}" in proc.stderr
+    assert "Traceback" not in proc.stderr
+    assert len({r[0] for r in returns(tmp_path / "results")}) == 4  # ppo's and tdrt's clean and random cells
+
+
+def test_a_pool_worker_that_dies_fails_its_own_call_and_is_replaced():
+    from harness.core import workers
+    from harness.pipeline.pool import WorkerPool
+
+    pool = WorkerPool(2, workers.child_context())
+    try:
+        killed, other = pool.submit(signal.raise_signal, signal.SIGKILL), pool.submit(time.sleep, 0.5)
+        done = {}
+        while len(done) < 2:
+            done.update({handle: (result, died) for handle, result, died in pool.wait([killed, other])})
+        assert done[killed] == (None, "killed by SIGKILL (as the kernel's out-of-memory killer does)")
+        assert done[other] == (None, None)  # the other worker's call finished
+        exited, pid = pool.submit(os._exit, 3), pool.submit(os.getpid)  # two workers again
+        done = {}
+        while len(done) < 2:
+            done.update({handle: (result, died) for handle, result, died in pool.wait([exited, pid])})
+        assert done[exited] == (None, "exited with code 3") and isinstance(done[pid][0], int)
+    finally:
+        pool.close()
+
+
 def test_the_progress_line_counts_jobs_and_estimates_what_is_left():
     from harness.pipeline.executors import progress_line
 
@@ -240,10 +300,10 @@ def test_the_local_pool_server_started_early_serves_the_pool_with_its_imports_do
     the pool's workers fork from it with torch loaded."""
     code = textwrap.dedent("""
         import sys
-        from concurrent.futures import ProcessPoolExecutor
         from multiprocessing import forkserver
         from harness.core import workers
         from harness.pipeline.executors import POOL_PRELOAD, start_local_pool_server
+        from harness.pipeline.pool import WorkerPool
 
         def loaded():
             return "torch" in sys.modules
@@ -252,8 +312,10 @@ def test_the_local_pool_server_started_early_serves_the_pool_with_its_imports_do
             start_local_pool_server()
             assert forkserver._forkserver._forkserver_pid is not None  # running, this process went on
             assert "torch" not in sys.modules
-            with ProcessPoolExecutor(1, mp_context=workers.child_context(*POOL_PRELOAD)) as pool:
-                print("worker has torch:", pool.submit(loaded).result())
+            pool = WorkerPool(1, workers.child_context(*POOL_PRELOAD))
+            [(_, result, _)] = pool.wait([pool.submit(loaded)])
+            pool.close()
+            print("worker has torch:", result)
     """)
     script = tmp_path / "early.py"
     script.write_text(code)

@@ -201,28 +201,34 @@ class LocalBackend(Backend):
     simulators and third-party plugins its jobs need."""
 
     def __init__(self, ctx: JobContext, workers: int):
-        from concurrent.futures import ProcessPoolExecutor
-
         from harness.core import workers as workers_protocol
+        from harness.pipeline.pool import WorkerPool
 
         self.ctx, self.slots = ctx, workers
         self.threads = max(1, machine_cores() // workers)
-        self.pool = ProcessPoolExecutor(max_workers=workers,
-                                        mp_context=workers_protocol.child_context(*POOL_PRELOAD),
-                                        initializer=exit_with_parent, initargs=(os.getpid(),))
+        self.pool = WorkerPool(workers, workers_protocol.child_context(*POOL_PRELOAD),
+                               initializer=exit_with_parent, initargs=(os.getpid(),))
+        self.keys: dict[int, str] = {}
 
     def submit(self, job: Job):
-        return self.pool.submit(run_one, job, self.ctx, self.threads)
+        handle = self.pool.submit(run_one, job, self.ctx, self.threads)
+        self.keys[handle] = job.key
+        return handle
 
     def wait(self, handles):
-        from concurrent.futures import FIRST_COMPLETED
-        from concurrent.futures import wait as wait_futures
-
-        done, _ = wait_futures(handles, return_when=FIRST_COMPLETED)
-        return [(f, f.result()) for f in done]
+        """Outcomes of finished jobs; a job whose worker process died (a SIGKILL from the
+        out-of-memory killer, a segfault) failed, and only that job (:mod:`harness.pipeline.pool`)."""
+        finished = []
+        for handle, outcome, died in self.pool.wait(handles):
+            key = self.keys.pop(handle)
+            if died is not None:
+                error = f"WorkerDied: the job's worker process {died}"
+                outcome = Outcome(key, "failed", error=error, traceback=error + "\n", bench_error=True)
+            finished.append((handle, outcome))
+        return finished
 
     def close(self) -> None:
-        self.pool.shutdown(wait=True, cancel_futures=True)
+        self.pool.close()
 
 
 class RayBackend(Backend):
@@ -256,14 +262,29 @@ class RayBackend(Backend):
         self.slots = min(workers, cpus) if workers else cpus
         self.cap = cpus
         self.task = ray.remote(run_one)
+        self.keys: dict = {}
 
     def submit(self, job: Job):
         cpus = job_cpus(job, self.cap)
-        return self.task.options(num_cpus=cpus).remote(job, self.ctx, cpus)
+        handle = self.task.options(num_cpus=cpus).remote(job, self.ctx, cpus)
+        self.keys[handle] = job.key
+        return handle
 
     def wait(self, handles):
+        """Outcomes of finished tasks; a task that Ray itself failed (its worker died, after Ray's
+        retries; its node was lost) failed, and only that job."""
         ready, _ = self.ray.wait(handles, num_returns=1)
-        return [(h, self.ray.get(h)) for h in ready]
+        finished = []
+        for handle in ready:
+            key = self.keys.pop(handle)
+            try:
+                outcome = self.ray.get(handle)
+            except self.ray.exceptions.RayError as e:
+                first = next((line for line in str(e).splitlines() if line.strip()), "")
+                error = f"{type(e).__name__}: {first}"
+                outcome = Outcome(key, "failed", error=error, traceback=f"{error}\n\n{e}\n", bench_error=True)
+            finished.append((handle, outcome))
+        return finished
 
     def close(self) -> None:
         if self.started:
