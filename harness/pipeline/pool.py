@@ -37,18 +37,19 @@ def death(exitcode: int | None) -> str:
 
 
 def _serve(conn, initializer: Callable[..., None] | None, initargs: tuple) -> None:
-    """A worker: run each ``(function, args)`` received and send back what it returns."""
-    if initializer is not None:
-        initializer(*initargs)
-    while True:
-        try:
+    """A worker: run each ``(function, args)`` received and send back what it returns; Ctrl-C
+    (which reaches the workers with ``bench``) ends it quietly: ``bench`` says what to do."""
+    try:
+        if initializer is not None:
+            initializer(*initargs)
+        while True:
             message = conn.recv()
-        except EOFError:
-            return
-        if message is None:
-            return
-        function, args = message
-        conn.send(function(*args))
+            if message is None:
+                return
+            function, args = message
+            conn.send(function(*args))
+    except (EOFError, KeyboardInterrupt):
+        return
 
 
 class _Worker:
