@@ -41,6 +41,13 @@ class Outcome:
     storage: str | None = None  # the one-line StorageError of a full disk / unwritable folder
 
 
+def lost(key: str, error: str, details: str = "") -> Outcome:
+    """The outcome of a job whose process died under it: no traceback of its own, ``error`` says
+    what happened (``details``, if any, go to its failure file)."""
+    return Outcome(key, "failed", error=error, traceback=f"{error}\n" + (f"\n{details}\n" if details else ""),
+                   bench_error=True)
+
+
 def run_one(job: Job, ctx: JobContext, threads: int | None = None) -> Outcome:
     """Run one job and report, never raise (the worker function of every executor)."""
     if threads:
@@ -222,8 +229,7 @@ class LocalBackend(Backend):
         for handle, outcome, died in self.pool.wait(handles):
             key = self.keys.pop(handle)
             if died is not None:
-                error = f"WorkerDied: the job's worker process {died}"
-                outcome = Outcome(key, "failed", error=error, traceback=error + "\n", bench_error=True)
+                outcome = lost(key, f"WorkerDied: the job's worker process {died}")
             finished.append((handle, outcome))
         return finished
 
@@ -281,8 +287,7 @@ class RayBackend(Backend):
                 outcome = self.ray.get(handle)
             except self.ray.exceptions.RayError as e:
                 first = next((line for line in str(e).splitlines() if line.strip()), "")
-                error = f"{type(e).__name__}: {first}"
-                outcome = Outcome(key, "failed", error=error, traceback=f"{error}\n\n{e}\n", bench_error=True)
+                outcome = lost(key, f"{type(e).__name__}: {first}", str(e))
             finished.append((handle, outcome))
         return finished
 
