@@ -203,6 +203,37 @@ def test_a_job_whose_worker_process_is_killed_fails_alone(tmp_path, executor):
     assert len({r[0] for r in returns(tmp_path / "results")}) == 4  # ppo's and tdrt's clean and random cells
 
 
+FULL_DISK_VICTIM = '''
+import errno
+
+from harness.core.registry import register_defense
+from harness.defenses.ppo import PPODefense
+
+
+class FullDisk(PPODefense):
+    def train(self, ctx):
+        raise OSError(errno.ENOSPC, "No space left on device", str(ctx.out_dir))
+
+
+register_defense("full-disk-test", f"{__name__}:FullDisk", "its disk is full", source="submissions/full")
+'''
+
+
+def test_a_full_disk_ends_a_local_run_at_once_stopping_the_jobs_still_running(tmp_path):
+    """Every later job would fail too, so the run stops with one line and does not wait for the
+    other running job (a quick-budget training, ~15 s here), which resumes on the re-run."""
+    plugin = tmp_path / "submissions" / "full" / "plugin.py"
+    plugin.parent.mkdir(parents=True)
+    plugin.write_text(FULL_DISK_VICTIM)
+    proc = bench_cli("run", "--defense", "full-disk-test,ppo", "--reference", "none", "--attacks", "",
+                     "--scenarios", "smoke/point-reach", "--budget", "quick", "--episodes", "2", "--no-progress",
+                     "--executor", "local", "--workers", "2", "--cache", str(tmp_path / "cache"), cwd=tmp_path)
+    assert proc.returncode == 2, proc.stderr
+    assert "No space left on device" in proc.stderr.splitlines()[-1], proc.stderr
+    assert "train ppo victim on smoke/point-reach (seed 0) ... (started)" in proc.stderr
+    assert not list((tmp_path / "cache").glob("**/manifest.json"))  # it was stopped, not waited for
+
+
 def test_a_pool_worker_that_dies_fails_its_own_call_and_is_replaced():
     from harness.core import workers
     from harness.pipeline.pool import WorkerPool

@@ -97,7 +97,10 @@ class Backend:
 
     def wait(self, handles: Iterable[Any]) -> list[tuple[Any, Outcome]]: ...
 
-    def close(self) -> None: ...
+    def close(self, abort: bool = False) -> None:
+        """Release the workers; ``abort``: the run is ending on an error (a full disk, Ctrl-C), so
+        jobs still running are stopped rather than waited for — their artifacts are written
+        atomically and their trainings go on from their snapshots when the command is re-run."""
 
 
 def schedule(jobs: list[Job], backend: Backend, echo: Echo, report: Callable[[Job, Outcome], None],
@@ -108,6 +111,7 @@ def schedule(jobs: list[Job], backend: Backend, echo: Echo, report: Callable[[Jo
     start, ran = time.perf_counter(), []
     pending = list(jobs)
     running: dict[Any, Job] = {}
+    finished = False
     try:
         while pending or running:
             for job in list(pending):
@@ -138,8 +142,9 @@ def schedule(jobs: list[Job], backend: Backend, echo: Echo, report: Callable[[Jo
                 if parallel:
                     echo(progress_line(status, len(jobs), len(running), time.perf_counter() - start, ran,
                                        backend.slots))
+        finished = True
     finally:
-        backend.close()
+        backend.close(abort=not finished)
     return status
 
 
@@ -233,8 +238,8 @@ class LocalBackend(Backend):
             finished.append((handle, outcome))
         return finished
 
-    def close(self) -> None:
-        self.pool.close()
+    def close(self, abort: bool = False) -> None:
+        self.pool.close(abort=abort)
 
 
 class RayBackend(Backend):
@@ -291,7 +296,10 @@ class RayBackend(Backend):
             finished.append((handle, outcome))
         return finished
 
-    def close(self) -> None:
+    def close(self, abort: bool = False) -> None:
+        if abort:  # on a cluster that outlives this run, its tasks would go on training unattended
+            for handle in self.keys:
+                self.ray.cancel(handle, force=True)
         if self.started:
             self.ray.shutdown()
 

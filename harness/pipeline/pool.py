@@ -15,8 +15,12 @@ imported and built (simulators, the evaluator's env workers) for its next job.
 from __future__ import annotations
 
 import signal
+import time
 from multiprocessing.connection import wait
 from typing import Any, Callable
+
+ABORT_GRACE_S = 5.0
+"""Seconds an aborting pool lets its running calls end by themselves before it terminates them."""
 
 SIGNAL_HINTS = {signal.SIGKILL: "as the kernel's out-of-memory killer does", signal.SIGSEGV: "a crash in native code"}
 """What a worker's fatal signal most likely means, for the failure's message."""
@@ -38,7 +42,15 @@ def death(exitcode: int | None) -> str:
 
 def _serve(conn, initializer: Callable[..., None] | None, initargs: tuple) -> None:
     """A worker: run each ``(function, args)`` received and send back what it returns; Ctrl-C
-    (which reaches the workers with ``bench``) ends it quietly: ``bench`` says what to do."""
+    (which reaches the workers with ``bench``) ends it quietly: ``bench`` says what to do.  SIGTERM
+    (an aborting pool's :meth:`WorkerPool.close`) ends it as an exception does, so that what the
+    job holds is released (its env workers, its named semaphores: a killed process leaves those to
+    the resource tracker, which warns about them when ``bench`` exits)."""
+
+    def stop(signum, frame):
+        raise SystemExit(128 + signum)
+
+    signal.signal(signal.SIGTERM, stop)
     try:
         if initializer is not None:
             initializer(*initargs)
@@ -48,7 +60,7 @@ def _serve(conn, initializer: Callable[..., None] | None, initargs: tuple) -> No
                 return
             function, args = message
             conn.send(function(*args))
-    except (EOFError, KeyboardInterrupt):
+    except (EOFError, KeyboardInterrupt, SystemExit):
         return
 
 
@@ -85,12 +97,12 @@ class WorkerPool:
         worker.task = self._next
         return self._next
 
-    def wait(self, handles, replace: bool = True) -> list[tuple[int, Any, str | None]]:
+    def wait(self, handles, replace: bool = True, timeout: float | None = None) -> list[tuple[int, Any, str | None]]:
         wanted = set(handles)
         busy = [w for w in self._workers if w.task in wanted]
         if not busy:
             return []
-        wait([w.conn for w in busy] + [w.process.sentinel for w in busy])
+        wait([w.conn for w in busy] + [w.process.sentinel for w in busy], timeout)
         finished = []
         for w in busy:
             if w.conn.poll():
@@ -110,10 +122,17 @@ class WorkerPool:
                 self._workers.append(_Worker(self._context, self._initializer, self._initargs))
         return finished
 
-    def close(self, timeout: float = 10) -> None:
-        """Wait for the calls still running, then stop every worker (killing one that does not stop)."""
-        while any(w.task is not None for w in self._workers):
-            self.wait([w.task for w in self._workers if w.task is not None], replace=False)
+    def close(self, abort: bool = False, timeout: float = 10) -> None:
+        """Wait for the calls still running, then stop every worker, killing one that does not stop
+        within ``timeout`` seconds.  ``abort``: give running calls :data:`ABORT_GRACE_S` to end
+        (after Ctrl-C, which reaches the workers too, they are tidying up), then terminate them
+        (SIGTERM, then SIGKILL after ``timeout`` seconds)."""
+        if abort:
+            self._await_running(ABORT_GRACE_S)
+            self._signal_running("terminate")
+            self._await_running(timeout)
+            self._signal_running("kill")
+        self._await_running(None)
         for w in self._workers:
             try:
                 w.conn.send(None)
@@ -126,3 +145,20 @@ class WorkerPool:
                 w.process.join()
             w.conn.close()
         self._workers = []
+
+    def _running(self) -> list[int]:
+        return [w.task for w in self._workers if w.task is not None]
+
+    def _await_running(self, seconds: float | None) -> None:
+        """Return once no call runs, or after ``seconds`` (None: no limit); results are dropped."""
+        deadline = None if seconds is None else time.monotonic() + seconds
+        while self._running():
+            left = None if deadline is None else deadline - time.monotonic()
+            if left is not None and left <= 0:
+                return
+            self.wait(self._running(), replace=False, timeout=left)
+
+    def _signal_running(self, how: str) -> None:
+        for w in self._workers:
+            if w.task is not None:
+                getattr(w.process, how)()
