@@ -219,15 +219,18 @@ register_defense("full-disk-test", f"{__name__}:FullDisk", "its disk is full", s
 '''
 
 
-def test_a_full_disk_ends_a_local_run_at_once_stopping_the_jobs_still_running(tmp_path):
+@pytest.mark.parametrize("executor", ["local", "ray"])
+def test_a_full_disk_ends_a_run_at_once_stopping_the_jobs_still_running(tmp_path, executor):
     """Every later job would fail too, so the run stops with one line and does not wait for the
     other running job (a quick-budget training, ~15 s here), which resumes on the re-run."""
+    if executor == "ray":
+        pytest.importorskip("ray", reason="the Ray executor is the optional extra .[ray] (CI installs it)")
     plugin = tmp_path / "submissions" / "full" / "plugin.py"
     plugin.parent.mkdir(parents=True)
     plugin.write_text(FULL_DISK_VICTIM)
     proc = bench_cli("run", "--defense", "full-disk-test,ppo", "--reference", "none", "--attacks", "",
                      "--scenarios", "smoke/point-reach", "--budget", "quick", "--episodes", "2", "--no-progress",
-                     "--executor", "local", "--workers", "2", "--cache", str(tmp_path / "cache"), cwd=tmp_path)
+                     "--executor", executor, "--workers", "2", "--cache", str(tmp_path / "cache"), cwd=tmp_path)
     assert proc.returncode == 2, proc.stderr
     assert "No space left on device" in proc.stderr.splitlines()[-1], proc.stderr
     assert "train ppo victim on smoke/point-reach (seed 0) ... (started)" in proc.stderr
