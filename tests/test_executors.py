@@ -29,13 +29,25 @@ def bench_cli(*args: str, cwd: Path) -> subprocess.CompletedProcess:
     return subprocess.CompletedProcess(proc.args, proc.returncode, out, err)
 
 
+def write_plugin(tmp_path: Path, folder: str, code: str) -> None:
+    """A third-party plugin in ``tmp_path/submissions/<folder>/``, where a ``bench`` run there loads it."""
+    plugin = tmp_path / "submissions" / folder / "plugin.py"
+    plugin.parent.mkdir(parents=True)
+    plugin.write_text(code)
+
+
+def skip_without(executor: str) -> None:
+    if executor == "ray":
+        pytest.importorskip("ray", reason="the Ray executor is the optional extra .[ray] (CI installs it)")
+
+
 def returns(results: Path) -> list[tuple[str, int, float]]:
     episodes = load_episodes(results).sort_values(["key", "episode"])
     return list(zip(episodes["key"], episodes["episode"], episodes["return"]))
 
 
 def test_serial_local_and_ray_give_identical_records(tmp_path):
-    pytest.importorskip("ray", reason="the Ray executor is the optional extra .[ray] (CI installs it)")
+    skip_without("ray")
     runs = {}
     for executor in ("serial", "local", "ray"):
         folder = tmp_path / executor
@@ -61,7 +73,7 @@ def test_the_executor_options_are_checked(bench):
 
 @pytest.mark.timeout(120)  # ray.init alone retried such an address for minutes
 def test_a_ray_address_where_no_cluster_answers_is_a_clear_error(bench, monkeypatch):
-    pytest.importorskip("ray", reason="the Ray executor is the optional extra .[ray] (CI installs it)")
+    skip_without("ray")
     import socket
 
     with socket.socket() as s:  # a port that was free a moment ago: nothing listens there
@@ -151,9 +163,7 @@ register_defense("crash-test", f"{__name__}:Crash", "fails in training", source=
 
 @pytest.mark.parametrize("executor", ["serial", "local"])
 def test_a_failed_job_skips_its_dependents_and_the_others_finish(tmp_path, executor):
-    plugin = tmp_path / "submissions" / "crash" / "plugin.py"
-    plugin.parent.mkdir(parents=True)
-    plugin.write_text(CRASHING_VICTIM)
+    write_plugin(tmp_path, "crash", CRASHING_VICTIM)
     extra = () if executor == "serial" else ("--workers", "2")
     proc = bench_cli("run", "--defense", "crash-test,ppo", "--attacks", "random", "--suite", "smoke", "--budget",
                      "smoke", "--episodes", "2", "--no-progress", "--executor", executor, *extra, cwd=tmp_path)
@@ -186,11 +196,8 @@ register_defense("killed-test", f"{__name__}:Killed", "its process is killed in 
 def test_a_job_whose_worker_process_is_killed_fails_alone(tmp_path, executor):
     """A SIGKILLed worker (out of memory, a segfault) is its job's failure: the run goes on with a
     fresh worker, the job's dependents are skipped and the others finish, exit 1."""
-    if executor == "ray":
-        pytest.importorskip("ray", reason="the Ray executor is the optional extra .[ray] (CI installs it)")
-    plugin = tmp_path / "submissions" / "killed" / "plugin.py"
-    plugin.parent.mkdir(parents=True)
-    plugin.write_text(KILLED_VICTIM)
+    skip_without(executor)
+    write_plugin(tmp_path, "killed", KILLED_VICTIM)
     proc = bench_cli("run", "--defense", "killed-test,ppo,tdrt", "--attacks", "random", "--suite", "smoke",
                      "--budget", "smoke", "--episodes", "2", "--no-progress", "--executor", executor,
                      "--workers", "2", cwd=tmp_path)
@@ -223,11 +230,8 @@ register_defense("full-disk-test", f"{__name__}:FullDisk", "its disk is full", s
 def test_a_full_disk_ends_a_run_at_once_stopping_the_jobs_still_running(tmp_path, executor):
     """Every later job would fail too, so the run stops with one line and does not wait for the
     other running job (a quick-budget training, ~15 s here), which resumes on the re-run."""
-    if executor == "ray":
-        pytest.importorskip("ray", reason="the Ray executor is the optional extra .[ray] (CI installs it)")
-    plugin = tmp_path / "submissions" / "full" / "plugin.py"
-    plugin.parent.mkdir(parents=True)
-    plugin.write_text(FULL_DISK_VICTIM)
+    skip_without(executor)
+    write_plugin(tmp_path, "full", FULL_DISK_VICTIM)
     proc = bench_cli("run", "--defense", "full-disk-test,ppo", "--reference", "none", "--attacks", "",
                      "--scenarios", "smoke/point-reach", "--budget", "quick", "--episodes", "2", "--no-progress",
                      "--executor", executor, "--workers", "2", "--cache", str(tmp_path / "cache"), cwd=tmp_path)
