@@ -14,6 +14,7 @@ imported and built (simulators, the evaluator's env workers) for its next job.
 
 from __future__ import annotations
 
+import os
 import signal
 import time
 from multiprocessing.connection import wait
@@ -41,16 +42,11 @@ def death(exitcode: int | None) -> str:
 
 
 def _serve(conn, initializer: Callable[..., None] | None, initargs: tuple) -> None:
-    """A worker: run each ``(function, args)`` received and send back what it returns; Ctrl-C
-    (which reaches the workers with ``bench``) ends it quietly: ``bench`` says what to do.  SIGTERM
-    (an aborting pool's :meth:`WorkerPool.close`) ends it as an exception does, so that what the
-    job holds is released (its env workers, its named semaphores: a killed process leaves those to
-    the resource tracker, which warns about them when ``bench`` exits)."""
-
-    def stop(signum, frame):
-        raise SystemExit(128 + signum)
-
-    signal.signal(signal.SIGTERM, stop)
+    """A worker: run each ``(function, args)`` received and send back what it returns.  SIGINT —
+    Ctrl-C, which reaches the workers with ``bench``, or an aborting pool's
+    :meth:`WorkerPool.close` — ends it quietly, as an exception does, so that what the job holds
+    is released (its env workers; its named semaphores, which a killed process leaves to the
+    resource tracker, which warns about them when ``bench`` exits): ``bench`` says what to do."""
     try:
         if initializer is not None:
             initializer(*initargs)
@@ -60,7 +56,7 @@ def _serve(conn, initializer: Callable[..., None] | None, initargs: tuple) -> No
                 return
             function, args = message
             conn.send(function(*args))
-    except (EOFError, KeyboardInterrupt, SystemExit):
+    except (EOFError, KeyboardInterrupt):
         return
 
 
@@ -125,13 +121,13 @@ class WorkerPool:
     def close(self, abort: bool = False, timeout: float = 10) -> None:
         """Wait for the calls still running, then stop every worker, killing one that does not stop
         within ``timeout`` seconds.  ``abort``: give running calls :data:`ABORT_GRACE_S` to end
-        (after Ctrl-C, which reaches the workers too, they are tidying up), then terminate them
-        (SIGTERM, then SIGKILL after ``timeout`` seconds)."""
+        (after Ctrl-C, which reaches the workers too, they are tidying up), then interrupt them
+        (SIGINT), then kill those still running after ``timeout`` seconds."""
         if abort:
             self._await_running(ABORT_GRACE_S)
-            self._signal_running("terminate")
+            self._signal_running(signal.SIGINT)
             self._await_running(timeout)
-            self._signal_running("kill")
+            self._signal_running(signal.SIGKILL)
         self._await_running(None)
         for w in self._workers:
             try:
@@ -158,7 +154,10 @@ class WorkerPool:
                 return
             self.wait(self._running(), replace=False, timeout=left)
 
-    def _signal_running(self, how: str) -> None:
+    def _signal_running(self, sig: signal.Signals) -> None:
         for w in self._workers:
-            if w.task is not None:
-                getattr(w.process, how)()
+            if w.task is not None and w.process.pid is not None:
+                try:
+                    os.kill(w.process.pid, sig)
+                except ProcessLookupError:  # it has just ended
+                    pass
