@@ -212,6 +212,7 @@ def test_a_job_whose_worker_process_is_killed_fails_alone(tmp_path, executor):
 
 FULL_DISK_VICTIM = '''
 import errno
+import time
 
 from harness.core.registry import register_defense
 from harness.defenses.ppo import PPODefense
@@ -222,23 +223,32 @@ class FullDisk(PPODefense):
         raise OSError(errno.ENOSPC, "No space left on device", str(ctx.out_dir))
 
 
+class Slow(PPODefense):
+    def train(self, ctx):
+        time.sleep(600)  # a long training, still running when the disk is found full
+        return super().train(ctx)
+
+
 register_defense("full-disk-test", f"{__name__}:FullDisk", "its disk is full", source="submissions/full")
+register_defense("slow-test", f"{__name__}:Slow", "trains for ten minutes", source="submissions/full")
 '''
 
 
+@pytest.mark.timeout(300)  # waiting for the slow job would take 600 s
 @pytest.mark.parametrize("executor", ["local", "ray"])
 def test_a_full_disk_ends_a_run_at_once_stopping_the_jobs_still_running(tmp_path, executor):
     """Every later job would fail too, so the run stops with one line and does not wait for the
-    other running job (a quick-budget training, ~15 s here), which resumes on the re-run."""
+    other running job (a training that would take ten minutes), which resumes on the re-run."""
     skip_without(executor)
     write_plugin(tmp_path, "full", FULL_DISK_VICTIM)
-    proc = bench_cli("run", "--defense", "full-disk-test,ppo", "--reference", "none", "--attacks", "",
-                     "--scenarios", "smoke/point-reach", "--budget", "quick", "--episodes", "2", "--no-progress",
-                     "--executor", executor, "--workers", "2", "--cache", str(tmp_path / "cache"), cwd=tmp_path)
+    proc = bench_cli("run", "--defense", "full-disk-test,slow-test", "--reference", "none", "--attacks", "",
+                     "--scenarios", "smoke/point-reach", "--budget", "smoke", "--episodes", "2", "--no-progress",
+                     "--executor", executor, "--workers", "2", "--zoo", "none", "--cache", str(tmp_path / "cache"),
+                     cwd=tmp_path)
     assert proc.returncode == 2, proc.stderr
     assert "No space left on device" in proc.stderr.splitlines()[-1], proc.stderr
-    assert "train ppo victim on smoke/point-reach (seed 0) ... (started)" in proc.stderr
-    assert not list((tmp_path / "cache").glob("**/manifest.json"))  # it was stopped, not waited for
+    assert "train slow-test victim on smoke/point-reach (seed 0) ... (started)" in proc.stderr
+    assert not list((tmp_path / "cache").glob("**/manifest.json"))
 
 
 def test_a_pool_worker_that_dies_fails_its_own_call_and_is_replaced():
