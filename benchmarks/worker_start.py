@@ -44,11 +44,9 @@ def pool_start(context) -> float:
 
     start = time.perf_counter()
     pool = WorkerPool(2, context)
-    handles = [pool.submit(_job, i) for i in range(2)]
-    answered = 0
-    while answered < 2:
-        answered += len(pool.wait(handles))
-    pool.close()
+    for i in range(2):
+        pool.submit(_job, i)
+    pool.close()  # waits for both calls, then stops the workers
     return time.perf_counter() - start
 
 

@@ -63,9 +63,11 @@ def _deterministic_mean_action(policy) -> Callable[[np.ndarray], np.ndarray] | N
         return None
     obs_shape, act_shape = policy.observation_space.shape, policy.action_space.shape
     low, high = policy.action_space.low, policy.action_space.high
-    # np.clip of the float32 mean keeps float32 only for float32 bounds: clamp those in torch
-    bounds = (torch.as_tensor(low), torch.as_tensor(high)) if low.dtype == high.dtype == np.float32 else None
     device = policy.device  # a loaded victim stays where it is; SB3's property walks the parameters
+    # np.clip of the float32 mean keeps float32 only for float32 bounds: clamp those in torch, on
+    # the mean's device
+    bounds = (torch.as_tensor(low, device=device), torch.as_tensor(high, device=device)) \
+        if low.dtype == high.dtype == np.float32 else None
     on_cpu = device.type == "cpu"
     linear, flatten = torch.nn.functional.linear, len(obs_shape) > 1
 
