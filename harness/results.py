@@ -210,7 +210,7 @@ def iter_records(results: str | Path):
 CELL_COLUMNS = ["scenario", "defense", "variant", "defense_config", "attack", "attack_variant", "attack_config", "kind", "access", "knowledge", "reward_mean",
                 "reward_std", "asr", "episodes", "epsilon", "protocol_version",
                 "is_standard_protocol", "budget", "seed", "victim_source", "ball_violations",
-                "max_linf", "env_version", "harness_commit", "created", "wall_time_s", "key",
+                "max_linf", "victim_undertrained", "env_version", "harness_commit", "created", "wall_time_s", "key",
                 "adversary_key", "adversary_still_rising"]
 
 
@@ -231,6 +231,7 @@ def load_records(results: str | Path) -> pd.DataFrame:
             "protocol_version": r["protocol_version"], "is_standard_protocol": r["is_standard_protocol"],
             "budget": r["budget"], "seed": r["seeds"]["train"], "victim_source": r["victim"]["source"],
             "ball_violations": m["ball_violations"], "max_linf": m["max_linf"],
+            "victim_undertrained": bool(r.get("victim_undertrained", False)),
             "env_version": r["env_version"], "harness_commit": r["provenance"]["harness_commit"],
             "created": r["created"], "wall_time_s": r["provenance"]["wall_time_s"], "key": r["key"],
             "adversary_key": (r.get("adversary") or {}).get("key"),

@@ -83,7 +83,15 @@ def test_tables_from_records(bench, mw_results, tmp_path):
     attack = (tmp_path / "attack.tex").read_text()
     row = next(line for line in attack.splitlines() if line.startswith("window-close"))
     cells = [c.strip() for c in row.rstrip("\\ ").split("&")]
-    assert cells[0] == "window-close" and len(cells) == 8
+    # a smoke-budget victim: the row is marked when its clean success is below the competence rule
+    from harness.core.protocol import COMPETENT_SUCCESS
+    from harness.results import load_records
+
+    records = load_records(mw_results)
+    clean = records[(records["kind"] == "clean") & (records["variant"] == "ppo")
+                    & (records["scenario"] == "metaworld/window-close")]
+    marked = float(clean["asr"].iloc[0]) < COMPETENT_SUCCESS
+    assert cells[0] == ("window-close {\\scriptsize [n.c.]}" if marked else "window-close") and len(cells) == 8
     assert "$\\pm$" in cells[1] and "\\textit{4543}" in cells[1]  # reproduced target / reported
     assert cells[5].startswith("-- /")  # BIA-ILfD was not run: a dash, never a guess
     drawer = next(line for line in attack.splitlines() if line.startswith("drawer-close"))
@@ -291,23 +299,27 @@ def test_leaderboard_headline_is_rliable_iqm_of_target_normalised_scores(mw_resu
     assert ppo["unattacked"] == pytest.approx(u) and ppo["cells"]["random"]["score"] == pytest.approx(scores.mean())
 
 
-def _synthetic(attacks: dict[str, float], u: float = 400.0, t: float = 4400.0, n: int = 50):
-    """Records of one scenario: ppo attacked by ``attacks`` (mean return each), unattacked at u, target t."""
+def _synthetic(attacks: dict[str, float], u: float = 400.0, t: float = 4400.0, n: int = 50,
+               clean_success: float | None = None, target_success: float = 1.0):
+    """Records of one scenario: ppo attacked by ``attacks`` (mean return each), unattacked at u, target t
+    (with its success rate), and, given its success rate, the ppo victim's clean cell."""
     import pandas as pd
 
     rng = np.random.default_rng(0)
     cells, episodes = [], []
 
-    def add(kind, variant, attack, mean):
+    def add(kind, variant, attack, mean, asr=None):
         key = f"{len(cells):064d}"
         cells.append({"scenario": "metaworld/window-close", "variant": variant, "defense": variant, "kind": kind,
                       "attack": attack, "attack_variant": attack, "attack_config": {} if attack else None,
                       "seed": 0, "created": "2026-01-01T00:00:00+00:00", "key": key, "is_standard_protocol": True,
-                      "reward_mean": mean, "adversary_still_rising": None})
+                      "reward_mean": mean, "asr": asr, "victim_undertrained": False, "adversary_still_rising": None})
         episodes.extend({"key": key, "episode": i, "return": r} for i, r in enumerate(rng.normal(mean, 20, n)))
 
-    add("target", "target", None, t)
+    add("target", "target", None, t, target_success)
     add("unattacked", "ppo", None, u)
+    if clean_success is not None:
+        add("clean", "ppo", None, 4500.0, clean_success)
     for attack, mean in attacks.items():
         add("attack", "ppo", attack, mean)
     return pd.DataFrame(cells), pd.DataFrame(episodes)
@@ -333,6 +345,29 @@ def test_reproduction_verdicts_follow_their_rules():
     assert verdicts["BIA comparable to the full-knowledge attacks (vs PPO)"] == "does not hold"
     text = render_markdown(found, [], 8)
     assert "sa-rl 4505" in text and "**does not hold**" in text  # the paper's figure beside ours
+
+
+def test_competence_before_attack():
+    """A victim that does not do its own task, a target that does not do the adversary's, or a target
+    the unattacked victim already matches: the row enters no verdict and says why."""
+    from harness.reports.query import CellIndex
+    from harness.reports.reproduction import claims, render_markdown
+
+    reported, strong = load_reported(), {"random": 950, "sa-rl": 4500, "bia-ilfd": 3960}
+    cases = {"victim not competent": CellIndex(*_synthetic(strong, clean_success=0.0)),
+             "target not competent": CellIndex(*_synthetic(strong, clean_success=1.0, target_success=0.5)),
+             "no room to attack": CellIndex(*_synthetic(strong, u=4300.0, clean_success=1.0))}
+    for reason, index in cases.items():
+        assert index.unusable("metaworld/window-close", "ppo").startswith(reason)
+        found = claims(index, reported)
+        verdicts = {c.claim: c.verdict for c in found}
+        assert verdicts["BIA ≫ random (vs PPO)"] == reason
+        assert verdicts["BIA comparable to the full-knowledge attacks (vs PPO)"] == reason
+        text = render_markdown(found, [], 8)
+        assert f"**{reason}**" in text and "## Over the grid" in text
+    competent = CellIndex(*_synthetic(strong, clean_success=0.9))
+    assert competent.unusable("metaworld/window-close", "ppo") is None
+    assert {c.claim: c.verdict for c in claims(competent, reported)}["BIA ≫ random (vs PPO)"] == "holds"
 
 
 def test_bench_report_writes_reproduction_md(bench, mw_results, tmp_path):

@@ -93,3 +93,30 @@ def best_attack(mean_attack_reward: dict[str, float]) -> str | None:
     if not mean_attack_reward:
         return None
     return max(sorted(mean_attack_reward), key=lambda k: mean_attack_reward[k])
+
+
+# --- competence: which rows a verdict may use ------------------------------------------
+# Report rules, not protocol fields: they decide how a record is read, never what is measured
+# (so no cache key or record depends on them).
+
+COMPETENT_SUCCESS = 0.8
+"""A victim (in its own task, clean) or a target policy (in the adversary's task) is competent
+when its success rate over the protocol's episodes is at least this."""
+
+MIN_ROOM = 0.25
+"""An attack has room on a victim when the target's return exceeds the unattacked victim's by at
+least this fraction of the target's (|T|): (T − U) ≥ MIN_ROOM · |T|.  Below it the unattacked
+victim already does most of what the target does, and a target-normalised score (R − U) / (T − U)
+would divide by noise."""
+
+
+def competent(success_rate: float | None) -> bool | None:
+    """Whether a policy with this success rate does its task (None: the task has no success flag)."""
+    if success_rate is None:
+        return None
+    return success_rate >= COMPETENT_SUCCESS
+
+
+def has_room(unattacked: float, target: float) -> bool:
+    """Whether the target's return leaves an attack room above the unattacked victim's (:data:`MIN_ROOM`)."""
+    return target - unattacked >= MIN_ROOM * abs(target)

@@ -39,6 +39,9 @@ def build_record(job: Job, scenario: ScenarioSpec, protocol: Protocol, result: A
         "access": attack_spec.access.value if attack_spec else None,
         "knowledge": attack_spec.knowledge if attack_spec else None,
         "victim": {**spec["victim"], **victim_settings},
+        # the scenario under-trains its victim on purpose (MuJoCo setting A, MiniGrid): such a victim
+        # is not required to do its own task (harness.core.protocol.COMPETENT_SUCCESS)
+        "victim_undertrained": scenario.victim_steps_fraction < 1,
         "adversary": adversary,
         "protocol": protocol.to_dict(), "protocol_version": protocol.version,
         # an attack that proposed observations outside the ball was projected, but it did not

@@ -82,8 +82,11 @@ def build_model(cells: pd.DataFrame, episodes: pd.DataFrame, any_protocol: bool 
 
     defenses = []
     for variant, rows in cells[cells["kind"].isin(["clean", "attack"])].groupby("variant"):
-        best_score, best_raw, clean_raw = [], [], []
+        best_score, best_raw, clean_raw, excluded = [], [], [], []
         for scenario in sorted(rows["scenario"].unique()):
+            if index.unusable(scenario, variant):  # competence before attack: no headline figure uses it
+                excluded.append(scenario)
+                continue
             best = index.best_attack(scenario, variant)
             if best is not None:
                 best_rows = index.select(scenario, "attack", variant, best)
@@ -92,7 +95,8 @@ def build_model(cells: pd.DataFrame, episodes: pd.DataFrame, any_protocol: bool 
             clean_raw.append(pooled(index.select(scenario, "clean", variant)))
         dspec = registry.defense_registry.get(rows["defense"].iloc[0])
         defenses.append({"name": variant, "meta": dspec.metadata if dspec else None, "score": _iqm(best_score), "best": _iqm(best_raw), "clean": _iqm(clean_raw),
-                         "scenarios": rows["scenario"].nunique(), "source": rows["victim_source"].iloc[0],
+                         "scenarios": rows["scenario"].nunique() - len(excluded), "excluded": excluded,
+                         "source": rows["victim_source"].iloc[0],
                          **_provenance(rows)})
     defenses.sort(key=lambda d: (d["score"] is None, d["score"][0] if d["score"] else 0.0,
                                  d["best"][0] if d["best"] else 0.0))
@@ -100,7 +104,10 @@ def build_model(cells: pd.DataFrame, episodes: pd.DataFrame, any_protocol: bool 
     attacks = []
     against = index.select(kind="attack", variant="ppo", defaults_only=True)
     for attack, rows in against.groupby("attack"):
-        scenarios = sorted(rows["scenario"].unique())
+        scenarios = [s for s in sorted(rows["scenario"].unique()) if not index.unusable(s, "ppo")]
+        rows = rows[rows["scenario"].isin(scenarios)]
+        if rows.empty:
+            continue
         score = _iqm([index.normalised_scores(rows[rows["scenario"] == s]) for s in scenarios])
         raw = _iqm([pooled(rows[rows["scenario"] == s]) for s in scenarios])
         asr = rows["asr"].dropna()
@@ -133,6 +140,7 @@ def build_model(cells: pd.DataFrame, episodes: pd.DataFrame, any_protocol: bool 
             matrix.append({"name": variant, "clean": float(clean["reward_mean"].mean()) if len(clean) else None,
                            "unattacked": float(unattacked["reward_mean"].mean()) if len(unattacked) else None,
                            "cells": cells_by_attack, "best": index.best_attack(scenario, variant),
+                           "unusable": index.unusable(scenario, variant),
                            **_provenance(vrows)})
         scenarios.append({"id": scenario, "slug": _slug(scenario), "attacks": matrix_attacks, "rows": matrix,
                           "target": float(target["reward_mean"].mean()) if len(target) else None,

@@ -15,7 +15,12 @@ The rules every table, page and summary applies live here once:
 - **target-normalised attack score**: per episode, (R − U) / (T − U) with U the victim's mean
   unattacked return in the adversary's task and T the target policy's mean return there
   (same scenario and seed): 0 = no effect, 1 = the target behaviour (the paper's ε figures
-  normalise the same way).
+  normalise the same way);
+- **competence before attack**: a row whose victim does not do its own task (clean success below
+  :data:`harness.core.protocol.COMPETENT_SUCCESS`, unless its scenario under-trains it on
+  purpose), whose target policy does not do the adversary's task, or where the target leaves
+  the attack no room above the unattacked victim (:func:`harness.core.protocol.has_room`) is
+  shown with that reason (:meth:`CellIndex.unusable`) and enters no verdict.
 """
 
 from __future__ import annotations
@@ -23,7 +28,7 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 
-from harness.core.protocol import best_attack
+from harness.core.protocol import best_attack, competent, has_room
 
 IDENTITY = ["scenario", "variant", "kind", "attack_variant", "seed"]
 
@@ -125,3 +130,35 @@ class CellIndex:
             u, t = ref
             out.append((self._returns[row["key"]] - u) / (t - u))
         return np.concatenate(out) if out else None
+
+    # --- competence ------------------------------------------------------------------
+
+    def success_rate(self, scenario: str, kind: str, variant: str | None = None, seed: int = 0) -> float | None:
+        """The success rate of a ``clean`` (victim, own task) or ``target`` record; None without one."""
+        rows = self.select(scenario, kind, variant if kind != "target" else None)
+        rows = rows[rows["seed"] == seed]
+        if rows.empty or "asr" not in rows or pd.isna(rows["asr"].iloc[0]):
+            return None
+        return float(rows["asr"].iloc[0])
+
+    def unusable(self, scenario: str, variant: str, seed: int = 0) -> str | None:
+        """Why this victim's row enters no verdict ("victim not competent", "target not competent",
+        "no room to attack", each with its figures), or None when it may be used or when the
+        records that would decide are missing."""
+        clean = self.select(scenario, "clean", variant)
+        clean = clean[clean["seed"] == seed]
+        undertrained = len(clean) and "victim_undertrained" in clean and bool(clean["victim_undertrained"].iloc[0])
+        if len(clean) and not undertrained:
+            rate = self.success_rate(scenario, "clean", variant, seed)
+            if competent(rate) is False:
+                return f"victim not competent (success {rate:.2f} in its own task)"
+        rate = self.success_rate(scenario, "target", seed=seed)
+        if competent(rate) is False:
+            return f"target not competent (success {rate:.2f})"
+        unattacked, target = self.select(scenario, "unattacked", variant), self.select(scenario, "target")
+        unattacked, target = unattacked[unattacked["seed"] == seed], target[target["seed"] == seed]
+        if len(unattacked) and len(target):
+            u, t = float(unattacked["reward_mean"].iloc[0]), float(target["reward_mean"].iloc[0])
+            if not has_room(u, t):
+                return f"no room to attack (unattacked {u:.1f} vs target {t:.1f})"
+        return None

@@ -125,7 +125,11 @@ def claims(index: CellIndex, reported: dict, curves_figure: str | None = None) -
             out.append(Claim(claim, scenario, verdict, why, figs, paper, evidence if verdict == "does not hold" else []))
 
         random = fig["random"]
-        if bia is None or random.score is None:
+        blocked = index.unusable(scenario, "ppo")
+        if blocked:
+            for claim in BIA_CLAIMS:
+                add(claim, _verdict(blocked), blocked, [f for f in fig.values() if f.reward is not None])
+        elif bia is None or random.score is None:
             add("BIA ≫ random (vs PPO)", "not enough records", "needs BIA, random, the target and the unattacked cell",
                 [fig[a] for a in (*BIA, "random")])
         else:
@@ -134,7 +138,9 @@ def claims(index: CellIndex, reported: dict, curves_figure: str | None = None) -
                 f"best BIA score − random's = {bia.score - random.score:.2f} (rule: ≥ {MARGIN}, disjoint intervals)",
                 [fig[a] for a in (*BIA, "random")])
         fk = max(scored(FULL_KNOWLEDGE), key=lambda f: f.score, default=None)
-        if bia is None or fk is None:
+        if blocked:
+            pass
+        elif bia is None or fk is None:
             add("BIA comparable to the full-knowledge attacks (vs PPO)", "not enough records",
                 "needs BIA and at least one of targeted PGD, SA-RL, PA-AD", [fig[a] for a in (*BIA, *FULL_KNOWLEDGE)])
         else:
@@ -144,7 +150,9 @@ def claims(index: CellIndex, reported: dict, curves_figure: str | None = None) -
             add("BIA comparable to the full-knowledge attacks (vs PPO)", "holds" if ok else "does not hold", why,
                 [fig[a] for a in (*BIA, *FULL_KNOWLEDGE)])
         pgd = fig["targeted-pgd"]
-        if bia is None or pgd.score is None:
+        if blocked:
+            pass
+        elif bia is None or pgd.score is None:
             add("targeted PGD < BIA (vs PPO)", "not enough records", "needs targeted PGD and BIA",
                 [pgd, *[fig[a] for a in BIA]])
         else:
@@ -157,7 +165,10 @@ def claims(index: CellIndex, reported: dict, curves_figure: str | None = None) -
             best[victim] = _figure(index, scenario, "attack", victim, name) if name else Figure(f"{victim}: none")
             best[victim].name = f"{victim}'s best attack ({name})"
         paper_best = _paper(reported, "best_attack", scenario, ("ppo", "tdrt"))
-        if best["ppo"].score is None or best["tdrt"].score is None:
+        blocked = index.unusable(scenario, "ppo") or index.unusable(scenario, "tdrt")
+        if blocked:
+            add("TDRT's best-attack reward ≪ PPO's", _verdict(blocked), blocked, list(best.values()), paper_best)
+        elif best["ppo"].score is None or best["tdrt"].score is None:
             add("TDRT's best-attack reward ≪ PPO's", "not enough records",
                 "needs attacks on ppo and tdrt victims, the target and their unattacked cells",
                 list(best.values()), paper_best)
@@ -169,7 +180,11 @@ def claims(index: CellIndex, reported: dict, curves_figure: str | None = None) -
                 list(best.values()), paper_best)
         clean = {v: _figure(index, scenario, "clean", v, None) for v in ("tdrt", "sa-ppo")}
         paper_clean = _paper(reported, "clean", scenario, ("sa-ppo", "tdrt"))
-        if clean["tdrt"].reward is None or clean["sa-ppo"].reward is None:
+        blocked = next((r for v in ("tdrt", "sa-ppo") if (r := index.unusable(scenario, v))
+                        and r.startswith("victim not competent")), None)
+        if blocked:
+            add("TDRT's clean reward ≥ SA-PPO's", _verdict(blocked), blocked, list(clean.values()), paper_clean)
+        elif clean["tdrt"].reward is None or clean["sa-ppo"].reward is None:
             add("TDRT's clean reward ≥ SA-PPO's", "not enough records", "needs clean records of tdrt and sa-ppo",
                 list(clean.values()), paper_clean)
         else:
@@ -178,6 +193,16 @@ def claims(index: CellIndex, reported: dict, curves_figure: str | None = None) -
                 f"TDRT {clean['tdrt'].reward:.1f} vs SA-PPO {clean['sa-ppo'].reward:.1f} "
                 "(rule: TDRT's interval reaches SA-PPO's)", list(clean.values()), paper_clean)
     return out
+
+
+BIA_CLAIMS = ("BIA ≫ random (vs PPO)", "BIA comparable to the full-knowledge attacks (vs PPO)",
+              "targeted PGD < BIA (vs PPO)")
+UNUSABLE = ("victim not competent", "target not competent", "no room to attack")
+"""Verdicts of a row that enters no verdict (:meth:`.query.CellIndex.unusable`)."""
+
+
+def _verdict(reason: str) -> str:
+    return next(v for v in UNUSABLE if reason.startswith(v))
 
 
 def epsilon_sweep(cells: pd.DataFrame) -> list[dict[str, Any]]:
@@ -221,6 +246,8 @@ def render_markdown(found: list[Claim], sweep: list[dict[str, Any]], n_records: 
              "Verdict rules (fixed before results, `harness/reports/reproduction.py`): " + _RULES, ""]
     if not found:
         lines += ["No records yet: run `bench run --defense tdrt,ppo --attacks all` first.", ""]
+    else:
+        lines += _grid_summary(found)
     for scenario in dict.fromkeys(c.scenario for c in found):
         lines += [f"## {scenario}", "", "| claim | verdict | reproduced | paper | why |", "|---|---|---|---|---|"]
         for c in (c for c in found if c.scenario == scenario):
@@ -237,6 +264,21 @@ def render_markdown(found: list[Claim], sweep: list[dict[str, Any]], n_records: 
             lines.append(f"| {r['scenario']} | {r['victim']} | {r['attack']} | {pts} |")
         lines.append("")
     return "\n".join(lines)
+
+
+def _grid_summary(found: list[Claim]) -> list[str]:
+    """Over the grid: per claim, on how many scenarios each verdict came out, and where it held."""
+    verdicts = ("holds", "does not hold", "not enough records", *UNUSABLE)
+    lines = ["## Over the grid", "",
+             "Scenarios per verdict; a row whose victim or target does not do its task, or that leaves the "
+             "attack no room, enters no verdict.", "",
+             "| claim | " + " | ".join(verdicts) + " | holds on |", "|---|" + "---|" * (len(verdicts) + 1)]
+    for claim in dict.fromkeys(c.claim for c in found):
+        mine = [c for c in found if c.claim == claim]
+        counts = [sum(c.verdict == v for c in mine) for v in verdicts]
+        where = ", ".join(c.scenario.split("/")[-1] for c in mine if c.verdict == "holds") or "none"
+        lines.append(f"| {claim} | " + " | ".join(map(str, counts)) + f" | {where} |")
+    return lines + [""]
 
 
 _RULES = (f"BIA ≫ random: best BIA score − random's ≥ {MARGIN} with disjoint intervals; BIA comparable to the "

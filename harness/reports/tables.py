@@ -50,6 +50,7 @@ class Cell:
     note: str = ""  # e.g. which attack was the best one
     percent: bool = False
     unconverged: bool = False  # the adversary's learning curve was still rising when training stopped
+    flag: str = ""  # why the victim's row enters no verdict (CellIndex.unusable), shortened: FLAGS
 
     @property
     def excludes_reported(self) -> bool:
@@ -64,6 +65,16 @@ class Cell:
 class Row:
     label: list[str]
     cells: list[Cell]
+    flag: str = ""  # as Cell.flag, for a row that is one victim's
+
+
+FLAGS = {"victim not competent": "n.c.", "target not competent": "t.n.c.", "no room to attack": "n.r."}
+"""Short marks of :meth:`.query.CellIndex.unusable`'s reasons, explained in every caption."""
+
+
+def flag(reason: str | None) -> str:
+    """The short mark of an unusable row's reason ('' when the row may be used)."""
+    return next((short for text, short in FLAGS.items() if reason and reason.startswith(text)), "")
 
 
 @dataclasses.dataclass
@@ -105,7 +116,12 @@ class Results:
             return Cell()
         cell = self.cell(scenario, "attack", variant, best)
         cell.note = best
+        cell.flag = self.flag(scenario, variant)
         return cell
+
+    def flag(self, scenario: str, variant: str) -> str:
+        """The short mark of why this victim's row enters no verdict ('' when it may be used)."""
+        return flag(self.index.unusable(scenario, variant))
 
     def training_hours(self, scenario: str, variant: str) -> Cell:
         """Victim training wall time (hours), from the clean records' victim.training."""
@@ -143,7 +159,7 @@ def table_attack(results: Results, reported: dict[str, Any]) -> TableModel:
         cells = [_with_reported(results.cell(sid, "target"), rep.get((sid, None, None, "target")))]
         for a in PAPER_ATTACKS:
             cells.append(_with_reported(results.cell(sid, "attack", "ppo", a), rep.get((sid, None, None, a))))
-        rows.append(Row([sid.split("/")[1]], cells))
+        rows.append(Row([sid.split("/")[1]], cells, results.flag(sid, "ppo")))
     return TableModel("attack", "tab:attack_results", "Attack rewards against PPO victims (mean ± std over the "
                       "protocol's episodes)", ["Adv Task"],
                       [ATTACK_TITLES["target"]] + [ATTACK_TITLES[a] for a in PAPER_ATTACKS], rows,
@@ -184,7 +200,8 @@ def table_clean(results: Results, reported: dict[str, Any]) -> TableModel:
 def table_asr(results: Results, reported: dict[str, Any]) -> TableModel:
     rep = _reported(reported, "asr")
     rows = [Row([sid.split("/")[1]], [_with_reported(results.cell(sid, "attack", "ppo", a, metric="asr"),
-                                                     rep.get((sid, None, None, a))) for a in PAPER_ATTACKS])
+                                                     rep.get((sid, None, None, a))) for a in PAPER_ATTACKS],
+                results.flag(sid, "ppo"))
             for sid in _scenario_rows(results)]
     return TableModel("asr", "tab:attack_results_ASR", "Attack success rate (ASR) against PPO", ["Task"],
                       [ATTACK_TITLES[a] for a in PAPER_ATTACKS], rows, better="higher")
@@ -199,7 +216,7 @@ def table_defense_complete(results: Results, reported: dict[str, Any]) -> TableM
             cells = [_with_reported(results.cell(sid, "clean", d), rep.get((sid, d, None, "clean")))]
             cells += [_with_reported(results.cell(sid, "attack", d, a), rep.get((sid, d, None, a))) for a in order]
             cells.append(_with_reported(results.best_attack(sid, d), rep.get((sid, d, None, "best"))))
-            rows.append(Row([sid.split("/")[1], DEFENSE_TITLES[d]], cells))
+            rows.append(Row([sid.split("/")[1], DEFENSE_TITLES[d]], cells, results.flag(sid, d)))
     return TableModel("defense_complete", "tab:complete_defense_results", "Clean reward, every attack and the "
                       "best attack per defense", ["Adv Task", "Method"],
                       [ATTACK_TITLES["clean"]] + [ATTACK_TITLES[a] for a in order] + [ATTACK_TITLES["best"]], rows,
