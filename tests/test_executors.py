@@ -277,7 +277,8 @@ def test_the_progress_line_counts_jobs_and_estimates_what_is_left():
 
     status = {"a": "done", "b": "cached", "c": "failed", "d": "skipped"}
     line = progress_line(status, total=10, running=2, elapsed=75, ran=[30.0, 90.0], slots=2)
-    assert "2 done · 2 running · 2 failed · 4 left · 1m15s elapsed, ~3m00s left" in line  # 60 s × 6 / 2
+    assert ("2 of 10 done (1 in earlier runs) · 2 running · 2 failed · 4 left · 1m15s elapsed, ~3m00s left"
+            in line)  # 60 s × 6 / 2
     assert "left" not in progress_line({"a": "done"}, 1, 0, 5, [5.0], 1).split("elapsed")[1]
 
 

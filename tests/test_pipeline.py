@@ -60,6 +60,21 @@ def test_dry_run_prints_graph_and_writes_nothing(bench, tmp_path):
     assert not any((tmp_path / "cache").rglob("*.zip"))
 
 
+def test_dry_run_estimates_the_cost_from_what_earlier_runs_measured(bench, tmp_path):
+    """Before anything ran there is nothing to estimate from; after a run, the same plan for a new
+    seed is costed from that run's wall times (its trainings' and evaluations')."""
+    rc, out, _ = bench(*SMOKE_RUN, "--dry-run", "--zoo", "none")
+    assert rc == 0 and "no measurement" in out and "train_victim ppo smoke ×1" in out
+    assert bench(*SMOKE_RUN)[0] == 0
+    rc, out, _ = bench(*SMOKE_RUN, "--dry-run")
+    assert rc == 0 and "nothing to compute" in out
+    rc, out, _ = bench(*SMOKE_RUN, "--dry-run", "--seeds", "1")
+    assert rc == 0 and "no measurement" not in out, out
+    line = next(x for x in out.splitlines() if x.strip().startswith("train_victim"))
+    assert float(line.split()[-2]) > 0  # CPU time from the measured training
+    assert "total" in out and "wall" in out
+
+
 def test_corrupted_artifact_is_detected_and_recomputed(bench, tmp_path):
     assert bench(*SMOKE_RUN)[0] == 0
     (model,) = (tmp_path / "cache").rglob("model.zip")

@@ -44,7 +44,9 @@ def execute(config: RunConfig) -> int:
         print(f"note: protocol overridden ({protocol.deviations()}); records will say they are not protocol "
               f"{protocol.version}", file=sys.stderr)
     if config.dry_run:
-        print(describe(plan(config.request), ctx))
+        jobs = plan(config.request)
+        print(describe(jobs, ctx))
+        print(dry_run_estimate(jobs, ctx, config))
         return 0
     result = run(config.request, ctx, executor=config.executor, workers=config.workers,
                  address=config.ray_address)
@@ -57,6 +59,23 @@ def execute(config: RunConfig) -> int:
               + "; ".join(j.label for j in result.failed), file=sys.stderr)
         return 1
     return 0
+
+
+def dry_run_estimate(jobs, ctx, config: RunConfig) -> str:
+    """The cost of the jobs a run would compute (not cached, not in the zoo), from stored wall times."""
+    from harness.core.cores import machine_cores
+    from harness.pipeline.estimate import Measurements, estimate
+    from harness.pipeline.runners import _zoo, is_done
+
+    zoo = _zoo(ctx)
+    entries = zoo.entries() if zoo is not None else {}
+    todo = [j for j in jobs if not is_done(j, ctx, repair=False) and not (j.kind != "evaluate" and j.key in entries)]
+    if not todo:
+        return "nothing to compute: every job is cached or in the zoo"
+    cores = machine_cores()
+    workers = 1 if config.executor == "serial" else (config.workers or cores)
+    measured = Measurements.gather(ctx.store_root, zoo.root if zoo is not None else None, config.results)
+    return estimate(todo, measured, min(workers, len(todo)), cores).text()
 
 
 def main(args: argparse.Namespace) -> int:

@@ -150,12 +150,16 @@ def schedule(jobs: list[Job], backend: Backend, echo: Echo, report: Callable[[Jo
 
 def progress_line(status: dict[str, str], total: int, running: int, elapsed: float, ran: list[float],
                   slots: int) -> str:
-    """``jobs: 5 done · 2 running · 0 failed · 7 left · 3m10s elapsed, ~6m left`` (one line per event,
-    readable in a log file).  The estimate: the mean time of the jobs run so far, per slot."""
+    """``jobs: 5 of 14 done (3 in earlier runs) · 2 running · 0 failed · 7 left · 3m10s elapsed, ~6m left``
+    (one line per event, readable in a log file): "done" counts the planned jobs finished in this run
+    or found done from earlier ones (cached, or in the zoo), so a resumed grid shows how far it is.
+    The estimate: the mean time of the jobs run so far, per slot."""
     finished = sum(v in ("done", "cached", "zoo") for v in status.values())
+    earlier = sum(v in ("cached", "zoo") for v in status.values())
     failed = sum(v in ("failed", "skipped") for v in status.values())
     left = total - finished - failed - running
-    line = f"        jobs: {finished} done · {running} running · {failed} failed · {left} left · {_duration(elapsed)} elapsed"
+    line = (f"        jobs: {finished} of {total} done ({earlier} in earlier runs) · {running} running · "
+            f"{failed} failed · {left} left · {_duration(elapsed)} elapsed")
     if ran and (left or running):
         line += f", ~{_duration(sum(ran) / len(ran) * (left + running) / max(1, slots))} left"
     return line

@@ -112,11 +112,14 @@ class ArtifactStore:
         final.parent.mkdir(parents=True, exist_ok=True)
         tmp = Path(tempfile.mkdtemp(dir=final.parent, prefix=f".tmp-{key[:12]}-{os.getpid()}-"))
         try:
+            start = time.perf_counter()
             extra = fn(tmp) or {}
+            seconds = time.perf_counter() - start
             files = {p.relative_to(tmp).as_posix(): file_sha256(p)
                      for p in sorted(tmp.rglob("*")) if p.is_file()}
             built = {"harness_commit": harness_commit(),
-                     "created": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds")}
+                     "created": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
+                     "seconds": seconds}
             atomic_write_json(tmp / MANIFEST, {"key": key, "files": files, "meta": meta, "result": extra,
                                                "built": built})
             self.discard(key)

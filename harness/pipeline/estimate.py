@@ -1,0 +1,170 @@
+"""What a planned run will cost, estimated from what earlier runs measured (``bench run --dry-run``).
+
+Every built artifact keeps its job's spec and wall time (the cache's and the zoo's manifests:
+``result.train_wall_time_s`` for trainings, ``built.seconds`` for the rest) and every record its
+evaluation's wall time (``provenance.wall_time_s``).  A job to run is matched to those
+measurements by its *cost class* — job kind, the plugin that does the work (defense, attack,
+``target``, ``demos``, or the evaluated cell's kind) and the scenario family — and the class's
+seconds per unit of work (training steps, or episodes) are scaled to the job's size: the median
+over the measurements, so one run on a loaded machine does not decide it.  A class with no
+measurement falls back to the same kind and family under any plugin (marked approximate), else
+it is counted as unmeasured and named.
+
+The figures are wall seconds on the machine (and at the load) where they were measured; a job
+keeps its share of the cores (:mod:`harness.core.cores`), so CPU time is its wall time × the cores
+per job, and the run's wall time is the total spread over the jobs that run at a time.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import re
+import statistics
+from pathlib import Path
+from typing import Any, Iterable
+
+from harness.pipeline.specs import Job
+
+_ON = re.compile(r" on (\S+)")
+
+
+def family(scenario: str | None) -> str:
+    """The cost family of a scenario id: its suite prefix, RGB MiniGrid apart (a CNN)."""
+    if not scenario:
+        return "?"
+    prefix = scenario.split("/")[0]
+    return f"{prefix}-rgb" if scenario.endswith("-rgb") else prefix
+
+
+def cost_class(kind: str, spec: dict[str, Any], label: str = "") -> tuple[tuple[str, str, str], float]:
+    """``((job kind, plugin, family), units of work)`` of a job from its spec (or an artifact's meta)."""
+    match = _ON.search(label)
+    fam = family(spec.get("scenario") or (match.group(1) if match else None))
+    budget = spec.get("budget") if isinstance(spec.get("budget"), dict) else {}
+    if kind == "train_victim":
+        return (kind, str(spec.get("defense")), fam), float(budget.get("victim_steps") or 1)
+    if kind == "train_target":
+        return (kind, "target", fam), float(budget.get("target_steps") or 1)
+    if kind == "fit_adversary":
+        return (kind, str(spec.get("attack")), fam), float(spec.get("adversary_steps") or 1)
+    if kind == "collect_demos":
+        return (kind, "demos", fam), float(spec.get("episodes") or 1)
+    episodes = (spec.get("protocol") or {}).get("episodes") or 50
+    return (kind, str(spec.get("attack") or spec.get("kind")), fam), float(episodes)
+
+
+@dataclasses.dataclass
+class Measurements:
+    """Seconds per unit of work, per cost class, from a cache, a zoo and a results folder."""
+
+    rates: dict[tuple[str, str, str], list[float]] = dataclasses.field(default_factory=dict)
+
+    def add(self, kind: str, spec: dict[str, Any], label: str, seconds: float | None) -> None:
+        if not seconds or seconds <= 0:
+            return
+        cls, units = cost_class(kind, spec, label)
+        self.rates.setdefault(cls, []).append(seconds / units)
+
+    def add_manifest(self, manifest: dict[str, Any]) -> None:
+        meta = manifest.get("meta") or {}
+        result = manifest.get("result") or {}
+        built = manifest.get("built")
+        seconds = result.get("train_wall_time_s") or (built.get("seconds") if isinstance(built, dict) else None)
+        kind = manifest.get("job") or meta.get("job")
+        if kind:
+            self.add(kind, meta, manifest.get("label", ""), seconds)
+
+    def rate(self, cls: tuple[str, str, str]) -> tuple[float, bool] | None:
+        """(median seconds per unit, exact class?) or None when nothing comparable was measured."""
+        if cls in self.rates:
+            return statistics.median(self.rates[cls]), True
+        near = [r for (kind, _, fam), rates in self.rates.items() if kind == cls[0] and fam == cls[2] for r in rates]
+        return (statistics.median(near), False) if near else None
+
+    @classmethod
+    def gather(cls, cache: str | Path | None, zoo: str | Path | None, results: str | Path | None) -> "Measurements":
+        out = cls()
+        for root in (cache,):
+            for path in Path(root).glob("*/*/manifest.json") if root and Path(root).is_dir() else ():
+                out.add_manifest(_read(path) or {})
+        zoo_manifest = _read(Path(zoo) / "manifest.json") if zoo and Path(zoo).is_dir() else None
+        for entry in (zoo_manifest or {}).get("artifacts", []) if isinstance(zoo_manifest, dict) else []:
+            out.add_manifest(entry)
+        records = Path(results) / "records" if results else None
+        for path in records.glob("*.json") if records and records.is_dir() else ():
+            record = _read(path) or {}
+            spec = record.get("config") or {}
+            out.add("evaluate", spec, "", (record.get("provenance") or {}).get("wall_time_s"))
+        return out
+
+
+def _read(path: Path) -> Any:
+    try:
+        return json.loads(path.read_text())
+    except (OSError, ValueError):
+        return None
+
+
+@dataclasses.dataclass
+class Estimate:
+    per_kind: dict[str, float]  # job kind -> wall seconds of its jobs, one after another
+    counts: dict[str, int]
+    unmeasured: dict[str, int]  # "kind plugin family" -> jobs with no measurement
+    approximate: dict[str, int]  # likewise, estimated from another plugin of the same kind and family
+    cores_per_job: int
+    workers: int
+
+    @property
+    def wall_s(self) -> float:
+        return sum(self.per_kind.values()) / max(1, self.workers)
+
+    def cpu_hours(self, seconds: float) -> float:
+        return seconds * self.cores_per_job / 3600
+
+    def text(self) -> str:
+        lines = [f"estimated cost of the {sum(self.counts.values())} job(s) to run ({self.workers} at a time, "
+                 f"{self.cores_per_job} core(s) each; from the wall times measured in this cache, the zoo and "
+                 "the results):"]
+        for kind, seconds in sorted(self.per_kind.items(), key=lambda kv: -kv[1]):
+            lines.append(f"  {kind:<14} {self.counts[kind]:>4} job(s)  {_cpu(self.cpu_hours(seconds))}")
+        lines.append(f"  total                    {_cpu(self.cpu_hours(sum(self.per_kind.values())))}, "
+                     f"~{_hours(self.wall_s)} wall")
+        if self.approximate:
+            lines.append("  approximate (no measurement of the plugin; another plugin of the same job kind and family): "
+                         + ", ".join(f"{c} ×{n}" for c, n in sorted(self.approximate.items())))
+        if self.unmeasured:
+            lines.append("  no measurement (not in the totals): "
+                         + ", ".join(f"{c} ×{n}" for c, n in sorted(self.unmeasured.items())))
+        return "\n".join(lines)
+
+
+def _cpu(hours: float) -> str:
+    return f"{hours:7.2f} CPU-h" if hours >= 0.1 else f"{hours * 60:7.2f} CPU-min"
+
+
+def _hours(seconds: float) -> str:
+    return f"{seconds / 3600:.1f} h" if seconds >= 3600 else f"{seconds / 60:.1f} min"
+
+
+def estimate(jobs: Iterable[Job], measured: Measurements, workers: int, cores: int) -> Estimate:
+    """The cost of running ``jobs`` (those not yet done) with ``workers`` jobs at a time on ``cores``."""
+    per_kind: dict[str, float] = {}
+    counts: dict[str, int] = {}
+    unmeasured: dict[str, int] = {}
+    approximate: dict[str, int] = {}
+    for job in jobs:
+        cls, units = cost_class(job.kind, job.spec, job.label)
+        counts[job.kind] = counts.get(job.kind, 0) + 1
+        per_kind.setdefault(job.kind, 0.0)
+        found = measured.rate(cls)
+        name = " ".join(cls)
+        if found is None:
+            unmeasured[name] = unmeasured.get(name, 0) + 1
+            continue
+        rate, exact = found
+        if not exact:
+            approximate[name] = approximate.get(name, 0) + 1
+        per_kind[job.kind] += rate * units
+    workers = max(1, workers)
+    return Estimate(per_kind, counts, unmeasured, approximate, max(1, cores // workers), workers)
