@@ -260,3 +260,27 @@ def test_an_adversary_steps_setting_reuses_the_adversary_trained_at_that_budget(
     assert fits["tdrt"].key == "ffdfdbc11d90cfc20d5744521b29f318a35e054b8cb9f9a55636f378895d9474"
     cells = [j for j in plan(request) if j.kind == "evaluate" and j.spec.get("attack") == "sa-rl"]
     assert all("adversary_steps=1000000" in j.label for j in cells)  # the cell keeps its own name
+
+
+def test_a_task_recipe_moves_only_the_keys_of_what_trains_on_that_task(monkeypatch):
+    """``ppo.toml``'s ``[task.drawer-open]`` applies wherever drawer-open is trained: the victim of
+    metaworld/drawer-close and the target of metaworld/drawer-open; every other key stays."""
+    import copy
+
+    import harness.configs as configs
+    from harness.core.protocol import Protocol
+    from harness.pipeline.specs import target_job, victim_job
+
+    def keys():
+        return {s: (victim_job("ppo", {}, s, "quick", 0, Protocol()).key, target_job(s, "quick", 0, Protocol()).key)
+                for s in ("metaworld/drawer-close", "metaworld/drawer-open", "metaworld/window-close")}
+
+    before = keys()
+    table = copy.deepcopy(configs._load("ppo"))
+    table.setdefault("task", {})["drawer-open"] = {"log_std_init": 0.0}
+    real = configs._load
+    monkeypatch.setattr(configs, "_load", lambda name: table if name == "ppo" else real(name))
+    after = keys()
+    changed = {s: (b[0] != a[0], b[1] != a[1]) for (s, b), a in zip(before.items(), after.values())}
+    assert changed == {"metaworld/drawer-close": (True, False), "metaworld/drawer-open": (False, True),
+                       "metaworld/window-close": (False, False)}

@@ -69,6 +69,12 @@ def hyperparameters(algo: str, family: str) -> dict[str, Any]:
     return merged
 
 
+def task_hyperparameters(algo: str, task: str | None) -> dict[str, Any]:
+    """``[task.<task>]`` of ``algo``'s table: a recipe for one task (e.g. a Meta-World task) over its
+    family's, for the tasks that the family recipe does not learn; empty for every other task."""
+    return dict(_load(algo).get("task", {}).get(task, {})) if task else {}
+
+
 def smoothing_defaults() -> dict[str, Any]:
     """Default TDRT / SA-PPO regulariser settings (``smoothing.toml`` [default])."""
     return dict(_load("smoothing")["default"])

@@ -19,9 +19,9 @@ from stable_baselines3.common.vec_env import VecEnv
 from harness.core.errors import ConfigError
 from harness.core.protocol import Protocol
 from harness.core.seeding import seed_everything
-from harness.core.specs import ScenarioSpec
+from harness.core.specs import EnvRef, ScenarioSpec
 from harness.defenses.base import Defense, TrainContext
-from harness.sb3.build import check_ppo_overrides, make_train_venv, ppo_hyperparameters, ppo_kwargs
+from harness.sb3.build import check_ppo_overrides, make_train_venv, ppo_hyperparameters, ppo_kwargs, trained_task
 from harness.sb3.normalization import FlooredVecNormalize, ObsNormalizer
 from harness.sb3.checkpoint import Checkpoint
 from harness.sb3.progress import TqdmCallback
@@ -45,8 +45,11 @@ class PPODefense(Defense):
         """Defense-specific config keys (besides ``ppo``, which overrides hyperparameters)."""
         return set()
 
-    def hyperparameters(self, scenario: ScenarioSpec) -> dict[str, Any]:
-        return ppo_hyperparameters(scenario.family, self.config.get("ppo", {}))
+    def hyperparameters(self, scenario: ScenarioSpec, env: EnvRef | None = None) -> dict[str, Any]:
+        """The PPO recipe for training on ``env`` (default: the scenario's victim task): its family's,
+        its task's table if ``ppo.toml`` has one, then this defense's ``ppo`` setting."""
+        return ppo_hyperparameters(scenario.family, self.config.get("ppo", {}),
+                                   trained_task(env or scenario.victim_env))
 
     def cache_config(self, scenario: ScenarioSpec) -> dict[str, Any]:
         return {**self.config, "ppo": self.hyperparameters(scenario)}
@@ -64,7 +67,7 @@ class PPODefense(Defense):
 
     def train(self, ctx: TrainContext) -> dict[str, Any]:
         seed_everything(ctx.seed)
-        hp = self.hyperparameters(ctx.scenario)
+        hp = self.hyperparameters(ctx.scenario, ctx.env_ref)
         venv = make_train_venv(ctx.scenario, hp["n_envs"], ctx.seed, ctx.env_ref)
         normalize = hp["norm_obs"] and not ctx.scenario.image_obs
         if normalize or hp["norm_reward"]:

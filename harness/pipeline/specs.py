@@ -108,7 +108,7 @@ def target_job(scenario_id: str, budget: str, seed: int, protocol: Protocol) -> 
     env = scenario.target_env or scenario.adversary_env
     spec = {
         "scenario": scenario_id, "env_version": scenario.env_version, "target_env": env.to_dict(),
-        "resolved_config": registry.make_defense("ppo").cache_config(scenario),
+        "resolved_config": {"ppo": registry.make_defense("ppo").hyperparameters(scenario, env)},
         "budget": {"name": budget, "target_steps": load_budget(budget, scenario.family).target_steps},
         "seed": seed, "protocol": _training_protocol(protocol),
     }

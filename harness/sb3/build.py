@@ -14,7 +14,7 @@ import torch
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv
 
-from harness.configs import hyperparameters
+from harness.configs import hyperparameters, task_hyperparameters
 from harness.core.cores import default_workers
 from harness.core.specs import EnvRef, ScenarioSpec
 from harness.sb3.batched import BatchedSubprocVecEnv
@@ -65,12 +65,20 @@ def check_ppo_overrides(overrides: Any, where: str = "ppo") -> None:
             raise ConfigError(f"{where}.{key}: {value!r} is not a valid value (ppo.toml default: {default!r})")
 
 
-def ppo_hyperparameters(family: str, overrides: dict[str, Any] | None = None) -> dict[str, Any]:
-    """``ppo.toml`` for a scenario family (falling back to ``[default]``), with overrides."""
+def ppo_hyperparameters(family: str, overrides: dict[str, Any] | None = None, task: str | None = None) -> dict[str, Any]:
+    """``ppo.toml`` for a scenario family (falling back to ``[default]``), then its ``[task.<task>]``
+    table for the task trained on (if any), then ``overrides``."""
     check_ppo_overrides(overrides or {})
     hp = hyperparameters("ppo", family)
+    hp.update(task_hyperparameters("ppo", task))
     hp.update(overrides or {})
     return hp
+
+
+def trained_task(env: EnvRef) -> str | None:
+    """The task an env reference trains on, as ``ppo.toml``'s ``[task.<name>]`` tables name it (a
+    Meta-World task such as ``drawer-open``); None for an env without one."""
+    return dict(env.kwargs).get("task")
 
 
 def policy_kwargs(hp: dict[str, Any], action_space: gym.Space) -> dict[str, Any]:
