@@ -24,19 +24,23 @@ $(STAMP): pyproject.toml
 	touch $(STAMP)
 
 # The main job: train (or reuse) a TDRT-PPO victim on Meta-World window-open, attack it with
-# every attack in window-close, write records, then the tables and the leaderboard.
+# every attack in window-close, write records to results/, then its tables, report and
+# leaderboard under results/ (the committed ones, tables/generated/ and leaderboard/, are the
+# published grid's: `bench publish`).
 DEFENSE ?= tdrt
 demo: venv
 	$(BIN)/bench run --defense $(DEFENSE) --attacks all --budget quick
-	$(BIN)/bench tables
-	$(BIN)/bench report
-	$(BIN)/bench leaderboard
+	$(BIN)/bench tables --results results --out results/tables
+	$(BIN)/bench report --results results --out results/REPRODUCTION.md
+	$(BIN)/bench leaderboard --results results --out results/leaderboard
 
-# The default test run: the layering contract (import-linter), then real envs and real SB3 at
-# tiny budgets (a few minutes).
+# The default test run: the layering contract (import-linter), the submissions, the published
+# grid (its records checked, its pages regenerated and compared), then real envs and real SB3
+# at tiny budgets (a few minutes).
 test: venv
 	$(BIN)/lint-imports --no-cache
 	$(BIN)/bench submission validate submissions/*
+	$(BIN)/bench publish --check
 	$(BIN)/python -m pytest -q
 
 # Tests that train at more than a smoke budget (minutes each).

@@ -29,9 +29,22 @@ def checked(args: argparse.Namespace):
     return record_checks(artifact_check(ArtifactStore(args.cache), Zoo()))
 
 
+PUBLISHED_DIR = "published"
+"""The committed grid's results folder (harness.reports.publish.PUBLISHED)."""
+RESULTS_HELP = ("results folder to read (default: published, the grid's committed records; "
+                "`bench run` writes to results)")
+
+
 def add_parsers(sub) -> None:
+    pb = sub.add_parser("publish", help="regenerate the committed tables, report and leaderboard from the "
+                                        "published records (--check: fail if they are out of date)")
+    pb.add_argument("--results", default=PUBLISHED_DIR, help="the published records (default: published)")
+    pb.add_argument("--check", action="store_true",
+                    help="check the records and that every generated file is what they give; change nothing")
+    pb.set_defaults(handler=publish)
+
     tb = sub.add_parser("tables", help="render the paper's tables (LaTeX) and figures from records")
-    tb.add_argument("--results", default="results")
+    tb.add_argument("--results", default=PUBLISHED_DIR, help=RESULTS_HELP)
     tb.add_argument("--out", default="tables/generated", help="output folder (default: tables/generated)")
     tb.add_argument("--show", choices=["reproduced", "reported", "both"], default="both")
     tb.add_argument("--cache", default=None, metavar="DIR", help=CACHE_HELP)
@@ -40,7 +53,7 @@ def add_parsers(sub) -> None:
     tb.set_defaults(handler=tables)
 
     lb = sub.add_parser("leaderboard", help="build the static leaderboard site from records")
-    lb.add_argument("--results", default="results")
+    lb.add_argument("--results", default=PUBLISHED_DIR, help=RESULTS_HELP)
     lb.add_argument("--out", default="leaderboard", help="output folder (default: leaderboard)")
     lb.add_argument("--cache", default=None, metavar="DIR", help=CACHE_HELP)
     lb.add_argument("--budget", default=None, help=BUDGET_HELP)
@@ -48,7 +61,7 @@ def add_parsers(sub) -> None:
     lb.set_defaults(handler=leaderboard)
 
     rp = sub.add_parser("report", help="the paper's claims reproduced or not (tables/generated/REPRODUCTION.md)")
-    rp.add_argument("--results", default="results")
+    rp.add_argument("--results", default=PUBLISHED_DIR, help=RESULTS_HELP)
     rp.add_argument("--out", default="tables/generated/REPRODUCTION.md")
     rp.add_argument("--cache", default=None, metavar="DIR", help=CACHE_HELP)
     rp.add_argument("--budget", default=None, help=BUDGET_HELP)
@@ -126,4 +139,34 @@ def report(args: argparse.Namespace) -> int:
     results = existing_results(args.results)
     with checked(args), one_budget(args, results):
         print(write_report(results, args.out, args.any_protocol))
+    return 0
+
+
+def publish(args: argparse.Namespace) -> int:
+    import sys
+
+    from harness.reports.publish import LEADERBOARD, TABLES, check_records, generate, stale
+
+    results = existing_results(args.results)
+    problems = check_records(results)
+    if args.check:
+        problems += stale(results, TABLES, LEADERBOARD)
+        for line in problems:
+            print(f"bench: {line}", file=sys.stderr)
+        if problems:
+            print(f"bench: error: {len(problems)} problem(s) in the published grid", file=sys.stderr)
+            return 1
+        print(f"published grid: records valid and {TABLES}/, {LEADERBOARD}/ up to date")
+        return 0
+    if problems:
+        for line in problems:
+            print(f"bench: {line}", file=sys.stderr)
+        print(f"bench: error: {len(problems)} bad record(s) in {results}; nothing generated", file=sys.stderr)
+        return 1
+    import shutil
+
+    for folder in (TABLES, LEADERBOARD):  # nothing stale survives: both are generated whole
+        shutil.rmtree(folder, ignore_errors=True)
+    for path in generate(results, TABLES, LEADERBOARD):
+        print(path)
     return 0

@@ -1,0 +1,77 @@
+"""The published grid: committed records, and the pages generated from them, kept in step.
+
+``published/records/`` holds the records the project ships (protocol v1, the quick budget);
+``tables/generated/`` (the paper's tables, their figures, ``REPRODUCTION.md``) and
+``leaderboard/`` are generated from them and committed beside them, so a fresh clone shows the
+results without running anything.  :func:`check` regenerates everything into a temporary folder
+and names every file that differs from what is committed, after checking each record
+(:func:`check_records`): ``make test`` runs it, so a record, a template or a report rule cannot
+change without its pages.  Generation is deterministic: pages show what the records say
+(their commits and dates), never when or where they were generated.
+"""
+
+from __future__ import annotations
+
+import filecmp
+import tempfile
+from pathlib import Path
+
+PUBLISHED = Path("published")
+"""The committed results folder (relative to the checkout's root, where ``bench`` is run)."""
+TABLES = Path("tables/generated")
+LEADERBOARD = Path("leaderboard")
+
+
+def generate(results: Path, tables: Path, leaderboard: Path) -> list[Path]:
+    """Write the tables, figures, reproduction report and leaderboard of ``results``."""
+    from harness.reports.leaderboard import write_leaderboard
+    from harness.reports.plots import write_plots
+    from harness.reports.reproduction import write_report
+    from harness.reports.tables import write_tables
+
+    written = write_tables(results, tables)
+    written += write_plots(results, tables / "figures")
+    written.append(write_report(results, tables / "REPRODUCTION.md"))
+    written.append(write_leaderboard(results, leaderboard))
+    return written
+
+
+def check_records(results: Path) -> list[str]:
+    """Every problem of the committed records: unreadable, not schema v1, metrics that are not
+    their episodes', or a protocol-v1 claim that does not hold (one line each)."""
+    import json
+
+    from harness.core.errors import InvalidRecord
+    from harness.results import RECORDS_DIR, protocol_claim_problems, read_record
+
+    problems = []
+    for path in sorted((results / RECORDS_DIR).glob("*.json")):
+        try:
+            record = read_record(path)
+        except (OSError, json.JSONDecodeError, InvalidRecord) as e:
+            problems.append(f"{path}: {e}")
+            continue
+        if not record.get("is_standard_protocol"):
+            problems.append(f"{path}: not a protocol-v1 record (the published grid holds only those)")
+        for problem in protocol_claim_problems(record):
+            problems.append(f"{path}: {problem}")
+    return problems
+
+
+def _files(root: Path) -> set[Path]:
+    return {p.relative_to(root) for p in root.rglob("*") if p.is_file()} if root.is_dir() else set()
+
+
+def stale(results: Path, tables: Path, leaderboard: Path) -> list[str]:
+    """The generated files that differ from a fresh generation (missing, extra or changed)."""
+    out = []
+    with tempfile.TemporaryDirectory() as tmp:
+        fresh_tables, fresh_board = Path(tmp) / "tables", Path(tmp) / "leaderboard"
+        generate(results, fresh_tables, fresh_board)
+        for committed, fresh in ((tables, fresh_tables), (leaderboard, fresh_board)):
+            have, want = _files(committed), _files(fresh)
+            out += [f"{committed / p}: missing (run `bench publish`)" for p in sorted(want - have)]
+            out += [f"{committed / p}: not generated from the records (run `bench publish`)" for p in sorted(have - want)]
+            out += [f"{committed / p}: out of date (run `bench publish`)" for p in sorted(want & have)
+                    if not filecmp.cmp(committed / p, fresh / p, shallow=False)]
+    return out

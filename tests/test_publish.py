@@ -1,0 +1,62 @@
+"""The published grid: committed records, pages generated from them, and the check that keeps them true."""
+
+import json
+import shutil
+
+import pytest
+
+from harness.cli import main
+
+
+@pytest.fixture()
+def checkout(tmp_path, monkeypatch, capsys):
+    """A folder laid out as the checkout: published/records from a real protocol-v1 smoke run."""
+    args = ["--defense", "ppo", "--attacks", "random", "--suite", "smoke", "--budget", "smoke", "--no-progress",
+            "--cache", str(tmp_path / "cache"), "--results", str(tmp_path / "published"), "--zoo", "none"]
+    assert main(["run", *args]) == 0
+    shutil.rmtree(tmp_path / "published" / "runs")
+    monkeypatch.chdir(tmp_path)
+    capsys.readouterr()
+    return tmp_path
+
+
+def _publish(capsys, *args):
+    rc = main(["publish", *args])
+    out, err = capsys.readouterr()
+    return rc, out, err
+
+
+def test_publish_generates_the_pages_and_check_finds_them_fresh(checkout, capsys):
+    rc, out, err = _publish(capsys)
+    assert rc == 0, err
+    assert (checkout / "leaderboard" / "index.html").is_file()
+    assert (checkout / "tables" / "generated" / "REPRODUCTION.md").is_file()
+    assert "smoke/point-reach" in (checkout / "tables" / "generated" / "REPRODUCTION.md").read_text()
+    rc, out, err = _publish(capsys, "--check")
+    assert rc == 0 and "up to date" in out, err
+
+
+def test_check_names_a_stale_page_a_missing_one_and_an_extra_one(checkout, capsys):
+    assert _publish(capsys)[0] == 0
+    (checkout / "leaderboard" / "index.html").write_text("edited by hand")
+    (checkout / "tables" / "generated" / "asr.tex").unlink()
+    (checkout / "leaderboard" / "notes.html").write_text("not generated")
+    rc, _, err = _publish(capsys, "--check")
+    assert rc == 1
+    assert "leaderboard/index.html: out of date" in err
+    assert "tables/generated/asr.tex: missing" in err
+    assert "leaderboard/notes.html: not generated from the records" in err
+    assert _publish(capsys)[0] == 0 and _publish(capsys, "--check")[0] == 0  # regenerated whole
+
+
+def test_a_changed_record_makes_its_pages_stale_and_a_bad_record_fails_the_check(checkout, capsys):
+    assert _publish(capsys)[0] == 0
+    records = sorted((checkout / "published" / "records").glob("*.json"))
+    attack = next(p for p in records if "__random__" in p.name)
+    record = json.loads(attack.read_text())
+    record["episodes"] = record["episodes"][:-1]  # fewer episodes: its metrics no longer match
+    attack.write_text(json.dumps(record))
+    rc, _, err = _publish(capsys, "--check")
+    assert rc == 1 and attack.name in err and "do not match its episodes" in err
+    rc, _, err = _publish(capsys)
+    assert rc == 1 and "nothing generated" in err
