@@ -17,11 +17,24 @@ def add_parser(sub) -> None:
 def main(args: argparse.Namespace) -> int:
     if args.what:
         show(args.what)
+        if args.what in ("attacks", "defenses"):
+            show_broken()
         return 0
     for i, what in enumerate(KINDS):
         print(("\n" if i else "") + f"{what}:")
         show(what)
+    show_broken()
     return 0
+
+
+def show_broken() -> None:
+    """Plugins that failed to load (import or registration error): named, with the error's last line."""
+    from harness.core import registry
+
+    if registry.BROKEN:
+        print("\nbroken plugins (not loaded; everything else works):")
+        for where, (name, last) in registry.BROKEN.items():
+            print(f"{name:<14} BROKEN  {where}: {last}")
 
 
 def show(what: str) -> None:

@@ -66,6 +66,9 @@ class Registry(dict, Generic[T]):
         try:
             return self[id]
         except KeyError:
+            why = broken_plugin(id)
+            if why is not None:
+                raise PluginContractError(f"{self.kind} {id!r} could not be loaded: {why}") from None
             raise UnknownPluginError(self.kind, id, sorted(self)) from None
 
     def load(self, id: str) -> type:
@@ -200,22 +203,53 @@ def load_external_plugins(submissions_dir: str | Path | None = "submissions", on
     before = set(attack_registry) | {f"defense:{d}" for d in defense_registry}
     for group in ("harness.attacks", "harness.defenses"):
         for ep in metadata.entry_points(group=group) if only is None else ():
-            register_fn: Callable[[], None] = ep.load()
-            register_fn()
+            dist = getattr(getattr(ep, "dist", None), "name", None)
+            where = f"entry point {ep.name!r} ({ep.value}) of {dist or 'an installed distribution'}"
+            if where in BROKEN:
+                continue
+            try:
+                register_fn: Callable[[], None] = ep.load()
+                register_fn()
+            except Exception as e:  # noqa: BLE001 — a broken plugin is reported and skipped, never fatal
+                _broken(where, e, ep.name)
     if submissions_dir is not None and Path(submissions_dir).is_dir():
         for plugin in sorted(Path(submissions_dir).glob(f"{only or '*'}/plugin.py")):
             name = f"_bench_submission_{plugin.parent.name.replace('-', '_')}"
-            if name in sys.modules:
+            where = f"submission {plugin.parent}"
+            if name in sys.modules or where in BROKEN:
                 continue
             spec = importlib.util.spec_from_file_location(name, plugin)
             assert spec is not None and spec.loader is not None
             module = importlib.util.module_from_spec(spec)
             sys.modules[name] = module
-            spec.loader.exec_module(module)
+            try:
+                spec.loader.exec_module(module)
+            except Exception as e:  # noqa: BLE001 — as above
+                del sys.modules[name]
+                _broken(where, e, plugin.parent.name)
+                continue
             _attach_metadata(plugin.parent / "submission.toml", name)
     after = set(attack_registry) | {f"defense:{d}" for d in defense_registry}
     EXTERNAL.update(after - before)
     return sorted(x.removeprefix("defense:") for x in after - before)
+
+
+BROKEN: dict[str, tuple[str, str]] = {}
+"""Plugins that failed to import or register: where (entry point or submission folder) ->
+(its name, the error's last line).  Reported once; the rest of bench works without them."""
+
+
+def _broken(where: str, error: BaseException, name: str) -> None:
+    import logging
+
+    last = (f"{type(error).__name__}: {error}".strip().splitlines() or [type(error).__name__])[-1]
+    BROKEN[where] = (name, last)
+    logging.getLogger("harness").warning("warning: plugin not loaded — %s: %s", where, last)
+
+
+def broken_plugin(name: str) -> str | None:
+    """Why plugin ``name`` (an entry point's or submission folder's name) could not be loaded, if it could not."""
+    return next((f"{where}: {last}" for where, (n, last) in BROKEN.items() if n == name), None)
 
 
 EXTERNAL: set[str] = set()

@@ -120,7 +120,11 @@ def smoke_evaluation(folder: Path, meta: dict[str, Any], timeout: float) -> Chec
 def _load(folder: Path) -> list[str]:
     from harness.core import registry
 
-    return registry.load_external_plugins(folder.parent, only=folder.name)
+    added = registry.load_external_plugins(folder.parent, only=folder.name)
+    why = registry.broken_plugin(folder.name)
+    if why is not None:  # the loader reports and skips a broken plugin; validation fails on it
+        raise ImportError(why.partition(": ")[2])
+    return added
 
 
 def contract_checks(folder: Path) -> list[Check]:

@@ -103,20 +103,20 @@ def build_model(cells: pd.DataFrame, episodes: pd.DataFrame, any_protocol: bool 
 
     attacks = []
     against = index.select(kind="attack", variant="ppo", defaults_only=True)
-    for attack, rows in against.groupby("attack"):
-        scenarios = [s for s in sorted(rows["scenario"].unique()) if not index.unusable(s, "ppo")]
-        rows = rows[rows["scenario"].isin(scenarios)]
-        if rows.empty:
-            continue
+    for attack, all_rows in against.groupby("attack"):
+        every = sorted(all_rows["scenario"].unique())
+        scenarios = [s for s in every if not index.unusable(s, "ppo")]  # competence before attack
+        rows = all_rows[all_rows["scenario"].isin(scenarios)]
         score = _iqm([index.normalised_scores(rows[rows["scenario"] == s]) for s in scenarios])
         raw = _iqm([pooled(rows[rows["scenario"] == s]) for s in scenarios])
         asr = rows["asr"].dropna()
         spec = attacks_meta.get(attack)
         attacks.append({"name": attack, "score": score, "reward": raw, "asr": float(asr.mean()) if len(asr) else None,
-                        "access": rows["access"].iloc[0], "knowledge": rows["knowledge"].iloc[0],
+                        "access": all_rows["access"].iloc[0], "knowledge": all_rows["knowledge"].iloc[0],
+                        "excluded": [s for s in every if s not in scenarios],
                         "description": spec.description if spec else "", "scenarios": len(scenarios),
                         "meta": spec.metadata if spec else None,
-                        **_provenance(rows)})
+                        **_provenance(all_rows)})
     attacks.sort(key=lambda a: (a["score"] is None, -(a["score"][0] if a["score"] else 0.0),
                                 -(a["reward"][0] if a["reward"] else 0.0)))
 
