@@ -6,10 +6,11 @@ no plugin code (entry points are lazy) and never loads third-party plugins — t
 that explicitly with :func:`harness.core.registry.load_external_plugins`.
 """
 
-from harness import attacks, defenses, scenarios  # noqa: F401  (registrations only)
+from harness import attacks, compat, defenses, scenarios  # noqa: F401  (registrations only)
 from harness.core.protocol import PROTOCOL_VERSION, Protocol
 
 __version__ = "0.1.0"
+compat.install()  # the module paths that moved stay importable, with a DeprecationWarning
 
 
 def benchmark(*args, **kwargs):

@@ -12,6 +12,8 @@ explicit call to :func:`load_external_plugins`, which the CLI makes.
 
 from __future__ import annotations
 
+import contextlib
+
 import dataclasses
 
 import importlib.util
@@ -208,8 +210,9 @@ def load_external_plugins(submissions_dir: str | Path | None = "submissions", on
             if where in BROKEN:
                 continue
             try:
-                register_fn: Callable[[], None] = ep.load()
-                register_fn()
+                with _deprecations(where):
+                    register_fn: Callable[[], None] = ep.load()
+                    register_fn()
             except Exception as e:  # noqa: BLE001 — a broken plugin is reported and skipped, never fatal
                 _broken(where, e, ep.name)
     if submissions_dir is not None and Path(submissions_dir).is_dir():
@@ -223,7 +226,8 @@ def load_external_plugins(submissions_dir: str | Path | None = "submissions", on
             module = importlib.util.module_from_spec(spec)
             sys.modules[name] = module
             try:
-                spec.loader.exec_module(module)
+                with _deprecations(where):
+                    spec.loader.exec_module(module)
             except Exception as e:  # noqa: BLE001 — as above
                 del sys.modules[name]
                 _broken(where, e, plugin.parent.name)
@@ -245,6 +249,23 @@ def _broken(where: str, error: BaseException, name: str) -> None:
     last = (f"{type(error).__name__}: {error}".strip().splitlines() or [type(error).__name__])[-1]
     BROKEN[where] = (name, last)
     logging.getLogger("harness").warning("warning: plugin not loaded — %s: %s", where, last)
+
+
+@contextlib.contextmanager
+def _deprecations(where: str):
+    """Show each DeprecationWarning a plugin's import raises (a moved path, :mod:`harness.compat`)
+    as one warning line naming the plugin; Python would hide them outside ``__main__``."""
+    import logging
+    import warnings
+
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", DeprecationWarning)
+        yield
+    for w in caught:
+        if issubclass(w.category, DeprecationWarning) and str(w.message).startswith("harness."):
+            logging.getLogger("harness").warning("warning: %s: %s", where, w.message)
+        else:
+            warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
 
 
 def broken_plugin(name: str) -> str | None:
