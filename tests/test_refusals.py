@@ -315,3 +315,82 @@ def test_bench_exits_with_its_status_after_its_exit_handlers_and_flushes_everyth
     profiled = subprocess.run([sys.executable, "-m", "cProfile", "-o", str(profile), "-m", "harness.cli", "list",
                                "suites"], cwd=tmp_path, capture_output=True, text=True, timeout=120)
     assert profiled.returncode == 0 and profile.stat().st_size > 0  # a profiler writes after bench returns
+
+
+# --- inputs a CLI fuzz found unhandled: each refused with one line, before anything is written ------
+
+@pytest.mark.parametrize("args, needle", [
+    (("run", "--results", ""), "--results must name a folder"),
+    (("run", "--cache", ""), "--cache must name a folder"),
+    (("run", "--epsilon", "1e308"), "ε must be a finite number in (0, 20]"),
+    (("run", "--epsilon", "inf"), "ε must be a finite number"),
+    (("run", "--episodes", "1000000000"), "at most 10000 episodes per cell"),
+    (("evaluate", "--victim", "v.zip", "--scenario", "smoke/point-reach", "--seed", "-1"), "seeds must lie in"),
+])
+def test_bad_option_values_are_refused_by_the_parser(args, needle, capsys):
+    from harness.cli import parser
+
+    with pytest.raises(SystemExit) as e:
+        parser().parse_args(list(args))
+    assert e.value.code == 2 and needle in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("extra, needle", [
+    (("--attack-set", "x=1e999"), "x: '1e999' is not a finite number"),
+    (("--zoo", "nowhere"), "--zoo nowhere: no zoo there"),
+])
+def test_bad_run_inputs_are_one_line_and_write_nothing(bench, tmp_path, extra, needle):
+    rc, _, err = bench("run", "--attacks", "random", *SMOKE, *extra)
+    assert rc == 2 and needle in err and "Traceback" not in err, err
+    assert not (tmp_path / "results").exists() and not (tmp_path / "cache").exists()
+
+
+def test_the_protocols_own_epsilon_is_no_override(bench, tmp_path):
+    rc, _, err = bench("run", "--attacks", "random", *SMOKE, "--epsilon", "0.3", "--episodes", "50")
+    assert rc == 0 and "protocol overridden" not in err, err
+    from harness.results import load_records
+
+    assert load_records(tmp_path / "results")["is_standard_protocol"].all()
+
+
+def test_too_many_workers_are_capped_at_the_cores(bench):
+    from harness.core.cores import machine_cores
+
+    rc, _, err = bench("run", "--attacks", "random", *SMOKE, "--workers", "100000", "--dry-run")
+    assert rc == 0 and f"--workers 100000 capped at {machine_cores()}" in err
+
+
+def test_files_that_are_not_what_they_claim(tmp_path):
+    (tmp_path / "notazip.zip").write_text("not a zip")
+    (tmp_path / "empty.zip").write_bytes(b"")
+    for name in ("notazip.zip", "empty.zip"):
+        proc = cli("evaluate", "--victim", str(tmp_path / name), "--scenario", "smoke/point-reach",
+                   "--attacks", "random", "--episodes", "2", "--results", str(tmp_path / "r"),
+                   "--cache", str(tmp_path / "c"), cwd=tmp_path)
+        one_error_line(proc, name, "is not a readable SB3 model file")
+    (tmp_path / "zoo").mkdir()
+    (tmp_path / "zoo" / "manifest.json").write_text("{not json")
+    for command in ("list", "verify"):
+        proc = cli("zoo", command, "--zoo-dir", str(tmp_path / "zoo"), cwd=tmp_path)
+        one_error_line(proc, "is not a bench zoo manifest")
+
+
+def test_paths_that_do_not_exist_or_cannot_be_written(tmp_path, monkeypatch):
+    monkeypatch.setenv("BENCH_PROGRESS_EVERY_S", "abc")
+    one_error_line(cli("list", cwd=tmp_path), "BENCH_PROGRESS_EVERY_S='abc'")
+    monkeypatch.delenv("BENCH_PROGRESS_EVERY_S")
+    one_error_line(cli("zoo", "verify", "--zoo-dir", str(tmp_path / "nothing"), cwd=tmp_path), "no zoo there")
+    one_error_line(cli("submission", "validate", str(tmp_path / "typo"), cwd=tmp_path), "no submission folder at")
+    one_error_line(cli("tables", "--results", str(ROOT / "published"), "--out", "/proc/bench-tables", cwd=tmp_path),
+                   "cannot use /proc/bench-tables")
+    (tmp_path / "a-file").write_text("")
+    one_error_line(cli("leaderboard", "--results", str(ROOT / "published"), "--out", str(tmp_path / "a-file"),
+                       cwd=tmp_path), "a-file")
+
+
+def test_a_refused_ray_address_leaves_no_run_log(tmp_path):
+    pytest.importorskip("ray")
+    proc = cli("run", "--attacks", "random", *SMOKE, "--executor", "ray", "--ray-address", "127.0.0.1:1",
+               "--results", str(tmp_path / "r"), "--cache", str(tmp_path / "c"), cwd=tmp_path)
+    assert proc.returncode == 2, proc.stderr
+    assert not (tmp_path / "r").exists() and not (tmp_path / "c").exists()

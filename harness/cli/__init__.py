@@ -55,6 +55,9 @@ def main(argv: list[str] | None = None) -> int:
     from harness.core.registry import load_external_plugins
 
     try:
+        from harness.core.progress import check_environment
+
+        check_environment()
         if args.handler in (run.main, sweep.main) and not args.dry_run:
             from harness.pipeline.executor import likely_local
             from harness.pipeline.executors import start_local_pool_server
@@ -73,6 +76,10 @@ def main(argv: list[str] | None = None) -> int:
         devnull = os.open(os.devnull, os.O_WRONLY)
         os.dup2(devnull, sys.stdout.fileno())  # so that the interpreter's final flush does not fail too
         return 141  # 128 + SIGPIPE, what a shell reports for a command killed by a closed pipe
+    except OSError as e:  # a path that cannot be read or written (into /proc, a file for a folder, ...)
+        where = f" {e.filename}" if e.filename else ""
+        print(f"bench: error: cannot use{where}: {e.strerror or e}", file=sys.stderr)
+        return EXIT_USAGE
 
 
 def entry() -> None:

@@ -6,7 +6,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from harness.cli.config import add_protocol_flags, protocol_from_cli
+from harness.cli.config import add_protocol_flags, protocol_from_cli, seed_arg
 
 
 def add_parser(sub) -> None:
@@ -17,7 +17,8 @@ def add_parser(sub) -> None:
     p.add_argument("--name", default=None, help="name shown in results (default: the file name)")
     p.add_argument("--scenario", required=True, help="scenario id")
     p.add_argument("--attacks", default="random", help="comma-separated attack ids, or 'all'")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=seed_arg, default=0, help="training seed of the target policy and adversaries "
+                   "the attacks need (default: 0)")
     p.add_argument("--budget", default="quick", help="for the target policy and adversaries the attacks need")
     add_protocol_flags(p)
     p.set_defaults(handler=main)

@@ -27,6 +27,14 @@ def add_parser(sub) -> None:
 def validate(args: argparse.Namespace) -> int:
     from harness.pipeline.submissions import validate as run_checks
 
+    from harness.core.errors import MissingInputError
+
+    missing = [p for p in args.paths if not Path(p).exists()]
+    if missing:
+        raise MissingInputError(f"no submission folder at {', '.join(missing)}")
+    if not any(Path(p).is_dir() for p in args.paths):
+        raise MissingInputError(f"{', '.join(args.paths)}: not a submission folder (a folder with "
+                                "submission.toml and plugin.py)")
     failed = checked = 0
     for path in args.paths:
         if not Path(path).is_dir():

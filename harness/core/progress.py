@@ -14,7 +14,29 @@ import time
 
 from tqdm.auto import tqdm
 
-LOG_EVERY_S = float(os.environ.get("BENCH_PROGRESS_EVERY_S", "60"))
+def _every_s() -> float | None:
+    """``BENCH_PROGRESS_EVERY_S``: seconds between progress lines in a log file (default 60); None
+    when it is not a positive number (:func:`check_environment` refuses it)."""
+    try:
+        value = float(os.environ.get("BENCH_PROGRESS_EVERY_S", "60"))
+    except ValueError:
+        return None
+    return value if 0 < value < float("inf") else None
+
+
+def check_environment() -> None:
+    """Refuse a progress setting that does not parse, before any work starts (the CLI calls this)."""
+    from harness.core.errors import ConfigError
+
+    if _every_s() is None:
+        raise ConfigError(f"BENCH_PROGRESS_EVERY_S={os.environ['BENCH_PROGRESS_EVERY_S']!r} is not a positive "
+                          "number of seconds (default 60)")
+    value = os.environ.get("BENCH_PROGRESS", "1")
+    if value not in ("0", "1"):
+        raise ConfigError(f"BENCH_PROGRESS={value!r}: use 0 (no progress bars) or 1 (the default)")
+
+
+LOG_EVERY_S = _every_s() or 60.0
 
 
 def progress_enabled(requested: bool = True) -> bool:

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import dataclasses
 import datetime
+import os
 import sys
 import time
 from pathlib import Path
@@ -57,7 +58,7 @@ def describe(jobs: list[Job], ctx: JobContext | None = None) -> str:
         if ctx is not None:
             if is_done(job, ctx, repair=False):
                 state = "  [cached]"
-            elif zoo is not None and job.kind != "evaluate" and job.key in zoo.entries():
+            elif zoo is not None and job.kind != "evaluate" and job.key in zoo.shipped():
                 state = "  [from the zoo]"
             else:
                 state = "  [to run]"
@@ -142,7 +143,7 @@ def resolve_auto(jobs: list[Job], ctx: JobContext) -> str:
         return b.get("name") if isinstance(b, dict) else b
 
     pending = [j for j in jobs if budget(j) != "smoke" and not is_done(j, ctx, repair=False)
-               and not (j.kind != "evaluate" and zoo is not None and j.key in zoo.entries())]
+               and not (j.kind != "evaluate" and zoo is not None and j.key in zoo.shipped())]
     return "local" if len(pending) >= 2 else "serial"
 
 
@@ -162,9 +163,12 @@ def check_executor(name: str) -> None:
 
 
 def run_graph(jobs: list[Job], ctx: JobContext, executor: str, echo: Echo, workers: int | None = None,
-              address: str | None = None) -> dict[str, str]:
-    """Run the job graph on one executor; returns each job's status."""
+              address: str | None = None, started: Callable[[], None] | None = None) -> dict[str, str]:
+    """Run the job graph on one executor; returns each job's status.  ``started`` is called once
+    the executor is up (a refused address or pool writes nothing before that)."""
     backend = SerialBackend(ctx) if executor == "serial" else make_backend(executor, ctx, workers, address)
+    if started is not None:
+        started()
     parallel = executor != "serial"
     if parallel:
         echo(f"{executor} executor: {backend.slots} job(s) at a time")
@@ -175,23 +179,30 @@ def run_graph(jobs: list[Job], ctx: JobContext, executor: str, echo: Echo, worke
 def save_run(ctx: JobContext, config: dict, jobs: list[Job], executor: str) -> Path:
     """Write the run's config (with its concrete seeds) and job keys beside its results."""
     stamp = datetime.datetime.now(datetime.timezone.utc).strftime("%Y%m%dT%H%M%SZ")
-    path = Path(ctx.results_dir) / "runs" / f"{stamp}-{content_key(config)[:8]}.json"
+    # the process id keeps two identical runs started in the same second apart
+    path = Path(ctx.results_dir) / "runs" / f"{stamp}-{content_key(config)[:8]}-{os.getpid()}.json"
     atomic_write_json(path, {"request": config, "command": ctx.command, "executor": executor,
                              "jobs": [j.key for j in jobs]})
     return path
 
 
 def run_jobs(jobs: list[Job], ctx: JobContext, executor: str = "serial", echo: Echo = _stderr,
-             summary: bool = True, workers: int | None = None, address: str | None = None) -> RunResult:
+             summary: bool = True, workers: int | None = None, address: str | None = None,
+             started: Callable[[], None] | None = None) -> RunResult:
     check_executor(executor)
     if ctx.victims and executor not in ("serial", "auto"):
         raise UnsupportedError("victims passed as Python objects run only on the serial executor")
     start = time.perf_counter()
-    for tmp in ctx.store.clean_stale_temporaries():
-        echo(f"note: removed {tmp}, left by a build whose process died")
+
+    def on_start() -> None:  # nothing is written before the executor is up
+        for tmp in ctx.store.clean_stale_temporaries():
+            echo(f"note: removed {tmp}, left by a build whose process died")
+        if started is not None:
+            started()
+
     if executor == "auto":
         executor = "local" if workers not in (None, 1) else resolve_auto(jobs, ctx)
-    status = run_graph(jobs, ctx, executor, echo, workers, address)
+    status = run_graph(jobs, ctx, executor, echo, workers, address, on_start)
     count = {s: sum(v == s for v in status.values()) for s in ("cached", "zoo", "failed", "skipped")}
     ran = len(jobs) - sum(count.values())
     if summary:
@@ -202,13 +213,19 @@ def run_jobs(jobs: list[Job], ctx: JobContext, executor: str = "serial", echo: E
 
 
 def check_writable(*folders: str | Path) -> None:
-    """Fail before any job runs when a folder the run writes to cannot be written."""
+    """Fail before any job runs when a folder the run writes to cannot be written.  Creates nothing:
+    a missing folder is judged by the nearest folder above it that exists (a probe file there is
+    removed at once), so a refused run leaves no folder behind."""
     import tempfile
 
     for folder in folders:
+        existing = Path(folder).absolute()
+        while not existing.exists() and existing != existing.parent:
+            existing = existing.parent
         try:
-            Path(folder).mkdir(parents=True, exist_ok=True)
-            with tempfile.TemporaryFile(dir=folder):
+            if not existing.is_dir():
+                raise NotADirectoryError(f"{existing} is not a folder")
+            with tempfile.TemporaryFile(dir=existing):
                 pass
         except OSError as e:
             raise StorageError(f"cannot write to {folder}: {e.strerror or e} (choose another folder with "
@@ -221,8 +238,11 @@ def run(request: RunRequest, ctx: JobContext, executor: str = "serial", echo: Ec
     check_executor(executor)
     jobs = plan(request)
     check_writable(ctx.results_dir, ctx.store_root)
-    try:
-        save_run(ctx, request.to_dict(), jobs, executor)
-    except OSError as e:
-        raise (storage_error(e) or e) from None
-    return run_jobs(jobs, ctx, executor, echo, workers=workers, address=address)
+
+    def started() -> None:
+        try:
+            save_run(ctx, request.to_dict(), jobs, executor)
+        except OSError as e:
+            raise (storage_error(e) or e) from None
+
+    return run_jobs(jobs, ctx, executor, echo, workers=workers, address=address, started=started)

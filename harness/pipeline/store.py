@@ -39,7 +39,7 @@ class ArtifactStore:
         self.root = Path(root)
         if self.root.exists() and not self.root.is_dir():
             raise MissingInputError(f"cache folder {self.root} exists and is not a folder")
-        self.root.mkdir(parents=True, exist_ok=True)
+        # created by the first build, not here: a dry run or a refused run leaves no folder
 
     def clean_stale_temporaries(self) -> list[Path]:
         """Remove the build folders of processes that died (SIGKILL, power loss) mid-build."""
@@ -161,7 +161,7 @@ def artifact_check(store: ArtifactStore, zoo=None):
             try:
                 store.verify(key)
             except (CorruptArtifact, OSError) as e:
-                in_zoo = zoo is not None and key in zoo.entries()
+                in_zoo = zoo is not None and key in zoo.shipped()
                 if in_zoo:
                     try:
                         zoo.verify(key)

@@ -182,6 +182,12 @@ def action_params(policy, obs: torch.Tensor) -> torch.Tensor:
     return policy.action_net(latent)
 
 
+def _not_a_model(path, why) -> str:
+    reason = str(why).strip().splitlines()[-1] if str(why).strip() else type(why).__name__
+    return (f"{path} is not a readable SB3 model file ({reason}); pass the .zip that SB3's model.save() "
+            "wrote")
+
+
 def sb3_algorithm(name: str) -> type:
     """The SB3 algorithm class for ``name`` ("ppo", "sac", ...)."""
     import stable_baselines3 as sb3
@@ -197,7 +203,12 @@ def detect_algorithm(model_path: Path) -> type:
 
     if not Path(model_path).is_file():
         raise MissingInputError(f"model {model_path} does not exist")
-    data, _, _ = load_from_zip_file(model_path, load_data=True, device="cpu", print_system_info=False)
+    try:
+        data, _, _ = load_from_zip_file(model_path, load_data=True, device="cpu", print_system_info=False)
+    except Exception as e:  # noqa: BLE001 — whatever SB3 raises on a bad file, the file is the problem
+        raise MissingInputError(_not_a_model(model_path, e)) from None
+    if not isinstance(data, dict) or "policy_class" not in data:
+        raise MissingInputError(_not_a_model(model_path, "it has no SB3 'data' member naming its policy"))
     module = getattr(data.get("policy_class"), "__module__", "")
     for name in ("sac", "td3", "ddpg", "dqn"):
         if f"stable_baselines3.{name}." in module:
@@ -253,7 +264,10 @@ def load_sb3_victim(model_path: Path, normalizer_path: Path | None, protocol: Pr
 
     if not Path(model_path).is_file():
         raise MissingInputError(f"victim model {model_path} does not exist")
-    model = (algorithm or PPO).load(model_path, device="cpu")
+    try:
+        model = (algorithm or PPO).load(model_path, device="cpu")
+    except Exception as e:  # noqa: BLE001 — as in detect_algorithm
+        raise MissingInputError(_not_a_model(model_path, e)) from None
     normalizer = None
     if normalizer_path is not None and Path(normalizer_path).exists():
         normalizer = load_normalizer(Path(normalizer_path), protocol)
