@@ -102,3 +102,22 @@ def test_zoo_add_takes_the_runs_selection_and_records_it_in_the_rebuild_command(
     assert set(entries) <= planned_keys(command)  # so `bench zoo prune` keeps them
     rc, out, _ = bench("zoo", "prune", "--zoo-dir", str(zoo), "--dry-run")
     assert rc == 0 and "would remove" not in out
+
+
+def test_pack_ships_victims_first_and_lists_the_rest_for_zoo_build(bench, tmp_path):
+    """Within the size limit the victim ships and the adversary is listed but not shipped: zoo list says
+    so, verify passes, and a run seeds the victim from the zoo and trains the adversary."""
+    zoo = tmp_path / "zoo"
+    assert bench("run", *RUN, "--episodes", "3", "--no-progress", "--zoo", "none")[0] == 0
+    assert bench("zoo", "add", *RUN, "--episodes", "3", "--cache", str(tmp_path / "cache"), "--zoo-dir", str(zoo))[0] == 0
+    entries = json.loads((zoo / "manifest.json").read_text())["artifacts"]
+    victim = next(e for e in entries if e["job"] == "train_victim")
+    victim_mb = sum((zoo / victim["key"] / n).stat().st_size for n in victim["files"]) / 2**20
+    rc, out, err = bench("zoo", "pack", "--zoo-dir", str(zoo), "--limit-mb", str(victim_mb * 1.01))
+    assert rc == 0 and "no longer shipped" in out and "fit sa-rl adversary" in out, err
+    rc, out, err = bench("zoo", "list", "--zoo-dir", str(zoo))
+    assert "listed, not shipped" in out and "1 listed but not shipped" in err
+    assert bench("zoo", "verify", "--zoo-dir", str(zoo))[0] == 0
+    rc, _, err = bench("run", *RUN, "--episodes", "3", "--no-progress", "--zoo", str(zoo),
+                       cache=tmp_path / "fresh", results=tmp_path / "fresh-results")
+    assert rc == 0 and "1 from the zoo" in err, err

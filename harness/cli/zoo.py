@@ -31,6 +31,12 @@ def add_parser(sub) -> None:
     pr.add_argument("--zoo-dir", default=None)
     pr.add_argument("--dry-run", action="store_true", help="list them, remove nothing")
     pr.set_defaults(handler=prune)
+    pk = zsub.add_parser("pack", help="keep the zoo within its size limit: ship targets, demonstrations and "
+                                      "victims first, then the default scenario's adversaries; list the rest")
+    pk.add_argument("--zoo-dir", default=None)
+    pk.add_argument("--limit-mb", type=float, default=ZOO_LIMIT_BYTES / 2**20)
+    pk.add_argument("--dry-run", action="store_true", help="say what would stop shipping, change nothing")
+    pk.set_defaults(handler=pack)
     bu = zsub.add_parser("build", help="(re)train what the zoo's manifest lists, through the cache, and export it")
     bu.add_argument("--zoo-dir", default=None)
     bu.add_argument("--cache", default=None, help="artifact cache (default: $BENCH_CACHE or ./.bench-cache)")
@@ -39,9 +45,15 @@ def add_parser(sub) -> None:
 
 
 def _zoo(args):
-    from harness.pipeline.zoo import ZOO_DIR, Zoo
+    from pathlib import Path
 
-    return Zoo(args.zoo_dir or ZOO_DIR)
+    from harness.core.errors import MissingInputError
+    from harness.pipeline.zoo import MANIFEST, ZOO_DIR, Zoo
+
+    root = Path(args.zoo_dir or ZOO_DIR)
+    if args.zoo_dir and args.zoo_command != "add" and not (root / MANIFEST).is_file():
+        raise MissingInputError(f"--zoo-dir {root}: no zoo there (no {MANIFEST})")
+    return Zoo(root)
 
 
 def list_(args: argparse.Namespace) -> int:
@@ -51,9 +63,12 @@ def list_(args: argparse.Namespace) -> int:
         size = sum((zoo.root / e["key"] / n).stat().st_size for n in e["files"] if (zoo.root / e["key"] / n).exists())
         budget = e["meta"].get("budget") or "-"  # demonstrations have none: they follow their target
         budget = budget.get("name", "-") if isinstance(budget, dict) else budget
-        print(f"{e['key'][:12]}  {e['job']:<14} {str(budget):<6} {size / 2**20:5.1f} MB  {e['label']}\n"
+        shipped = f"{size / 2**20:5.1f} MB" if e.get("shipped", True) else "listed, not shipped (bench zoo build)"
+        print(f"{e['key'][:12]}  {e['job']:<14} {str(budget):<6} {shipped}  {e['label']}\n"
               f"    rebuilt by: {e['command']}")
-    print(f"{len(entries)} artifacts, {zoo.size_bytes() / 2**20:.1f} MB in {zoo.root}", file=sys.stderr)
+    listed = len(entries) - len(zoo.shipped())
+    print(f"{len(entries)} artifacts ({listed} listed but not shipped), {zoo.size_bytes() / 2**20:.1f} MB in "
+          f"{zoo.root}", file=sys.stderr)
     return 0
 
 
@@ -115,6 +130,20 @@ def add(args: argparse.Namespace) -> int:
     return 0
 
 
+def pack(args: argparse.Namespace) -> int:
+    from harness.core import registry
+    from harness.pipeline.zoo import pack as pack_zoo
+
+    zoo = _zoo(args)
+    default = registry.suite("default")[0]
+    dropped = pack_zoo(zoo, int(args.limit_mb * 2**20), default, dry_run=args.dry_run)
+    for e in dropped:
+        print(f"{'would stop shipping' if args.dry_run else 'no longer shipped'} {e['key'][:12]}  {e['label']}")
+    print(f"{len(dropped)} artifact(s) {'would be' if args.dry_run else ''} listed but not shipped; the zoo holds "
+          f"{zoo.size_bytes() / 2**20:.1f} MB (limit {args.limit_mb:g} MB)", file=sys.stderr)
+    return 0
+
+
 def planned_keys(command: str) -> set[str]:
     """Every job key that a zoo entry's ``bench run …`` command plans today."""
     from harness.cli import parser
@@ -156,5 +185,10 @@ def build(args: argparse.Namespace) -> int:
     store = ArtifactStore(cache)
     for e in entries.values():
         zoo.add(store, e["key"], e["label"], e["command"])
-    print(f"zoo rebuilt: {len(entries)} artifacts", file=sys.stderr)
+    from harness.core import registry
+    from harness.pipeline.zoo import pack as pack_zoo
+
+    dropped = pack_zoo(zoo, ZOO_LIMIT_BYTES, registry.suite("default")[0])
+    print(f"zoo rebuilt: {len(entries)} artifacts, {len(entries) - len(dropped)} shipped within "
+          f"{ZOO_LIMIT_BYTES // 2**20} MB", file=sys.stderr)
     return 0

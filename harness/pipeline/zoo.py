@@ -41,20 +41,35 @@ class Zoo:
     # --- the manifest ----------------------------------------------------------------
 
     def entries(self) -> dict[str, dict[str, Any]]:
+        """The manifest's artifacts by key ({} without a manifest); a manifest that is not one is a
+        :class:`ZooChecksumError` naming it."""
         path = self.root / MANIFEST
         if not path.is_file():
             return {}
-        return {e["key"]: e for e in json.loads(path.read_text())["artifacts"]}
+        try:
+            artifacts = json.loads(path.read_text())["artifacts"]
+            return {e["key"]: e for e in artifacts}
+        except (ValueError, KeyError, TypeError, UnicodeDecodeError) as e:
+            raise ZooChecksumError(f"zoo manifest {path} is not a bench zoo manifest ({type(e).__name__}: {e}); "
+                                   "restore it with git checkout, or rebuild the zoo") from None
 
     def _write(self, entries: dict[str, dict[str, Any]]) -> None:
         atomic_write_json(self.root / MANIFEST, {"format": FORMAT, "artifacts": sorted(entries.values(),
                                                                                     key=lambda e: e["label"])})
+
+    def shipped(self) -> dict[str, dict[str, Any]]:
+        """The entries whose files ship with the zoo (the others are listed for their provenance and
+        rebuild command only: ``bench zoo build`` trains them)."""
+        return {k: e for k, e in self.entries().items() if e.get("shipped", True)}
 
     def verify(self, key: str) -> None:
         """Raise :class:`ZooChecksumError` unless every file of ``key`` matches the manifest."""
         entry = self.entries().get(key)
         if entry is None:
             raise ZooChecksumError(f"artifact {key[:12]} is not in the zoo ({self.root / MANIFEST})")
+        if not entry.get("shipped", True):
+            raise ZooChecksumError(f"zoo artifact {key[:12]} ({entry['label']}) is listed but not shipped; "
+                                   f"rebuild it with: {entry['command']}")
         for name, digest in entry["files"].items():
             f = self.root / key / name
             if not f.is_file():
@@ -66,7 +81,7 @@ class Zoo:
     def verify_all(self) -> list[str]:
         """Every problem found (empty: the zoo is intact)."""
         problems = []
-        for key in self.entries():
+        for key in self.shipped():
             try:
                 self.verify(key)
             except ZooChecksumError as e:
@@ -76,8 +91,8 @@ class Zoo:
     # --- into the cache ---------------------------------------------------------------
 
     def seed(self, store: ArtifactStore, key: str) -> bool:
-        """Copy ``key`` into ``store`` if the zoo has it intact; True when it did."""
-        entry = self.entries().get(key)
+        """Copy ``key`` into ``store`` if the zoo ships it intact; True when it did."""
+        entry = self.shipped().get(key)
         if entry is None:
             return False
         try:
@@ -126,9 +141,16 @@ class Zoo:
                  "harness_commit": built.get("harness_commit"), "built": built.get("created"),
                  "exported_by_commit": harness_commit(), "files": files, "meta": meta, "result": result}
         entries = self.entries()
-        entries[key] = entry
+        entries[key] = entry  # shipped (no "shipped": false)
         self._write(entries)
         return entry
+
+    def unship(self, key: str) -> None:
+        """Keep ``key`` listed (provenance, rebuild command) but drop its files from the zoo."""
+        entries = self.entries()
+        entries[key] = {**entries[key], "shipped": False}
+        self._write(entries)
+        shutil.rmtree(self.root / key, ignore_errors=True)
 
     def remove(self, key: str) -> None:
         """Drop an artifact (its files and its manifest entry)."""
@@ -154,3 +176,41 @@ def _save_without_optimizer(src: Path, dst: Path) -> None:
         return
     model.policy.optimizer = type(optimizer)(model.policy.parameters(), **optimizer.defaults)
     model.save(dst)
+
+
+def ship_priority(entry: dict[str, Any], default_scenario: str) -> tuple[int, str]:
+    """Which artifacts ship first within the zoo's size limit: what a submitter needs to evaluate a
+    new attack on the whole grid without training — target policies, demonstrations and every
+    victim at the quick budget (0) — then the default scenario's quick adversaries (1), then the
+    other quick-budget artifacts (2), then the rest (3: the paper budget)."""
+    budget = (entry.get("meta") or {}).get("budget")
+    budget = budget.get("name") if isinstance(budget, dict) else budget
+    job, label = entry.get("job"), entry.get("label", "")
+    if job == "collect_demos" or (budget == "quick" and job in ("train_target", "train_victim")):
+        rank = 0
+    elif budget == "quick" and job == "fit_adversary" and f" on {default_scenario} " in label:
+        rank = 1
+    elif budget == "quick":
+        rank = 2
+    else:
+        rank = 3
+    return rank, label
+
+
+def entry_bytes(entry: dict[str, Any], root: Path) -> int:
+    return sum((root / entry["key"] / n).stat().st_size for n in entry["files"] if (root / entry["key"] / n).is_file())
+
+
+def pack(zoo: "Zoo", limit_bytes: int, default_scenario: str, dry_run: bool = False) -> list[dict[str, Any]]:
+    """Ship the shipped entries in :func:`ship_priority` order while they fit in ``limit_bytes``;
+    the others stay listed but lose their files.  Returns the entries unshipped."""
+    used, dropped = 0, []
+    for entry in sorted(zoo.shipped().values(), key=lambda e: ship_priority(e, default_scenario)):
+        size = entry_bytes(entry, zoo.root)
+        if used + size <= limit_bytes:
+            used += size
+            continue
+        dropped.append(entry)
+        if not dry_run:
+            zoo.unship(entry["key"])
+    return dropped
