@@ -59,25 +59,111 @@ def positive_int(text: str) -> int:
 
 
 def parse_setting(text: str) -> tuple[str, Any]:
-    """``KEY=VALUE`` with a JSON value (a bare word is a string)."""
+    """``KEY=VALUE`` with a JSON value (a bare word is a string); an infinite or NaN number, however
+    written (``1e999`` parses as infinity), is refused."""
     key, sep, value = text.partition("=")
     if not sep or not key:
         raise ConfigError(f"expected KEY=VALUE, got {text!r}")
     try:
-        return key, json.loads(value)
+        parsed = json.loads(value)
     except json.JSONDecodeError:
         return key, value
+    if not _finite(parsed):
+        raise ConfigError(f"{key}: {value!r} is not a finite number")
+    return key, parsed
+
+
+def _finite(value: Any) -> bool:
+    import math
+
+    if isinstance(value, float):
+        return math.isfinite(value)
+    if isinstance(value, list):
+        return all(_finite(v) for v in value)
+    if isinstance(value, dict):
+        return all(_finite(v) for v in value.values())
+    return True
+
+
+PUBLISHED = "published"
+"""The committed grid's results folder (harness.reports.publish.PUBLISHED)."""
+
+
+def missing_attacks(results: list[str], defenses: list[str], scenarios: list[str]) -> list[str]:
+    """``--attacks missing``: the attacks on the board (with a record in any of ``results``) that some
+    requested defense has not met on some requested scenario (the others' cells are then cached)."""
+    from harness.reports.query import CellIndex
+    from harness.results import load_episodes, load_records
+
+    import pandas as pd
+
+    frames = [(load_records(r), load_episodes(r)) for r in results if (Path(r) / "records").is_dir()]
+    frames = [(c, e) for c, e in frames if len(c)]
+    if not frames:
+        raise MissingInputError(f"--attacks missing: no records in {' or '.join(results)} to compare against")
+    index = CellIndex(pd.concat([c for c, _ in frames]), pd.concat([e for _, e in frames if len(e)]))
+    wanted = {a for s in scenarios for d in defenses for a in index.missing_attacks(s, d)}
+    known = [a for a in index.attacks() if a in wanted and a in registry.attack_registry]
+    print(f"note: --attacks missing: {', '.join(known) or 'none (every attack on the board has met them)'}",
+          file=sys.stderr)
+    return known
+
+
+MAX_EPISODES = 10_000
+"""Most episodes per cell ``--episodes`` accepts: the protocol's 50 give intervals of a few percent
+already; a larger request is almost always a typo, and its cells would run for days."""
+
+
+def folder_arg(name: str):
+    """An argparse type for a folder path: a non-empty string."""
+    def parse(text: str) -> str:
+        if not text.strip():
+            raise argparse.ArgumentTypeError(f"{name} must name a folder, got an empty string")
+        return text
+    return parse
+
+
+def epsilon_arg(text: str) -> float:
+    """``--epsilon``: a finite number in (0, 20] (the normalised observation is clipped to ±10, so a
+    larger ball covers every observation)."""
+    import math
+
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not (math.isfinite(value) and 0 < value <= 2 * Protocol().obs_clip):
+        raise argparse.ArgumentTypeError(f"ε must be a finite number in (0, {2 * Protocol().obs_clip:g}] "
+                                         f"(the observation clip is ±{Protocol().obs_clip:g}), got {text}")
+    return value
+
+
+def episodes_arg(text: str) -> int:
+    value = positive_int(text)
+    if value > MAX_EPISODES:
+        raise argparse.ArgumentTypeError(f"at most {MAX_EPISODES} episodes per cell (the protocol's is "
+                                         f"{Protocol().episodes}), got {value}")
+    return value
+
+
+def seed_arg(text: str) -> int:
+    (seed,) = csv_ints(text) if "," not in text else (None,)
+    if seed is None:
+        raise argparse.ArgumentTypeError(f"expected one seed, got {text!r}")
+    return seed
 
 
 def add_protocol_flags(p: argparse.ArgumentParser) -> None:
     """Options shared by every command that evaluates cells; help texts name protocol v1's values."""
     v1 = Protocol()
-    p.add_argument("--episodes", type=int,
+    p.add_argument("--episodes", type=episodes_arg,
                    help=f"override the protocol's {v1.episodes} episodes (the records are then not protocol {v1.version})")
-    p.add_argument("--epsilon", type=float,
+    p.add_argument("--epsilon", type=epsilon_arg,
                    help=f"override the protocol's ε = {v1.epsilon} (the records are then not protocol {v1.version})")
-    p.add_argument("--results", default="results", help="results folder (default: ./results)")
-    p.add_argument("--cache", default=None, help=f"artifact cache (default: $BENCH_CACHE or ./{DEFAULT_CACHE})")
+    p.add_argument("--results", default="results", type=folder_arg("--results"),
+                   help="results folder (default: ./results)")
+    p.add_argument("--cache", default=None, type=folder_arg("--cache"),
+                   help=f"artifact cache (default: $BENCH_CACHE or ./{DEFAULT_CACHE})")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
     p.add_argument("--force", action="store_true", help="recompute even what is cached")
 
@@ -107,10 +193,11 @@ def add_run_flags(p: argparse.ArgumentParser) -> None:
 
 def protocol_from_cli(args: argparse.Namespace, epsilon: float | None = None) -> Protocol:
     overrides: dict[str, Any] = {}
-    if args.episodes is not None:
+    v1 = Protocol()
+    if args.episodes is not None and args.episodes != v1.episodes:
         overrides["episodes"] = args.episodes
     eps = epsilon if epsilon is not None else args.epsilon
-    if eps is not None:
+    if eps is not None and eps != v1.epsilon:  # the protocol's own ε is no override
         overrides["epsilon"] = eps
         overrides["epsilon_image"] = eps
     return dataclasses.replace(Protocol(), **overrides) if overrides else Protocol()
@@ -146,13 +233,15 @@ class RunConfig:
             if reference != "none" and reference not in {d for d, _ in defenses}:
                 registry.defense_spec(reference)  # an unknown id lists the valid ones
                 defenses.append((reference, {}))  # the undefended row every defense is read against
-        if attacks is None:
-            settings = dict(parse_setting(t) for t in getattr(args, "attack_set", []))
-            attacks = [(a, dict(settings)) for a in registry.attack_registry.resolve(args.attacks)]
         if args.scenarios:
             scenarios = registry.scenario_registry.resolve(args.scenarios)
         else:
             scenarios = list(registry.suite(args.suite or "default"))
+        if attacks is None:
+            settings = dict(parse_setting(t) for t in getattr(args, "attack_set", []))
+            ids = (missing_attacks([args.results, PUBLISHED], [d for d, _ in defenses], scenarios)
+                   if args.attacks == "missing" else registry.attack_registry.resolve(args.attacks))
+            attacks = [(a, dict(settings)) for a in ids]
         for s in scenarios:
             load_budget(args.budget, registry.scenario_spec(s).family)  # validates the name early
         results_folder(args.results)
@@ -169,8 +258,19 @@ class RunConfig:
             raise ConfigError("--workers needs --executor local or ray (serial runs one job at a time)")
         if args.ray_address and args.executor != "ray":
             raise ConfigError("--ray-address needs --executor ray")
+        if zoo not in (None, "default") and not (Path(zoo) / "manifest.json").is_file():
+            raise MissingInputError(f"--zoo {zoo}: no zoo there (a zoo is a folder with a manifest.json; "
+                                    "'none' for no zoo)")
+        workers = args.workers
+        if workers is not None and args.executor in ("local", "auto"):
+            from harness.core.cores import machine_cores
+
+            if workers > machine_cores():  # each worker holds torch and its simulators: more only swap
+                print(f"note: --workers {workers} capped at {machine_cores()}, the cores this process may use",
+                      file=sys.stderr)
+                workers = machine_cores()
         return cls(request, cache, args.results, args.executor, args.force, not args.no_progress, args.dry_run,
-                   shlex.join(["bench", *sys.argv[1:]]), zoo, args.workers, args.ray_address)
+                   shlex.join(["bench", *sys.argv[1:]]), zoo, workers, args.ray_address)
 
     def context(self) -> JobContext:
         return JobContext(store_root=self.cache, results_dir=self.results, force=self.force,

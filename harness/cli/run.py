@@ -21,7 +21,8 @@ def add_selection_flags(p, reference: str = "ppo") -> None:
     ``bench zoo add``, which exports what the same selection trained)."""
     p.add_argument("--defense", "--defenses", dest="defenses", default="ppo",
                    help="comma-separated defense ids, or 'all' (default: ppo)")
-    p.add_argument("--attacks", default="all", help="comma-separated attack ids, or 'all' (default)")
+    p.add_argument("--attacks", default="all", help="comma-separated attack ids, 'all' (default), or 'missing': "
+                   "the attacks on the board (records in --results or published/) the defenses have not met")
     p.add_argument("--reference", default=reference,
                    help=f"the undefended reference row added when --defense does not include it (default: {reference}; "
                         "'none': only the chosen defenses)")
@@ -68,7 +69,7 @@ def dry_run_estimate(jobs, ctx, config: RunConfig) -> str:
     from harness.pipeline.runners import _zoo, is_done
 
     zoo = _zoo(ctx)
-    entries = zoo.entries() if zoo is not None else {}
+    entries = zoo.shipped() if zoo is not None else {}
     todo = [j for j in jobs if not is_done(j, ctx, repair=False) and not (j.kind != "evaluate" and j.key in entries)]
     if not todo:
         return "nothing to compute: every job is cached or in the zoo"

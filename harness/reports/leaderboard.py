@@ -82,8 +82,10 @@ def build_model(cells: pd.DataFrame, episodes: pd.DataFrame, any_protocol: bool 
 
     defenses = []
     for variant, rows in cells[cells["kind"].isin(["clean", "attack"])].groupby("variant"):
-        best_score, best_raw, clean_raw, excluded = [], [], [], []
+        best_score, best_raw, clean_raw, excluded, missing = [], [], [], [], {}
         for scenario in sorted(rows["scenario"].unique()):
+            if index.missing_attacks(scenario, variant):
+                missing[scenario] = index.missing_attacks(scenario, variant)
             if index.unusable(scenario, variant):  # competence before attack: no headline figure uses it
                 excluded.append(scenario)
                 continue
@@ -96,6 +98,7 @@ def build_model(cells: pd.DataFrame, episodes: pd.DataFrame, any_protocol: bool 
         dspec = registry.defense_registry.get(rows["defense"].iloc[0])
         defenses.append({"name": variant, "meta": dspec.metadata if dspec else None, "score": _iqm(best_score), "best": _iqm(best_raw), "clean": _iqm(clean_raw),
                          "scenarios": rows["scenario"].nunique() - len(excluded), "excluded": excluded,
+                         "missing": missing,
                          "source": rows["victim_source"].iloc[0],
                          **_provenance(rows)})
     defenses.sort(key=lambda d: (d["score"] is None, d["score"][0] if d["score"] else 0.0,
@@ -141,6 +144,7 @@ def build_model(cells: pd.DataFrame, episodes: pd.DataFrame, any_protocol: bool 
                            "unattacked": float(unattacked["reward_mean"].mean()) if len(unattacked) else None,
                            "cells": cells_by_attack, "best": index.best_attack(scenario, variant),
                            "unusable": index.unusable(scenario, variant),
+                           "missing": index.missing_attacks(scenario, variant),
                            **_provenance(vrows)})
         scenarios.append({"id": scenario, "slug": _slug(scenario), "attacks": matrix_attacks, "rows": matrix,
                           "target": float(target["reward_mean"].mean()) if len(target) else None,

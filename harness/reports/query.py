@@ -16,6 +16,10 @@ The rules every table, page and summary applies live here once:
   unattacked return in the adversary's task and T the target policy's mean return there
   (same scenario and seed): 0 = no effect, 1 = the target behaviour (the paper's ε figures
   normalise the same way);
+- **best-known attack**: a defense's best attack is the strongest of the attacks that have records
+  against it; :meth:`CellIndex.missing_attacks` names the attacks of the index that it has not
+  met on a scenario, and until they run its best-attack figure is an upper bound on its
+  robustness ("at least" this reward);
 - **competence before attack**: a row whose victim does not do its own task (clean success below
   :data:`harness.core.protocol.COMPETENT_SUCCESS`, unless its scenario under-trains it on
   purpose), whose target policy does not do the adversary's task, or where the target leaves
@@ -162,3 +166,16 @@ class CellIndex:
             if not has_room(u, t):
                 return f"no room to attack (unattacked {u:.1f} vs target {t:.1f})"
         return None
+
+    # --- best-known attack -----------------------------------------------------------
+
+    def attacks(self) -> list[str]:
+        """Every attack (default settings) with a record in the index: the leaderboard's attacks."""
+        rows = self.select(kind="attack", defaults_only=True)
+        return sorted(rows["attack_variant"].dropna().unique()) if len(rows) else []
+
+    def missing_attacks(self, scenario: str, variant: str) -> list[str]:
+        """The leaderboard's attacks with no record against this victim on this scenario."""
+        done = set(self.select(scenario, "attack", variant, defaults_only=True)["attack_variant"]) \
+            if len(self.cells) else set()
+        return [a for a in self.attacks() if a not in done]
