@@ -195,3 +195,17 @@ def test_the_cli_loads_without_torch_or_pandas_until_a_command_needs_them():
             "print(sorted(m for m in ('torch', 'pandas', 'jsonschema', 'stable_baselines3') if m in sys.modules))")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
     assert out.strip() == "[]"
+
+
+def test_every_built_in_plugin_declares_its_paper_and_licence():
+    """Beside its registration (papers.toml): title, authors, venue, year, licence and BibTeX."""
+    from harness.core import registry
+
+    specs = [s for r in (registry.attack_registry, registry.defense_registry) for s in r.values()
+             if s.source == "harness"]
+    assert len(specs) == 13
+    for spec in specs:
+        meta = spec.metadata or {}
+        for field in ("name", "title", "authors", "venue", "year", "license"):
+            assert meta.get(field), f"{spec.id}: no {field}"
+        assert meta["bibtex"].startswith("@") and meta["title"] in meta["bibtex"], spec.id

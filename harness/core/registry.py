@@ -113,18 +113,49 @@ suite_descriptions: dict[str, str] = {}
 
 
 def register_attack(id: str, entry_point: str, description: str, access: AccessModel | str,
-                    knowledge: str, version: str = "1", source: str = "harness") -> AttackSpec:
+                    knowledge: str, version: str = "1", source: str = "harness",
+                    metadata: dict | None = None) -> AttackSpec:
+    """Register an attack; ``metadata``: its paper (:data:`SHOWN_METADATA`), shown on the leaderboard."""
     try:
         access = AccessModel(access)
     except ValueError:
         raise PluginContractError(f"attack {id!r} ({source}): access {access!r} is not one of "
                                   f"{', '.join(a.value for a in AccessModel)}") from None
-    return attack_registry.register(id, AttackSpec(id, entry_point, description, access, knowledge, version, source))
+    return attack_registry.register(id, AttackSpec(id, entry_point, description, access, knowledge, version, source,
+                                                   metadata=metadata))
 
 
 def register_defense(id: str, entry_point: str, description: str, version: str = "1",
-                     source: str = "harness") -> DefenseSpec:
-    return defense_registry.register(id, DefenseSpec(id, entry_point, description, version, source))
+                     source: str = "harness", metadata: dict | None = None) -> DefenseSpec:
+    """Register a defense; ``metadata`` as for :func:`register_attack`."""
+    return defense_registry.register(id, DefenseSpec(id, entry_point, description, version, source,
+                                                     metadata=metadata))
+
+
+def papers(path: str | Path) -> dict[str, dict[str, Any]]:
+    """A ``papers.toml`` beside a plugin package's registrations: plugin id -> its paper's metadata,
+    each with its BibTeX (:func:`bibtex`) unless the table gives one."""
+    import tomllib
+
+    with open(path, "rb") as f:
+        table = tomllib.load(f)
+    return {id: {**meta, "bibtex": meta.get("bibtex") or bibtex(id, meta)} for id, meta in table.items()}
+
+
+def bibtex(id: str, meta: dict[str, Any]) -> str | None:
+    """A BibTeX entry built from a plugin's paper (title, authors, venue, year, paper_url); None
+    without a title.  The key: first author's family name, year, and the plugin id."""
+    if not meta.get("title"):
+        return None
+    authors = meta.get("authors") or []
+    family = (authors[0].split()[-1] if authors else "anon").lower()
+    key = re.sub(r"[^a-z0-9]+", "", f"{family}{meta.get('year', '')}{id}")
+    venue = meta.get("venue", "")
+    kind, where = ("misc", "howpublished") if venue.lower() in ("", "arxiv") else ("inproceedings", "booktitle")
+    fields = [("title", "{" + meta["title"] + "}"), ("author", " and ".join(authors)),
+              (where, venue or "arXiv"), ("year", str(meta.get("year", ""))), ("url", meta.get("paper_url", ""))]
+    body = ",\n".join(f"  {k} = {{{v}}}" for k, v in fields if v)
+    return f"@{kind}{{{key},\n{body}\n}}"
 
 
 def register_scenario(spec: ScenarioSpec) -> ScenarioSpec:
@@ -288,7 +319,7 @@ def portable(kind: str, id: str) -> bool:
                                  (id if kind == "attack" else f"defense:{id}") in EXTERNAL)
 
 
-SHOWN_METADATA = ("name", "authors", "paper_url", "code_url", "license")
+SHOWN_METADATA = ("name", "authors", "title", "venue", "year", "paper_url", "code_url", "license", "bibtex")
 
 
 def _attach_metadata(path: Path, module: str) -> None:
@@ -303,6 +334,8 @@ def _attach_metadata(path: Path, module: str) -> None:
     except (tomllib.TOMLDecodeError, UnicodeDecodeError):
         return  # `bench submission validate` reports it
     shown = {k: meta[k] for k in SHOWN_METADATA if k in meta}
+    if "bibtex" not in shown and bibtex(str(meta.get("id", "")), meta):
+        shown["bibtex"] = bibtex(str(meta.get("id", "")), meta)
     for reg in (attack_registry, defense_registry):
         for id, spec in list(reg.items()):
             if spec.entry_point.partition(":")[0] == module:
@@ -326,4 +359,4 @@ def plugin_code_sha256(spec: AttackSpec | DefenseSpec) -> str | None:
 def plugin_identity(spec: AttackSpec | DefenseSpec) -> dict[str, Any]:
     """What a record says about the plugin that produced it: where it came from, its version and code."""
     return {"id": spec.id, "source": spec.source, "version": spec.version, "code_sha256": plugin_code_sha256(spec),
-            **({"submission": spec.metadata} if spec.metadata else {})}
+            **({"submission": spec.metadata} if spec.metadata and spec.source != "harness" else {})}
