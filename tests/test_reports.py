@@ -191,7 +191,11 @@ def site(mw_results, tmp_path_factory):
 
 def test_leaderboard_is_static_and_offline(site):
     html = (site / "index.html").read_text()
-    assert "http://" not in html and "https://" not in html  # no CDN
+    import re
+
+    # no CDN: nothing the page loads comes from the network (links to papers are only links)
+    assert not re.findall(r'(?:src|rel="stylesheet" href)="https?://', html)
+    assert "copy BibTeX" in html and "@inproceedings{" in html  # every built-in entry cites its paper
     assert "&lt;script&gt;" in html and "<script>window" not in html
 
 
@@ -218,7 +222,11 @@ def test_leaderboard_in_headless_chromium(site):
         header.click()
         assert page.locator("#defenses tbody td.name").all_inner_texts() == ascending[::-1]
 
-        page.click("text=metaworld/window-close")
+        page.locator("#attacks button.copy-bibtex").first.click()  # the clipboard, or a text box
+        copied = page.evaluate("document.body.dataset.lastBibtex")
+        assert copied.startswith("@") and "title = {" in copied
+
+        page.click("a[href='scenario-metaworld-window-close.html']")
         assert page.locator("#matrix tbody tr").count() == 4
         assert "white-box" in page.locator("#matrix thead").inner_text()
         browser.close()
@@ -272,28 +280,36 @@ def test_leaderboard_keeps_the_newest_record_per_cell(mw_results, tmp_path):
     assert ppo["cells"][row["attack"]]["mean"] == pytest.approx(row["reward_mean"])
 
 
-def test_leaderboard_headline_is_rliable_iqm_of_target_normalised_scores(mw_results):
+def test_leaderboard_headline_is_rliable_iqm_of_target_normalised_scores():
+    """On a competent row (synthetic records: the smoke budget's victims are not competent, so no
+    headline figure would use them), the headline is rliable's IQM of (R - U)/(T - U)."""
+    import pandas as pd
     from scipy.stats import trim_mean
 
     from harness.reports.leaderboard import build_model
     from harness.reports.query import CellIndex
-    from harness.results import load_episodes, load_records
 
-    cells, episodes = load_records(mw_results), load_episodes(mw_results)
+    cells, episodes = _synthetic({"random": 900.0, "targeted-pgd": 1500.0}, clean_success=1.0)
+    victim = cells[cells["variant"] == "ppo"]
+    for n, (variant, shift) in enumerate([("tdrt", -400.0), ("sa-ppo", -200.0)], start=1):
+        copy = victim.assign(variant=variant, defense=variant, key=[f"{n}{k[1:]}" for k in victim["key"]])
+        moved = episodes[episodes["key"].isin(victim["key"])].copy()
+        moved["key"] = f"{n}" + moved["key"].str[1:]
+        moved["return"] += shift * moved["key"].isin(copy[copy["kind"] == "attack"]["key"])
+        cells, episodes = pd.concat([cells, copy]), pd.concat([episodes, moved])
     model = build_model(cells, episodes, any_protocol=True)
     index = CellIndex(cells, episodes, standard_only=False)
     scenario = "metaworld/window-close"
     u = float(index.select(scenario, "unattacked", "ppo")["reward_mean"].iloc[0])
     t = float(index.select(scenario, "target")["reward_mean"].iloc[0])
-    rows = index.select(scenario, "attack", "ppo", "random")
-    (returns,) = index.returns(rows)
+    (returns,) = index.returns(index.select(scenario, "attack", "ppo", "random"))
     scores = (returns - u) / (t - u)
     random = next(a for a in model["attacks"] if a["name"] == "random")
     point, lo, hi = random["score"]
     assert point == pytest.approx(trim_mean(scores, 0.25)) and lo <= point <= hi  # rliable's IQM, one scenario
     assert random["reward"][0] == pytest.approx(trim_mean(returns, 0.25))  # raw beside it, same statistic
-    ranked = [d["score"][0] for d in model["defenses"] if d["score"]]
-    assert ranked == sorted(ranked) and len(ranked) == 3  # defenses ranked by best-attack score, lower first
+    ranked = [(d["name"], d["score"][0]) for d in model["defenses"] if d["score"]]
+    assert [name for name, _ in ranked] == ["tdrt", "sa-ppo", "ppo"]  # by best-attack score, lower first
     (page,) = model["scenarios"]
     ppo = next(r for r in page["rows"] if r["name"] == "ppo")
     assert ppo["unattacked"] == pytest.approx(u) and ppo["cells"]["random"]["score"] == pytest.approx(scores.mean())
@@ -313,7 +329,9 @@ def _synthetic(attacks: dict[str, float], u: float = 400.0, t: float = 4400.0, n
         cells.append({"scenario": "metaworld/window-close", "variant": variant, "defense": variant, "kind": kind,
                       "attack": attack, "attack_variant": attack, "attack_config": {} if attack else None,
                       "seed": 0, "created": "2026-01-01T00:00:00+00:00", "key": key, "is_standard_protocol": True,
-                      "reward_mean": mean, "asr": asr, "victim_undertrained": False, "adversary_still_rising": None})
+                      "reward_mean": mean, "asr": asr, "victim_undertrained": False, "adversary_still_rising": None,
+                      "victim_source": "harness", "harness_commit": "0" * 40, "protocol_version": "v1",
+                      "budget": "quick", "epsilon": 0.3})
         episodes.extend({"key": key, "episode": i, "return": r} for i, r in enumerate(rng.normal(mean, 20, n)))
 
     add("target", "target", None, t, target_success)
@@ -322,7 +340,12 @@ def _synthetic(attacks: dict[str, float], u: float = 400.0, t: float = 4400.0, n
         add("clean", "ppo", None, 4500.0, clean_success)
     for attack, mean in attacks.items():
         add("attack", "ppo", attack, mean)
-    return pd.DataFrame(cells), pd.DataFrame(episodes)
+    from harness.results import CELL_COLUMNS
+
+    frame = pd.DataFrame(cells)
+    for column in set(CELL_COLUMNS) - set(frame.columns):  # the columns a loaded record has, empty
+        frame[column] = None
+    return frame, pd.DataFrame(episodes)
 
 
 def test_reproduction_verdicts_follow_their_rules():
@@ -416,3 +439,36 @@ def pd_concat(frame, rows):
     import pandas as pd
 
     return pd.concat([frame, pd.DataFrame(rows)], ignore_index=True)
+
+
+def test_a_defense_not_yet_run_against_every_attack_is_marked_at_least():
+    """Best-known attack: tdrt has met random only while sa-rl is on the board, so its best-attack
+    figure is an upper bound on its robustness until sa-rl runs against it."""
+    from harness.reports.leaderboard import build_model
+    from harness.reports.query import CellIndex
+
+    cells, episodes = _synthetic({"random": 950, "sa-rl": 4500}, clean_success=1.0)
+    tdrt = cells[cells["variant"] == "ppo"].assign(variant="tdrt", defense="tdrt")
+    tdrt = tdrt[tdrt["attack"] != "sa-rl"]
+    tdrt["key"] = [f"t{i:063d}" for i in range(len(tdrt))]
+    rows = [{"key": k, "episode": i, "return": 500.0 + i} for k in tdrt["key"] for i in range(50)]
+    cells, episodes = pd_concat(cells, tdrt.to_dict("records")), pd_concat(episodes, rows)
+    index = CellIndex(cells, episodes)
+    assert index.attacks() == ["random", "sa-rl"]
+    assert index.missing_attacks("metaworld/window-close", "tdrt") == ["sa-rl"]
+    assert index.missing_attacks("metaworld/window-close", "ppo") == []
+    model = build_model(cells.assign(harness_commit="x", protocol_version="v1", victim_source="harness",
+                                     budget="quick", env_version="v3", access="no-box", knowledge="none",
+                                     reward_std=20.0), episodes)
+    by_name = {d["name"]: d for d in model["defenses"]}
+    assert by_name["tdrt"]["missing"] == {"metaworld/window-close": ["sa-rl"]} and not by_name["ppo"]["missing"]
+
+
+def test_attacks_missing_plans_what_a_defense_has_not_met(bench, tmp_path):
+    smoke = ("--suite", "smoke", "--budget", "smoke", "--episodes", "50", "--no-progress", "--zoo", "none",
+             "--reference", "none")
+    assert bench("run", "--defense", "ppo,tdrt", "--attacks", "random", *smoke)[0] == 0
+    assert bench("run", "--defense", "ppo", "--attacks", "targeted-pgd", *smoke)[0] == 0
+    rc, out, err = bench("run", "--defense", "tdrt", "--attacks", "missing", *smoke, "--dry-run")
+    assert rc == 0 and "--attacks missing: targeted-pgd" in err, err
+    assert "evaluate targeted-pgd against tdrt" in out and "evaluate random against tdrt" not in out

@@ -77,3 +77,23 @@ def iqm_ci(per_scenario: list[list[np.ndarray]], level: float = 0.95, n_boot: in
     """:func:`iqm_interval` over scenarios given as lists of per-seed score arrays."""
     return iqm_interval(score_matrix([np.concatenate([np.asarray(g, float) for g in s]) for s in per_scenario]),
                         level, n_boot, seed)
+
+
+def probability_of_improvement(x: list[np.ndarray], y: list[np.ndarray], level: float = 0.95,
+                               reps: int = N_BOOT, seed: int = 0) -> tuple[float, float, float]:
+    """rliable's probability of improvement P(X > Y) of method X over Y — per scenario the
+    Mann-Whitney probability that an episode of X scores above one of Y (ties count half),
+    averaged over scenarios, so it is free of each scenario's reward scale — with its
+    stratified-bootstrap interval.  ``x`` and ``y``: one array of episode scores per scenario."""
+    from rliable import library as rly
+    from rliable import metrics
+
+    xs, ys = score_matrix(list(x)), score_matrix(list(y))
+    n = min(len(xs), len(ys))
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", FutureWarning)
+        points, intervals = rly.get_interval_estimates(
+            {"pair": (xs[:n], ys[:n])}, metrics.probability_of_improvement, reps=reps,
+            confidence_interval_size=level, random_state=np.random.RandomState(seed))
+    lo, hi = intervals["pair"][:, 0] if intervals["pair"].ndim == 2 else intervals["pair"]
+    return float(np.ravel(points["pair"])[0]), float(lo), float(hi)
