@@ -25,3 +25,24 @@ document.addEventListener("DOMContentLoaded", function () {
     });
   });
 });
+
+// "copy BibTeX": the entry's BibTeX (in its data-bibtex attribute) to the clipboard; where the
+// clipboard is not available (a file:// page in some browsers) it is selected in a text box instead.
+document.addEventListener("DOMContentLoaded", function () {
+  document.querySelectorAll("button.copy-bibtex").forEach(function (button) {
+    button.addEventListener("click", function () {
+      var text = button.dataset.bibtex;
+      function fallback() {
+        var box = document.createElement("textarea");
+        box.value = text; box.className = "bibtex"; box.readOnly = true;
+        button.after(box); box.select();
+      }
+      if (navigator.clipboard && navigator.clipboard.writeText) {
+        navigator.clipboard.writeText(text).then(function () { button.textContent = "copied"; }, fallback);
+      } else {
+        fallback();
+      }
+      document.body.dataset.lastBibtex = text;
+    });
+  });
+});
