@@ -112,10 +112,21 @@ suite_registry: Registry[tuple[str, ...]] = Registry("suite")
 suite_descriptions: dict[str, str] = {}
 
 
+def _source(entry_point: str, source: str | None) -> str:
+    """Where a plugin's code comes from: "harness" only for the harness's own modules; any other
+    entry point is third-party ("external" until :func:`load_external_plugins` names the
+    distribution or submission), whatever the plugin says."""
+    if entry_point.startswith("harness."):
+        return source or "harness"
+    return "external" if source in (None, "harness") else source
+
+
 def register_attack(id: str, entry_point: str, description: str, access: AccessModel | str,
-                    knowledge: str, version: str = "1", source: str = "harness",
+                    knowledge: str, version: str = "1", source: str | None = None,
                     metadata: dict | None = None) -> AttackSpec:
-    """Register an attack; ``metadata``: its paper (:data:`SHOWN_METADATA`), shown on the leaderboard."""
+    """Register an attack; ``metadata``: its paper (:data:`SHOWN_METADATA`), shown on the leaderboard;
+    ``source`` is derived (:func:`_source`)."""
+    source = _source(entry_point, source)
     try:
         access = AccessModel(access)
     except ValueError:
@@ -126,8 +137,9 @@ def register_attack(id: str, entry_point: str, description: str, access: AccessM
 
 
 def register_defense(id: str, entry_point: str, description: str, version: str = "1",
-                     source: str = "harness", metadata: dict | None = None) -> DefenseSpec:
-    """Register a defense; ``metadata`` as for :func:`register_attack`."""
+                     source: str | None = None, metadata: dict | None = None) -> DefenseSpec:
+    """Register a defense; ``metadata`` and ``source`` as for :func:`register_attack`."""
+    source = _source(entry_point, source)
     return defense_registry.register(id, DefenseSpec(id, entry_point, description, version, source,
                                                      metadata=metadata))
 
@@ -240,12 +252,14 @@ def load_external_plugins(submissions_dir: str | Path | None = "submissions", on
             where = f"entry point {ep.name!r} ({ep.value}) of {dist or 'an installed distribution'}"
             if where in BROKEN:
                 continue
+            loaded = _registered()
             try:
                 with _deprecations(where):
                     register_fn: Callable[[], None] = ep.load()
                     register_fn()
             except Exception as e:  # noqa: BLE001 — a broken plugin is reported and skipped, never fatal
                 _broken(where, e, ep.name)
+            _name_source(_registered() - loaded, f"{dist}=={ep.dist.version}" if dist else "external")
     if submissions_dir is not None and Path(submissions_dir).is_dir():
         for plugin in sorted(Path(submissions_dir).glob(f"{only or '*'}/plugin.py")):
             name = f"_bench_submission_{plugin.parent.name.replace('-', '_')}"
@@ -256,6 +270,7 @@ def load_external_plugins(submissions_dir: str | Path | None = "submissions", on
             assert spec is not None and spec.loader is not None
             module = importlib.util.module_from_spec(spec)
             sys.modules[name] = module
+            loaded = _registered()
             try:
                 with _deprecations(where):
                     spec.loader.exec_module(module)
@@ -263,10 +278,23 @@ def load_external_plugins(submissions_dir: str | Path | None = "submissions", on
                 del sys.modules[name]
                 _broken(where, e, plugin.parent.name)
                 continue
+            _name_source(_registered() - loaded, f"submission:{plugin.parent.name}")
             _attach_metadata(plugin.parent / "submission.toml", name)
     after = set(attack_registry) | {f"defense:{d}" for d in defense_registry}
     EXTERNAL.update(after - before)
     return sorted(x.removeprefix("defense:") for x in after - before)
+
+
+def _registered() -> set[tuple[str, str]]:
+    return {("attack", a) for a in attack_registry} | {("defense", d) for d in defense_registry}
+
+
+def _name_source(added: set[tuple[str, str]], source: str) -> None:
+    """Name where the plugins just registered came from, unless they named it themselves."""
+    for kind, id in added:
+        reg = attack_registry if kind == "attack" else defense_registry
+        if reg[id].source == "external":
+            reg[id] = dataclasses.replace(reg[id], source=source)
 
 
 BROKEN: dict[str, tuple[str, str]] = {}
