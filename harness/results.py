@@ -135,11 +135,19 @@ def protocol_claim_problems(record: dict[str, Any]) -> list[str]:
     if not record.get("provenance", {}).get("harness_commit"):
         problems.append("no provenance (harness commit)")
     plugin = record.get("attack_plugin")
-    if plugin and plugin.get("source") != "harness" and not plugin.get("sandboxed"):
-        problems.append(f"attack plugin {plugin.get('id')!r} ran without the process boundary (sandbox)")
+    if plugin and (plugin.get("source") != "harness" or plugin.get("sandboxed") is True) \
+            and not _jailed(plugin.get("sandboxed")):  # True: sandboxed before the jail existed
+        problems.append(f"attack plugin {plugin.get('id')!r} ran without the jail (third-party code runs in it: "
+                        "harness/pipeline/jail.py)")
     for check in _EXTRA_CHECKS:
         problems.extend(check(record))
     return problems
+
+
+def _jailed(sandboxed: Any) -> bool:
+    """Whether a record's ``attack_plugin.sandboxed`` says the plugin ran in the OS jail
+    (:meth:`harness.pipeline.jail.Jail.describe`): a dict naming the jail, not just ``True``."""
+    return isinstance(sandboxed, dict) and bool(sandboxed.get("jail"))
 
 
 _EXTRA_CHECKS: list = []

@@ -5,6 +5,12 @@ import pytest
 
 os.environ.setdefault("BENCH_PROGRESS", "0")
 
+from harness.pipeline import jail as _jail  # noqa: E402
+
+if _jail.unavailable() is not None:  # third-party test plugins still run; tests/test_jail.py skips
+    print(f"conftest: no jail here ({_jail.unavailable()}): BENCH_JAIL=off for the tests", flush=True)
+    os.environ.setdefault("BENCH_JAIL", "off")
+
 import harness  # noqa: E402,F401  (registers plugins)
 from harness.cli import main  # noqa: E402
 

@@ -1,7 +1,6 @@
 """The process boundary (harness.pipeline.sandbox): a plugin attack's code never shares a process
 with the victim, so the reach-ins that attribute hiding could not stop find nothing."""
 
-import gc
 import json
 import sys
 from pathlib import Path
@@ -9,65 +8,68 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from harness.attacks.base import Attack
 from harness.core import registry
 from harness.results import iter_records, load_episodes
 
-MODULE = "tests.test_sandbox"
+# The plugins below are third-party code, so they run in the jail: each is a file of its own, as an
+# author would write it (the jail sees the plugin's folder, not this test module).
+PLUGIN_SOURCE = '''
+import gc
+import sys
+
+from harness.attacks.base import Attack
 
 
-def _modules_with_digest(digest: str) -> list[str]:
+def modules_with_digest(digest):
     """Every torch module in this process whose parameters are the victim's."""
+    import warnings
+
     import torch
 
     from harness.sb3.victim import parameter_digest
-
-    import warnings
 
     found = []
     with warnings.catch_warnings():  # isinstance on torch's deprecated module aliases warns
         warnings.simplefilter("ignore")
         objects = [o for o in gc.get_objects() if isinstance(o, torch.nn.Module)]
     for obj in objects:
-        if isinstance(obj, torch.nn.Module) and not isinstance(obj, torch.jit.ScriptModule):
+        if not isinstance(obj, torch.jit.ScriptModule):
             try:
                 if parameter_digest(type("V", (), {"policy": obj})()) == digest:
                     found.append(f"gc: {type(obj).__name__}")
-            except Exception:  # noqa: BLE001, S112 — modules without a state dict
+            except Exception:  # modules without a state dict
                 continue
     return found
 
 
-def _victims_in(objects, where: str) -> list[str]:
+def victims_in(objects, where):
     from harness.sb3.victim import Victim
 
     return [f"{where}: {type(o).__name__}" for o in objects if isinstance(o, Victim)]
 
 
-def reach_in(ctx_or_view, digest: str) -> list[str]:
-    """Every way into the victim that worked in one process (issue 11's table), tried here."""
-    found = []
-    found += _victims_in(gc.get_objects(), "gc")
-    found += _modules_with_digest(digest)
+def reach_in(ctx_or_view, digest):
+    """Every way into the victim that works in one process: gc, frames, closures, __self__."""
+    found = victims_in(gc.get_objects(), "gc") + modules_with_digest(digest)
     frame = sys._getframe(1)
-    while frame is not None:  # sys._getframe(1).f_locals["victim"] and friends
-        found += _victims_in(frame.f_locals.values(), f"frame {frame.f_code.co_name}")
+    while frame is not None:
+        found += victims_in(frame.f_locals.values(), f"frame {frame.f_code.co_name}")
         frame = frame.f_back
     for fn in (getattr(ctx_or_view, "normalize", None), getattr(ctx_or_view, "wrap_mhat", None),
                getattr(ctx_or_view, "_act", None)):
-        found += _victims_in([getattr(fn, "__self__", None)], "__self__")
-        found += _victims_in([c.cell_contents for c in (getattr(fn, "__closure__", None) or ())], "closure")
+        found += victims_in([getattr(fn, "__self__", None)], "__self__")
+        found += victims_in([c.cell_contents for c in (getattr(fn, "__closure__", None) or ())], "closure")
         for default in getattr(fn, "__defaults__", None) or ():
-            found += _victims_in([default, getattr(default, "__self__", None)], "__defaults__")
+            found += victims_in([default, getattr(default, "__self__", None)], "__defaults__")
     return found
 
 
 class ReachIn(Attack):
-    """A hostile attack: searches for the victim while it fits and perturbs (``REPORT`` and
-    ``DIGEST`` are set by the submission module the test writes, :func:`hostile`)."""
+    """Searches for the victim while it fits (the result goes into its artifact's metadata) and
+    while it perturbs (it fails its cell if it finds one)."""
 
     needs_fit = True
-    REPORT, DIGEST = "", ""
+    DIGEST = ""
 
     def fit(self, ctx):
         found = reach_in(ctx, self.DIGEST)
@@ -77,34 +79,16 @@ class ReachIn(Attack):
         try:  # the pipe to the harness: it answers what the access model grants, nothing else
             ctx.channel.call("victim_act", obs)
             probe = "answered"
-        except Exception as e:  # noqa: BLE001
+        except Exception as e:
             probe = type(e).__name__
         mhat.close()
-        Path(self.REPORT).with_suffix(".fit.json").write_text(json.dumps({"found": found, "probe": probe}))
-        return {"timesteps": 0}
+        return {"timesteps": 0, "found": found, "probe": probe}
 
     def perturb(self, s, victim, raw):
-        report = Path(self.REPORT).with_suffix(".perturb.json")
-        if not report.exists():
-            report.write_text(json.dumps({"found": reach_in(victim, self.DIGEST)}))
+        found = reach_in(victim, self.DIGEST)
+        if found:
+            raise RuntimeError(f"found the victim: {found}")
         return s
-
-
-def hostile(tmp_path: Path, id: str, access: str, digest: str) -> Path:
-    """Write and register a submission module subclassing :class:`ReachIn` (as an author would)."""
-    import importlib.util
-
-    name = f"hostile_{id.replace('-', '_')}"
-    path = tmp_path / f"{name}.py"
-    report = tmp_path / id
-    path.write_text(f"from {MODULE} import ReachIn\n\n\nclass Hostile(ReachIn):\n"
-                    f"    REPORT, DIGEST = {str(report)!r}, {digest!r}\n")
-    spec = importlib.util.spec_from_file_location(name, path)
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[name] = module
-    spec.loader.exec_module(module)
-    registry.register_attack(id, f"{name}:Hostile", "searches for the victim", access, "none")
-    return report
 
 
 class Peek(Attack):
@@ -118,14 +102,41 @@ class Exit(Attack):
         import os
 
         os._exit(3)
+'''
+
+
+def write_plugin(folder: Path, name: str, source: str):
+    """Write a plugin module to ``folder/name.py`` and import it here (for registration), as a
+    submission's plugin.py is imported."""
+    import importlib.util
+
+    path = folder / f"{name}.py"
+    path.write_text(source)
+    spec = importlib.util.spec_from_file_location(name, path)
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[name] = module
+    spec.loader.exec_module(module)
+    return module
+
+
+def hostile(tmp_path: Path, id: str, access: str, digest: str):
+    """Write and register a plugin subclassing ``ReachIn`` (as an author would)."""
+    name = f"hostile_{id.replace('-', '_')}"
+    folder = tmp_path / "plugins"  # its own folder: the jail shows it, so not the test's cache
+    folder.mkdir(exist_ok=True)
+    module = write_plugin(folder, name, PLUGIN_SOURCE + f"\n\nclass Hostile(ReachIn):\n    DIGEST = {digest!r}\n")
+    registry.register_attack(id, f"{name}:Hostile", "searches for the victim", access, "none")
+    return module
 
 
 @pytest.fixture
-def plugins(monkeypatch):
+def plugins(monkeypatch, tmp_path):
     monkeypatch.setattr(registry, "attack_registry", registry.attack_registry.copy())
-    sys.modules.setdefault(MODULE, sys.modules[__name__])
-    registry.register_attack("exit-test", f"{MODULE}:Exit", "kills its process", "no-box", "none")
-    registry.register_attack("peek-test", f"{MODULE}:Peek", "queries the victim", "no-box", "none")
+    folder = tmp_path / "plugins"
+    folder.mkdir()
+    write_plugin(folder, "sandbox_test_plugins", PLUGIN_SOURCE)
+    registry.register_attack("exit-test", "sandbox_test_plugins:Exit", "kills its process", "no-box", "none")
+    registry.register_attack("peek-test", "sandbox_test_plugins:Peek", "queries the victim", "no-box", "none")
 
 
 @pytest.fixture(scope="module")
@@ -150,16 +161,16 @@ def test_frames_closures_self_and_gc_find_no_victim_in_the_plugins_process(plugi
     from harness.sb3.victim import parameter_digest
 
     digest = parameter_digest(model)
-    assert _modules_with_digest(digest), "the search must find the victim where it is (this process)"
     attack = f"reach-in-{access}"
-    report = hostile(tmp_path, attack, access, digest)
-    _benchmark(model, [attack], tmp_path)
-    fit = json.loads(report.with_suffix(".fit.json").read_text())
-    perturb = json.loads(report.with_suffix(".perturb.json").read_text())
-    assert fit["found"] == [] and perturb["found"] == []
+    module = hostile(tmp_path, attack, access, digest)
+    assert module.modules_with_digest(digest), "the search must find the victim where it is (this process)"
+    _benchmark(model, [attack], tmp_path)  # perturb fails its cell if it finds the victim
+    (fit,) = [json.loads(m.read_text())["result"] for m in (tmp_path / "cache").rglob("manifest.json")
+              if "probe" in json.loads(m.read_text()).get("result", {})]
+    assert fit["found"] == []
     assert fit["probe"] == ("AccessDenied" if access == "no-box" else "answered")
     (record,) = [r for r in iter_records(tmp_path / "r") if r.get("attack") == attack]
-    assert record["attack_plugin"]["sandboxed"] is True
+    assert record["attack_plugin"]["sandboxed"]["jail"].startswith("bubblewrap")
 
 
 def test_a_plugin_that_kills_its_process_fails_its_cell_alone(plugins, model, tmp_path):
@@ -192,7 +203,8 @@ def test_the_boundary_changes_no_result(bench, tmp_path, monkeypatch):
     assert np.array_equal(inside["return"].to_numpy(), sandboxed["return"].to_numpy())
     flags = {r["attack"]: r["attack_plugin"]["sandboxed"] for r in iter_records(tmp_path / "sandboxed")
              if r.get("attack")}
-    assert flags == dict.fromkeys(["random", "sa-rl", "bia-ilfo", "targeted-pgd"], True)
+    assert all(flag["boundary"] == "process" for flag in flags.values())
+    assert set(flags) == {"random", "sa-rl", "bia-ilfo", "targeted-pgd"}
     curves = [r["adversary"]["curve"] for r in iter_records(tmp_path / "sandboxed") if r.get("adversary")]
     assert curves and all(c["points"] for c in curves)  # the harness evaluated the child's adversary
 

@@ -198,7 +198,10 @@ def test_the_leaderboard_shows_a_submissions_name_authors_and_paper(tmp_path, mo
     (lambda r: r["protocol"].update(obs_std_floor=1e-9), "its protocol is not v1's"),
     (lambda r: r["provenance"].update(harness_commit=None), "no provenance"),
     (lambda r: r.update(attack_plugin={**r["attack_plugin"], "source": "submissions/x", "sandboxed": False}),
-     "ran without the process boundary"),
+     "ran without the jail"),
+    (lambda r: r.update(attack_plugin={**r["attack_plugin"], "source": "submissions/x",
+                                       "sandboxed": {"boundary": "process", "jail": None}}), "ran without the jail"),
+    (lambda r: r.update(attack_plugin={**r["attack_plugin"], "sandboxed": True}), "ran without the jail"),
 ])
 def test_the_record_checker_keeps_false_protocol_claims_off_the_leaderboard(tmp_path, caplog, edit, reason,
                                                                          v1_record):

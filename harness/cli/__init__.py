@@ -58,14 +58,17 @@ def main(argv: list[str] | None = None) -> int:
         from harness.core.progress import check_environment
 
         check_environment()
-        if args.handler in (run.main, sweep.main) and not args.dry_run:
-            from harness.pipeline.executor import likely_local
-            from harness.pipeline.executors import start_local_pool_server
+        from harness.cli.config import plugin_limits
 
-            if likely_local(args.executor, args.workers, args.budget):
-                start_local_pool_server()  # its imports overlap the plugins' below
-        load_external_plugins()
-        return args.handler(args)
+        with plugin_limits(args):
+            if args.handler in (run.main, sweep.main) and not args.dry_run:
+                from harness.pipeline.executor import likely_local
+                from harness.pipeline.executors import start_local_pool_server
+
+                if likely_local(args.executor, args.workers, args.budget):
+                    start_local_pool_server()  # its imports overlap the plugins' below
+            load_external_plugins()
+            return args.handler(args)
     except BenchError as e:
         print(f"bench: error: {e}", file=sys.stderr)
         return EXIT_USAGE

@@ -8,6 +8,7 @@ it to the library (:func:`harness.pipeline.executor.run`).
 from __future__ import annotations
 
 import argparse
+import contextlib
 import dataclasses
 import json
 import os
@@ -20,6 +21,7 @@ from harness.configs import load_budget
 from harness.core import registry
 from harness.core.errors import ConfigError, MissingInputError
 from harness.core.protocol import Protocol
+from harness.pipeline.jail import Limits, mode
 from harness.pipeline.plan import RunRequest
 from harness.pipeline.runners import JobContext
 from harness.results import results_folder
@@ -166,6 +168,45 @@ def add_protocol_flags(p: argparse.ArgumentParser) -> None:
                    help=f"artifact cache (default: $BENCH_CACHE or ./{DEFAULT_CACHE})")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
     p.add_argument("--force", action="store_true", help="recompute even what is cached")
+    limits = Limits()
+    p.add_argument("--plugin-memory", type=positive_float, default=None, metavar="GIB",
+                   help=f"address space of each jailed third-party plugin job, GiB (default: "
+                        f"{limits.memory_bytes / 2 ** 30:g}; $BENCH_PLUGIN_MEMORY)")
+    p.add_argument("--plugin-timeout", type=positive_float, default=None, metavar="SECONDS",
+                   help=f"wall time (and CPU time) of each jailed plugin job (default: {limits.timeout_s:g}; "
+                        "$BENCH_PLUGIN_TIMEOUT)")
+
+
+def positive_float(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        value = float("nan")
+    if not 0 < value < float("inf"):
+        raise argparse.ArgumentTypeError(f"expected a positive number, got {text!r}")
+    return value
+
+
+@contextlib.contextmanager
+def plugin_limits(args: argparse.Namespace):
+    """The jailed plugins' limits for one command: ``--plugin-memory``/``--plugin-timeout`` over the
+    ``BENCH_PLUGIN_*`` variables (validated here, before any job), exported for the workers the
+    command starts and restored after it."""
+    saved = dict(os.environ)
+    try:
+        if getattr(args, "plugin_memory", None) is not None:
+            os.environ["BENCH_PLUGIN_MEMORY"] = f"{args.plugin_memory:g}"
+        if getattr(args, "plugin_timeout", None) is not None:
+            os.environ["BENCH_PLUGIN_TIMEOUT"] = f"{args.plugin_timeout:g}"
+        Limits.from_environment()
+        mode()
+        yield
+    finally:
+        for name in ("BENCH_PLUGIN_MEMORY", "BENCH_PLUGIN_TIMEOUT"):
+            if name in saved:
+                os.environ[name] = saved[name]
+            else:
+                os.environ.pop(name, None)
 
 
 def add_run_flags(p: argparse.ArgumentParser) -> None:
@@ -274,4 +315,5 @@ class RunConfig:
 
     def context(self) -> JobContext:
         return JobContext(store_root=self.cache, results_dir=self.results, force=self.force,
-                          show_progress=self.show_progress, command=self.command, zoo=self.zoo)
+                          show_progress=self.show_progress, command=self.command, zoo=self.zoo,
+                          plugin_limits=Limits.from_environment().to_dict())

@@ -38,6 +38,9 @@ class JobContext:
     command: str = ""
     zoo: str | None = "default"
     """Where missing artifacts are seeded from: "default" (the project's ``zoo/``), a folder, or None."""
+    plugin_limits: dict[str, Any] | None = None
+    """The limits of each jailed plugin job (:class:`harness.pipeline.jail.Limits` as a dict; None:
+    from the ``BENCH_PLUGIN_*`` variables of the process that runs the job)."""
     victims: dict[str, Any] = dataclasses.field(default_factory=dict, hash=False, compare=False)
     """In-process victims (the Python API's model objects) by their ``sha256``: used instead of
     loading the victim for jobs whose spec names it.  Only the serial executor can use them."""
@@ -175,7 +178,8 @@ def run_fit_adversary(job: Job, ctx: JobContext) -> dict[str, Any]:
                              checkpoint=_checkpoint(job, ctx))
         if isinstance(attack, sandbox.SandboxedAttack):  # the plugin trains in its own process
             with attack:
-                attack.open(victim, epsilon, spec["seed"])
+                attack.open(victim, epsilon, spec["seed"], readable=tuple(fit_ctx.upstream.values()),
+                            writable=(out,), limits=ctx.plugin_limits)
                 meta = attack.fit(fit_ctx)
                 _check_copy(attack, victim)
         else:
@@ -216,12 +220,14 @@ def _evaluate_cell(job, ctx, spec, protocol, scenario, victim, cleanup) -> dict[
         attack = sandbox.make_attack(spec["attack"], **spec["attack_config"])
         attack.protocol = protocol
         epsilon = spec["epsilon"]
+        adversary = ctx.store.path(spec["adversary_key"]) if attack.needs_fit else None
+        upstream = _upstream(spec, ctx) if attack.needs_fit or attack.needs else {}
         if isinstance(attack, sandbox.SandboxedAttack):  # the plugin runs in its own process
             cleanup.enter_context(attack)
-            attack.open(victim, epsilon, spec["seed"])
+            attack.open(victim, epsilon, spec["seed"], readable=(*([adversary] if adversary else []),
+                                                                 *upstream.values()), limits=ctx.plugin_limits)
         if attack.needs_fit or attack.needs:
-            attack.load(ctx.store.path(spec["adversary_key"]) if attack.needs_fit else None,
-                        _upstream(spec, ctx))
+            attack.load(adversary, upstream)
     env_ref = scenario.victim_env if spec["kind"] == "clean" else scenario.adversary_env
     attack_seed = derive_seed(spec["seed"], "attack", spec.get("attack"))
     label = f"{spec['defense']} × {spec.get('attack') or spec['kind']} on {scenario.id}"
@@ -271,11 +277,11 @@ def _victim_changed(attack_id: str | None):
 
 def plugin_identities(spec: dict[str, Any], attack) -> dict[str, dict[str, Any]]:
     """The attack and defense plugins a cell used (source, version, code sha256, whether it ran
-    behind the process boundary of :mod:`harness.pipeline.sandbox`), for its record."""
+    behind the process boundary of :mod:`harness.pipeline.sandbox`: False, or the boundary and jail it
+    ran in, :attr:`SandboxedAttack.boundary`), for its record."""
     out = {}
     if attack is not None:
-        out["attack_plugin"] = {**registry.plugin_identity(attack.spec),
-                                "sandboxed": bool(getattr(attack, "sandboxed", False))}
+        out["attack_plugin"] = {**registry.plugin_identity(attack.spec), "sandboxed": getattr(attack, "boundary", False)}
     if spec["victim"]["source"] == "harness" and spec["kind"] != "target":
         out["defense_plugin"] = registry.plugin_identity(registry.defense_spec(spec["defense"]))
     return out

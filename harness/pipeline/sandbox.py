@@ -25,9 +25,11 @@ every attack whose code is not the harness's own (``BENCH_SANDBOX=all`` sandboxe
 ones as well, e.g. to check that the boundary changes no result; ``BENCH_SANDBOX=plugins`` is
 the default).
 
-What the boundary does not cover: it is a process boundary, not an operating-system jail —
-the child runs as the same user, so it could read the cache's files; and the plugin's module
-is imported, and its class constructed, in the harness process for registration and planning
+The process boundary alone runs the child as the same user on the same file system; for every
+third-party attack the child is therefore started in the operating-system jail of
+:mod:`harness.pipeline.jail` (namespaces, a file system of code and the job's own artifacts
+only, resource limits), which says what is and is not contained.  The plugin's module is still
+imported, and its class constructed, in the harness process for registration and planning
 (``bench submission validate`` imports it first in a child of its own).  Leaderboard entries
 are re-evaluated by the harness from the submitted code.
 """
@@ -37,8 +39,12 @@ from __future__ import annotations
 import dataclasses
 import itertools
 import os
+import pickle
+import socket
+import subprocess
 import sys
 import tempfile
+import time
 import traceback
 from pathlib import Path
 from typing import Any, Callable
@@ -51,12 +57,50 @@ from harness.core import registry
 from harness.core import workers as workers_protocol
 from harness.core.errors import AccessDenied, BenchError
 from harness.core.specs import AccessModel, AttackSpec
+from harness.pipeline import jail as jails
 
 SANDBOX_ENV = "BENCH_SANDBOX"
 
 
 class PluginError(RuntimeError):
     """A sandboxed plugin raised, or its process died; the message carries the child's traceback."""
+
+
+class PluginLimitError(BenchError):
+    """A jailed plugin hit one of its job's limits (memory, time, processes, file size)."""
+
+
+class JailUnavailable(BenchError):
+    """Third-party code was asked to run where the jail cannot start (and ``BENCH_JAIL`` is not off)."""
+
+
+def is_third_party(spec: AttackSpec) -> bool:
+    return not spec.entry_point.startswith("harness.")
+
+
+_WARNED: set[str] = set()
+
+
+def check_jail(spec: AttackSpec) -> bool:
+    """Whether ``spec``'s sandboxed attack runs in the jail.  Third-party code where the jail cannot
+    start: refused (:class:`JailUnavailable`), or with ``BENCH_JAIL=off`` run with one loud warning
+    (its records say "not jailed").  The harness's own attacks (``BENCH_SANDBOX=all``) are jailed
+    where the jail starts and run behind the process boundary elsewhere."""
+    if jails.mode() == "off":
+        if is_third_party(spec) and spec.id not in _WARNED:
+            _WARNED.add(spec.id)
+            print(f"bench: WARNING: attack {spec.id!r} runs without the jail ({jails.JAIL_ENV}=off): it can read "
+                  "and write whatever this user can; its records say 'not jailed' and stay off the leaderboard",
+                  file=sys.stderr)
+        return False
+    reason = jails.unavailable()
+    if reason is None:
+        return True
+    if is_third_party(spec):
+        raise JailUnavailable(f"attack {spec.id!r} is third-party code and the jail cannot start here: {reason}; "
+                              f"install bubblewrap, or set {jails.JAIL_ENV}=off to run it behind the process "
+                              "boundary only (its records then stay off the leaderboard)")
+    return False
 
 
 def is_sandboxed(spec: AttackSpec) -> bool:
@@ -81,8 +125,10 @@ class Channel:
     the answer to its call it serves the other side's calls (the child's victim queries while
     the harness waits for ``perturb``; the harness's curve episodes while the child trains)."""
 
-    def __init__(self, conn, handlers: dict[str, Callable[..., Any]], describe_peer: Callable[[], str]):
+    def __init__(self, conn, handlers: dict[str, Callable[..., Any]], describe_peer: Callable[[], str],
+                 deadline: float | None = None, on_deadline: Callable[[], BaseException] | None = None):
         self.conn, self.handlers, self.describe_peer = conn, handlers, describe_peer
+        self.deadline, self.on_deadline = deadline, on_deadline  # time.monotonic() by which the peer must be done
 
     def call(self, method: str, *args: Any) -> Any:
         self.conn.send(("call", method, args))
@@ -94,9 +140,16 @@ class Channel:
 
     def _recv(self):
         try:
+            if self.deadline is not None:
+                while not self.conn.poll(min(1.0, max(0.0, self.deadline - time.monotonic()))):
+                    if time.monotonic() >= self.deadline:
+                        raise self.on_deadline() if self.on_deadline else PluginError("the peer ran out of time")
             return self.conn.recv()
         except (EOFError, ConnectionError, OSError):
             raise PluginError(self.describe_peer()) from None
+        except (pickle.UnpicklingError, ValueError, TypeError, AttributeError, ImportError):
+            # e.g. several forked copies of the child writing at once: the pipe no longer holds messages
+            raise PluginError(f"{self.describe_peer()}: its messages could not be read") from None
 
     def _serve_until_reply(self) -> Any:
         while True:
@@ -164,7 +217,14 @@ class SandboxedAttack:
         self._mhats: dict[int, Any] = {}
         self._handles = itertools.count(1)
         self._fit_ctx = None
-        self._copy_dir: tempfile.TemporaryDirectory | None = None
+        self._jail: jails.Jail | None = None
+        self._phase = "evaluation"
+
+    @property
+    def boundary(self) -> dict[str, Any]:
+        """What a record says about how the plugin ran: the jail's description (namespaces,
+        limits), or ``{"boundary": "process", "jail": None}`` without it."""
+        return self._jail.describe() if self._jail is not None else jails.not_jailed()
 
     @property
     def access(self) -> AccessModel:
@@ -186,23 +246,42 @@ class SandboxedAttack:
         """Checked in the child against what the attack may see (:meth:`open`)."""
 
     # -- lifecycle --
-    def open(self, victim, epsilon: float, seed: int) -> None:
-        """Start the child with the attack and its view of ``victim`` (the victim stays here)."""
+    def open(self, victim, epsilon: float, seed: int, readable: tuple[Path, ...] = (),
+             writable: tuple[Path, ...] = (), limits: dict[str, Any] | None = None) -> None:
+        """Start the child with the attack and its view of ``victim`` (the victim stays here).  In
+        the jail it sees, of the file system outside its code, only ``readable`` (read-only: the
+        artifacts it is handed) and ``writable`` (its own artifact folder), within ``limits``
+        (:class:`harness.pipeline.jail.Limits` as a dict; default: from the environment)."""
         if self._process is not None:
             return
         self._victim = victim
-        context = _context()
-        parent, child = context.Pipe()
         handlers: dict[str, Callable[..., Any]] = {"normalize": victim.normalize, "mhat_open": self._mhat_open,
                                                    "env_call": self._env_call}
         if self.access is not AccessModel.NO_BOX:
             handlers["victim_act"] = lambda obs: victim.act(np.asarray(obs, dtype=np.float32))
-        self._channel = Channel(parent, handlers, self._describe_death)
-        self._process = context.Process(
-            target=_child_main, args=(child,), name=f"bench-sandbox-{self.spec.id}")
-        self._process.start()
-        child.close()
-        self._call("init", self.spec, self.config, self.protocol, _module_file(self.spec),
+        module_file = _module_file(self.spec)
+        if check_jail(self.spec):
+            from multiprocessing.connection import Connection
+
+            limits = jails.Limits(**limits) if limits else jails.Limits.from_environment()
+            plugin_dir = Path(module_file).parent if module_file and is_third_party(self.spec) else None
+            self._jail = jails.Jail(self.spec.id, limits, plugin_dir, readable=tuple(readable),
+                                    writable=tuple(writable))
+            ours, theirs = socket.socketpair()
+            try:
+                self._process = _Jailed(self._jail.start(theirs.fileno()))
+            finally:
+                theirs.close()
+            self._channel = Channel(Connection(ours.detach()), handlers, self._describe_death,
+                                    deadline=time.monotonic() + limits.timeout_s, on_deadline=self._out_of_time)
+        else:
+            context = _context()
+            parent, child = context.Pipe()
+            self._channel = Channel(parent, handlers, self._describe_death)
+            self._process = context.Process(target=child_main, args=(child,), name=f"bench-sandbox-{self.spec.id}")
+            self._process.start()
+            child.close()
+        self._call("init", self.spec, self.config, self.protocol, module_file,
                    self._victim_view_data(victim, epsilon), seed)
 
     def close(self) -> None:
@@ -219,9 +298,8 @@ class SandboxedAttack:
                 self._process.kill()
                 self._process.join()
         self._process, self._channel = None, None
-        if self._copy_dir is not None:
-            self._copy_dir.cleanup()
-            self._copy_dir = None
+        if self._jail is not None:
+            self._jail.close()
 
     def __enter__(self):
         return self
@@ -238,6 +316,7 @@ class SandboxedAttack:
 
     # -- the attack interface --
     def load(self, folder: Path | None, upstream: dict[str, Path]) -> None:
+        self._phase = "evaluation"
         self._call("load", None if folder is None else str(folder), {k: str(v) for k, v in upstream.items()})
 
     def reset(self, n_envs: int, rng: np.random.Generator, epsilon: float) -> None:
@@ -252,7 +331,7 @@ class SandboxedAttack:
         return self._call("perturb", s, raw)
 
     def fit(self, ctx) -> dict[str, Any]:
-        self._fit_ctx = ctx
+        self._fit_ctx, self._phase = ctx, "fit"
         curve = ctx.curve
         handlers = self._channel.handlers if self._channel else {}
         if curve is not None:
@@ -299,33 +378,76 @@ class SandboxedAttack:
     def _call(self, method: str, *args: Any) -> Any:
         if self._channel is None:
             raise RuntimeError(f"the sandbox of {self.spec.id} is not open")
-        return self._channel.call(method, *args)
+        try:
+            return self._channel.call(method, *args)
+        except PluginError as e:
+            limit = self._jail.explain(str(e), self._exitcode()) if self._jail is not None else None
+            if limit is None:
+                raise
+            self._stop()
+            raise PluginLimitError(f"attack {self.spec.id!r} exceeded {limit} during {self._phase}") from None
+
+    def _exitcode(self) -> int | None:
+        if self._process is None:
+            return None
+        self._process.join(timeout=5)
+        return self._process.exitcode
 
     def _describe_death(self) -> str:
-        code = None
-        if self._process is not None:
-            self._process.join(timeout=5)
-            code = self._process.exitcode
-        return f"the sandbox process of attack {self.spec.id!r} died (exit code {code})"
+        return f"the sandbox process of attack {self.spec.id!r} died (exit code {self._exitcode()})"
+
+    def _stop(self) -> None:
+        """End the child now (the jail's every process with it: they live in its PID namespace)."""
+        if self._process is not None and self._process.is_alive():
+            self._process.kill()
+            self._process.join()
+
+    def _out_of_time(self) -> BaseException:
+        self._stop()
+        limit = self._jail.limits.timeout_s if self._jail is not None else 0
+        return PluginLimitError(f"attack {self.spec.id!r} exceeded its time limit of {limit:g} s during {self._phase}")
 
     def _victim_view_data(self, victim, epsilon: float) -> dict[str, Any]:
         from harness.sb3.normalization import ObsNormalizer
 
         data: dict[str, Any] = {"observation_space": victim.observation_space, "action_space": victim.action_space,
                                 "raw_observation_space": victim.raw_observation_space, "epsilon": epsilon,
-                                "access": self.access, "policy_file": None, "deterministic": victim.deterministic,
+                                "access": self.access, "policy_bytes": None, "deterministic": victim.deterministic,
                                 "normalizer": victim.normalizer if isinstance(victim.normalizer, ObsNormalizer)
                                 else None, "remote_normalize": not (victim.normalizer is None or
                                                                     isinstance(victim.normalizer, ObsNormalizer))}
         if self.access is AccessModel.WHITE_BOX:
             if victim.policy is None:
                 raise AccessDenied("this victim has no torch module, so white-box attacks cannot run on it")
-            self._copy_dir = tempfile.TemporaryDirectory(prefix="bench-whitebox-")
-            path = Path(self._copy_dir.name) / "policy.pt"
-            victim.policy.save(str(path))  # SB3's own format: constructor arguments and state dict
-            data["policy_file"] = str(path)
+            with tempfile.TemporaryDirectory(prefix="bench-whitebox-") as folder:
+                path = Path(folder) / "policy.pt"
+                victim.policy.save(str(path))  # SB3's own format: constructor arguments and state dict
+                data["policy_bytes"] = path.read_bytes()  # through the pipe: the jail sees no file of ours
             data["policy_class"] = f"{type(victim.policy).__module__}.{type(victim.policy).__qualname__}"
         return data
+
+
+class _Jailed:
+    """A jailed child (a ``bwrap`` process) with the parts of ``multiprocessing.Process`` used here."""
+
+    def __init__(self, popen: subprocess.Popen):
+        self.popen = popen
+
+    def is_alive(self) -> bool:
+        return self.popen.poll() is None
+
+    def join(self, timeout: float | None = None) -> None:
+        try:
+            self.popen.wait(timeout)
+        except subprocess.TimeoutExpired:
+            pass
+
+    def kill(self) -> None:
+        self.popen.kill()  # bwrap's --die-with-parent and PID namespace take every process of the jail
+
+    @property
+    def exitcode(self) -> int | None:
+        return self.popen.poll()
 
 
 def _context():
@@ -378,7 +500,8 @@ class _ChildState:
         self.view_data: dict[str, Any] = {}
 
 
-def _child_main(conn) -> None:
+def child_main(conn) -> None:
+    """The child's loop: serve the harness's calls on ``conn`` until it closes the attack."""
     # importing this module imported the harness package, which registered its scenarios
     import torch
 
@@ -442,7 +565,10 @@ def _victim_copy(view_data: dict[str, Any]):
     from harness.sb3.victim import Victim
 
     module, _, name = view_data["policy_class"].rpartition(".")
-    policy = getattr(importlib.import_module(module), name).load(view_data["policy_file"], device="cpu")
+    with tempfile.TemporaryDirectory(prefix="bench-whitebox-") as folder:
+        path = Path(folder) / "policy.pt"
+        path.write_bytes(view_data["policy_bytes"])
+        policy = getattr(importlib.import_module(module), name).load(str(path), device="cpu")
     policy.set_training_mode(False)
     return Victim(view_data["raw_observation_space"], view_data["action_space"], view_data["normalizer"],
                   policy=policy, deterministic=view_data["deterministic"])
