@@ -1,4 +1,4 @@
-"""What bench refuses (README "What bench refuses"): one `bench: error:` line naming the option or
+"""What bench refuses (docs/refusals.md): one `bench: error:` line naming the option or
 file, exit 2, before any job runs — and faults that lose nothing."""
 
 import json

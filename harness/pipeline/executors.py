@@ -6,7 +6,7 @@ scheduler (:func:`schedule`): a job starts as soon as the jobs it needs are fini
 victim's attacks do not wait for the other victims — a failed job's dependents are skipped,
 and independent jobs still run.  Workers share the artifact store and the results folder by
 path, so both must be reachable from every worker (a shared filesystem on a real cluster;
-README "Running on many cores or a cluster").  Two workers or two ``bench`` processes that
+docs/scaling.md).  Two workers or two ``bench`` processes that
 need the same artifact never both build it: :func:`harness.pipeline.runners.execute` holds
 a lock per cache key, and the second reuses what the first built.
 """

@@ -111,7 +111,7 @@ MIN_TRAIN_WORKERS = 2
 of the envs steps in the training process and one in a worker process, both polling through the
 short gaps between steps (:mod:`harness.core.workers`).  Measured in one run on 2 cores
 (``python benchmarks/training_throughput.py``, window-close, 40k PPO steps; figures in the
-README): that layout beats all envs in the training process, which beats SB3's SubprocVecEnv;
+docs/performance.md): that layout beats all envs in the training process, which beats SB3's SubprocVecEnv;
 two worker processes and the training process on 2 cores lose to all three."""
 
 
