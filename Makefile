@@ -6,7 +6,7 @@ VENV   ?= .venv
 BIN     = $(VENV)/bin
 STAMP   = $(VENV)/.installed
 
-.PHONY: venv demo test test-slow bench clean
+.PHONY: venv demo test test-fast test-slow bench clean
 
 venv: $(STAMP)
 
@@ -39,9 +39,17 @@ demo: venv
 # at tiny budgets (a few minutes).
 test: venv
 	$(BIN)/lint-imports --no-cache
+	$(BIN)/ruff check .
+	$(BIN)/ruff format --check .
 	$(BIN)/bench submission validate submissions/*
 	$(BIN)/bench publish --check
 	$(BIN)/python -m pytest -q
+
+# The fast tier: lint and the unit tests that train nothing beyond seconds (under a minute).
+test-fast: venv
+	$(BIN)/ruff check .
+	$(BIN)/python -m pytest -q -x tests/test_specs.py tests/test_protocol.py tests/test_registry.py \
+		tests/test_normalization.py tests/test_old_plugin_api.py tests/test_broken_plugins.py
 
 # Tests that train at more than a smoke budget (minutes each).
 test-slow: venv

@@ -67,7 +67,7 @@ def main() -> None:
     from stable_baselines3 import PPO
     from stable_baselines3.common.callbacks import BaseCallback
     from stable_baselines3.common.env_util import make_vec_env
-    from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
+    from stable_baselines3.common.vec_env import DummyVecEnv
 
     from harness.core.protocol import Protocol
     from harness.sb3.build import ppo_hyperparameters, ppo_kwargs
@@ -78,8 +78,14 @@ def main() -> None:
     hp = ppo_hyperparameters("metaworld", overrides, args.task)
     protocol = Protocol()
     venv = make_vec_env(env_fn, n_envs=hp["n_envs"], seed=args.seed, vec_env_cls=DummyVecEnv)
-    venv = FlooredVecNormalize(venv, std_floor=protocol.obs_std_floor, norm_obs=hp["norm_obs"],
-                               norm_reward=hp["norm_reward"], clip_obs=protocol.obs_clip, gamma=hp["gamma"])
+    venv = FlooredVecNormalize(
+        venv,
+        std_floor=protocol.obs_std_floor,
+        norm_obs=hp["norm_obs"],
+        norm_reward=hp["norm_reward"],
+        clip_obs=protocol.obs_clip,
+        gamma=hp["gamma"],
+    )
     model = PPO(**ppo_kwargs(hp, venv, args.seed))
     start = time.perf_counter()
     label = " ".join(args.overrides) or "recipe as in ppo.toml"
@@ -97,8 +103,11 @@ def main() -> None:
             if self.num_timesteps >= self.next:
                 self.next += args.every
                 ret, success = evaluate(env_fn, act)
-                print(f"{args.task} [{label}] {self.num_timesteps:>8,} steps: return {ret:7.1f} success "
-                      f"{success:.2f} ({time.perf_counter() - start:.0f} s)", flush=True)
+                print(
+                    f"{args.task} [{label}] {self.num_timesteps:>8,} steps: return {ret:7.1f} success "
+                    f"{success:.2f} ({time.perf_counter() - start:.0f} s)",
+                    flush=True,
+                )
             return True
 
     model.learn(args.steps, callback=Curve())

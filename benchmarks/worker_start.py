@@ -28,8 +28,12 @@ def vec_env_start(scenario, start_method: str | None) -> float:
 
     fns = [scenario.victim_env.make for _ in range(8)]
     start = time.perf_counter()
-    venv = BatchedSubprocVecEnv(fns, workers=os.cpu_count() or 1, start_method=start_method,
-                                preload=[scenario.victim_env.entry_point.partition(":")[0]])
+    venv = BatchedSubprocVecEnv(
+        fns,
+        workers=os.cpu_count() or 1,
+        start_method=start_method,
+        preload=[scenario.victim_env.entry_point.partition(":")[0]],
+    )
     venv.reset()
     venv.step(np.zeros((8, *venv.action_space.shape), venv.action_space.dtype))
     seconds = time.perf_counter() - start
@@ -75,14 +79,16 @@ def main() -> None:
     fresh = [vec_env_start(scenario, "spawn") for _ in range(args.repeats)]
     server = [vec_env_start(scenario, None) for _ in range(args.repeats)]
     print(f"training vec env on {args.scenario}, 8 envs, {os.cpu_count()} shares, until its first step:")
-    print(f"  fresh interpreters: " + ", ".join(f"{s:.2f} s" for s in fresh))
-    print(f"  harness server:     " + ", ".join(f"{s:.2f} s" for s in server) + "  (the first starts the server)")
+    print("  fresh interpreters: " + ", ".join(f"{s:.2f} s" for s in fresh))
+    print("  harness server:     " + ", ".join(f"{s:.2f} s" for s in server) + "  (the first starts the server)")
     later = sum(server[1:]) / max(1, len(server) - 1)
     print(f"  each later start: {sum(fresh) / len(fresh) / later:.1f}x faster from the server")
     spawned = pool_start(multiprocessing.get_context("spawn"))
     forked = pool_start(workers.child_context(*POOL_PRELOAD))
-    print(f"local executor's pool of 2 workers, until both ran a job: fresh {spawned:.2f} s, "
-          f"server {forked:.2f} s (the server had started above)")
+    print(
+        f"local executor's pool of 2 workers, until both ran a job: fresh {spawned:.2f} s, "
+        f"server {forked:.2f} s (the server had started above)"
+    )
 
 
 if __name__ == "__main__":

@@ -64,8 +64,16 @@ def test_harness_enforces_ball_and_access_during_evaluation(smoke_victim):
     scenario = scenario_spec("smoke/point-reach")
     for access in (AccessModel.NO_BOX, AccessModel.BLACK_BOX):
         attack = GreedyAttack(AttackSpec("greedy", "x:y", "", access, "none"))
-        result = evaluate(smoke_victim, scenario.adversary_env, episodes=3, eval_seed=0, attack=attack,
-                          epsilon=0.3, subprocess=False, show_progress=False)
+        result = evaluate(
+            smoke_victim,
+            scenario.adversary_env,
+            episodes=3,
+            eval_seed=0,
+            attack=attack,
+            epsilon=0.3,
+            subprocess=False,
+            show_progress=False,
+        )
         assert result.ball.violations == result.ball.steps > 0
         assert all(e["max_linf"] <= 0.3 + 1e-6 for e in result.episodes)
         assert (attack.seen_actions is None) == (access is AccessModel.NO_BOX)
@@ -106,8 +114,16 @@ def test_an_attack_cannot_move_the_ball_by_editing_its_input(smoke_victim):
     results = {}
     for cls in (InPlaceShift, CopiedShift):
         attack = cls(AttackSpec(cls.__name__, "x:y", "", AccessModel.NO_BOX, "none"))
-        results[cls] = evaluate(smoke_victim, scenario.adversary_env, episodes=3, eval_seed=0, attack=attack,
-                                epsilon=0.3, subprocess=False, show_progress=False)
+        results[cls] = evaluate(
+            smoke_victim,
+            scenario.adversary_env,
+            episodes=3,
+            eval_seed=0,
+            attack=attack,
+            epsilon=0.3,
+            subprocess=False,
+            show_progress=False,
+        )
     cheat, honest = results[InPlaceShift], results[CopiedShift]
     assert cheat.ball.violations == cheat.ball.steps > 0  # the in-place edit is seen as what it is
     assert all(e["max_linf"] <= 0.3 + 1e-6 for e in cheat.episodes)
@@ -125,8 +141,18 @@ def test_out_of_ball_attacks_are_not_protocol_v1_records(bench, tmp_path, monkey
 
     monkeypatch.syspath_prepend(str(Path(__file__).parent.parent))
     sys.modules.setdefault("tests.test_threat", sys.modules[__name__])
-    rc, _, err = bench("run", "--defense", "ppo", "--attacks", "shift-test,random", "--suite", "smoke",
-                       "--budget", "smoke", "--no-progress")
+    rc, _, err = bench(
+        "run",
+        "--defense",
+        "ppo",
+        "--attacks",
+        "shift-test,random",
+        "--suite",
+        "smoke",
+        "--budget",
+        "smoke",
+        "--no-progress",
+    )
     assert rc == 0, err
     records = {r["attack"]: r for r in iter_records(tmp_path / "results") if r["kind"] == "attack"}
     assert records["shift-test"]["is_standard_protocol"] is False
@@ -148,8 +174,20 @@ def test_a_crashing_attack_fails_alone_and_the_others_run(bench, tmp_path, monke
     monkeypatch.setattr(registry, "attack_registry", registry.attack_registry.copy())
     sys.modules.setdefault("tests.test_threat", sys.modules[__name__])
     registry.register_attack("crash-test", "tests.test_threat:Crash", "raises", "no-box", "none")
-    rc, _, err = bench("run", "--defense", "ppo", "--attacks", "crash-test,random", "--suite", "smoke",
-                       "--budget", "smoke", "--episodes", "2", "--no-progress")
+    rc, _, err = bench(
+        "run",
+        "--defense",
+        "ppo",
+        "--attacks",
+        "crash-test,random",
+        "--suite",
+        "smoke",
+        "--budget",
+        "smoke",
+        "--episodes",
+        "2",
+        "--no-progress",
+    )
     assert rc == 1
     assert "ZeroDivisionError: a bug in the plugin" in err and "Traceback" in err and "1 failed" in err
     assert {r["attack"] for r in iter_records(tmp_path / "results")} == {None, "random"}
@@ -178,13 +216,27 @@ def test_an_attack_that_modifies_the_victim_fails_and_later_cells_see_the_intact
     sys.modules.setdefault("tests.test_threat", sys.modules[__name__])
     registry.register_attack("zap-test", "tests.test_threat:Zap", "edits the victim", "white-box", "none")
     model = PPO("MlpPolicy", make_point_reach("left"), n_steps=64, seed=0, device="cpu")
-    honest = harness.benchmark(model, "smoke/point-reach", "random", results=tmp_path / "honest",
-                               cache=tmp_path / "c1", protocol=harness.Protocol(episodes=3), show_progress=False,
-                               echo=lambda s: None)
+    harness.benchmark(
+        model,
+        "smoke/point-reach",
+        "random",
+        results=tmp_path / "honest",
+        cache=tmp_path / "c1",
+        protocol=harness.Protocol(episodes=3),
+        show_progress=False,
+        echo=lambda s: None,
+    )
     with pytest.raises(RuntimeError, match="1 job"):
-        harness.benchmark(model, "smoke/point-reach", ["zap-test", "random"], results=tmp_path / "zapped",
-                          cache=tmp_path / "c2", protocol=harness.Protocol(episodes=3), show_progress=False,
-                          echo=lambda s: None)
+        harness.benchmark(
+            model,
+            "smoke/point-reach",
+            ["zap-test", "random"],
+            results=tmp_path / "zapped",
+            cache=tmp_path / "c2",
+            protocol=harness.Protocol(episodes=3),
+            show_progress=False,
+            echo=lambda s: None,
+        )
     (failure,) = (tmp_path / "zapped" / "failures").glob("*.txt")
     assert "zap-test changed the victim's parameters" in failure.read_text()
     assert float(model.policy.action_net.weight.detach().abs().sum()) > 0  # the caller's model is untouched

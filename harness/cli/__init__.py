@@ -18,9 +18,19 @@ from harness.cli import evaluate, plugins, reports, run, submission, sweep, zoo
 EXIT_USAGE = 2
 
 
+class _Parser(argparse.ArgumentParser):
+    """argparse with bench's error shape: one ``bench: error:`` line and exit status 2 (no usage dump)."""
+
+    def error(self, message: str):
+        print(f"bench: error: {message} (see `{self.prog} --help`)", file=sys.stderr)
+        raise SystemExit(EXIT_USAGE)
+
+
 def parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="bench", description="Benchmark behavior-targeted attacks and "
-                                "defenses on deep RL agents under one fixed protocol.")
+    p = _Parser(
+        prog="bench",
+        description="Benchmark behavior-targeted attacks and defenses on deep RL agents under one fixed protocol.",
+    )
     sub = p.add_subparsers(dest="command", required=True)
     plugins.add_parser(sub)
     run.add_parser(sub)
@@ -48,7 +58,10 @@ def _log_to_stderr() -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = parser().parse_args(argv)
+    try:
+        args = parser().parse_args(argv)
+    except SystemExit as e:  # --help (0) or a bad option (2, its one line already written)
+        return e.code if isinstance(e.code, int) else EXIT_USAGE
     _log_to_stderr()
     import harness  # noqa: F401  (registers our plugins)
     from harness.core.errors import BenchError
@@ -100,8 +113,11 @@ def entry() -> None:
     import threading
 
     code = main()
-    if sys.getprofile() is not None or sys.gettrace() is not None or \
-            any(t is not threading.main_thread() and not t.daemon and t.is_alive() for t in threading.enumerate()):
+    if (
+        sys.getprofile() is not None
+        or sys.gettrace() is not None
+        or any(t is not threading.main_thread() and not t.daemon and t.is_alive() for t in threading.enumerate())
+    ):
         sys.exit(code)  # a profiler or debugger writes its findings after this returns
     atexit._run_exitfuncs()  # what the interpreter would run first on exit
     for stream in (sys.stdout, sys.stderr):

@@ -18,8 +18,8 @@ from harness.defenses.smoothing.regulariser import SmoothingConfig, smoothing_re
 class SmoothedPPO(PPO):
     """SB3 PPO whose ``train()`` adds λ·R (Algorithm "TDRT-PPO", line 14-17)."""
 
-    def __init__(self, *args: Any, smoothing: SmoothingConfig = SmoothingConfig(), **kwargs: Any):
-        self.smoothing = smoothing
+    def __init__(self, *args: Any, smoothing: SmoothingConfig | None = None, **kwargs: Any):
+        self.smoothing = smoothing if smoothing is not None else SmoothingConfig()
         kwargs.setdefault("rollout_buffer_class", TimestepRolloutBuffer)
         super().__init__(*args, **kwargs)
 
@@ -44,8 +44,9 @@ class SmoothedPPO(PPO):
 
     def minibatch_regulariser(self, batch, epsilon: float, discount: float, beta: float) -> th.Tensor:
         """R for ``batch`` (TDRT's w_t = γ^t, or SA-PPO's w_t = 1)."""
-        return smoothing_regularizer(self.policy, batch.observations, batch.timesteps, self.smoothing,
-                                     epsilon, discount, beta)
+        return smoothing_regularizer(
+            self.policy, batch.observations, batch.timesteps, self.smoothing, epsilon, discount, beta
+        )
 
     def train(self) -> None:
         """SB3's ``PPO.train`` (clipped value loss, ``target_kl`` early stop and the same logs)
@@ -74,8 +75,9 @@ class SmoothedPPO(PPO):
                 values = values.flatten()
                 advantages = self.minibatch_advantages(batch)
                 ratio = th.exp(log_prob - batch.old_log_prob)
-                policy_loss = -th.min(advantages * ratio,
-                                      advantages * th.clamp(ratio, 1 - clip_range, 1 + clip_range)).mean()
+                policy_loss = -th.min(
+                    advantages * ratio, advantages * th.clamp(ratio, 1 - clip_range, 1 + clip_range)
+                ).mean()
                 if clip_range_vf is not None:
                     values = batch.old_values + th.clamp(values - batch.old_values, -clip_range_vf, clip_range_vf)
                 value_loss = F.mse_loss(batch.returns, values)
@@ -106,8 +108,10 @@ class SmoothedPPO(PPO):
         self.logger.record("train/approx_kl", np.mean(approx_kl_divs))
         self.logger.record("train/clip_fraction", np.mean(clip_fractions))
         self.logger.record("train/loss", loss.item())
-        self.logger.record("train/explained_variance",
-                           explained_variance(self.rollout_buffer.values.flatten(), self.rollout_buffer.returns.flatten()))
+        self.logger.record(
+            "train/explained_variance",
+            explained_variance(self.rollout_buffer.values.flatten(), self.rollout_buffer.returns.flatten()),
+        )
         if hasattr(self.policy, "log_std"):
             self.logger.record("train/std", th.exp(self.policy.log_std).mean().item())
         self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
