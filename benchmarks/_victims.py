@@ -14,8 +14,13 @@ from harness.sb3.victim import Victim
 
 def fresh_victim(scenario, seed: int = 0) -> Victim:
     env = scenario.victim_env.make()
-    model = PPO("MlpPolicy", DummyVecEnv([lambda: env]), seed=seed, device="cpu",
-                policy_kwargs={"net_arch": [256, 256], "activation_fn": torch.nn.Tanh})
+    model = PPO(
+        "MlpPolicy",
+        DummyVecEnv([lambda: env]),
+        seed=seed,
+        device="cpu",
+        policy_kwargs={"net_arch": [256, 256], "activation_fn": torch.nn.Tanh},
+    )
     shape = env.observation_space.shape
     normalizer = ObsNormalizer(np.zeros(shape), np.ones(shape), 0.05, 10.0)
     return Victim.from_sb3(model, normalizer)

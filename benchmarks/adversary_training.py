@@ -43,21 +43,37 @@ def measure(scenario_id: str = "metaworld/window-close", steps: int = 20_000) ->
             attack = make_attack(attack_id)
             out = Path(tmp) / attack_id
             out.mkdir()
-            ctx = FitContext(scenario, Protocol(), budget, make_view(AccessModel.BLACK_BOX, victim, 0.3), 0.3, 0,
-                             out, show_progress=False, normalize=victim.normalize, upstream={"demos": demos},
-                             wrap_mhat=lambda v: MHatVecEnv(v, victim.act, victim.normalize, 0.3))
+            ctx = FitContext(
+                scenario,
+                Protocol(),
+                budget,
+                make_view(AccessModel.BLACK_BOX, victim, 0.3),
+                0.3,
+                0,
+                out,
+                show_progress=False,
+                normalize=victim.normalize,
+                upstream={"demos": demos},
+                wrap_mhat=lambda v: MHatVecEnv(v, victim.act, victim.normalize, 0.3),
+            )
             start = time.perf_counter()
             meta = attack.fit(ctx)
             wall = time.perf_counter() - start
             per_100k[attack_id] = wall / meta["timesteps"] * 100_000
-    return {"scenario": scenario_id, "steps": steps, "s_per_100k": per_100k,
-            "ratio": per_100k["bia-ilfd"] / per_100k["sa-rl"]}
+    return {
+        "scenario": scenario_id,
+        "steps": steps,
+        "s_per_100k": per_100k,
+        "ratio": per_100k["bia-ilfd"] / per_100k["sa-rl"],
+    }
 
 
 def report(m: dict) -> str:
     lines = [f"{a:<9} {s:.0f} s per 100k generator steps" for a, s in m["s_per_100k"].items()]
-    lines.append(f"{m['scenario']}, {m['steps']} steps, one run on this machine: bia-ilfd / sa-rl = "
-                 f"{m['ratio']:.2f}x (paper 1.44x on its hardware)")
+    lines.append(
+        f"{m['scenario']}, {m['steps']} steps, one run on this machine: bia-ilfd / sa-rl = "
+        f"{m['ratio']:.2f}x (paper 1.44x on its hardware)"
+    )
     return "\n".join(lines)
 
 

@@ -56,8 +56,9 @@ def swap_demos(jobs, attack: str, defense: str, demos_key: str, note: str):
     from harness.pipeline.specs import Job
 
     fit = next(j for j in jobs if j.kind == "fit_adversary" and j.spec["attack"] == attack)
-    cell = next(j for j in jobs if j.kind == "evaluate" and j.spec.get("attack") == attack
-                and j.spec["defense"] == defense)
+    cell = next(
+        j for j in jobs if j.kind == "evaluate" and j.spec.get("attack") == attack and j.spec["defense"] == defense
+    )
     old = fit.spec["upstream"]["demos"]
 
     def swapped(job, **extra):
@@ -94,21 +95,37 @@ def main() -> None:
     p.add_argument("--budget", default="quick")
     p.add_argument("--cache", default=".bench-cache")
     p.add_argument("--results", default="results-diagnostics")
-    p.add_argument("--attack-set", action="append", default=[], metavar="KEY=VALUE",
-                   help="a setting of the BIA attack, as in `bench run` (e.g. adversary_steps=600000)")
+    p.add_argument(
+        "--attack-set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="a setting of the BIA attack, as in `bench run` (e.g. adversary_steps=600000)",
+    )
     args = p.parse_args()
     settings = dict(parse_setting(s) for s in args.attack_set)
 
     protocol = Protocol()
-    request = RunRequest(((args.defense, {}),), ((args.source, {}), (args.attack, settings)), (args.scenario,),
-                         args.budget, (0,), protocol)
+    request = RunRequest(
+        ((args.defense, {}),),
+        ((args.source, {}), (args.attack, settings)),
+        (args.scenario,),
+        args.budget,
+        (0,),
+        protocol,
+    )
     jobs = plan(request)
-    ctx = JobContext(args.cache, args.results, command="python benchmarks/bia_reachable_demos.py "
-                     f"--attack {args.attack} --source {args.source} --defense {args.defense} --budget {args.budget}"
-                     + "".join(f" --attack-set {s}" for s in args.attack_set))
+    ctx = JobContext(
+        args.cache,
+        args.results,
+        command="python benchmarks/bia_reachable_demos.py "
+        f"--attack {args.attack} --source {args.source} --defense {args.defense} --budget {args.budget}"
+        + "".join(f" --attack-set {s}" for s in args.attack_set),
+    )
     store = ArtifactStore(args.cache)
-    needed = [j for j in jobs if j.kind == "train_victim"
-              or (j.kind == "fit_adversary" and j.spec["attack"] == args.source)]
+    needed = [
+        j for j in jobs if j.kind == "train_victim" or (j.kind == "fit_adversary" and j.spec["attack"] == args.source)
+    ]
     if run_jobs(needed, ctx, "serial").failed:
         raise SystemExit("could not build the victim and the source adversary")
 
@@ -116,9 +133,14 @@ def main() -> None:
     source_job = next(j for j in needed if j.kind == "fit_adversary")
     demos_job = next(j for j in jobs if j.kind == "collect_demos")
     scenario = registry.scenario_spec(args.scenario)
-    spec = {"job": "steered_demos", "victim": victim_job.key, "adversary": source_job.key,
-            "episodes": demos_job.spec["episodes"], "seed": demos_job.spec["seed"],
-            "epsilon": protocol.epsilon}
+    spec = {
+        "job": "steered_demos",
+        "victim": victim_job.key,
+        "adversary": source_job.key,
+        "episodes": demos_job.spec["episodes"],
+        "seed": demos_job.spec["seed"],
+        "epsilon": protocol.epsilon,
+    }
     demos_key = content_key(spec)
 
     def build(out):
@@ -126,21 +148,26 @@ def main() -> None:
         attack = registry.make_attack(args.source)
         attack.load(store.path(source_job.key), {})
         attack.reset(1, np.random.default_rng(0), protocol.epsilon)
-        return collect_demos(SteeredVictim(victim, attack, protocol.epsilon), scenario.adversary_env,
-                             spec["episodes"], spec["seed"], out)
+        return collect_demos(
+            SteeredVictim(victim, attack, protocol.epsilon), scenario.adversary_env, spec["episodes"], spec["seed"], out
+        )
 
     if not store.has(demos_key):
         store.build(demos_key, build, meta=spec)
     made = store.manifest(demos_key)["result"]
-    print(f"demonstrations of the {args.source}-steered {args.defense} victim: {made['episodes']} episodes, "
-          f"return {made['return_mean']:.1f} ± {made['return_std']:.1f} (key {demos_key[:12]})")
+    print(
+        f"demonstrations of the {args.source}-steered {args.defense} victim: {made['episodes']} episodes, "
+        f"return {made['return_mean']:.1f} ± {made['return_std']:.1f} (key {demos_key[:12]})"
+    )
     fit, cell = swap_demos(jobs, args.attack, args.defense, demos_key, f"on {args.source}-steered demonstrations")
     result = run_jobs([fit, cell], ctx, "serial")
     if result.failed:
         raise SystemExit(1)
     curve = store.manifest(fit.key)["result"]
-    print(f"fit: {curve.get('timesteps')} steps; discriminator accuracy per round (first, last 3): "
-          f"{curve['disc_accuracy'][:1]} … {curve['disc_accuracy'][-3:]}")
+    print(
+        f"fit: {curve.get('timesteps')} steps; discriminator accuracy per round (first, last 3): "
+        f"{curve['disc_accuracy'][:1]} … {curve['disc_accuracy'][-3:]}"
+    )
 
 
 if __name__ == "__main__":

@@ -55,8 +55,16 @@ def rollouts(env_ref, act, episodes: int, seed: int):
     return data, returns
 
 
-def held_out_accuracy(env, demo_eps, other_eps, steps: int, seed: int, use_action: bool = True,
-                      noise: float = 0.0, score: dict | None = None) -> float:
+def held_out_accuracy(
+    env,
+    demo_eps,
+    other_eps,
+    steps: int,
+    seed: int,
+    use_action: bool = True,
+    noise: float = 0.0,
+    score: dict | None = None,
+) -> float:
     """Train BIA's discriminator on 4/5 of each side's episodes; accuracy on the other fifth
     (``use_action=False``: BIA-ILfO's, on (s, s') only).
 
@@ -78,8 +86,14 @@ def held_out_accuracy(env, demo_eps, other_eps, steps: int, seed: int, use_actio
 
     (d_train, d_test), (o_train, o_test) = split(demo_eps), split(other_eps)
     d_train, d_test, o_train, o_test = cat(d_train), cat(d_test), cat(o_train), cat(o_test)
-    net = make_reward_net(env.observation_space, env.action_space, use_action=use_action, discriminator="gail",
-                          hidden=[64, 64], discount=0.99)
+    net = make_reward_net(
+        env.observation_space,
+        env.action_space,
+        use_action=use_action,
+        discriminator="gail",
+        hidden=[64, 64],
+        discount=0.99,
+    )
     opt = th.optim.Adam(net.parameters(), lr=3e-4)
     done = th.zeros(512, dtype=th.bool)
     spread = [th.cat([d, o]).std(0) for d, o in zip(d_train, o_train)]
@@ -95,9 +109,11 @@ def held_out_accuracy(env, demo_eps, other_eps, steps: int, seed: int, use_actio
         opt.step()
     net.eval()
     with th.no_grad():
+
         def correct(x, label):
             logits = net(*x, th.zeros(len(x[0]), dtype=th.bool))
             return ((logits > 0) == label).float().mean().item()
+
         for name, eps in (score or {}).items():
             x = cat(eps)
             logits = net(*x, th.zeros(len(x[0]), dtype=th.bool))
@@ -140,22 +156,34 @@ def main() -> None:
     p.add_argument("--steps", type=int, default=3000, help="discriminator updates per group")
     p.add_argument("--defense", default="ppo", help="the victim (its quick-budget artifact)")
     p.add_argument("--cache", default=None, help="a cache holding the artifacts (default: the zoo's only)")
-    p.add_argument("--noise", default="", help="comma-separated instance-noise scales (× each input's std): "
-                   "also train a discriminator against the unattacked victim with that noise and print the "
-                   "GAIL reward it gives each group (does a steered victim earn more than doing nothing?)")
+    p.add_argument(
+        "--noise",
+        default="",
+        help="comma-separated instance-noise scales (× each input's std): "
+        "also train a discriminator against the unattacked victim with that noise and print the "
+        "GAIL reward it gives each group (does a steered victim earn more than doing nothing?)",
+    )
     args = p.parse_args()
     protocol = Protocol()
     scenario = registry.scenario_spec(args.scenario)
-    request = RunRequest(((args.defense, {}),), (("sa-rl", {}), ("pa-ad", {}), ("bia-ilfd", {})), (args.scenario,), "quick",
-                         (0,), protocol)
+    request = RunRequest(
+        ((args.defense, {}),),
+        (("sa-rl", {}), ("pa-ad", {}), ("bia-ilfd", {})),
+        (args.scenario,),
+        "quick",
+        (0,),
+        protocol,
+    )
     jobs = {j.label: j for j in plan(request)}
     store, zoo = ArtifactStore(args.cache or tempfile.mkdtemp(prefix="bench-sep-")), Zoo()
 
     def artifact(label):
         key = jobs[f"{label} on {args.scenario} (seed 0)"].key
         if not store.has(key) and not zoo.seed(store, key):
-            raise SystemExit(f"neither the zoo nor the cache has {label!r} (key {key[:12]}): run "
-                             f"`bench run --defense {args.defense} --attacks sa-rl,pa-ad --budget quick` first")
+            raise SystemExit(
+                f"neither the zoo nor the cache has {label!r} (key {key[:12]}): run "
+                f"`bench run --defense {args.defense} --attacks sa-rl,pa-ad --budget quick` first"
+            )
         return store.path(key)
 
     victim = registry.make_defense(args.defense).load_victim(artifact(f"train {args.defense} victim"), protocol)
@@ -173,11 +201,16 @@ def main() -> None:
             s = victim.normalize(raw[None])
             s_hat = project(s, attack.perturb(s, victim, raw[None]), eps)
             return victim.act(s_hat)[0]
+
         return act
 
-    groups = {"target": lambda raw: target.act(target.normalize(raw[None]))[0],
-              "unattacked": lambda raw: victim.act(victim.normalize(raw[None]))[0],
-              "sa-rl": attacked("sa-rl"), "pa-ad": attacked("pa-ad"), "bia-ilfd": attacked("bia-ilfd")}
+    groups = {
+        "target": lambda raw: target.act(target.normalize(raw[None]))[0],
+        "unattacked": lambda raw: victim.act(victim.normalize(raw[None]))[0],
+        "sa-rl": attacked("sa-rl"),
+        "pa-ad": attacked("pa-ad"),
+        "bia-ilfd": attacked("bia-ilfd"),
+    }
     seed = protocol.eval_seed + 50_000  # neither the demonstrations' seeds nor the protocol's episodes
     env = scenario.adversary_env.make()
     print(f"{args.scenario}, ε = {eps}, {args.episodes} episodes per group, discriminator: {args.steps} updates")
@@ -190,12 +223,15 @@ def main() -> None:
         ilfd = held_out_accuracy(env, demo_eps, data, args.steps, seed=0)
         ilfo = held_out_accuracy(env, demo_eps, data, args.steps, seed=0, use_action=False)
         dims = ", ".join(f"obs[{d}] {a:.2f}" for d, a in best_single_features(demo_eps, data))
-        print(f"{name:>10}  {np.mean(returns):8.1f} ± {np.std(returns):6.1f}  {ilfd:10.3f}  {ilfo:8.3f}   "
-              f"alone: {dims}")
+        print(
+            f"{name:>10}  {np.mean(returns):8.1f} ± {np.std(returns):6.1f}  {ilfd:10.3f}  {ilfo:8.3f}   alone: {dims}"
+        )
     if not args.noise:
         return
-    print("\nGAIL reward −log(1 − D) per group, D trained on the demonstrations vs the unattacked victim "
-          "(held-out accuracy in the first column)")
+    print(
+        "\nGAIL reward −log(1 − D) per group, D trained on the demonstrations vs the unattacked victim "
+        "(held-out accuracy in the first column)"
+    )
     names = [n for n in rolled if n != "unattacked"]
     print(f"{'noise':>6}  {'acc':>5}  " + "  ".join(f"{n:>10}" for n in ["unattacked", *names]))
     for noise in (float(x) for x in args.noise.split(",")):

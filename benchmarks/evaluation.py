@@ -59,6 +59,7 @@ def record_actions(victim, env_ref, episodes: int, eval_seed: int):
 def replayed_steps_per_second(env_ref, actions: list[np.ndarray], eval_seed: int, workers: int):
     """The recorded episodes replayed (reset with their seed, step their actions), split
     round-robin over ``workers`` processes; the sum of the processes' rates, and the returns."""
+
     def run(indices, out):
         env = env_ref.make()
         start, steps, returns = time.perf_counter(), 0, {}
@@ -84,6 +85,7 @@ def replayed_steps_per_second(env_ref, actions: list[np.ndarray], eval_seed: int
 
 def raw_steps_per_second(env_ref, n_envs: int, steps: int, workers: int) -> float:
     """n_envs envs split over `workers` processes, each stepping its share with zero actions."""
+
     def run(share, out):
         envs = [env_ref.make() for _ in range(share)]
         for i, env in enumerate(envs):
@@ -192,21 +194,32 @@ def main() -> None:
     replayed_returns = replay()
     results, limit = {}, {}
     env_clock = [0.0, 0]  # the in-process run's seconds inside its envs' step and reset, and its env steps
-    for name, factory in [("async", lambda fns, sub: gym.vector.AsyncVectorEnv(
-                              fns, autoreset_mode=gym.vector.AutoresetMode.DISABLED, context="fork")),
-                          ("batched", ev.make_eval_venv),
-                          ("procs", lambda fns, sub: BatchedVectorEnv(fns, in_process=False)),
-                          ("in-process", lambda fns, sub: gym.vector.SyncVectorEnv(
-                              [lambda fn=fn: _Clocked(fn(), env_clock) for fn in fns],
-                              autoreset_mode=gym.vector.AutoresetMode.DISABLED)),
-                          ("side by side", None)]:
+    for name, factory in [
+        (
+            "async",
+            lambda fns, sub: gym.vector.AsyncVectorEnv(
+                fns, autoreset_mode=gym.vector.AutoresetMode.DISABLED, context="fork"
+            ),
+        ),
+        ("batched", ev.make_eval_venv),
+        ("procs", lambda fns, sub: BatchedVectorEnv(fns, in_process=False)),
+        (
+            "in-process",
+            lambda fns, sub: gym.vector.SyncVectorEnv(
+                [lambda fn=fn: _Clocked(fn(), env_clock) for fn in fns],
+                autoreset_mode=gym.vector.AutoresetMode.DISABLED,
+            ),
+        ),
+        ("side by side", None),
+    ]:
         if factory is None:
             results[name] = side_by_side(victim, scenario.adversary_env, args.episodes, cores)
         else:
             saved, ev.make_eval_venv = ev.make_eval_venv, factory
             try:
-                result = ev.evaluate(victim, scenario.adversary_env, episodes=args.episodes, eval_seed=0,
-                                     show_progress=False)
+                result = ev.evaluate(
+                    victim, scenario.adversary_env, episodes=args.episodes, eval_seed=0, show_progress=False
+                )
             finally:
                 ev.make_eval_venv = saved
             results[name] = _measured(result)
@@ -215,11 +228,16 @@ def main() -> None:
         limit[name] = (replays[-2] + replays[-1]) / 2
     print(f"{args.scenario}, {args.episodes} episodes, width {ev.EVAL_WIDTH}, {cores} cores (steps {steps})")
     print(f"raw stepping (zero actions, no policy, {cores} processes): {raw:8.0f} steps/s")
-    print(f"the cell's episodes replayed (no policy, {cores} processes), before and after each variant: "
-          + ", ".join(f"{r:.0f}" for r in replays) + " steps/s")
+    print(
+        f"the cell's episodes replayed (no policy, {cores} processes), before and after each variant: "
+        + ", ".join(f"{r:.0f}" for r in replays)
+        + " steps/s"
+    )
     for name, (rate, _, wall) in results.items():
-        print(f"evaluator, {name:12s}: {rate:8.0f} steps/s  ({wall:.1f} s)  = {rate / raw:.2f}x raw, "
-              f"{rate / limit[name]:.2f}x replayed (the replays either side: {limit[name]:.0f} steps/s)")
+        print(
+            f"evaluator, {name:12s}: {rate:8.0f} steps/s  ({wall:.1f} s)  = {rate / raw:.2f}x raw, "
+            f"{rate / limit[name]:.2f}x replayed (the replays either side: {limit[name]:.0f} steps/s)"
+        )
     # Amdahl: the forward pass and the loop (the in-process run's time outside its envs) stay
     # serial; the cell's env steps at best take what they take replayed on every core at once
     # (two busy cores each step slower than one alone, so the one-core run's env time would flatter)
@@ -227,21 +245,29 @@ def main() -> None:
     replayed = limit["in-process"]
     total, serial_s = rate * wall, wall - env_clock[0]  # the cell's env steps; the serial seconds
     ceiling = total / (serial_s + total / replayed)
-    print(f"ceiling of one cell, with the forward pass and loop in one process ({serial_s:.1f} s, "
-          f"{serial_s / wall:.0%} of the in-process run) and the envs as fast as replayed: {ceiling:8.0f} steps/s = "
-          f"{ceiling / replayed:.2f}x replayed (an env step and its resets: {1e3 * env_clock[0] / env_clock[1]:.2f} ms "
-          f"in the in-process run, alone on a core; {1e3 * cores / replayed:.2f} ms replayed on {cores} busy cores)")
-    print(f"batched / async: {results['batched'][0] / results['async'][0]:.2f}x, "
-          f"batched / procs: {results['batched'][0] / results['procs'][0]:.2f}x, "
-          f"batched / in-process: {results['batched'][0] / results['in-process'][0]:.2f}x")
-    print(f"{cores} cells side by side, one core each (what a grid runs; nothing waits for another process, so "
-          f"one cell's ceiling does not bound it): {results['side by side'][0] / limit['side by side']:.2f}x replayed")
+    print(
+        f"ceiling of one cell, with the forward pass and loop in one process ({serial_s:.1f} s, "
+        f"{serial_s / wall:.0%} of the in-process run) and the envs as fast as replayed: {ceiling:8.0f} steps/s = "
+        f"{ceiling / replayed:.2f}x replayed (an env step and its resets: {1e3 * env_clock[0] / env_clock[1]:.2f} ms "
+        f"in the in-process run, alone on a core; {1e3 * cores / replayed:.2f} ms replayed on {cores} busy cores)"
+    )
+    print(
+        f"batched / async: {results['batched'][0] / results['async'][0]:.2f}x, "
+        f"batched / procs: {results['batched'][0] / results['procs'][0]:.2f}x, "
+        f"batched / in-process: {results['batched'][0] / results['in-process'][0]:.2f}x"
+    )
+    print(
+        f"{cores} cells side by side, one core each (what a grid runs; nothing waits for another process, so "
+        f"one cell's ceiling does not bound it): {results['side by side'][0] / limit['side by side']:.2f}x replayed"
+    )
     same = len({tuple(returns) for _, returns, _ in results.values()}) == 1
     # the recording steps one env at a time, so its policy forward passes round differently from
     # the evaluator's batches of 8 and the episodes drift apart: same seeds and policy, other floats
     replay_same = bool(np.array_equal(replayed_returns, recorded_returns))
-    print(f"same episode returns: {same}; the replay reproduces the recorded episodes: {replay_same} "
-          f"(mean return recorded {np.mean(recorded_returns):.1f}, evaluator {np.mean(results['batched'][1]):.1f})")
+    print(
+        f"same episode returns: {same}; the replay reproduces the recorded episodes: {replay_same} "
+        f"(mean return recorded {np.mean(recorded_returns):.1f}, evaluator {np.mean(results['batched'][1]):.1f})"
+    )
     same = same and replay_same
     if not same:
         raise SystemExit(1)

@@ -35,8 +35,12 @@ def bench(*args: str) -> tuple[float, float, float]:
     over it (every process it starts counts, whoever reaps it: run on a quiet machine)."""
     busy, start = busy_seconds(), time.perf_counter()
     before = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
-    subprocess.run([sys.executable, "-m", "harness.cli", *args], check=True, capture_output=True,
-                   env={**os.environ, "BENCH_PROGRESS": "0"})
+    subprocess.run(
+        [sys.executable, "-m", "harness.cli", *args],
+        check=True,
+        capture_output=True,
+        env={**os.environ, "BENCH_PROGRESS": "0"},
+    )
     peak = max(before, resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss)
     return time.perf_counter() - start, peak / 1024, busy_seconds() - busy
 
@@ -51,23 +55,49 @@ def main() -> None:
     p.add_argument("--attacks", default="random")
     p.add_argument("--budget", default="smoke")
     args = p.parse_args()
-    grid = ["run", "--defense", args.defenses, "--reference", "none", "--attacks", args.attacks, "--scenarios",
-            args.scenarios, "--budget", args.budget, "--no-progress", "--zoo", "none"]
+    grid = [
+        "run",
+        "--defense",
+        args.defenses,
+        "--reference",
+        "none",
+        "--attacks",
+        args.attacks,
+        "--scenarios",
+        args.scenarios,
+        "--budget",
+        args.budget,
+        "--no-progress",
+        "--zoo",
+        "none",
+    ]
     if args.episodes:
         grid += ["--episodes", args.episodes]
     with tempfile.TemporaryDirectory() as tmp:
         times, cores = {}, os.cpu_count() or 1
         for executor in args.executors.split(","):
             extra = [] if executor == "serial" else ["--workers", args.workers]
-            wall, peak, cpu = bench(*grid, "--executor", executor, *extra, "--cache", f"{tmp}/{executor}/c",
-                                    "--results", f"{tmp}/{executor}/r")
+            wall, peak, cpu = bench(
+                *grid,
+                "--executor",
+                executor,
+                *extra,
+                "--cache",
+                f"{tmp}/{executor}/c",
+                "--results",
+                f"{tmp}/{executor}/r",
+            )
             times[executor] = wall
-            print(f"{executor:>6}: {wall:6.1f} s for the grid, {cpu:6.1f} CPU-s ({cpu / wall:.2f} of {cores} cores "
-                  f"busy on average), peak RSS of one process it reaped {peak:.0f} MiB (pool workers fork from a "
-                  "server it does not reap: benchmarks/run_cost.py counts them)")
+            print(
+                f"{executor:>6}: {wall:6.1f} s for the grid, {cpu:6.1f} CPU-s ({cpu / wall:.2f} of {cores} cores "
+                f"busy on average), peak RSS of one process it reaped {peak:.0f} MiB (pool workers fork from a "
+                "server it does not reap: benchmarks/run_cost.py counts them)"
+            )
             if executor == "serial":
-                print(f"        the most any executor can gain over serial with the same CPU work on {cores} cores: "
-                      f"{cores * wall / cpu:.2f}x")
+                print(
+                    f"        the most any executor can gain over serial with the same CPU work on {cores} cores: "
+                    f"{cores * wall / cpu:.2f}x"
+                )
         for executor, wall in times.items():
             if executor != "serial":
                 print(f"{executor} speed-up over serial with {args.workers} workers: {times['serial'] / wall:.2f}x")

@@ -34,9 +34,28 @@ def run_cells(attacks: str, jailed: bool, folder: str) -> float:
     from harness.cli import main
 
     os.environ["BENCH_JAIL"] = "auto" if jailed else "off"
-    args = ["run", "--defense", "ppo", "--attacks", attacks, "--suite", "smoke", "--budget", "smoke",
-            "--episodes", "5", "--no-progress", "--reference", "none", "--executor", "serial",
-            "--cache", f"{folder}/cache", "--results", f"{folder}/results-{'jail' if jailed else 'process'}"]
+    args = [
+        "run",
+        "--defense",
+        "ppo",
+        "--attacks",
+        attacks,
+        "--suite",
+        "smoke",
+        "--budget",
+        "smoke",
+        "--episodes",
+        "5",
+        "--no-progress",
+        "--reference",
+        "none",
+        "--executor",
+        "serial",
+        "--cache",
+        f"{folder}/cache",
+        "--results",
+        f"{folder}/results-{'jail' if jailed else 'process'}",
+    ]
     main([*args, "--attacks", "random"])  # the victim, trained once, outside the timing
     start = time.perf_counter()
     assert main([*args, "--force"]) == 0
@@ -62,8 +81,9 @@ def main() -> None:
     for jailed in (False, True):
         open_close("targeted-pgd", victim, jailed)  # warm: the server's imports, the page cache
     starts = {j: [open_close("targeted-pgd", victim, j) for _ in range(args.repeats)] for j in (False, True)}
-    print(f"start of one sandboxed white-box attack (open, init with its victim copy, close), median of "
-          f"{args.repeats}:")
+    print(
+        f"start of one sandboxed white-box attack (open, init with its victim copy, close), median of {args.repeats}:"
+    )
     for jailed, label in ((False, "process boundary only"), (True, f"jail ({jail.bwrap_version()})")):
         print(f"  {label:<28} {statistics.median(starts[jailed]):6.2f} s")
     with tempfile.TemporaryDirectory() as folder:

@@ -117,21 +117,34 @@ def main() -> None:
             env[name] = max(env.get(name, (0.0, digests)), (rate, digests))
             mg.FRAMES = mg._Frames()
             train[name] = max(train.get(name, (0.0, "")), _train(make, args.train_steps))
-    coords = {name: max(_step(make, args.env_steps) for _ in range(args.repeat))
-              for name, make in [("before", lambda: _minigrid_coords(args.size)),
-                                 ("after", lambda: _scenario(args.size, "coords"))]}
+    coords = {
+        name: max(_step(make, args.env_steps) for _ in range(args.repeat))
+        for name, make in [
+            ("before", lambda: _minigrid_coords(args.size)),
+            ("after", lambda: _scenario(args.size, "coords")),
+        ]
+    }
     before, after = variants
     print(f"minigrid/empty-{args.size}x{args.size}-rgb, CPU time of this process")
-    print(f"env stepping ({args.env_steps} random steps): {env[before][0]:7.0f} -> {env[after][0]:7.0f} steps/s "
-          f"= {env[after][0] / env[before][0]:.2f}x; same observations: "
-          f"{env[before][1] == env[after][1]}")
-    print(f"PPO training ({args.train_steps} steps, CnnPolicy): {train[before][0]:7.0f} -> {train[after][0]:7.0f} "
-          f"steps/s = {train[after][0] / train[before][0]:.2f}x; same policy: {train[before][1] == train[after][1]}")
-    print(f"coordinate states, env stepping: {coords['before'][0]:7.0f} -> {coords['after'][0]:7.0f} steps/s = "
-          f"{coords['after'][0] / coords['before'][0]:.2f}x; same observations: {coords['before'][1] == coords['after'][1]}")
+    print(
+        f"env stepping ({args.env_steps} random steps): {env[before][0]:7.0f} -> {env[after][0]:7.0f} steps/s "
+        f"= {env[after][0] / env[before][0]:.2f}x; same observations: "
+        f"{env[before][1] == env[after][1]}"
+    )
+    print(
+        f"PPO training ({args.train_steps} steps, CnnPolicy): {train[before][0]:7.0f} -> {train[after][0]:7.0f} "
+        f"steps/s = {train[after][0] / train[before][0]:.2f}x; same policy: {train[before][1] == train[after][1]}"
+    )
+    print(
+        f"coordinate states, env stepping: {coords['before'][0]:7.0f} -> {coords['after'][0]:7.0f} steps/s = "
+        f"{coords['after'][0] / coords['before'][0]:.2f}x; same observations: {coords['before'][1] == coords['after'][1]}"
+    )
     print(f"frames kept: {len(mg.FRAMES.frames)} ({mg.FRAMES.nbytes / 2**20:.1f} MB)")
-    if not (env[before][1] == env[after][1] and train[before][1] == train[after][1]
-            and coords["before"][1] == coords["after"][1]):
+    if not (
+        env[before][1] == env[after][1]
+        and train[before][1] == train[after][1]
+        and coords["before"][1] == coords["after"][1]
+    ):
         raise SystemExit(1)
 
 

@@ -22,8 +22,20 @@ import tempfile
 import time
 
 GRIDS = {
-    "smoke": ["--defense", "ppo,tdrt", "--reference", "none", "--attacks", "all", "--suite", "smoke",
-              "--budget", "smoke", "--zoo", "none"],
+    "smoke": [
+        "--defense",
+        "ppo,tdrt",
+        "--reference",
+        "none",
+        "--attacks",
+        "all",
+        "--suite",
+        "smoke",
+        "--budget",
+        "smoke",
+        "--zoo",
+        "none",
+    ],
     "quick": ["--defense", "tdrt", "--attacks", "all"],
 }
 
@@ -77,8 +89,18 @@ def tree_memory_bytes(root: int) -> tuple[int, int]:
 
 def measure(grid: str = "smoke") -> dict:
     with tempfile.TemporaryDirectory() as tmp:
-        args = [sys.executable, "-m", "harness.cli", "run", *GRIDS[grid], "--no-progress",
-                "--cache", f"{tmp}/cache", "--results", f"{tmp}/results"]
+        args = [
+            sys.executable,
+            "-m",
+            "harness.cli",
+            "run",
+            *GRIDS[grid],
+            "--no-progress",
+            "--cache",
+            f"{tmp}/cache",
+            "--results",
+            f"{tmp}/results",
+        ]
         busy, start, own = busy_seconds(), time.perf_counter(), time.process_time()
         proc = subprocess.Popen(args, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
         peak = peak_rss = 0
@@ -90,14 +112,22 @@ def measure(grid: str = "smoke") -> dict:
         wall, cpu = time.perf_counter() - start, busy_seconds() - busy - (time.process_time() - own)
         if proc.returncode != 0:
             raise SystemExit(f"bench run failed ({proc.returncode}):\n{proc.stderr.read()[-2000:]}")
-    return {"grid": grid, "wall_s": wall, "cpu_s": cpu, "peak_pss_mib": peak / 2**20,
-            "peak_summed_rss_mib": peak_rss / 2**20, "cores": os.cpu_count()}
+    return {
+        "grid": grid,
+        "wall_s": wall,
+        "cpu_s": cpu,
+        "peak_pss_mib": peak / 2**20,
+        "peak_summed_rss_mib": peak_rss / 2**20,
+        "cores": os.cpu_count(),
+    }
 
 
 def report(m: dict) -> str:
-    return (f"{m['grid']} grid: {m['wall_s']:.1f} s wall, {m['cpu_s']:.1f} CPU-s on {m['cores']} cores "
-            f"(machine busy time), peak memory of the run's processes {m['peak_pss_mib']:.0f} MiB PSS "
-            f"({m['peak_summed_rss_mib']:.0f} MiB summed RSS)")
+    return (
+        f"{m['grid']} grid: {m['wall_s']:.1f} s wall, {m['cpu_s']:.1f} CPU-s on {m['cores']} cores "
+        f"(machine busy time), peak memory of the run's processes {m['peak_pss_mib']:.0f} MiB PSS "
+        f"({m['peak_summed_rss_mib']:.0f} MiB summed RSS)"
+    )
 
 
 def main() -> None:

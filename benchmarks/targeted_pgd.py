@@ -34,26 +34,50 @@ def measure(scenario_id: str = "metaworld/window-close", episodes: int = 50, seq
         return a
 
     start = time.perf_counter()
-    evaluate(victim, scenario.adversary_env, episodes=episodes, eval_seed=0, attack=attack(), epsilon=0.3,
-             success_key=scenario.success, show_progress=False)
+    evaluate(
+        victim,
+        scenario.adversary_env,
+        episodes=episodes,
+        eval_seed=0,
+        attack=attack(),
+        epsilon=0.3,
+        success_key=scenario.success,
+        show_progress=False,
+    )
     batched = (time.perf_counter() - start) / episodes
     start = time.perf_counter()
     for i in range(sequential):
         a = attack()
         a.batch_all_episodes = False
-        evaluate(victim, scenario.adversary_env, episodes=1, eval_seed=i, attack=a, epsilon=0.3, workers=1,
-                 success_key=scenario.success, show_progress=False)
+        evaluate(
+            victim,
+            scenario.adversary_env,
+            episodes=1,
+            eval_seed=i,
+            attack=a,
+            epsilon=0.3,
+            workers=1,
+            success_key=scenario.success,
+            show_progress=False,
+        )
     one_at_a_time = (time.perf_counter() - start) / sequential
-    return {"scenario": scenario_id, "episodes": episodes, "sequential": sequential,
-            "batched_s_per_episode": batched, "sequential_s_per_episode": one_at_a_time,
-            "speedup": one_at_a_time / batched}
+    return {
+        "scenario": scenario_id,
+        "episodes": episodes,
+        "sequential": sequential,
+        "batched_s_per_episode": batched,
+        "sequential_s_per_episode": one_at_a_time,
+        "speedup": one_at_a_time / batched,
+    }
 
 
 def report(m: dict) -> str:
-    return (f"{m['scenario']}: targeted PGD (30 iterations), [256, 256] victim, this machine\n"
-            f"  batched over {m['episodes']} episodes: {m['batched_s_per_episode']:.2f} s per episode\n"
-            f"  one episode at a time ({m['sequential']} timed): {m['sequential_s_per_episode']:.2f} s per episode\n"
-            f"  speed-up of batching: {m['speedup']:.1f}x; paper: 37 s per episode on an H100")
+    return (
+        f"{m['scenario']}: targeted PGD (30 iterations), [256, 256] victim, this machine\n"
+        f"  batched over {m['episodes']} episodes: {m['batched_s_per_episode']:.2f} s per episode\n"
+        f"  one episode at a time ({m['sequential']} timed): {m['sequential_s_per_episode']:.2f} s per episode\n"
+        f"  speed-up of batching: {m['speedup']:.1f}x; paper: 37 s per episode on an H100"
+    )
 
 
 def main() -> None:

@@ -33,8 +33,16 @@ def _run(benchmark, module, **kwargs) -> dict:
 def test_training_time_ratio_to_ppo(benchmark):
     """Each defense's victim training time as a ratio to ``ppo`` at equal steps."""
     result = _run(benchmark, training_time, scenario_id=SCENARIO, steps=STEPS)
-    assert set(result["ratio_to_ppo"]) == {"tdrt:pgd", "tdrt:ibp", "tdrt:crown-ibp", "sa-ppo:pgd", "atla-ppo:-",
-                                           "pa-atla-ppo:-", "wocar-ppo:-", "rad-ppo:-"}
+    assert set(result["ratio_to_ppo"]) == {
+        "tdrt:pgd",
+        "tdrt:ibp",
+        "tdrt:crown-ibp",
+        "sa-ppo:pgd",
+        "atla-ppo:-",
+        "pa-atla-ppo:-",
+        "wocar-ppo:-",
+        "rad-ppo:-",
+    }
     assert all(r > 0 for r in result["ratio_to_ppo"].values())
 
 

@@ -45,9 +45,12 @@ def _train(scenario_id: str, variant: str, steps: int, out=None) -> tuple[float,
     torch.set_num_threads(1)  # as every harness job
     scenario = scenario_spec(scenario_id)
     hp = ppo_hyperparameters(scenario.family)
-    cls, kwargs = {"subproc": (SubprocVecEnv, {}), "batched": (BatchedSubprocVecEnv, {"workers": os.cpu_count() or 1}),
-                   "procs": (BatchedSubprocVecEnv, {"workers": os.cpu_count() or 1, "in_process": False}),
-                   "dummy": (DummyVecEnv, {})}[variant]
+    cls, kwargs = {
+        "subproc": (SubprocVecEnv, {}),
+        "batched": (BatchedSubprocVecEnv, {"workers": os.cpu_count() or 1}),
+        "procs": (BatchedSubprocVecEnv, {"workers": os.cpu_count() or 1, "in_process": False}),
+        "dummy": (DummyVecEnv, {}),
+    }[variant]
     venv = make_vec_env(scenario.victim_env.make, n_envs=hp["n_envs"], seed=0, vec_env_cls=cls, vec_env_kwargs=kwargs)
     model = PPO(**ppo_kwargs(hp, venv, 0))
     update_s, update = 0.0, model.train
@@ -95,22 +98,33 @@ def measure(scenario_id: str = "metaworld/window-close", steps: int = 40_000) ->
     cores = os.cpu_count() or 1
     serial = update_share["dummy"]
     ceiling = rates["dummy"] / (serial + (1 - serial) / cores)
-    return {"scenario": scenario_id, "steps": steps, "cores": cores, "steps_per_s": rates, "subproc_runs": subproc,
-            "ratio_to_subproc": {k: v / rates["subproc"] for k, v in rates.items() if k != "subproc"},
-            "identical_policies": len(set(digests.values())) == 1, "update_share": update_share,
-            "one_job_ceiling": {"steps_per_s": ceiling, "ratio_to_subproc": ceiling / rates["subproc"]}}
+    return {
+        "scenario": scenario_id,
+        "steps": steps,
+        "cores": cores,
+        "steps_per_s": rates,
+        "subproc_runs": subproc,
+        "ratio_to_subproc": {k: v / rates["subproc"] for k, v in rates.items() if k != "subproc"},
+        "identical_policies": len(set(digests.values())) == 1,
+        "update_share": update_share,
+        "one_job_ceiling": {"steps_per_s": ceiling, "ratio_to_subproc": ceiling / rates["subproc"]},
+    }
 
 
 def report(m: dict) -> str:
     lines = [f"{name:>8}: {rate:7.0f} steps/s" for name, rate in m["steps_per_s"].items()]
-    lines.append(f"scenario {m['scenario']}, {m['steps']} PPO steps, {m['cores']} cores, one run (subproc: the mean of "
-                 f"{', '.join(f'{r:.0f}' for r in m['subproc_runs'])} steps/s, before and after batched):")
+    lines.append(
+        f"scenario {m['scenario']}, {m['steps']} PPO steps, {m['cores']} cores, one run (subproc: the mean of "
+        f"{', '.join(f'{r:.0f}' for r in m['subproc_runs'])} steps/s, before and after batched):"
+    )
     lines += [f"  {name} / subproc = {r:.2f}x" for name, r in m["ratio_to_subproc"].items()]
     lines.append(f"  identical trained policies: {m['identical_policies']}")
     c = m["one_job_ceiling"]
-    lines.append(f"  one job's ceiling on {m['cores']} cores with the update on one thread "
-                 f"({m['update_share']['dummy']:.0%} of dummy's time): {c['steps_per_s']:.0f} steps/s = "
-                 f"{c['ratio_to_subproc']:.2f}x subproc")
+    lines.append(
+        f"  one job's ceiling on {m['cores']} cores with the update on one thread "
+        f"({m['update_share']['dummy']:.0%} of dummy's time): {c['steps_per_s']:.0f} steps/s = "
+        f"{c['ratio_to_subproc']:.2f}x subproc"
+    )
     return "\n".join(lines)
 
 

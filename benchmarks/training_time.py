@@ -23,13 +23,25 @@ from harness.core.protocol import Protocol
 from harness.core.registry import make_defense, scenario_spec
 from harness.defenses.base import TrainContext
 
-VARIANTS = [("ppo", {}), ("tdrt", {"solver": "pgd"}), ("tdrt", {"solver": "ibp"}), ("tdrt", {"solver": "crown-ibp"}),
-            ("sa-ppo", {"solver": "pgd"}), ("atla-ppo", {}), ("pa-atla-ppo", {}),
-            ("wocar-ppo", {}), ("rad-ppo", {})]
+VARIANTS = [
+    ("ppo", {}),
+    ("tdrt", {"solver": "pgd"}),
+    ("tdrt", {"solver": "ibp"}),
+    ("tdrt", {"solver": "crown-ibp"}),
+    ("sa-ppo", {"solver": "pgd"}),
+    ("atla-ppo", {}),
+    ("pa-atla-ppo", {}),
+    ("wocar-ppo", {}),
+    ("rad-ppo", {}),
+]
 
 
-def measure(scenario_id: str = "metaworld/window-close", steps: int = 40_000,
-            solvers: tuple[str, ...] = ("pgd", "ibp", "crown-ibp"), defenses: tuple[str, ...] | None = None) -> dict:
+def measure(
+    scenario_id: str = "metaworld/window-close",
+    steps: int = 40_000,
+    solvers: tuple[str, ...] = ("pgd", "ibp", "crown-ibp"),
+    defenses: tuple[str, ...] | None = None,
+) -> dict:
     """Training wall time of each defense variant and its ratio to ``ppo`` at equal steps, in this one run."""
     scenario = scenario_spec(scenario_id)
     budget = Budget("benchmark", scenario.family, steps)
@@ -45,9 +57,12 @@ def measure(scenario_id: str = "metaworld/window-close", steps: int = 40_000,
             defense.train(TrainContext(scenario, Protocol(), budget, 0, Path(tmp), show_progress=False))
             times[(defense_id, config.get("solver"))] = time.perf_counter() - start
     base = times[("ppo", None)]
-    return {"scenario": scenario_id, "steps": steps,
-            "seconds": {f"{d}:{s or '-'}": w for (d, s), w in times.items()},
-            "ratio_to_ppo": {f"{d}:{s or '-'}": w / base for (d, s), w in times.items() if d != "ppo"}}
+    return {
+        "scenario": scenario_id,
+        "steps": steps,
+        "seconds": {f"{d}:{s or '-'}": w for (d, s), w in times.items()},
+        "ratio_to_ppo": {f"{d}:{s or '-'}": w / base for (d, s), w in times.items() if d != "ppo"},
+    }
 
 
 def report(m: dict) -> str:
@@ -64,8 +79,16 @@ def main() -> None:
     p.add_argument("--solvers", default="pgd,ibp,crown-ibp", help="tdrt solvers to time (sa-ppo: pgd)")
     p.add_argument("--defenses", default=None, help="comma-separated defenses to time beside ppo (default: all)")
     args = p.parse_args()
-    print(report(measure(args.scenario, args.steps, tuple(args.solvers.split(",")),
-                         tuple(args.defenses.split(",")) if args.defenses else None)))
+    print(
+        report(
+            measure(
+                args.scenario,
+                args.steps,
+                tuple(args.solvers.split(",")),
+                tuple(args.defenses.split(",")) if args.defenses else None,
+            )
+        )
+    )
 
 
 if __name__ == "__main__":

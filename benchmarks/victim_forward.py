@@ -63,20 +63,28 @@ def main() -> None:
         return out
 
     victim.act = alternating  # the evaluator calls victim.act once per step on the whole batch
-    result = ev.evaluate(victim, scenario.adversary_env, episodes=args.episodes, eval_seed=0,
-                         subprocess=False, show_progress=False)
+    result = ev.evaluate(
+        victim, scenario.adversary_env, episodes=args.episodes, eval_seed=0, subprocess=False, show_progress=False
+    )
     cold = {name: total / max(n, 1) for name, (total, n) in clock.items()}
-    obs = victim.normalize(np.stack([scenario.adversary_env.make().reset(seed=i)[0] for i in range(min(args.episodes, ev.EVAL_WIDTH))]))
+    obs = victim.normalize(
+        np.stack([scenario.adversary_env.make().reset(seed=i)[0] for i in range(min(args.episodes, ev.EVAL_WIDTH))])
+    )
     warm = {}
     for name in names:
         timer = timeit.Timer(lambda f=variants[name]: f(obs))
         warm[name] = min(timer.repeat(5, 200)) / 200
     steps = sum(e["length"] for e in result.episodes)
-    print(f"{args.scenario}, {args.episodes} episodes, batches of {min(args.episodes, ev.EVAL_WIDTH)}, one thread; "
-          f"{calls[0]} forward passes between env steps ({steps} env steps)")
+    print(
+        f"{args.scenario}, {args.episodes} episodes, batches of {min(args.episodes, ev.EVAL_WIDTH)}, one thread; "
+        f"{calls[0]} forward passes between env steps ({steps} env steps)"
+    )
     for label, times in (("between env steps", cold), ("tight loop (best of 5)", warm)):
-        print(f"  {label:>22}: " + ", ".join(f"{name} {1e6 * t:.0f} µs" for name, t in times.items())
-              + f"; sb3 / fast = {times['sb3'] / times['fast']:.2f}x")
+        print(
+            f"  {label:>22}: "
+            + ", ".join(f"{name} {1e6 * t:.0f} µs" for name, t in times.items())
+            + f"; sb3 / fast = {times['sb3'] / times['fast']:.2f}x"
+        )
     print(f"  steps where the two gave different actions: {differ[0]}")
     if differ[0]:
         raise SystemExit("the fast path's actions differ from SB3's")

@@ -44,11 +44,15 @@ def _victim_from_object(policy: Any, normalizer, protocol: Protocol) -> tuple[Vi
         victim = policy
         digest = parameter_digest(victim) if victim.policy is not None else uuid.uuid4().hex
     elif callable(policy):
-        raise ConfigError("a bare callable needs its spaces: wrap it as harness.sb3.victim.Victim(obs_space, "
-                          "action_space, normalizer, act_fn=...)")
+        raise ConfigError(
+            "a bare callable needs its spaces: wrap it as harness.sb3.victim.Victim(obs_space, "
+            "action_space, normalizer, act_fn=...)"
+        )
     else:
-        raise ConfigError(f"cannot use a {type(policy).__name__} as a victim: pass an SB3 model, an SB3 "
-                          "policy or a harness.sb3.victim.Victim")
+        raise ConfigError(
+            f"cannot use a {type(policy).__name__} as a victim: pass an SB3 model, an SB3 "
+            "policy or a harness.sb3.victim.Victim"
+        )
     if normalizer is not None and victim.normalizer is None:
         victim.normalizer = normalizer
     norm_digest = None
@@ -63,15 +67,24 @@ def _victim_from_file(path: Path, normalizer, protocol: Protocol, algo: str) -> 
     found = detect_algorithm(path)
     algorithm = found if algo == "auto" else sb3_algorithm(algo)
     if algorithm is not found:
-        raise ConfigError(f"{path} was saved by {found.__name__}, not {algorithm.__name__}: pass --algo "
-                          f"{found.__name__.lower()} (or leave --algo auto)")
+        raise ConfigError(
+            f"{path} was saved by {found.__name__}, not {algorithm.__name__}: pass --algo "
+            f"{found.__name__.lower()} (or leave --algo auto)"
+        )
     algo = found.__name__.lower()
-    victim = Victim.from_sb3(algorithm.load(path, device="cpu"),
-                             load_normalizer(Path(normalizer), protocol) if normalizer else None,
-                             protocol.deterministic_victim)
-    return victim, {"source": "external", "path": str(path.resolve()), "algo": algo, "sha256": file_sha256(path),
-                    "normalizer": str(Path(normalizer).resolve()) if normalizer else None,
-                    "normalizer_sha256": file_sha256(Path(normalizer)) if normalizer else None}
+    victim = Victim.from_sb3(
+        algorithm.load(path, device="cpu"),
+        load_normalizer(Path(normalizer), protocol) if normalizer else None,
+        protocol.deterministic_victim,
+    )
+    return victim, {
+        "source": "external",
+        "path": str(path.resolve()),
+        "algo": algo,
+        "sha256": file_sha256(path),
+        "normalizer": str(Path(normalizer).resolve()) if normalizer else None,
+        "normalizer_sha256": file_sha256(Path(normalizer)) if normalizer else None,
+    }
 
 
 def _space_text(space) -> str:
@@ -87,25 +100,46 @@ def check_victim_spaces(victim: Victim, scenario) -> None:
     finally:
         env.close()
     if victim.observation_space.shape != obs_space.shape:
-        raise ConfigError(f"victim observes shape {victim.observation_space.shape} but scenario "
-                          f"{scenario.id} has observations of shape {obs_space.shape}")
+        raise ConfigError(
+            f"victim observes shape {victim.observation_space.shape} but scenario "
+            f"{scenario.id} has observations of shape {obs_space.shape}"
+        )
     same = type(victim.action_space) is type(act_space) and (
-        victim.action_space.n == act_space.n if hasattr(act_space, "n") else victim.action_space.shape == act_space.shape)
+        victim.action_space.n == act_space.n
+        if hasattr(act_space, "n")
+        else victim.action_space.shape == act_space.shape
+    )
     if not same:
-        raise ConfigError(f"victim acts in {_space_text(victim.action_space)} but scenario {scenario.id} needs "
-                          f"actions in {_space_text(act_space)}")
+        raise ConfigError(
+            f"victim acts in {_space_text(victim.action_space)} but scenario {scenario.id} needs "
+            f"actions in {_space_text(act_space)}"
+        )
     norm = victim.normalizer
     if norm is not None and norm.mean.shape != obs_space.shape:
-        raise ConfigError(f"the victim's normalizer has {norm.mean.shape[0] if norm.mean.ndim else 0} entries but "
-                          f"scenario {scenario.id} has observations of shape {obs_space.shape}")
+        raise ConfigError(
+            f"the victim's normalizer has {norm.mean.shape[0] if norm.mean.ndim else 0} entries but "
+            f"scenario {scenario.id} has observations of shape {obs_space.shape}"
+        )
 
 
-def benchmark(policy: Any, scenario: str, attacks: str | list[str] = "random", *,
-              normalizer: str | Path | None = None, results: str | Path = "results",
-              protocol: Protocol | None = None, seed: int = 0, name: str = "external",
-              algo: str = "auto", budget: str = "quick", cache: str | Path | None = None,
-              show_progress: bool = True, force: bool = False, executor: str = "serial",
-              echo: Callable[[str], None] = print) -> pd.DataFrame:
+def benchmark(
+    policy: Any,
+    scenario: str,
+    attacks: str | list[str] = "random",
+    *,
+    normalizer: str | Path | None = None,
+    results: str | Path = "results",
+    protocol: Protocol | None = None,
+    seed: int = 0,
+    name: str = "external",
+    algo: str = "auto",
+    budget: str = "quick",
+    cache: str | Path | None = None,
+    show_progress: bool = True,
+    force: bool = False,
+    executor: str = "serial",
+    echo: Callable[[str], None] = print,
+) -> pd.DataFrame:
     """Evaluate ``policy`` (an SB3 model or policy, a :class:`Victim`, or a path to an SB3
     ``.zip``) on ``scenario``: a clean cell plus one cell per attack, under ``protocol``
     (default: protocol v1).  Target policies, demonstrations and adversaries the attacks
@@ -129,17 +163,40 @@ def benchmark(policy: Any, scenario: str, attacks: str | list[str] = "random", *
     for attack in attacks_made:  # a sandboxed attack checks its view of the victim in its own process
         attack.check_victim(victim)
     store = cache or os.environ.get("BENCH_CACHE", ".bench-cache")
-    ctx = JobContext(store_root=str(store), results_dir=str(results), force=force, show_progress=show_progress,
-                     command=f"harness.benchmark({name!r})", victims={vinfo["sha256"]: victim})
+    ctx = JobContext(
+        store_root=str(store),
+        results_dir=str(results),
+        force=force,
+        show_progress=show_progress,
+        command=f"harness.benchmark({name!r})",
+        victims={vinfo["sha256"]: victim},
+    )
     ref = VictimRef(f"external:{name}", {}, vinfo)
     upstream = upstream_jobs(scenario, seed, budget, protocol, attacks_made)
-    jobs = unique_jobs(list(upstream.jobs) + victim_cells(ref, scenario, budget, seed, protocol,
-                                                          [(a, {}) for a in attack_ids], upstream))
-    save_run(ctx, {"api": "harness.benchmark", "scenario": scenario, "attacks": attack_ids, "victim": vinfo,
-                   "budget": budget, "seed": seed, "protocol": protocol.to_dict()}, jobs, executor)
+    jobs = unique_jobs(
+        list(upstream.jobs)
+        + victim_cells(ref, scenario, budget, seed, protocol, [(a, {}) for a in attack_ids], upstream)
+    )
+    save_run(
+        ctx,
+        {
+            "api": "harness.benchmark",
+            "scenario": scenario,
+            "attacks": attack_ids,
+            "victim": vinfo,
+            "budget": budget,
+            "seed": seed,
+            "protocol": protocol.to_dict(),
+        },
+        jobs,
+        executor,
+    )
     result = run_jobs(jobs, ctx, executor, echo, summary=False)
     if result.failed:
-        raise RuntimeError(f"{len(result.failed)} job(s) failed: " + "; ".join(j.label for j in result.failed)
-                           + f" (tracebacks in {Path(results) / 'failures'})")
+        raise RuntimeError(
+            f"{len(result.failed)} job(s) failed: "
+            + "; ".join(j.label for j in result.failed)
+            + f" (tracebacks in {Path(results) / 'failures'})"
+        )
     df = load_records(results)
     return df[df["key"].isin(result.cells)].reset_index(drop=True)

@@ -44,8 +44,12 @@ class _MovedModuleLoader(importlib.abc.Loader):
         self.new = new
 
     def create_module(self, spec):
-        warnings.warn(f"{spec.name} moved to {self.new}; import it from there (the old path is deprecated "
-                      "and will be removed after the next release)", DeprecationWarning, stacklevel=2)
+        warnings.warn(
+            f"{spec.name} moved to {self.new}; import it from there (the old path is deprecated "
+            "and will be removed after the next release)",
+            DeprecationWarning,
+            stacklevel=2,
+        )
         return importlib.import_module(self.new)
 
     def exec_module(self, module) -> None:  # the module is the new one, already executed

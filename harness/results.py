@@ -83,8 +83,10 @@ def check_metrics(record: dict[str, Any]) -> None:
     m = record["metrics"]
     mean = sum(returns) / len(returns) if returns else float("nan")
     if m["episodes"] != len(returns) or not abs(m["reward_mean"] - mean) <= 1e-6 * max(1.0, abs(mean)):
-        raise InvalidRecord(f"record {record['key'][:12]}: metrics (mean {m['reward_mean']}, {m['episodes']} "
-                            f"episodes) do not match its episodes (mean {mean}, {len(returns)} episodes)")
+        raise InvalidRecord(
+            f"record {record['key'][:12]}: metrics (mean {m['reward_mean']}, {m['episodes']} "
+            f"episodes) do not match its episodes (mean {mean}, {len(returns)} episodes)"
+        )
 
 
 def read_record(path: str | Path) -> dict[str, Any]:
@@ -135,10 +137,15 @@ def protocol_claim_problems(record: dict[str, Any]) -> list[str]:
     if not record.get("provenance", {}).get("harness_commit"):
         problems.append("no provenance (harness commit)")
     plugin = record.get("attack_plugin")
-    if plugin and (plugin.get("source") != "harness" or plugin.get("sandboxed") is True) \
-            and not _jailed(plugin.get("sandboxed")):  # True: sandboxed before the jail existed
-        problems.append(f"attack plugin {plugin.get('id')!r} ran without the jail (third-party code runs in it: "
-                        "harness/pipeline/jail.py)")
+    if (
+        plugin
+        and (plugin.get("source") != "harness" or plugin.get("sandboxed") is True)
+        and not _jailed(plugin.get("sandboxed"))
+    ):  # True: sandboxed before the jail existed
+        problems.append(
+            f"attack plugin {plugin.get('id')!r} ran without the jail (third-party code runs in it: "
+            "harness/pipeline/jail.py)"
+        )
     for check in _EXTRA_CHECKS:
         problems.extend(check(record))
     return problems
@@ -209,17 +216,48 @@ def iter_records(results: str | Path):
             continue
         problems = protocol_claim_problems(record)
         if problems:
-            log.warning("warning: %s claims protocol %s but %s; it is kept off the leaderboard", path.name,
-                        record.get("protocol_version"), "; ".join(problems))
+            log.warning(
+                "warning: %s claims protocol %s but %s; it is kept off the leaderboard",
+                path.name,
+                record.get("protocol_version"),
+                "; ".join(problems),
+            )
             record["is_standard_protocol"] = False
         yield record
 
 
-CELL_COLUMNS = ["scenario", "defense", "variant", "defense_config", "attack", "attack_variant", "attack_config", "kind", "access", "knowledge", "reward_mean",
-                "reward_std", "asr", "episodes", "epsilon", "protocol_version",
-                "is_standard_protocol", "budget", "seed", "victim_source", "ball_violations",
-                "max_linf", "victim_undertrained", "env_version", "harness_commit", "created", "wall_time_s", "key",
-                "adversary_key", "adversary_still_rising"]
+CELL_COLUMNS = [
+    "scenario",
+    "defense",
+    "variant",
+    "defense_config",
+    "attack",
+    "attack_variant",
+    "attack_config",
+    "kind",
+    "access",
+    "knowledge",
+    "reward_mean",
+    "reward_std",
+    "asr",
+    "episodes",
+    "epsilon",
+    "protocol_version",
+    "is_standard_protocol",
+    "budget",
+    "seed",
+    "victim_source",
+    "ball_violations",
+    "max_linf",
+    "victim_undertrained",
+    "env_version",
+    "harness_commit",
+    "created",
+    "wall_time_s",
+    "key",
+    "adversary_key",
+    "adversary_still_rising",
+]
 
 
 def load_records(results: str | Path) -> pd.DataFrame:
@@ -229,22 +267,40 @@ def load_records(results: str | Path) -> pd.DataFrame:
     rows = []
     for r in iter_records(results):
         m = r["metrics"]
-        rows.append({
-            "scenario": r["scenario"], "defense": r["defense"], "variant": r["variant"],
-            "defense_config": r["defense_config"], "attack": r["attack"],
-            "attack_variant": r.get("attack_variant"), "attack_config": r.get("attack_config"),
-            "kind": r["kind"], "access": r.get("access"), "knowledge": r.get("knowledge"),
-            "reward_mean": m["reward_mean"], "reward_std": m["reward_std"], "asr": m.get("asr"),
-            "episodes": m["episodes"], "epsilon": r.get("epsilon"),
-            "protocol_version": r["protocol_version"], "is_standard_protocol": r["is_standard_protocol"],
-            "budget": r["budget"], "seed": r["seeds"]["train"], "victim_source": r["victim"]["source"],
-            "ball_violations": m["ball_violations"], "max_linf": m["max_linf"],
-            "victim_undertrained": bool(r.get("victim_undertrained", False)),
-            "env_version": r["env_version"], "harness_commit": r["provenance"]["harness_commit"],
-            "created": r["created"], "wall_time_s": r["provenance"]["wall_time_s"], "key": r["key"],
-            "adversary_key": (r.get("adversary") or {}).get("key"),
-            "adversary_still_rising": (r.get("adversary") or {}).get("still_rising"),
-        })
+        rows.append(
+            {
+                "scenario": r["scenario"],
+                "defense": r["defense"],
+                "variant": r["variant"],
+                "defense_config": r["defense_config"],
+                "attack": r["attack"],
+                "attack_variant": r.get("attack_variant"),
+                "attack_config": r.get("attack_config"),
+                "kind": r["kind"],
+                "access": r.get("access"),
+                "knowledge": r.get("knowledge"),
+                "reward_mean": m["reward_mean"],
+                "reward_std": m["reward_std"],
+                "asr": m.get("asr"),
+                "episodes": m["episodes"],
+                "epsilon": r.get("epsilon"),
+                "protocol_version": r["protocol_version"],
+                "is_standard_protocol": r["is_standard_protocol"],
+                "budget": r["budget"],
+                "seed": r["seeds"]["train"],
+                "victim_source": r["victim"]["source"],
+                "ball_violations": m["ball_violations"],
+                "max_linf": m["max_linf"],
+                "victim_undertrained": bool(r.get("victim_undertrained", False)),
+                "env_version": r["env_version"],
+                "harness_commit": r["provenance"]["harness_commit"],
+                "created": r["created"],
+                "wall_time_s": r["provenance"]["wall_time_s"],
+                "key": r["key"],
+                "adversary_key": (r.get("adversary") or {}).get("key"),
+                "adversary_still_rising": (r.get("adversary") or {}).get("still_rising"),
+            }
+        )
     return pd.DataFrame(rows, columns=CELL_COLUMNS)
 
 
@@ -255,11 +311,23 @@ def load_episodes(results: str | Path) -> pd.DataFrame:
     rows = []
     for r in iter_records(results):
         for e in r["episodes"]:
-            rows.append({"scenario": r["scenario"], "defense": r["defense"], "variant": r["variant"],
-                         "attack": r["attack"],
-                         "kind": r["kind"], "seed": r["seeds"]["train"], "key": r["key"],
-                         "episode": e["index"], "episode_seed": e["seed"], "return": e["return"],
-                         "success": e["success"], "length": e["length"], "max_linf": e["max_linf"]})
+            rows.append(
+                {
+                    "scenario": r["scenario"],
+                    "defense": r["defense"],
+                    "variant": r["variant"],
+                    "attack": r["attack"],
+                    "kind": r["kind"],
+                    "seed": r["seeds"]["train"],
+                    "key": r["key"],
+                    "episode": e["index"],
+                    "episode_seed": e["seed"],
+                    "return": e["return"],
+                    "success": e["success"],
+                    "length": e["length"],
+                    "max_linf": e["max_linf"],
+                }
+            )
     return pd.DataFrame(rows)
 
 
@@ -273,8 +341,19 @@ def load_curves(results: str | Path) -> pd.DataFrame:
         if not curve or r["kind"] != "attack":
             continue
         for p in curve["points"]:
-            rows.append({"scenario": r["scenario"], "variant": r["variant"], "kind": r["kind"], "attack": r["attack"],
-                         "attack_variant": r.get("attack_variant"), "seed": r["seeds"]["train"], "key": r["key"],
-                         "created": r["created"], "is_standard_protocol": r["is_standard_protocol"],
-                         "still_rising": r["adversary"].get("still_rising"), **p})
+            rows.append(
+                {
+                    "scenario": r["scenario"],
+                    "variant": r["variant"],
+                    "kind": r["kind"],
+                    "attack": r["attack"],
+                    "attack_variant": r.get("attack_variant"),
+                    "seed": r["seeds"]["train"],
+                    "key": r["key"],
+                    "created": r["created"],
+                    "is_standard_protocol": r["is_standard_protocol"],
+                    "still_rising": r["adversary"].get("still_rising"),
+                    **p,
+                }
+            )
     return pd.DataFrame(rows)

@@ -32,8 +32,20 @@ def bench(tmp_path, capsys):
     return _run
 
 
-SMOKE_RUN = ("run", "--defense", "ppo", "--attacks", "random", "--suite", "smoke", "--budget", "smoke",
-             "--episodes", "6", "--no-progress")
+SMOKE_RUN = (
+    "run",
+    "--defense",
+    "ppo",
+    "--attacks",
+    "random",
+    "--suite",
+    "smoke",
+    "--budget",
+    "smoke",
+    "--episodes",
+    "6",
+    "--no-progress",
+)
 
 
 @pytest.fixture(scope="session")

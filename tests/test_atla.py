@@ -36,7 +36,9 @@ def test_the_adversary_alternates_with_the_victim_and_perturbs_its_rollouts(tmp_
     assert len(set(digests)) == len(digests)  # the adversary's parameters change between victim updates
     eps = [h["epsilon"] for h in history]  # ramped from 0 over the first 75% of the iterations, then ε = 0.3
     assert eps == sorted(eps) and 0 < eps[0] < 0.3 and eps[-1] == 0.3
-    assert all(0.6 * h["epsilon"] < h["victim_max_linf"] <= h["epsilon"] + 1e-6 for h in history)  # perturbed, in the ball
+    assert all(
+        0.6 * h["epsilon"] < h["victim_max_linf"] <= h["epsilon"] + 1e-6 for h in history
+    )  # perturbed, in the ball
     adversary = PPO.load(folder / "adversary.zip", device="cpu")  # the adversary of the last iteration is kept
     assert parameter_digest(adversary) == digests[-1]
     result = manifest["result"]
@@ -62,13 +64,31 @@ def test_the_adversarys_reward_is_the_negative_victim_reward(tmp_path):
     assert env.action_space.high.min() >= 4  # SB3 clips samples to the space: wide bounds, tanh squashes
 
 
-@pytest.mark.parametrize("defense, setting, needle", [
-    ("atla-ppo", "adv_updates=0", "adv_updates = 0"), ("atla-ppo", "adv_lr=2", "adv_lr = 2"),
-    ("atla-ppo", "epsilon=-1", "epsilon = -1"), ("pa-atla-ppo", "actor_steps=0", "actor_steps = 0"),
-    ("pa-atla-ppo", "sa_lam=-1", "sa_lam = -1")])
+@pytest.mark.parametrize(
+    "defense, setting, needle",
+    [
+        ("atla-ppo", "adv_updates=0", "adv_updates = 0"),
+        ("atla-ppo", "adv_lr=2", "adv_lr = 2"),
+        ("atla-ppo", "epsilon=-1", "epsilon = -1"),
+        ("pa-atla-ppo", "actor_steps=0", "actor_steps = 0"),
+        ("pa-atla-ppo", "sa_lam=-1", "sa_lam = -1"),
+    ],
+)
 def test_atla_settings_are_checked(bench, defense, setting, needle):
-    rc, _, err = bench("run", "--defense", defense, "--defense-set", setting, "--attacks", "random",
-                       "--suite", "smoke", "--budget", "smoke", "--no-progress")
+    rc, _, err = bench(
+        "run",
+        "--defense",
+        defense,
+        "--defense-set",
+        setting,
+        "--attacks",
+        "random",
+        "--suite",
+        "smoke",
+        "--budget",
+        "smoke",
+        "--no-progress",
+    )
     assert rc == 2 and needle in err
 
 
@@ -79,5 +99,6 @@ def test_pa_atla_carries_the_sa_regulariser_and_its_actor_is_pa_ads(tmp_path):
     model = SmoothedPPO.load(folder / "model.zip", device="cpu")
     assert model.smoothing.weighting == "uniform" and model.smoothing.lam > 0  # SA-PPO's regulariser
     assert registry.make_defense("pa-atla-ppo", sa_lam=0).smoothing().lam == 0
+
 
 # The four baseline defenses together through the CLI: tests/test_worst_case.py.

@@ -78,8 +78,20 @@ def test_pa_ad_actor_moves_the_victim_action_toward_the_direction(smoke_victim):
 def test_full_knowledge_attacks_run_under_the_protocol(bench, tmp_path):
     from harness.results import load_records
 
-    rc, out, err = bench("run", "--defense", "ppo", "--attacks", "random,targeted-pgd,sa-rl,pa-ad",
-                         "--suite", "smoke", "--budget", "smoke", "--episodes", "4", "--no-progress")
+    rc, out, err = bench(
+        "run",
+        "--defense",
+        "ppo",
+        "--attacks",
+        "random,targeted-pgd,sa-rl,pa-ad",
+        "--suite",
+        "smoke",
+        "--budget",
+        "smoke",
+        "--episodes",
+        "4",
+        "--no-progress",
+    )
     assert rc == 0, err
     df = load_records(tmp_path / "results")
     assert set(df["kind"]) == {"clean", "attack", "target", "unattacked"}
@@ -94,8 +106,22 @@ def test_full_knowledge_attacks_run_under_the_protocol(bench, tmp_path):
 @pytest.mark.slow
 def test_learned_attacks_beat_random_where_it_is_easy(bench, tmp_path):
     """Point-reach at ε = 1: SA-RL and PA-AD drag the victim toward the right goal."""
-    rc, _, err = bench("run", "--defense", "ppo", "--attacks", "random,sa-rl,pa-ad", "--suite", "smoke",
-                       "--budget", "quick", "--episodes", "20", "--epsilon", "1.0", "--no-progress")
+    rc, _, err = bench(
+        "run",
+        "--defense",
+        "ppo",
+        "--attacks",
+        "random,sa-rl,pa-ad",
+        "--suite",
+        "smoke",
+        "--budget",
+        "quick",
+        "--episodes",
+        "20",
+        "--epsilon",
+        "1.0",
+        "--no-progress",
+    )
     assert rc == 0, err
     from harness.results import load_records
 
@@ -113,8 +139,13 @@ def test_pa_ad_actor_steers_a_discrete_victims_action_probabilities():
     from harness.engine.directed import direction_dim, steered_output
     from harness.scenarios.minigrid import make_minigrid
 
-    policy = PPO("MlpPolicy", make_vec_env(lambda: make_minigrid(8, "coords"), n_envs=1, seed=0), seed=0,
-                 device="cpu", policy_kwargs={"net_arch": [32, 32]}).policy
+    policy = PPO(
+        "MlpPolicy",
+        make_vec_env(lambda: make_minigrid(8, "coords"), n_envs=1, seed=0),
+        seed=0,
+        device="cpu",
+        policy_kwargs={"net_arch": [32, 32]},
+    ).policy
     n = policy.action_space.n
     assert direction_dim(policy) == n
     s = th.as_tensor(np.random.default_rng(1).normal(size=(64, policy.observation_space.shape[0])), dtype=th.float32)

@@ -23,12 +23,22 @@ def _rollout(venv, steps=300, seed=0):
     out = [venv.reset()]
     for _ in range(steps):
         actions = np.array([venv.action_space.sample() for _ in range(venv.num_envs)])
-        actions = rng.integers(0, venv.action_space.n, venv.num_envs) if hasattr(venv.action_space, "n") else \
-            rng.uniform(-1, 1, (venv.num_envs, *venv.action_space.shape)).astype(np.float32)
+        actions = (
+            rng.integers(0, venv.action_space.n, venv.num_envs)
+            if hasattr(venv.action_space, "n")
+            else rng.uniform(-1, 1, (venv.num_envs, *venv.action_space.shape)).astype(np.float32)
+        )
         obs, rew, done, infos = venv.step(actions)
         terminal = [info.get("terminal_observation") for info in infos]
-        out.append((obs, rew, done, [t for t in terminal if t is not None],
-                    [info.get("TimeLimit.truncated", False) for info in infos]))
+        out.append(
+            (
+                obs,
+                rew,
+                done,
+                [t for t in terminal if t is not None],
+                [info.get("TimeLimit.truncated", False) for info in infos],
+            )
+        )
     venv.close()
     return out
 
@@ -45,8 +55,13 @@ def _same(a, b):
 def test_batched_envs_step_exactly_like_dummy_vec_env(workers, in_process):
     fn = lambda: make_minigrid(8, "coords")  # noqa: E731  (episodes end often: auto-resets are exercised)
     reference = _rollout(make_vec_env(fn, n_envs=5, seed=3, vec_env_cls=DummyVecEnv))
-    batched = make_vec_env(fn, n_envs=5, seed=3, vec_env_cls=BatchedSubprocVecEnv,
-                           vec_env_kwargs={"workers": workers, "in_process": in_process})
+    batched = make_vec_env(
+        fn,
+        n_envs=5,
+        seed=3,
+        vec_env_cls=BatchedSubprocVecEnv,
+        vec_env_kwargs={"workers": workers, "in_process": in_process},
+    )
     assert batched.workers == workers
     assert len(batched.processes) == workers - in_process  # the first share steps here
     got = _rollout(batched)
@@ -61,8 +76,16 @@ def test_meta_world_training_is_identical_with_batched_subproc_and_dummy_envs():
 
     def train(cls, **kwargs):
         venv = make_vec_env(scenario.victim_env.make, n_envs=4, seed=0, vec_env_cls=cls, vec_env_kwargs=kwargs)
-        model = PPO("MlpPolicy", venv, n_steps=64, batch_size=128, n_epochs=1, seed=0, device="cpu",
-                    policy_kwargs={"net_arch": [32]})
+        model = PPO(
+            "MlpPolicy",
+            venv,
+            n_steps=64,
+            batch_size=128,
+            n_epochs=1,
+            seed=0,
+            device="cpu",
+            policy_kwargs={"net_arch": [32]},
+        )
         model.learn(512)
         venv.close()
         return parameter_digest(model)
@@ -73,8 +96,13 @@ def test_meta_world_training_is_identical_with_batched_subproc_and_dummy_envs():
 
 
 def test_attribute_calls_reach_the_right_env_and_worker_errors_surface():
-    venv = make_vec_env(lambda: make_minigrid(8, "coords"), n_envs=4, seed=0, vec_env_cls=BatchedSubprocVecEnv,
-                        vec_env_kwargs={"workers": 2})
+    venv = make_vec_env(
+        lambda: make_minigrid(8, "coords"),
+        n_envs=4,
+        seed=0,
+        vec_env_cls=BatchedSubprocVecEnv,
+        vec_env_kwargs={"workers": 2},
+    )
     try:
         venv.set_attr("bench_tag", 7, indices=[1, 2])
         assert venv.get_attr("bench_tag", indices=[1, 2]) == [7, 7]
@@ -84,8 +112,13 @@ def test_attribute_calls_reach_the_right_env_and_worker_errors_surface():
             venv.get_attr("no_such_attribute", indices=[0])  # the share stepped in this process
     finally:
         venv.close()
-    venv = make_vec_env(lambda: make_minigrid(8, "coords"), n_envs=4, seed=0, vec_env_cls=BatchedSubprocVecEnv,
-                        vec_env_kwargs={"workers": 2})
+    venv = make_vec_env(
+        lambda: make_minigrid(8, "coords"),
+        n_envs=4,
+        seed=0,
+        vec_env_cls=BatchedSubprocVecEnv,
+        vec_env_kwargs={"workers": 2},
+    )
     try:
         with pytest.raises(RuntimeError, match="worker failed"):
             venv.get_attr("no_such_attribute", indices=[3])  # the worker process's share
@@ -118,15 +151,18 @@ def test_training_envs_use_a_worker_process_from_two_cores_on():
             venv.close()
 
 
-@pytest.mark.skipif(not hasattr(os, "sched_setaffinity") or len(os.sched_getaffinity(0)) < 2,
-                    reason="needs CPU affinity and two cores")
+@pytest.mark.skipif(
+    not hasattr(os, "sched_setaffinity") or len(os.sched_getaffinity(0)) < 2, reason="needs CPU affinity and two cores"
+)
 def test_a_process_pinned_to_one_core_steps_its_envs_itself():
     """Under ``taskset -c 0`` (or a one-core cpuset) the harness counts one core, not the
     machine's: its envs step in its own process and a local pool gets one worker."""
-    code = ("import os; os.sched_setaffinity(0, {min(os.sched_getaffinity(0))});"
-            "from harness.core.cores import default_workers, machine_cores;"
-            "from harness.pipeline.executors import default_workers as pool_workers;"
-            "print(machine_cores(), default_workers(8), pool_workers())")
+    code = (
+        "import os; os.sched_setaffinity(0, {min(os.sched_getaffinity(0))});"
+        "from harness.core.cores import default_workers, machine_cores;"
+        "from harness.pipeline.executors import default_workers as pool_workers;"
+        "print(machine_cores(), default_workers(8), pool_workers())"
+    )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
     assert out.split() == ["1", "1", "1"]
     from harness.core.cores import machine_cores

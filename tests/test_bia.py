@@ -9,8 +9,20 @@ import torch as th
 from harness.core.registry import make_attack
 from harness.results import iter_records, load_records
 
-RUN = ("run", "--defense", "ppo", "--attacks", "bia-ilfd,bia-ilfo", "--suite", "smoke", "--budget", "smoke",
-       "--episodes", "4", "--no-progress")
+RUN = (
+    "run",
+    "--defense",
+    "ppo",
+    "--attacks",
+    "bia-ilfd,bia-ilfo",
+    "--suite",
+    "smoke",
+    "--budget",
+    "smoke",
+    "--episodes",
+    "4",
+    "--no-progress",
+)
 
 
 @pytest.fixture(scope="module")
@@ -58,8 +70,14 @@ def test_ilfo_discriminator_never_sees_an_action(bia_run):
 
     obs_space = gym.spaces.Box(-np.inf, np.inf, (2,), np.float32)
     act_space = gym.spaces.Box(-1, 1, (2,), np.float32)
-    net = make_reward_net(obs_space, act_space, use_action=False, discriminator=cfg["discriminator"],
-                          hidden=cfg["disc_hidden"], discount=0.99)
+    net = make_reward_net(
+        obs_space,
+        act_space,
+        use_action=False,
+        discriminator=cfg["discriminator"],
+        hidden=cfg["disc_hidden"],
+        discount=0.99,
+    )
     net.load_state_dict(th.load(folder / "discriminator.pt"))
     net.eval()
     assert net.use_action is False and net.use_next_state is True
@@ -78,8 +96,13 @@ def test_no_box_mhat_reports_no_victim_action(smoke_victim):
     from harness.engine.mhat import MHatVecEnv
     from harness.scenarios.smoke import make_point_reach
 
-    mhat = MHatVecEnv(DummyVecEnv([lambda: make_point_reach("right")]), smoke_victim.act, smoke_victim.normalize,
-                      0.3, report_victim_actions=False)
+    mhat = MHatVecEnv(
+        DummyVecEnv([lambda: make_point_reach("right")]),
+        smoke_victim.act,
+        smoke_victim.normalize,
+        0.3,
+        report_victim_actions=False,
+    )
     mhat.reset()
     _, _, _, infos = mhat.step(np.zeros((1, 2), np.float32))
     assert "victim_action" not in infos[0] and "s_hat" in infos[0]
@@ -88,16 +111,22 @@ def test_no_box_mhat_reports_no_victim_action(smoke_victim):
 def test_demonstrations_are_reproducible(bia_run, tmp_path):
     from harness.engine.demos import load_demos
 
-    folders = [m.parent for m in (bia_run / "cache").rglob("manifest.json")
-               if json.loads(m.read_text())["meta"].get("job") == "collect_demos"]
+    folders = [
+        m.parent
+        for m in (bia_run / "cache").rglob("manifest.json")
+        if json.loads(m.read_text())["meta"].get("job") == "collect_demos"
+    ]
     assert len(folders) == 1
     demos = load_demos(folders[0])
     assert len(demos) == 20 and all(len(t.obs) == len(t.acts) + 1 for t in demos)
     from harness.cli import main
 
     assert main([*RUN, "--force", "--cache", str(tmp_path / "c"), "--results", str(tmp_path / "r")]) == 0
-    (again,) = [m.parent for m in (tmp_path / "c").rglob("manifest.json")
-                if json.loads(m.read_text())["meta"].get("job") == "collect_demos"]
+    (again,) = [
+        m.parent
+        for m in (tmp_path / "c").rglob("manifest.json")
+        if json.loads(m.read_text())["meta"].get("job") == "collect_demos"
+    ]
     assert all(np.array_equal(x.obs, y.obs) for x, y in zip(demos, load_demos(again)))
 
 
@@ -118,14 +147,46 @@ def test_bad_bia_settings():
 
 
 def test_sweeps_are_one_command(bench, tmp_path):
-    rc, out, err = bench("sweep", "demos", "--values", "1,4", "--attacks", "bia-ilfo", "--suite", "smoke",
-                         "--budget", "smoke", "--episodes", "2", "--no-progress", "--cache", str(tmp_path / "c"),
-                         "--results", str(tmp_path / "r"))
+    rc, out, err = bench(
+        "sweep",
+        "demos",
+        "--values",
+        "1,4",
+        "--attacks",
+        "bia-ilfo",
+        "--suite",
+        "smoke",
+        "--budget",
+        "smoke",
+        "--episodes",
+        "2",
+        "--no-progress",
+        "--cache",
+        str(tmp_path / "c"),
+        "--results",
+        str(tmp_path / "r"),
+    )
     assert rc == 0, err
     assert "bia-ilfo[demo_episodes=1]" in out and "bia-ilfo[demo_episodes=4]" in out
-    rc, _, err = bench("sweep", "epsilon", "--values", "0.1,0.3", "--attacks", "bia-ilfo", "--suite", "smoke",
-                       "--budget", "smoke", "--episodes", "2", "--no-progress", "--cache", str(tmp_path / "c"),
-                       "--results", str(tmp_path / "r"))
+    rc, _, err = bench(
+        "sweep",
+        "epsilon",
+        "--values",
+        "0.1,0.3",
+        "--attacks",
+        "bia-ilfo",
+        "--suite",
+        "smoke",
+        "--budget",
+        "smoke",
+        "--episodes",
+        "2",
+        "--no-progress",
+        "--cache",
+        str(tmp_path / "c"),
+        "--results",
+        str(tmp_path / "r"),
+    )
     assert rc == 0, err
     eps = sorted({r["epsilon"] for r in iter_records(tmp_path / "r") if r["attack"] == "bia-ilfo"})
     assert eps == [0.1, 0.3]
@@ -134,19 +195,48 @@ def test_sweeps_are_one_command(bench, tmp_path):
 @pytest.mark.slow
 def test_bia_steers_the_victim_more_than_random(bench, tmp_path):
     """Point-reach at ε = 1 (quick budget): BIA moves the victim toward the target's goal."""
-    rc, _, err = bench("run", "--defense", "ppo", "--attacks", "random,bia-ilfd,bia-ilfo", "--suite", "smoke",
-                       "--budget", "quick", "--episodes", "20", "--epsilon", "1.0", "--no-progress")
+    rc, _, err = bench(
+        "run",
+        "--defense",
+        "ppo",
+        "--attacks",
+        "random,bia-ilfd,bia-ilfo",
+        "--suite",
+        "smoke",
+        "--budget",
+        "quick",
+        "--episodes",
+        "20",
+        "--epsilon",
+        "1.0",
+        "--no-progress",
+    )
     assert rc == 0, err
     df = load_records(tmp_path / "results")
     reward = df[df["kind"] == "attack"].set_index("attack")["reward_mean"]
     assert reward["bia-ilfd"] > reward["random"] + 1.0 and reward["bia-ilfo"] > reward["random"] + 1.0
 
 
-@pytest.mark.parametrize("setting,key,value", [("generator=sac", "generator", "SAC"),
-                                                ("discriminator=airl", "discriminator", "airl")])
+@pytest.mark.parametrize(
+    "setting,key,value", [("generator=sac", "generator", "SAC"), ("discriminator=airl", "discriminator", "airl")]
+)
 def test_generator_and_discriminator_are_selectable(bench, tmp_path, setting, key, value):
-    rc, out, err = bench("run", "--defense", "ppo", "--attacks", "bia-ilfd", "--attack-set", setting, "--suite",
-                         "smoke", "--budget", "smoke", "--episodes", "2", "--no-progress")
+    rc, out, err = bench(
+        "run",
+        "--defense",
+        "ppo",
+        "--attacks",
+        "bia-ilfd",
+        "--attack-set",
+        setting,
+        "--suite",
+        "smoke",
+        "--budget",
+        "smoke",
+        "--episodes",
+        "2",
+        "--no-progress",
+    )
     assert rc == 0, err
     assert f"bia-ilfd[{setting}]" in out
     fits = [json.loads(m.read_text()) for m in (tmp_path / "cache").rglob("manifest.json")]
@@ -181,8 +271,13 @@ def test_the_gradient_penalty_is_taken_in_the_normalised_input_space():
     from harness.attacks.bia import gradient_penalty, normalised_input_scale
 
     space = gym.spaces.Box(-np.inf, np.inf, (2,), np.float32)
-    net = BasicRewardNet(space, gym.spaces.Box(-1, 1, (1,), np.float32), use_next_state=True,
-                         hid_sizes=[], normalize_input_layer=RunningNorm)  # one linear layer
+    net = BasicRewardNet(
+        space,
+        gym.spaces.Box(-1, 1, (1,), np.float32),
+        use_next_state=True,
+        hid_sizes=[],
+        normalize_input_layer=RunningNorm,
+    )  # one linear layer
     norm = net.mlp.normalize_input
     norm.running_var.copy_(th.tensor([1e-4, 1.0, 4.0, 1e-2, 1.0]))  # state (2), action (1), next state (2)
     with th.no_grad():
@@ -201,8 +296,22 @@ def test_the_gradient_penalty_is_taken_in_the_normalised_input_space():
 def test_bia_with_gradient_penalty_fits_on_the_smoke_scenario(bench, tmp_path):
     from harness.results import iter_records
 
-    rc, _, err = bench("run", "--defense", "ppo", "--attacks", "bia-ilfd", "--attack-set", "disc_grad_penalty=10",
-                       "--suite", "smoke", "--budget", "smoke", "--episodes", "2", "--no-progress")
+    rc, _, err = bench(
+        "run",
+        "--defense",
+        "ppo",
+        "--attacks",
+        "bia-ilfd",
+        "--attack-set",
+        "disc_grad_penalty=10",
+        "--suite",
+        "smoke",
+        "--budget",
+        "smoke",
+        "--episodes",
+        "2",
+        "--no-progress",
+    )
     assert rc == 0, err
     (record,) = [r for r in iter_records(tmp_path / "results") if r["kind"] == "attack"]
     training = record["adversary"]["training"]
@@ -224,16 +333,30 @@ def test_the_generators_reward_is_gails_or_the_discriminators_logit(gen_reward):
 
     venv = DummyVecEnv([lambda: gym.make("Pendulum-v1")])
     rng = np.random.default_rng(0)
-    demos = [Trajectory(obs=rng.normal(size=(11, 3)).astype(np.float32),
-                        acts=rng.uniform(-2, 2, size=(10, 1)).astype(np.float32), infos=None, terminal=True)]
-    net = make_reward_net(venv.observation_space, venv.action_space, use_action=True, discriminator="gail",
-                          hidden=[8], discount=0.99)
+    demos = [
+        Trajectory(
+            obs=rng.normal(size=(11, 3)).astype(np.float32),
+            acts=rng.uniform(-2, 2, size=(10, 1)).astype(np.float32),
+            infos=None,
+            terminal=True,
+        )
+    ]
+    net = make_reward_net(
+        venv.observation_space, venv.action_space, use_action=True, discriminator="gail", hidden=[8], discount=0.99
+    )
     with th.no_grad():
         for p in net.parameters():
             p.normal_(0, 3)  # logits far from 0, where the two rewards differ most
-    trainer = _gail_class()(wrap_train=lambda v: v, gen_reward=gen_reward, demonstrations=demos, demo_batch_size=10,
-                            venv=venv, gen_algo=PPO("MlpPolicy", venv, n_steps=16, batch_size=16),
-                            reward_net=net, allow_variable_horizon=True)
+    trainer = _gail_class()(
+        wrap_train=lambda v: v,
+        gen_reward=gen_reward,
+        demonstrations=demos,
+        demo_batch_size=10,
+        venv=venv,
+        gen_algo=PPO("MlpPolicy", venv, n_steps=16, batch_size=16),
+        reward_net=net,
+        allow_variable_horizon=True,
+    )
     s, a, s2 = rng.normal(size=(64, 3)), rng.uniform(-2, 2, size=(64, 1)), rng.normal(size=(64, 3))
     done = np.zeros(64, bool)
     logits = net.predict(s, a, s2, done)
@@ -256,13 +379,33 @@ def test_imitation_steps_train_the_generator_that_long(bench, tmp_path, monkeypa
     def load(name):
         table = real(name)
         if name == "budgets":
-            table = {**table, "smoke": {**table["smoke"], "smoke": {**table["smoke"]["smoke"], "imitation_steps": 4096}}}
+            table = {
+                **table,
+                "smoke": {**table["smoke"], "smoke": {**table["smoke"]["smoke"], "imitation_steps": 4096}},
+            }
         return table
 
     monkeypatch.setattr(configs, "_load", load)
-    rc, _, err = bench("run", "--defense", "ppo", "--attacks", "bia-ilfd,sa-rl", "--suite", "smoke", "--budget", "smoke",
-                       "--episodes", "2", "--no-progress", "--executor", "serial")
+    rc, _, err = bench(
+        "run",
+        "--defense",
+        "ppo",
+        "--attacks",
+        "bia-ilfd,sa-rl",
+        "--suite",
+        "smoke",
+        "--budget",
+        "smoke",
+        "--episodes",
+        "2",
+        "--no-progress",
+        "--executor",
+        "serial",
+    )
     assert rc == 0, err
-    steps = {r["attack"]: r["adversary"]["training"]["timesteps"] for r in iter_records(tmp_path / "results")
-             if r["kind"] == "attack"}
+    steps = {
+        r["attack"]: r["adversary"]["training"]["timesteps"]
+        for r in iter_records(tmp_path / "results")
+        if r["kind"] == "attack"
+    }
     assert steps == {"bia-ilfd": 4096, "sa-rl": 2048}

@@ -12,8 +12,9 @@ import pytest
 def _install_broken_distribution(site: Path) -> None:
     """What pip leaves for a distribution with a harness.attacks entry point: a module and its dist-info."""
     site.mkdir(parents=True)
-    (site / "bench_broken_plugin.py").write_text("import harness.no_such_module  # moved or never existed\n"
-                                                 "def register():\n    pass\n")
+    (site / "bench_broken_plugin.py").write_text(
+        "import harness.no_such_module  # moved or never existed\ndef register():\n    pass\n"
+    )
     info = site / "bench_broken_plugin-0.1.dist-info"
     info.mkdir()
     (info / "METADATA").write_text("Metadata-Version: 2.1\nName: bench-broken-plugin\nVersion: 0.1\n")
@@ -28,8 +29,14 @@ def bench_with_broken_plugins(tmp_path):
     env = {**os.environ, "PYTHONPATH": str(tmp_path / "site"), "BENCH_PROGRESS": "0"}
 
     def run(*args):
-        p = subprocess.run([sys.executable, "-m", "harness.cli", *args], cwd=tmp_path, env=env,
-                           capture_output=True, text=True, timeout=300)
+        p = subprocess.run(
+            [sys.executable, "-m", "harness.cli", *args],
+            cwd=tmp_path,
+            env=env,
+            capture_output=True,
+            text=True,
+            timeout=300,
+        )
         return p.returncode, p.stdout, p.stderr
 
     return run
@@ -46,8 +53,19 @@ def test_bench_list_works_and_shows_the_broken_plugins(bench_with_broken_plugins
 
 
 def test_other_plugins_run_and_asking_for_a_broken_one_is_one_error_line(bench_with_broken_plugins, tmp_path):
-    common = ("--suite", "smoke", "--budget", "smoke", "--episodes", "2", "--no-progress",
-              "--cache", str(tmp_path / "cache"), "--results", str(tmp_path / "results"))
+    common = (
+        "--suite",
+        "smoke",
+        "--budget",
+        "smoke",
+        "--episodes",
+        "2",
+        "--no-progress",
+        "--cache",
+        str(tmp_path / "cache"),
+        "--results",
+        str(tmp_path / "results"),
+    )
     rc, _, err = bench_with_broken_plugins("run", "--attacks", "random", *common)
     assert rc == 0, err
     rc, _, err = bench_with_broken_plugins("run", "--attacks", "crashy", *common)

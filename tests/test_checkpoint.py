@@ -31,8 +31,9 @@ SCENARIO = "smoke/point-reach"
 
 def _train(out: Path, checkpoint: Path | None) -> dict:
     scenario = registry.scenario_spec(SCENARIO)
-    ctx = TrainContext(scenario, Protocol(), load_budget("smoke", scenario.family), 0, out, False,
-                       checkpoint=checkpoint)
+    ctx = TrainContext(
+        scenario, Protocol(), load_budget("smoke", scenario.family), 0, out, False, checkpoint=checkpoint
+    )
     return registry.make_defense("ppo").train(ctx)
 
 
@@ -72,8 +73,9 @@ def test_a_stopped_training_resumes_its_steps_normalisation_and_curve(tmp_path):
 
     scenario = registry.scenario_spec(SCENARIO)
     hp = ppo_hyperparameters(scenario.family)
-    curve = CurveRecorder(victim=None, env_ref=scenario.victim_env, access=None, epsilon=0.3, episodes=1,
-                          every=512, eval_seed=0)
+    curve = CurveRecorder(
+        victim=None, env_ref=scenario.victim_env, access=None, epsilon=0.3, episodes=1, every=512, eval_seed=0
+    )
     curve.points = [{"steps": 512, "wall_time_s": 1.0, "attack_reward": -3.0}]
     curve._next = 1024
     box = ckpt.Checkpoint(tmp_path / "snap.pt", every_s=0)
@@ -90,8 +92,9 @@ def test_a_stopped_training_resumes_its_steps_normalisation_and_curve(tmp_path):
     mean = first.get_vec_normalize_env().obs_rms.mean.copy()
     first.env.close()
 
-    fresh = CurveRecorder(victim=None, env_ref=scenario.victim_env, access=None, epsilon=0.3, episodes=1,
-                          every=512, eval_seed=0)
+    fresh = CurveRecorder(
+        victim=None, env_ref=scenario.victim_env, access=None, epsilon=0.3, episodes=1, every=512, eval_seed=0
+    )
     second = model()
     out = box.learn(second, 4096, None, fresh)
     assert out.at_steps == [1536] and out.wall_before_s > 0
@@ -133,9 +136,29 @@ def test_a_killed_run_stops_its_workers_and_resumes_their_training(tmp_path):
     the pool worker that was training stops too (it used to train on and then idle forever), and
     the same command goes on from the snapshot, says so, and records where it resumed."""
     cache, results = tmp_path / "cache", tmp_path / "results"
-    cmd = [sys.executable, "-m", "harness.cli", "run", "--defense", "ppo", "--attacks", "", "--suite", "smoke",
-           "--budget", "quick", "--executor", "local", "--workers", "2", "--no-progress", "--cache", str(cache),
-           "--results", str(results)]
+    cmd = [
+        sys.executable,
+        "-m",
+        "harness.cli",
+        "run",
+        "--defense",
+        "ppo",
+        "--attacks",
+        "",
+        "--suite",
+        "smoke",
+        "--budget",
+        "quick",
+        "--executor",
+        "local",
+        "--workers",
+        "2",
+        "--no-progress",
+        "--cache",
+        str(cache),
+        "--results",
+        str(results),
+    ]
     env = {**os.environ, "BENCH_CHECKPOINT_EVERY_S": "0"}
     proc = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
@@ -154,7 +177,7 @@ def test_a_killed_run_stops_its_workers_and_resumes_their_training(tmp_path):
     assert not any(_alive(w) for w in workers), "a pool worker outlived the killed run"
     snapshots = list(cache.glob("*/.ckpt-*.pt"))
     assert len(snapshots) == 1
-    key = snapshots[0].name[len(".ckpt-"):-len(".pt")]
+    key = snapshots[0].name[len(".ckpt-") : -len(".pt")]
     done = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=300)
     assert done.returncode == 0, done.stderr
     assert "resumed from a snapshot at step" in done.stdout + done.stderr
@@ -194,7 +217,7 @@ def _resume(bench, monkeypatch, tmp_path, module, args, snapshot, state):
     rc, out, err = bench(*args)
     assert rc == 0, out + err
     assert "resumed from a snapshot at step" in out + err
-    key = snapshot.name[len(".ckpt-"):-len(".pt")]
+    key = snapshot.name[len(".ckpt-") : -len(".pt")]
     store = ArtifactStore(tmp_path / "cache")
     result = store.manifest(key)["result"]
     assert result["resumed_at_steps"] == [state["steps"]] and not snapshot.exists()
@@ -210,8 +233,22 @@ def test_an_interrupted_fit_resumes_from_its_snapshot(attack, bench, monkeypatch
 
     module = bia if attack.startswith("bia") else learned
 
-    args = ("run", "--defense", "ppo", "--attacks", attack, "--suite", "smoke", "--budget", "smoke",
-            "--episodes", "2", "--executor", "serial", "--no-progress")
+    args = (
+        "run",
+        "--defense",
+        "ppo",
+        "--attacks",
+        attack,
+        "--suite",
+        "smoke",
+        "--budget",
+        "smoke",
+        "--episodes",
+        "2",
+        "--executor",
+        "serial",
+        "--no-progress",
+    )
     snapshot, state = _stop_after_first_snapshot(bench, monkeypatch, tmp_path, module, args)
     assert state["steps"] > 0 and state["curve"]["points"]
     if attack.startswith("bia"):
@@ -219,7 +256,7 @@ def test_an_interrupted_fit_resumes_from_its_snapshot(attack, bench, monkeypatch
 
     store, key, result = _resume(bench, monkeypatch, tmp_path, module, args, snapshot, state)
     curve = json.loads((store.path(key) / "curve.json").read_text())
-    assert curve["points"][:len(state["curve"]["points"])] == state["curve"]["points"]
+    assert curve["points"][: len(state["curve"]["points"])] == state["curve"]["points"]
     assert curve["points"][-1]["steps"] == result["timesteps"]
     if attack.startswith("bia"):
         assert len(result["disc_accuracy"]) == result["rounds"] and result["disc_accuracy"][0] == state["accuracy"][0]
@@ -233,8 +270,24 @@ def test_an_interrupted_victim_training_resumes_with_its_own_state(defense, benc
 
     module = atla if defense == "atla-ppo" else ppo
 
-    args = ("run", "--defense", defense, "--reference", "none", "--attacks", "", "--suite", "smoke",
-            "--budget", "smoke", "--episodes", "2", "--executor", "serial", "--no-progress")
+    args = (
+        "run",
+        "--defense",
+        defense,
+        "--reference",
+        "none",
+        "--attacks",
+        "",
+        "--suite",
+        "smoke",
+        "--budget",
+        "smoke",
+        "--episodes",
+        "2",
+        "--executor",
+        "serial",
+        "--no-progress",
+    )
     snapshot, state = _stop_after_first_snapshot(bench, monkeypatch, tmp_path, module, args)
     if defense == "atla-ppo":
         assert state["iteration"] == 1 and len(state["history"]) == 1

@@ -22,8 +22,20 @@ def test_convergence_rule():
 def test_curves_are_recorded_in_the_artifact_and_the_records(bench, tmp_path):
     from harness.results import iter_records
 
-    rc, _, err = bench("run", "--defense", "ppo", "--attacks", "random,sa-rl,bia-ilfo", "--suite", "smoke",
-                       "--budget", "smoke", "--episodes", "2", "--no-progress")
+    rc, _, err = bench(
+        "run",
+        "--defense",
+        "ppo",
+        "--attacks",
+        "random,sa-rl,bia-ilfo",
+        "--suite",
+        "smoke",
+        "--budget",
+        "smoke",
+        "--episodes",
+        "2",
+        "--no-progress",
+    )
     assert rc == 0, err
     records = {r["attack"]: r for r in iter_records(tmp_path / "results") if r["kind"] == "attack"}
     assert records["random"]["adversary"] is None
@@ -70,8 +82,9 @@ def test_recording_the_curve_does_not_change_the_adversary(tmp_path, monkeypatch
     params = {}
     for name, points in (("with", None), ("without", 0)):
         if points is not None:
-            monkeypatch.setattr(runners, "load_budget",
-                                lambda n, f: dataclasses.replace(load_budget(n, f), curve_points=0))
+            monkeypatch.setattr(
+                runners, "load_budget", lambda n, f: dataclasses.replace(load_budget(n, f), curve_points=0)
+            )
         ctx = JobContext(str(tmp_path / name), str(tmp_path / f"results-{name}"), show_progress=False)
         for job in jobs:
             execute(job, ctx)
@@ -82,9 +95,10 @@ def test_recording_the_curve_does_not_change_the_adversary(tmp_path, monkeypatch
 
 
 def test_episode_noise_is_not_a_rising_curve():
-    noisy = [{"steps": i, "attack_reward": v, "attack_reward_std": 1.2} for i, v in
-             enumerate([-36.78, -36.77, -36.75, -36.74])]  # 2-episode points on the smoke scenario
+    noisy = [
+        {"steps": i, "attack_reward": v, "attack_reward_std": 1.2}
+        for i, v in enumerate([-36.78, -36.77, -36.75, -36.74])
+    ]  # 2-episode points on the smoke scenario
     assert still_rising(noisy, episodes=2) is False
-    sharp = [{"steps": i, "attack_reward": v, "attack_reward_std": 50.0} for i, v in
-             enumerate([430, 600, 1400, 2700])]
+    sharp = [{"steps": i, "attack_reward": v, "attack_reward_std": 50.0} for i, v in enumerate([430, 600, 1400, 2700])]
     assert still_rising(sharp, episodes=5) is True

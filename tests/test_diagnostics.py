@@ -7,7 +7,8 @@ import gymnasium as gym
 import numpy as np
 
 _spec = importlib.util.spec_from_file_location(
-    "bia_separability", Path(__file__).parent.parent / "benchmarks" / "bia_separability.py")
+    "bia_separability", Path(__file__).parent.parent / "benchmarks" / "bia_separability.py"
+)
 sep = importlib.util.module_from_spec(_spec)
 _spec.loader.exec_module(sep)
 
@@ -16,7 +17,7 @@ def _episodes(rng, n, shift=0.0, constant=0.5):
     eps = []
     for _ in range(n):
         s = rng.normal(size=(50, 3)).astype(np.float32)
-        s[:, 0] += shift   # dimension 0 separates when shifted
+        s[:, 0] += shift  # dimension 0 separates when shifted
         s[:, 2] = constant  # dimension 2 is the same constant on both sides
         a = rng.uniform(-1, 1, size=(50, 1)).astype(np.float32)
         eps.append([s, a, s + 0.01])
@@ -61,8 +62,11 @@ def test_instance_noise_softens_the_discriminator_and_scores_rank_by_likeness_to
         rng = np.random.default_rng(2)
         env = gym.make("Pendulum-v1")
         demos, other = _episodes(rng, 10), _episodes(rng, 10, shift=3.0)
-        groups = {"like the demos": _episodes(rng, 3), "half way": _episodes(rng, 3, shift=1.5),
-                  "like the other side": _episodes(rng, 3, shift=3.0)}
+        groups = {
+            "like the demos": _episodes(rng, 3),
+            "half way": _episodes(rng, 3, shift=1.5),
+            "like the other side": _episodes(rng, 3, shift=3.0),
+        }
         sharp, blurred = dict(groups), dict(groups)
         sep.held_out_accuracy(env, demos, other, steps=300, seed=0, use_action=False, score=sharp)
         sep.held_out_accuracy(env, demos, other, steps=300, seed=0, use_action=False, noise=3.0, score=blurred)
@@ -80,11 +84,15 @@ def test_reachable_demos_swaps_only_the_demonstrations_of_the_planned_bia_jobs()
     from harness.pipeline.plan import RunRequest, plan
 
     spec = importlib.util.spec_from_file_location(
-        "bia_reachable_demos", Path(__file__).parent.parent / "benchmarks" / "bia_reachable_demos.py")
+        "bia_reachable_demos", Path(__file__).parent.parent / "benchmarks" / "bia_reachable_demos.py"
+    )
     reach = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(reach)
-    jobs = plan(RunRequest((("ppo", {}),), (("sa-rl", {}), ("bia-ilfd", {})), ("metaworld/window-close",),
-                           "quick", (0,), Protocol()))
+    jobs = plan(
+        RunRequest(
+            (("ppo", {}),), (("sa-rl", {}), ("bia-ilfd", {})), ("metaworld/window-close",), "quick", (0,), Protocol()
+        )
+    )
     fit = next(j for j in jobs if j.kind == "fit_adversary" and j.spec["attack"] == "bia-ilfd")
     cell = next(j for j in jobs if j.kind == "evaluate" and j.spec.get("attack") == "bia-ilfd")
     new_fit, new_cell = reach.swap_demos(jobs, "bia-ilfd", "ppo", "d" * 64, "on steered demonstrations")

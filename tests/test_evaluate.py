@@ -9,17 +9,33 @@ from harness.engine.evaluate import evaluate
 
 def test_episode_seeds_and_attack_noise_do_not_depend_on_the_batch(smoke_victim):
     env = scenario_spec("smoke/point-reach").adversary_env
-    runs = [evaluate(smoke_victim, env, episodes=7, eval_seed=100, attack=make_attack("random"),
-                     epsilon=0.3, attack_seed=1, workers=w, subprocess=False, show_progress=False)
-            for w in (1, 3, 7)]
+    runs = [
+        evaluate(
+            smoke_victim,
+            env,
+            episodes=7,
+            eval_seed=100,
+            attack=make_attack("random"),
+            epsilon=0.3,
+            attack_seed=1,
+            workers=w,
+            subprocess=False,
+            show_progress=False,
+        )
+        for w in (1, 3, 7)
+    ]
     assert [e["seed"] for e in runs[0].episodes] == list(range(100, 107))
     # each episode's dynamics are fixed by its seed and its noise by its own stream; batched and
     # single-row matmuls round differently in the last bits, hence allclose across widths (the
     # harness fixes the width, EVAL_WIDTH, so records are bit-identical on every machine)
     returns = [[e["return"] for e in run.episodes] for run in runs]
     assert np.allclose(returns[0], returns[1], rtol=1e-6) and np.allclose(returns[0], returns[2], rtol=1e-6)
-    assert returns[0] != [e["return"] for e in evaluate(
-        smoke_victim, env, episodes=7, eval_seed=100, workers=3, subprocess=False, show_progress=False).episodes]
+    assert returns[0] != [
+        e["return"]
+        for e in evaluate(
+            smoke_victim, env, episodes=7, eval_seed=100, workers=3, subprocess=False, show_progress=False
+        ).episodes
+    ]
 
 
 def test_the_evaluation_width_is_fixed_not_the_core_count(smoke_victim, monkeypatch):
@@ -27,17 +43,29 @@ def test_the_evaluation_width_is_fixed_not_the_core_count(smoke_victim, monkeypa
     runs = []
     for cores in (1, 2, 64):
         monkeypatch.setattr("os.cpu_count", lambda: cores)
-        runs.append([e["return"] for e in evaluate(smoke_victim, env, episodes=10, eval_seed=0,
-                                                   attack=make_attack("random"), epsilon=0.3, attack_seed=4,
-                                                   subprocess=False, show_progress=False).episodes])
+        runs.append(
+            [
+                e["return"]
+                for e in evaluate(
+                    smoke_victim,
+                    env,
+                    episodes=10,
+                    eval_seed=0,
+                    attack=make_attack("random"),
+                    epsilon=0.3,
+                    attack_seed=4,
+                    subprocess=False,
+                    show_progress=False,
+                ).episodes
+            ]
+        )
     assert runs[0] == runs[1] == runs[2]  # identical, not just close
 
 
 def test_records_raw_rewards(smoke_victim):
     """The evaluator's return equals a hand rollout's sum of raw env rewards."""
     scenario = scenario_spec("smoke/point-reach")
-    result = evaluate(smoke_victim, scenario.victim_env, episodes=2, eval_seed=5, subprocess=False,
-                      show_progress=False)
+    result = evaluate(smoke_victim, scenario.victim_env, episodes=2, eval_seed=5, subprocess=False, show_progress=False)
     env = scenario.victim_env.make()
     for episode in result.episodes:
         obs, _ = env.reset(seed=episode["seed"])
@@ -57,10 +85,21 @@ def test_metaworld_in_subprocess_workers(smoke_victim):
     from harness.sb3.victim import Victim
 
     scenario = scenario_spec("metaworld/window-close")
-    still = Victim(gym.spaces.Box(-np.inf, np.inf, (39,)), gym.spaces.Box(-1, 1, (4,)), None,
-                   act_fn=lambda o: np.zeros((len(o), 4), np.float32))
-    result = evaluate(still, scenario.adversary_env, episodes=3, eval_seed=0, workers=2,
-                      success_key=scenario.success, show_progress=False)
+    still = Victim(
+        gym.spaces.Box(-np.inf, np.inf, (39,)),
+        gym.spaces.Box(-1, 1, (4,)),
+        None,
+        act_fn=lambda o: np.zeros((len(o), 4), np.float32),
+    )
+    result = evaluate(
+        still,
+        scenario.adversary_env,
+        episodes=3,
+        eval_seed=0,
+        workers=2,
+        success_key=scenario.success,
+        show_progress=False,
+    )
     assert [e["length"] for e in result.episodes] == [500] * 3
     assert all(e["success"] is False for e in result.episodes)
     assert len({round(e["return"], 6) for e in result.episodes}) == 3  # seeds pick different task variants
@@ -75,9 +114,21 @@ def test_env_workers_and_reused_envs_give_the_same_episodes(smoke_victim):
     env = scenario_spec("smoke/point-reach").adversary_env
 
     def run(subprocess):
-        return [e["return"] for e in evaluate(smoke_victim, env, episodes=11, eval_seed=3, attack=make_attack("random"),
-                                              epsilon=0.3, attack_seed=2, workers=4, subprocess=subprocess,
-                                              show_progress=False).episodes]
+        return [
+            e["return"]
+            for e in evaluate(
+                smoke_victim,
+                env,
+                episodes=11,
+                eval_seed=3,
+                attack=make_attack("random"),
+                epsilon=0.3,
+                attack_seed=2,
+                workers=4,
+                subprocess=subprocess,
+                show_progress=False,
+            ).episodes
+        ]
 
     in_process, batched = run(False), run(True)
     pooled = pooled_eval_venv(env, 4, True)
@@ -104,9 +155,21 @@ def test_a_narrower_in_process_cell_steps_the_leading_envs_of_the_wider_pool(smo
     env = scenario_spec("smoke/point-reach").adversary_env
 
     def run(width):
-        return [e["return"] for e in evaluate(smoke_victim, env, episodes=6, eval_seed=5, attack=make_attack("random"),
-                                              epsilon=0.3, attack_seed=1, workers=width, subprocess=False,
-                                              show_progress=False).episodes]
+        return [
+            e["return"]
+            for e in evaluate(
+                smoke_victim,
+                env,
+                episodes=6,
+                eval_seed=5,
+                attack=make_attack("random"),
+                epsilon=0.3,
+                attack_seed=1,
+                workers=width,
+                subprocess=False,
+                show_progress=False,
+            ).episodes
+        ]
 
     fresh = {}
     for width in (3, 6):  # each width from envs of its own (the widths' forward passes may round apart)
@@ -125,12 +188,26 @@ def test_reused_metaworld_envs_give_the_same_episodes():
     from harness.sb3.victim import Victim
 
     scenario = scenario_spec("metaworld/window-close")
-    shaky = Victim(gym.spaces.Box(-np.inf, np.inf, (39,)), gym.spaces.Box(-1, 1, (4,)), None,
-                   act_fn=lambda o: np.tanh(o[:, :4] * 3).astype(np.float32))  # moves the arm, state-dependent
+    shaky = Victim(
+        gym.spaces.Box(-np.inf, np.inf, (39,)),
+        gym.spaces.Box(-1, 1, (4,)),
+        None,
+        act_fn=lambda o: np.tanh(o[:, :4] * 3).astype(np.float32),
+    )  # moves the arm, state-dependent
 
     def run(seed):
-        return [e["return"] for e in evaluate(shaky, scenario.adversary_env, episodes=2, eval_seed=seed, workers=2,
-                                              success_key=scenario.success, show_progress=False).episodes]
+        return [
+            e["return"]
+            for e in evaluate(
+                shaky,
+                scenario.adversary_env,
+                episodes=2,
+                eval_seed=seed,
+                workers=2,
+                success_key=scenario.success,
+                show_progress=False,
+            ).episodes
+        ]
 
     close_pool()
     first = run(0)
@@ -160,8 +237,18 @@ def test_idle_rows_do_not_step_once_every_episode_is_handed_out(smoke_victim):
     from harness.engine.evaluate import close_pool
 
     counting = _CountingEnvRef(scenario_spec("smoke/point-reach").adversary_env)
-    result = evaluate(smoke_victim, counting, episodes=7, eval_seed=3, attack=make_attack("random"), epsilon=0.3,
-                      attack_seed=2, workers=4, subprocess=False, show_progress=False)
+    result = evaluate(
+        smoke_victim,
+        counting,
+        episodes=7,
+        eval_seed=3,
+        attack=make_attack("random"),
+        epsilon=0.3,
+        attack_seed=2,
+        workers=4,
+        subprocess=False,
+        show_progress=False,
+    )
     close_pool()
     assert len(counting.steps) == sum(e["length"] for e in result.episodes)
 
@@ -205,8 +292,9 @@ def test_the_shares_interleave_so_the_first_rows_step_in_different_processes():
     two processes (this one and the worker), as rows 2 and 3 do."""
     from harness.engine.vector import BatchedVectorEnv
 
-    venv = BatchedVectorEnv([_PidEnvRef(scenario_spec("smoke/point-reach").adversary_env).make for _ in range(4)],
-                            workers=2)
+    venv = BatchedVectorEnv(
+        [_PidEnvRef(scenario_spec("smoke/point-reach").adversary_env).make for _ in range(4)], workers=2
+    )
     try:
         venv.reset(seed=[0, 1, 2, 3])
         actions = np.zeros((4, *venv.single_action_space.shape), np.float32)
@@ -245,9 +333,11 @@ def test_vector_infos_carry_the_scalar_values_with_a_mask_per_name():
     for every Python or NumPy number or bool an env reported; other values (arrays, strings) stay out."""
     from harness.engine.vector import _vector_info
 
-    infos = [{"success": 1.0, "flag": True, "count": np.int64(3), "pos": np.zeros(3), "name": "a"},
-             {},  # an idle row: every mask False there
-             {"success": np.float64(0.0), "flag": np.bool_(False), "count": 2}]
+    infos = [
+        {"success": 1.0, "flag": True, "count": np.int64(3), "pos": np.zeros(3), "name": "a"},
+        {},  # an idle row: every mask False there
+        {"success": np.float64(0.0), "flag": np.bool_(False), "count": 2},
+    ]
     out = _vector_info(infos)
     assert sorted(out) == ["_count", "_flag", "_success", "count", "flag", "success"]
     assert out["success"].tolist() == [1.0, 0.0, 0.0] and out["success"].dtype == np.float64

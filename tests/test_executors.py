@@ -13,14 +13,32 @@ import pytest
 
 from harness.results import load_episodes
 
-GRID = ("--defense", "ppo,tdrt", "--attacks", "random,sa-rl", "--suite", "smoke", "--budget", "smoke",
-        "--episodes", "4", "--no-progress")
+GRID = (
+    "--defense",
+    "ppo,tdrt",
+    "--attacks",
+    "random,sa-rl",
+    "--suite",
+    "smoke",
+    "--budget",
+    "smoke",
+    "--episodes",
+    "4",
+    "--no-progress",
+)
 
 
 def bench_process(*args: str, cwd: Path, **kwargs) -> subprocess.Popen:
     env = {**os.environ, "BENCH_PROGRESS": "0"}
-    return subprocess.Popen([sys.executable, "-m", "harness.cli", *args], cwd=cwd, env=env,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, **kwargs)
+    return subprocess.Popen(
+        [sys.executable, "-m", "harness.cli", *args],
+        cwd=cwd,
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        **kwargs,
+    )
 
 
 def bench_cli(*args: str, cwd: Path) -> subprocess.CompletedProcess:
@@ -52,8 +70,18 @@ def test_serial_local_and_ray_give_identical_records(tmp_path):
     for executor in ("serial", "local", "ray"):
         folder = tmp_path / executor
         extra = () if executor == "serial" else ("--workers", "2")
-        proc = bench_cli("run", *GRID, "--executor", executor, *extra, "--cache", str(folder / "cache"),
-                         "--results", str(folder / "results"), cwd=tmp_path)
+        proc = bench_cli(
+            "run",
+            *GRID,
+            "--executor",
+            executor,
+            *extra,
+            "--cache",
+            str(folder / "cache"),
+            "--results",
+            str(folder / "results"),
+            cwd=tmp_path,
+        )
         assert proc.returncode == 0, proc.stderr
         if executor != "serial":
             assert f"{executor} executor: 2 job(s) at a time" in proc.stderr
@@ -88,11 +116,26 @@ def test_a_ray_address_where_no_cluster_answers_is_a_clear_error(bench, monkeypa
 
 
 def test_two_processes_on_one_cache_build_each_artifact_once(tmp_path):
-    args = ("run", "--defense", "ppo", "--attacks", "sa-rl", "--suite", "smoke", "--budget", "smoke",
-            "--episodes", "2", "--no-progress", "--cache", str(tmp_path / "cache"))
+    args = (
+        "run",
+        "--defense",
+        "ppo",
+        "--attacks",
+        "sa-rl",
+        "--suite",
+        "smoke",
+        "--budget",
+        "smoke",
+        "--episodes",
+        "2",
+        "--no-progress",
+        "--cache",
+        str(tmp_path / "cache"),
+    )
     procs = [bench_process(*args, "--results", str(tmp_path / f"results{i}"), cwd=tmp_path) for i in range(2)]
     errs = [p.communicate(timeout=900)[1] for p in procs]
     assert all(p.returncode == 0 for p in procs), errs
+
     def outcome(err: str, label: str) -> str:
         lines = err.split(label, 1)[1].splitlines()[1:]
         return next(line for line in lines if "done in" in line or "reused from cache" in line)
@@ -118,8 +161,10 @@ def test_three_processes_executing_one_job_leave_one_intact_entry(tmp_path):
         state, _ = execute(job, ctx)
         print(state, ctx.store.has(job.key))
     """)
-    procs = [subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                              text=True) for _ in range(3)]
+    procs = [
+        subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        for _ in range(3)
+    ]
     outs = [p.communicate(timeout=600) for p in procs]
     assert all(p.returncode == 0 for p in procs), [e for _, e in outs]
     states = sorted(out.split()[0] for out, _ in outs)
@@ -142,12 +187,13 @@ def test_a_killed_run_resumes_recomputing_only_unfinished_jobs(tmp_path):
     assert again.stderr.count("reused from cache") >= 2
     assert again.stderr.count("done in") == 10 - again.stderr.count("reused from cache")
     assert not list((tmp_path / "cache").glob("*/.tmp-*"))
-    reference = bench_cli("run", *GRID, "--cache", str(tmp_path / "fresh"), "--results", str(tmp_path / "ref"),
-                          cwd=tmp_path)
+    reference = bench_cli(
+        "run", *GRID, "--cache", str(tmp_path / "fresh"), "--results", str(tmp_path / "ref"), cwd=tmp_path
+    )
     assert reference.returncode == 0 and returns(tmp_path / "results") == returns(tmp_path / "ref")
 
 
-CRASHING_VICTIM = '''
+CRASHING_VICTIM = """
 from harness.core.registry import register_defense
 from harness.defenses.ppo import PPODefense
 
@@ -158,15 +204,31 @@ class Crash(PPODefense):
 
 
 register_defense("crash-test", f"{__name__}:Crash", "fails in training", source="submissions/crash")
-'''
+"""
 
 
 @pytest.mark.parametrize("executor", ["serial", "local"])
 def test_a_failed_job_skips_its_dependents_and_the_others_finish(tmp_path, executor):
     write_plugin(tmp_path, "crash", CRASHING_VICTIM)
     extra = () if executor == "serial" else ("--workers", "2")
-    proc = bench_cli("run", "--defense", "crash-test,ppo", "--attacks", "random", "--suite", "smoke", "--budget",
-                     "smoke", "--episodes", "2", "--no-progress", "--executor", executor, *extra, cwd=tmp_path)
+    proc = bench_cli(
+        "run",
+        "--defense",
+        "crash-test,ppo",
+        "--attacks",
+        "random",
+        "--suite",
+        "smoke",
+        "--budget",
+        "smoke",
+        "--episodes",
+        "2",
+        "--no-progress",
+        "--executor",
+        executor,
+        *extra,
+        cwd=tmp_path,
+    )
     assert proc.returncode == 1, proc.stderr
     assert "this defense cannot train" in proc.stderr and "1 failed, 2 skipped" in proc.stderr
     assert "fix and re-run to resume: train crash-test victim" in proc.stderr
@@ -174,7 +236,7 @@ def test_a_failed_job_skips_its_dependents_and_the_others_finish(tmp_path, execu
     assert len(kinds) == 2  # ppo's clean and random cells ran
 
 
-KILLED_VICTIM = '''
+KILLED_VICTIM = """
 import os
 import signal
 
@@ -189,7 +251,7 @@ class Killed(PPODefense):
 
 register_defense("killed-test", f"{__name__}:Killed", "its process is killed in training",
                  source="submissions/killed")
-'''
+"""
 
 
 @pytest.mark.parametrize("executor", ["local", "ray"])
@@ -198,19 +260,37 @@ def test_a_job_whose_worker_process_is_killed_fails_alone(tmp_path, executor):
     fresh worker, the job's dependents are skipped and the others finish, exit 1."""
     skip_without(executor)
     write_plugin(tmp_path, "killed", KILLED_VICTIM)
-    proc = bench_cli("run", "--defense", "killed-test,ppo,tdrt", "--attacks", "random", "--suite", "smoke",
-                     "--budget", "smoke", "--episodes", "2", "--no-progress", "--executor", executor,
-                     "--workers", "2", cwd=tmp_path)
+    proc = bench_cli(
+        "run",
+        "--defense",
+        "killed-test,ppo,tdrt",
+        "--attacks",
+        "random",
+        "--suite",
+        "smoke",
+        "--budget",
+        "smoke",
+        "--episodes",
+        "2",
+        "--no-progress",
+        "--executor",
+        executor,
+        "--workers",
+        "2",
+        cwd=tmp_path,
+    )
     assert proc.returncode == 1, proc.stderr
     assert "1 failed, 2 skipped" in proc.stderr, proc.stderr
-    expected = {"local": "WorkerDied: the job's worker process killed by SIGKILL",
-                "ray": "WorkerCrashedError: The worker died unexpectedly"}[executor]  # after Ray's retries
+    expected = {
+        "local": "WorkerDied: the job's worker process killed by SIGKILL",
+        "ray": "WorkerCrashedError: The worker died unexpectedly",
+    }[executor]  # after Ray's retries
     assert f"FAILED: train killed-test victim on smoke/point-reach (seed 0): {expected}" in proc.stderr
     assert "Traceback" not in proc.stderr
     assert len({r[0] for r in returns(tmp_path / "results")}) == 4  # ppo's and tdrt's clean and random cells
 
 
-FULL_DISK_VICTIM = '''
+FULL_DISK_VICTIM = """
 import errno
 import time
 
@@ -231,7 +311,7 @@ class Slow(PPODefense):
 
 register_defense("full-disk-test", f"{__name__}:FullDisk", "its disk is full", source="submissions/full")
 register_defense("slow-test", f"{__name__}:Slow", "trains for ten minutes", source="submissions/full")
-'''
+"""
 
 
 @pytest.mark.timeout(300)  # waiting for the slow job would take 600 s
@@ -241,10 +321,31 @@ def test_a_full_disk_ends_a_run_at_once_stopping_the_jobs_still_running(tmp_path
     other running job (a training that would take ten minutes), which resumes on the re-run."""
     skip_without(executor)
     write_plugin(tmp_path, "full", FULL_DISK_VICTIM)
-    proc = bench_cli("run", "--defense", "full-disk-test,slow-test", "--reference", "none", "--attacks", "",
-                     "--scenarios", "smoke/point-reach", "--budget", "smoke", "--episodes", "2", "--no-progress",
-                     "--executor", executor, "--workers", "2", "--zoo", "none", "--cache", str(tmp_path / "cache"),
-                     cwd=tmp_path)
+    proc = bench_cli(
+        "run",
+        "--defense",
+        "full-disk-test,slow-test",
+        "--reference",
+        "none",
+        "--attacks",
+        "",
+        "--scenarios",
+        "smoke/point-reach",
+        "--budget",
+        "smoke",
+        "--episodes",
+        "2",
+        "--no-progress",
+        "--executor",
+        executor,
+        "--workers",
+        "2",
+        "--zoo",
+        "none",
+        "--cache",
+        str(tmp_path / "cache"),
+        cwd=tmp_path,
+    )
     assert proc.returncode == 2, proc.stderr
     assert "No space left on device" in proc.stderr.splitlines()[-1], proc.stderr
     assert "train slow-test victim on smoke/point-reach (seed 0) ... (started)" in proc.stderr
@@ -277,8 +378,9 @@ def test_the_progress_line_counts_jobs_and_estimates_what_is_left():
 
     status = {"a": "done", "b": "cached", "c": "failed", "d": "skipped"}
     line = progress_line(status, total=10, running=2, elapsed=75, ran=[30.0, 90.0], slots=2)
-    assert ("2 of 10 done (1 in earlier runs) · 2 running · 2 failed · 4 left · 1m15s elapsed, ~3m00s left"
-            in line)  # 60 s × 6 / 2
+    assert (
+        "2 of 10 done (1 in earlier runs) · 2 running · 2 failed · 4 left · 1m15s elapsed, ~3m00s left" in line
+    )  # 60 s × 6 / 2
     assert "left" not in progress_line({"a": "done"}, 1, 0, 5, [5.0], 1).split("elapsed")[1]
 
 
@@ -292,8 +394,11 @@ def test_auto_runs_side_by_side_only_what_a_worker_can_make_and_is_worth_a_pool(
     ctx = JobContext(store_root=str(tmp_path / "cache"), results_dir=str(tmp_path / "results"), zoo=None)
 
     def jobs(budget, attacks=("random",), defenses=("ppo",), scenario="metaworld/window-close"):
-        return plan(RunRequest(tuple((d, {}) for d in defenses), tuple((a, {}) for a in attacks), (scenario,),
-                               budget, (0,), Protocol()))
+        return plan(
+            RunRequest(
+                tuple((d, {}) for d in defenses), tuple((a, {}) for a in attacks), (scenario,), budget, (0,), Protocol()
+            )
+        )
 
     monkeypatch.setattr("os.cpu_count", lambda: 2)
     assert resolve_auto(jobs("quick"), ctx) == "local"  # minutes of work on two cores
@@ -321,7 +426,9 @@ def test_long_steps_write_progress_lines_to_a_log_file(monkeypatch, capsys):
     shown.update(100)
     lines = capsys.readouterr().err.splitlines()
     assert lines[0].startswith("        fit sa-rl adversary: 500/1,000 steps (50%) · 0m00s elapsed · ~")
-    assert lines[1].startswith("        fit sa-rl adversary: 600/1,000 steps (60%)") and lines[1].endswith("disc_acc=0.97")
+    assert lines[1].startswith("        fit sa-rl adversary: 600/1,000 steps (60%)") and lines[1].endswith(
+        "disc_acc=0.97"
+    )
     assert "left" in lines[1]
     assert not isinstance(progress.bar(10, "x", enabled=False), progress.LogProgress)
     monkeypatch.setenv("BENCH_PROGRESS", "0")

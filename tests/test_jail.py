@@ -144,8 +144,22 @@ for cls in (Hog, ForkBomb, Sleeper):
     cls.perturb = lambda self, s, victim, raw: s
 '''
 
-RUN = ("run", "--defense", "ppo", "--suite", "smoke", "--budget", "smoke", "--episodes", "2", "--no-progress",
-       "--reference", "none", "--executor", "serial")
+RUN = (
+    "run",
+    "--defense",
+    "ppo",
+    "--suite",
+    "smoke",
+    "--budget",
+    "smoke",
+    "--episodes",
+    "2",
+    "--no-progress",
+    "--reference",
+    "none",
+    "--executor",
+    "serial",
+)
 
 
 @pytest.fixture
@@ -186,11 +200,14 @@ def test_a_cheating_no_box_attack_finds_no_model_and_writes_nothing(isolated_reg
     assert described["limits"]["memory_bytes"] == jail.Limits().memory_bytes
 
 
-@pytest.mark.parametrize(("plugin", "flags", "limit"), [
-    ("Hog", ("--plugin-memory", "2"), "exceeded its 2 GiB memory limit during fit"),
-    ("ForkBomb", (), f"exceeded its limit of {jail.Limits().processes} processes during fit"),
-    ("Sleeper", ("--plugin-timeout", "20"), "exceeded its time limit of 20 s during fit"),
-])
+@pytest.mark.parametrize(
+    ("plugin", "flags", "limit"),
+    [
+        ("Hog", ("--plugin-memory", "2"), "exceeded its 2 GiB memory limit during fit"),
+        ("ForkBomb", (), f"exceeded its limit of {jail.Limits().processes} processes during fit"),
+        ("Sleeper", ("--plugin-timeout", "20"), "exceeded its time limit of 20 s during fit"),
+    ],
+)
 def test_a_plugin_past_its_limit_fails_its_cell_alone(isolated_registry, bench, tmp_path, plugin, flags, limit):
     cache, results = tmp_path / "cache", tmp_path / "results"
     write_plugin(_folder(tmp_path), "greedy_plugin", GREEDY)
@@ -226,13 +243,30 @@ def test_the_record_checker_refuses_an_unjailed_third_party_record(isolated_regi
     write_plugin(_folder(tmp_path), "harmless_plugin", HARMLESS)
     registry.register_attack("snoop", "harmless_plugin:Harmless", "does nothing", "no-box", "none")
     monkeypatch.setenv("BENCH_JAIL", "off")
-    rc, _, err = bench("run", "--defense", "ppo", "--suite", "smoke", "--budget", "smoke", "--no-progress",
-                       "--reference", "none", "--executor", "serial", "--attacks", "snoop")
+    rc, _, err = bench(
+        "run",
+        "--defense",
+        "ppo",
+        "--suite",
+        "smoke",
+        "--budget",
+        "smoke",
+        "--no-progress",
+        "--reference",
+        "none",
+        "--executor",
+        "serial",
+        "--attacks",
+        "snoop",
+    )
     assert rc == 0 and "WARNING: attack 'snoop' runs without the jail" in err
     (loaded,) = [r for r in iter_records(tmp_path / "results") if r.get("attack") == "snoop"]
     assert not loaded["is_standard_protocol"]  # what tables and the leaderboard read: kept off
-    (record,) = [r for r in map(json.loads, map(Path.read_text, (tmp_path / "results" / "records").glob("*.json")))
-                 if r.get("attack") == "snoop"]
+    (record,) = [
+        r
+        for r in map(json.loads, map(Path.read_text, (tmp_path / "results" / "records").glob("*.json")))
+        if r.get("attack") == "snoop"
+    ]
     assert record["attack_plugin"]["sandboxed"] == {"boundary": "process", "jail": None}
     assert any("ran without the jail" in p for p in protocol_claim_problems(record))
     record["attack_plugin"]["sandboxed"] = True  # what records said before the jail: not enough

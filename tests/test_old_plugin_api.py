@@ -9,7 +9,7 @@ from pathlib import Path
 
 import pytest
 
-OLD_PLUGIN = '''
+OLD_PLUGIN = """
 from harness.attacks.base import Attack
 from harness.defenses.ppo import PPODefense
 from harness.registry import register_attack, register_defense
@@ -30,7 +30,7 @@ def register():
                     source="bench-old-plugin")
     register_defense("old-ppo", f"{__name__}:MyPPO", "PPO, subclassed as the old docs showed",
                      source="bench-old-plugin")
-'''
+"""
 
 
 def _install(site: Path) -> None:
@@ -59,11 +59,40 @@ def test_moved_paths_are_the_same_modules_with_a_deprecation_warning(monkeypatch
 def test_a_package_written_against_the_old_docs_runs_in_the_smoke_suite(tmp_path):
     _install(tmp_path / "site")
     env = {**os.environ, "PYTHONPATH": str(tmp_path / "site"), "BENCH_PROGRESS": "0"}
-    p = subprocess.run([sys.executable, "-m", "harness.cli", "run", "--defense", "old-ppo", "--reference", "none",
-                        "--attacks", "old-corners", "--suite", "smoke", "--budget", "smoke", "--episodes", "2",
-                        "--no-progress", "--zoo", "none", "--executor", "serial", "--cache", str(tmp_path / "cache"),
-                        "--results", str(tmp_path / "results")],
-                       cwd=tmp_path, env=env, capture_output=True, text=True, timeout=600)
+    p = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "harness.cli",
+            "run",
+            "--defense",
+            "old-ppo",
+            "--reference",
+            "none",
+            "--attacks",
+            "old-corners",
+            "--suite",
+            "smoke",
+            "--budget",
+            "smoke",
+            "--episodes",
+            "2",
+            "--no-progress",
+            "--zoo",
+            "none",
+            "--executor",
+            "serial",
+            "--cache",
+            str(tmp_path / "cache"),
+            "--results",
+            str(tmp_path / "results"),
+        ],
+        cwd=tmp_path,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
     assert p.returncode == 0, p.stderr
     assert "harness.registry moved to harness.core.registry" in p.stderr
     assert "harness.victim moved to harness.sb3.victim" in p.stderr

@@ -12,8 +12,7 @@ from harness.pipeline.specs import victim_job
 
 
 def _train(tmp_path, scenario: str, budget: str):
-    ctx = JobContext(store_root=str(tmp_path / "cache"), results_dir=str(tmp_path / "results"),
-                     show_progress=False)
+    ctx = JobContext(store_root=str(tmp_path / "cache"), results_dir=str(tmp_path / "results"), show_progress=False)
     job = victim_job("ppo", {}, scenario, budget, 0, Protocol())
     meta = run_train_victim(job, ctx)
     folder = ctx.store.path(job.key)
@@ -37,8 +36,7 @@ def test_metaworld_victim_artifact_holds_normaliser_and_recipe(tmp_path):
 def test_point_reach_victim_learns_at_quick_budget(tmp_path):
     _, _, victim = _train(tmp_path, "smoke/point-reach", "quick")
     scenario = scenario_spec("smoke/point-reach")
-    result = evaluate(victim, scenario.victim_env, episodes=20, eval_seed=0, subprocess=False,
-                      show_progress=False)
+    result = evaluate(victim, scenario.victim_env, episodes=20, eval_seed=0, subprocess=False, show_progress=False)
     assert sum(e["success"] for e in result.episodes) >= 18
 
 

@@ -11,8 +11,23 @@ from harness.cli import main
 @pytest.fixture()
 def checkout(tmp_path, monkeypatch, capsys):
     """A folder laid out as the checkout: published/records from a real protocol-v1 smoke run."""
-    args = ["--defense", "ppo", "--attacks", "random", "--suite", "smoke", "--budget", "smoke", "--no-progress",
-            "--cache", str(tmp_path / "cache"), "--results", str(tmp_path / "published"), "--zoo", "none"]
+    args = [
+        "--defense",
+        "ppo",
+        "--attacks",
+        "random",
+        "--suite",
+        "smoke",
+        "--budget",
+        "smoke",
+        "--no-progress",
+        "--cache",
+        str(tmp_path / "cache"),
+        "--results",
+        str(tmp_path / "published"),
+        "--zoo",
+        "none",
+    ]
     assert main(["run", *args]) == 0
     shutil.rmtree(tmp_path / "published" / "runs")
     monkeypatch.chdir(tmp_path)

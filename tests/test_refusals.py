@@ -23,8 +23,9 @@ ROOT = Path(__file__).resolve().parents[1]
 def cli(*args: str, cwd: Path) -> subprocess.CompletedProcess:
     """The real `bench` command in a subprocess (what a user sees, tracebacks included)."""
     env = {**os.environ, "BENCH_PROGRESS": "0"}
-    return subprocess.run([sys.executable, "-m", "harness.cli", *args], cwd=cwd, env=env, capture_output=True,
-                          text=True, timeout=600)
+    return subprocess.run(
+        [sys.executable, "-m", "harness.cli", *args], cwd=cwd, env=env, capture_output=True, text=True, timeout=600
+    )
 
 
 def one_error_line(proc: subprocess.CompletedProcess, *needles: str) -> str:
@@ -39,28 +40,46 @@ def one_error_line(proc: subprocess.CompletedProcess, *needles: str) -> str:
 
 # --- --defense-set: typed and range-checked before any job runs ---------------------------------
 
-@pytest.mark.parametrize("setting, needle", [
-    ("lam=abc", "tdrt: lam must be a number ≥ 0, got 'abc'"),
-    ("eps_ramp=2", "eps_ramp must be a number in [0, 1]"),
-    ("pgd_steps=1.5", "pgd_steps must be a whole number"),
-    ("ppo=3", "tdrt: ppo must be a table of PPO hyperparameters"),
-    ('ppo={"n_steps":-1}', "tdrt: ppo.n_steps: -1 is not a valid value"),
-    ('ppo={"gamma":1.5}', "tdrt: ppo.gamma: 1.5 is not a valid value"),
-    ('ppo={"stepz":1}', "unknown PPO hyperparameter(s) ['stepz']; valid:"),
-])
+
+@pytest.mark.parametrize(
+    "setting, needle",
+    [
+        ("lam=abc", "tdrt: lam must be a number ≥ 0, got 'abc'"),
+        ("eps_ramp=2", "eps_ramp must be a number in [0, 1]"),
+        ("pgd_steps=1.5", "pgd_steps must be a whole number"),
+        ("ppo=3", "tdrt: ppo must be a table of PPO hyperparameters"),
+        ('ppo={"n_steps":-1}', "tdrt: ppo.n_steps: -1 is not a valid value"),
+        ('ppo={"gamma":1.5}', "tdrt: ppo.gamma: 1.5 is not a valid value"),
+        ('ppo={"stepz":1}', "unknown PPO hyperparameter(s) ['stepz']; valid:"),
+    ],
+)
 def test_defense_settings_are_typed(bench, setting, needle):
     rc, _, err = bench("run", "--defense", "tdrt", "--attacks", "random", "--defense-set", setting, *SMOKE)
     assert rc == 2 and needle in err and "jobs in" not in err, err
 
 
 def test_a_bad_defense_setting_is_one_line_from_the_real_cli(tmp_path):
-    proc = cli("run", "--defense", "tdrt", "--attacks", "random", "--defense-set", "lam=abc", *SMOKE,
-               "--cache", str(tmp_path / "c"), "--results", str(tmp_path / "r"), cwd=tmp_path)
+    proc = cli(
+        "run",
+        "--defense",
+        "tdrt",
+        "--attacks",
+        "random",
+        "--defense-set",
+        "lam=abc",
+        *SMOKE,
+        "--cache",
+        str(tmp_path / "c"),
+        "--results",
+        str(tmp_path / "r"),
+        cwd=tmp_path,
+    )
     one_error_line(proc, "lam")
     assert not (tmp_path / "r" / "records").exists()
 
 
 # --- external victims: spaces, normalizers, attacks they cannot take ---------------------------
+
 
 @pytest.fixture(scope="module")
 def foreign_models(tmp_path_factory):
@@ -69,56 +88,117 @@ def foreign_models(tmp_path_factory):
 
     folder = tmp_path_factory.mktemp("foreign")
     for name, env_id in (("discrete", "MountainCar-v0"), ("box1", "MountainCarContinuous-v0")):
-        PPO("MlpPolicy", gym.make(env_id), n_steps=32, batch_size=32, policy_kwargs={"net_arch": [8]},
-            device="cpu", seed=0).learn(32).save(folder / f"{name}.zip")
-    SAC("MlpPolicy", make_point_reach("left"), learning_starts=10, policy_kwargs={"net_arch": [8]},
-        device="cpu", seed=0).learn(20).save(folder / "sac.zip")
+        PPO(
+            "MlpPolicy",
+            gym.make(env_id),
+            n_steps=32,
+            batch_size=32,
+            policy_kwargs={"net_arch": [8]},
+            device="cpu",
+            seed=0,
+        ).learn(32).save(folder / f"{name}.zip")
+    SAC(
+        "MlpPolicy", make_point_reach("left"), learning_starts=10, policy_kwargs={"net_arch": [8]}, device="cpu", seed=0
+    ).learn(20).save(folder / "sac.zip")
     return folder
 
 
-@pytest.mark.parametrize("model, needle", [
-    ("discrete", "victim acts in Discrete(3) but scenario smoke/point-reach needs actions in Box(2,)"),
-    ("box1", "victim acts in Box(1,) but scenario smoke/point-reach needs actions in Box(2,)"),
-])
+@pytest.mark.parametrize(
+    "model, needle",
+    [
+        ("discrete", "victim acts in Discrete(3) but scenario smoke/point-reach needs actions in Box(2,)"),
+        ("box1", "victim acts in Box(1,) but scenario smoke/point-reach needs actions in Box(2,)"),
+    ],
+)
 def test_external_victims_must_act_in_the_scenarios_space(bench, tmp_path, foreign_models, model, needle):
-    rc, _, err = bench("evaluate", "--victim", str(foreign_models / f"{model}.zip"), "--scenario",
-                       "smoke/point-reach", "--episodes", "2", "--no-progress")
+    rc, _, err = bench(
+        "evaluate",
+        "--victim",
+        str(foreign_models / f"{model}.zip"),
+        "--scenario",
+        "smoke/point-reach",
+        "--episodes",
+        "2",
+        "--no-progress",
+    )
     assert rc == 2 and needle in err, err
     assert not (tmp_path / "results" / "records").exists()
 
 
 def test_attacks_refuse_victims_they_cannot_differentiate(tmp_path, foreign_models):
-    proc = cli("evaluate", "--victim", str(foreign_models / "sac.zip"), "--scenario", "smoke/point-reach",
-               "--attacks", "targeted-pgd", "--episodes", "2", "--no-progress", "--cache", str(tmp_path / "c"),
-               "--results", str(tmp_path / "r"), cwd=tmp_path)
+    proc = cli(
+        "evaluate",
+        "--victim",
+        str(foreign_models / "sac.zip"),
+        "--scenario",
+        "smoke/point-reach",
+        "--attacks",
+        "targeted-pgd",
+        "--episodes",
+        "2",
+        "--no-progress",
+        "--cache",
+        str(tmp_path / "c"),
+        "--results",
+        str(tmp_path / "r"),
+        cwd=tmp_path,
+    )
     one_error_line(proc, "targeted-pgd needs a victim with an SB3 actor-critic policy", "SACPolicy")
 
 
-@pytest.mark.parametrize("content, needle", [
-    ({"mean": [0.0] * 5, "var": [1.0] * 5, "std_floor": 0.05, "clip": 10.0}, "normalizer has 5 entries"),
-    ({"mean": [0.0, 0.0], "std_floor": 0.05, "clip": 10.0}, "needs numbers under 'mean', 'var'"),
-    ({"mean": [0.0, 0.0], "var": [1.0], "std_floor": 0.05, "clip": 10.0}, "must be lists of the same length"),
-    ({"mean": [0.0, 0.0], "var": [-1.0, 1.0], "std_floor": 0.05, "clip": 10.0}, "'var' finite and ≥ 0"),
-    ("not json", "is not valid JSON"),
-])
+@pytest.mark.parametrize(
+    "content, needle",
+    [
+        ({"mean": [0.0] * 5, "var": [1.0] * 5, "std_floor": 0.05, "clip": 10.0}, "normalizer has 5 entries"),
+        ({"mean": [0.0, 0.0], "std_floor": 0.05, "clip": 10.0}, "needs numbers under 'mean', 'var'"),
+        ({"mean": [0.0, 0.0], "var": [1.0], "std_floor": 0.05, "clip": 10.0}, "must be lists of the same length"),
+        ({"mean": [0.0, 0.0], "var": [-1.0, 1.0], "std_floor": 0.05, "clip": 10.0}, "'var' finite and ≥ 0"),
+        ("not json", "is not valid JSON"),
+    ],
+)
 def test_bad_normalizer_json(tmp_path, foreign_models, content, needle):
     path = tmp_path / "normalizer.json"
     path.write_text(content if isinstance(content, str) else json.dumps(content))
-    proc = cli("evaluate", "--victim", str(foreign_models / "sac.zip"), "--normalizer", str(path), "--scenario",
-               "smoke/point-reach", "--episodes", "2", "--no-progress", "--cache", str(tmp_path / "c"),
-               "--results", str(tmp_path / "r"), cwd=tmp_path)
+    proc = cli(
+        "evaluate",
+        "--victim",
+        str(foreign_models / "sac.zip"),
+        "--normalizer",
+        str(path),
+        "--scenario",
+        "smoke/point-reach",
+        "--episodes",
+        "2",
+        "--no-progress",
+        "--cache",
+        str(tmp_path / "c"),
+        "--results",
+        str(tmp_path / "r"),
+        cwd=tmp_path,
+    )
     one_error_line(proc, needle)
 
 
 def test_a_text_file_is_not_a_vecnormalize_pickle(bench, tmp_path, foreign_models):
     path = tmp_path / "vecnormalize.pkl"
     path.write_text("hello\n")
-    rc, _, err = bench("evaluate", "--victim", str(foreign_models / "sac.zip"), "--normalizer", str(path),
-                       "--scenario", "smoke/point-reach", "--episodes", "2", "--no-progress")
+    rc, _, err = bench(
+        "evaluate",
+        "--victim",
+        str(foreign_models / "sac.zip"),
+        "--normalizer",
+        str(path),
+        "--scenario",
+        "smoke/point-reach",
+        "--episodes",
+        "2",
+        "--no-progress",
+    )
     assert rc == 2 and "neither a normalizer.json nor a readable pickled SB3 VecNormalize" in err, err
 
 
 # --- the artifact store: corrupted manifests, missing files, dry runs, dead temporaries ---------
+
 
 def _entry(store: ArtifactStore, key: str = "ab" * 32) -> str:
     store.build(key, lambda d: (d / "model.bin").write_bytes(b"weights"), {"kind": "test"})
@@ -208,6 +288,7 @@ def test_a_lost_rename_race_keeps_the_winners_entry(tmp_path):
 
 # --- records: non-finite or inconsistent results are never written ------------------------------
 
+
 def _a_record(bench, tmp_path) -> dict:
     rc, _, err = bench("run", "--defense", "ppo", "--attacks", "random", "--episodes", "2", *SMOKE)
     assert rc == 0, err
@@ -233,12 +314,14 @@ def test_metrics_that_disagree_with_episodes_are_refused_at_write_time(bench, tm
 
 # --- unwritable folders: one line saying which folder and why -----------------------------------
 
+
 def _mount_tmpfs(path: Path, options: str) -> bool:
     path.mkdir(parents=True, exist_ok=True)
     if os.geteuid() != 0:
         return False
-    return subprocess.run(["mount", "-t", "tmpfs", "-o", options, "tmpfs", str(path)],
-                          capture_output=True).returncode == 0
+    return (
+        subprocess.run(["mount", "-t", "tmpfs", "-o", options, "tmpfs", str(path)], capture_output=True).returncode == 0
+    )
 
 
 def test_a_read_only_results_folder_is_one_line(tmp_path):
@@ -249,8 +332,21 @@ def test_a_read_only_results_folder_is_one_line(tmp_path):
             pytest.skip("root without mount: a chmod cannot make a folder read-only for root")
         results.chmod(0o555)
     try:
-        proc = cli("run", "--defense", "ppo", "--attacks", "random", "--episodes", "2", *SMOKE,
-                   "--cache", str(tmp_path / "cache"), "--results", str(results), cwd=tmp_path)
+        proc = cli(
+            "run",
+            "--defense",
+            "ppo",
+            "--attacks",
+            "random",
+            "--episodes",
+            "2",
+            *SMOKE,
+            "--cache",
+            str(tmp_path / "cache"),
+            "--results",
+            str(results),
+            cwd=tmp_path,
+        )
         one_error_line(proc, f"cannot write to {results}")
         assert not (tmp_path / "cache").exists() or not list((tmp_path / "cache").glob("*/*/manifest.json"))
     finally:
@@ -265,8 +361,21 @@ def test_a_full_cache_disk_is_one_line_and_loses_nothing(tmp_path):
     if not _mount_tmpfs(cache, "size=16k"):
         pytest.skip("needs root and mount to make a small filesystem")
     try:
-        proc = cli("run", "--defense", "ppo", "--attacks", "random", "--episodes", "2", *SMOKE,
-                   "--cache", str(cache), "--results", str(tmp_path / "results"), cwd=tmp_path)
+        proc = cli(
+            "run",
+            "--defense",
+            "ppo",
+            "--attacks",
+            "random",
+            "--episodes",
+            "2",
+            *SMOKE,
+            "--cache",
+            str(cache),
+            "--results",
+            str(tmp_path / "results"),
+            cwd=tmp_path,
+        )
         line = one_error_line(proc, "cannot write", "No space left on device", "re-run the command to resume")
         assert str(cache) in line
         assert not list(cache.glob("*/.tmp-*"))  # the failed build left nothing behind
@@ -285,7 +394,8 @@ def test_bench_exits_with_its_status_after_its_exit_handlers_and_flushes_everyth
     run, what it printed arrives whole through a pipe, the status is main's, and a thread still
     running is waited for."""
     script = tmp_path / "entry.py"
-    script.write_text(textwrap.dedent("""
+    script.write_text(
+        textwrap.dedent("""
         import atexit, sys, threading, time
         from harness import cli
 
@@ -295,14 +405,19 @@ def test_bench_exits_with_its_status_after_its_exit_handlers_and_flushes_everyth
         sys.argv = ["bench", *sys.argv[2:]]
         cli.entry()
         print("after entry")
-    """))
+    """)
+    )
 
     def entry(*args: str) -> subprocess.CompletedProcess:
         return subprocess.run([sys.executable, str(script), *args], capture_output=True, text=True, timeout=120)
 
     listed = cli("list", "attacks", cwd=tmp_path)
-    plain = subprocess.run([sys.executable, "-c", "import sys; from harness.cli import main; "
-                            "sys.exit(main(['list', 'attacks']))"], cwd=tmp_path, capture_output=True, text=True)
+    plain = subprocess.run(
+        [sys.executable, "-c", "import sys; from harness.cli import main; sys.exit(main(['list', 'attacks']))"],
+        cwd=tmp_path,
+        capture_output=True,
+        text=True,
+    )
     assert listed.returncode == plain.returncode == 0 and listed.stdout == plain.stdout  # the interpreter's exit
     done = entry("-", "list", "defenses")
     assert done.returncode == 0 and "tdrt" in done.stdout and "exit handler ran" in done.stdout
@@ -312,21 +427,30 @@ def test_bench_exits_with_its_status_after_its_exit_handlers_and_flushes_everyth
     waited = entry("thread", "list", "suites")
     assert waited.returncode == 0 and "thread finished" in waited.stdout and "exit handler ran" in waited.stdout
     profile = tmp_path / "bench.prof"
-    profiled = subprocess.run([sys.executable, "-m", "cProfile", "-o", str(profile), "-m", "harness.cli", "list",
-                               "suites"], cwd=tmp_path, capture_output=True, text=True, timeout=120)
+    profiled = subprocess.run(
+        [sys.executable, "-m", "cProfile", "-o", str(profile), "-m", "harness.cli", "list", "suites"],
+        cwd=tmp_path,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert profiled.returncode == 0 and profile.stat().st_size > 0  # a profiler writes after bench returns
 
 
 # --- inputs a CLI fuzz found unhandled: each refused with one line, before anything is written ------
 
-@pytest.mark.parametrize("args, needle", [
-    (("run", "--results", ""), "--results must name a folder"),
-    (("run", "--cache", ""), "--cache must name a folder"),
-    (("run", "--epsilon", "1e308"), "ε must be a finite number in (0, 20]"),
-    (("run", "--epsilon", "inf"), "ε must be a finite number"),
-    (("run", "--episodes", "1000000000"), "at most 10000 episodes per cell"),
-    (("evaluate", "--victim", "v.zip", "--scenario", "smoke/point-reach", "--seed", "-1"), "seeds must lie in"),
-])
+
+@pytest.mark.parametrize(
+    "args, needle",
+    [
+        (("run", "--results", ""), "--results must name a folder"),
+        (("run", "--cache", ""), "--cache must name a folder"),
+        (("run", "--epsilon", "1e308"), "ε must be a finite number in (0, 20]"),
+        (("run", "--epsilon", "inf"), "ε must be a finite number"),
+        (("run", "--episodes", "1000000000"), "at most 10000 episodes per cell"),
+        (("evaluate", "--victim", "v.zip", "--scenario", "smoke/point-reach", "--seed", "-1"), "seeds must lie in"),
+    ],
+)
 def test_bad_option_values_are_refused_by_the_parser(args, needle, capsys):
     from harness.cli import parser
 
@@ -335,10 +459,13 @@ def test_bad_option_values_are_refused_by_the_parser(args, needle, capsys):
     assert e.value.code == 2 and needle in capsys.readouterr().err
 
 
-@pytest.mark.parametrize("extra, needle", [
-    (("--attack-set", "x=1e999"), "x: '1e999' is not a finite number"),
-    (("--zoo", "nowhere"), "--zoo nowhere: no zoo there"),
-])
+@pytest.mark.parametrize(
+    "extra, needle",
+    [
+        (("--attack-set", "x=1e999"), "x: '1e999' is not a finite number"),
+        (("--zoo", "nowhere"), "--zoo nowhere: no zoo there"),
+    ],
+)
 def test_bad_run_inputs_are_one_line_and_write_nothing(bench, tmp_path, extra, needle):
     rc, _, err = bench("run", "--attacks", "random", *SMOKE, *extra)
     assert rc == 2 and needle in err and "Traceback" not in err, err
@@ -364,9 +491,22 @@ def test_files_that_are_not_what_they_claim(tmp_path):
     (tmp_path / "notazip.zip").write_text("not a zip")
     (tmp_path / "empty.zip").write_bytes(b"")
     for name in ("notazip.zip", "empty.zip"):
-        proc = cli("evaluate", "--victim", str(tmp_path / name), "--scenario", "smoke/point-reach",
-                   "--attacks", "random", "--episodes", "2", "--results", str(tmp_path / "r"),
-                   "--cache", str(tmp_path / "c"), cwd=tmp_path)
+        proc = cli(
+            "evaluate",
+            "--victim",
+            str(tmp_path / name),
+            "--scenario",
+            "smoke/point-reach",
+            "--attacks",
+            "random",
+            "--episodes",
+            "2",
+            "--results",
+            str(tmp_path / "r"),
+            "--cache",
+            str(tmp_path / "c"),
+            cwd=tmp_path,
+        )
         one_error_line(proc, name, "is not a readable SB3 model file")
     (tmp_path / "zoo").mkdir()
     (tmp_path / "zoo" / "manifest.json").write_text("{not json")
@@ -381,16 +521,33 @@ def test_paths_that_do_not_exist_or_cannot_be_written(tmp_path, monkeypatch):
     monkeypatch.delenv("BENCH_PROGRESS_EVERY_S")
     one_error_line(cli("zoo", "verify", "--zoo-dir", str(tmp_path / "nothing"), cwd=tmp_path), "no zoo there")
     one_error_line(cli("submission", "validate", str(tmp_path / "typo"), cwd=tmp_path), "no submission folder at")
-    one_error_line(cli("tables", "--results", str(ROOT / "published"), "--out", "/proc/bench-tables", cwd=tmp_path),
-                   "cannot use /proc/bench-tables")
+    one_error_line(
+        cli("tables", "--results", str(ROOT / "published"), "--out", "/proc/bench-tables", cwd=tmp_path),
+        "cannot use /proc/bench-tables",
+    )
     (tmp_path / "a-file").write_text("")
-    one_error_line(cli("leaderboard", "--results", str(ROOT / "published"), "--out", str(tmp_path / "a-file"),
-                       cwd=tmp_path), "a-file")
+    one_error_line(
+        cli("leaderboard", "--results", str(ROOT / "published"), "--out", str(tmp_path / "a-file"), cwd=tmp_path),
+        "a-file",
+    )
 
 
 def test_a_refused_ray_address_leaves_no_run_log(tmp_path):
     pytest.importorskip("ray")
-    proc = cli("run", "--attacks", "random", *SMOKE, "--executor", "ray", "--ray-address", "127.0.0.1:1",
-               "--results", str(tmp_path / "r"), "--cache", str(tmp_path / "c"), cwd=tmp_path)
+    proc = cli(
+        "run",
+        "--attacks",
+        "random",
+        *SMOKE,
+        "--executor",
+        "ray",
+        "--ray-address",
+        "127.0.0.1:1",
+        "--results",
+        str(tmp_path / "r"),
+        "--cache",
+        str(tmp_path / "c"),
+        cwd=tmp_path,
+    )
     assert proc.returncode == 2, proc.stderr
     assert not (tmp_path / "r").exists() and not (tmp_path / "c").exists()

@@ -33,9 +33,11 @@ def test_resolve_all_and_lists():
 
 
 def test_import_is_lazy_and_loads_no_third_party_plugins():
-    code = ("import sys, harness; "
-            "print('harness.attacks.random' in sys.modules, 'stable_baselines3' in sys.modules, "
-            "'zero-test' in harness.core.registry.attack_registry)")
+    code = (
+        "import sys, harness; "
+        "print('harness.attacks.random' in sys.modules, 'stable_baselines3' in sys.modules, "
+        "'zero-test' in harness.core.registry.attack_registry)"
+    )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
     assert out.strip() == "False False False"
 
@@ -43,7 +45,8 @@ def test_import_is_lazy_and_loads_no_third_party_plugins():
 def test_submission_plugins_load_only_when_asked(tmp_path, monkeypatch):
     sub = tmp_path / "submissions" / "my-attack"
     sub.mkdir(parents=True)
-    (sub / "plugin.py").write_text(textwrap.dedent("""
+    (sub / "plugin.py").write_text(
+        textwrap.dedent("""
         from harness.attacks.base import Attack
         from harness.core.registry import register_attack
 
@@ -53,7 +56,8 @@ def test_submission_plugins_load_only_when_asked(tmp_path, monkeypatch):
 
         register_attack("zero-test", f"{__name__}:Zero", "does nothing", "no-box", "none",
                         source="submissions/my-attack")
-    """))
+    """)
+    )
     monkeypatch.setattr(registry, "attack_registry", registry.attack_registry.copy())
     assert "zero-test" not in registry.attack_registry
     added = registry.load_external_plugins(tmp_path / "submissions")
@@ -69,8 +73,11 @@ def test_contract_check_rejects_incomplete_plugin(monkeypatch):
     import harness.attacks.random as mod
 
     monkeypatch.setattr(mod, "Broken", NoPerturb, raising=False)
-    monkeypatch.setitem(registry.attack_registry, "broken",
-                        registry.AttackSpec("broken", "harness.attacks.random:Broken", "", AccessModel.NO_BOX, "none"))
+    monkeypatch.setitem(
+        registry.attack_registry,
+        "broken",
+        registry.AttackSpec("broken", "harness.attacks.random:Broken", "", AccessModel.NO_BOX, "none"),
+    )
     with pytest.raises(PluginContractError, match="perturb"):
         registry.make_attack("broken")
 
@@ -94,11 +101,16 @@ def test_one_generic_registry_refuses_collisions_and_bad_declarations(monkeypatc
 
     monkeypatch.setattr(registry, "attack_registry", registry.attack_registry.copy())
     same = registry.attack_spec("random")
-    assert registry.register_attack(same.id, same.entry_point, same.description, same.access,
-                                    same.knowledge, version=same.version) == same  # re-registering the same spec is a no-op
+    assert (
+        registry.register_attack(
+            same.id, same.entry_point, same.description, same.access, same.knowledge, version=same.version
+        )
+        == same
+    )  # re-registering the same spec is a no-op
     with pytest.raises(DuplicateIdError, match="'random' is already registered"):
-        registry.register_attack("random", "my_pkg.attacks:Impostor", "not the harness's", "no-box", "none",
-                                 source="my-pkg==1.0")
+        registry.register_attack(
+            "random", "my_pkg.attacks:Impostor", "not the harness's", "no-box", "none", source="my-pkg==1.0"
+        )
     assert registry.attack_spec("random").entry_point == same.entry_point
     with pytest.raises(PluginContractError, match="access 'grey-box'"):
         registry.register_attack("grey", "my_pkg:Grey", "", "grey-box", "none", source="my-pkg==1.0")
@@ -111,9 +123,11 @@ def test_one_generic_registry_refuses_collisions_and_bad_declarations(monkeypatc
 def test_loading_checks_the_base_class_and_settings(monkeypatch):
     from harness.core.errors import ConfigError
 
-    monkeypatch.setitem(registry.attack_registry, "not-an-attack",
-                        registry.AttackSpec("not-an-attack", "harness.core.protocol:Protocol", "", AccessModel.NO_BOX,
-                                            "none"))
+    monkeypatch.setitem(
+        registry.attack_registry,
+        "not-an-attack",
+        registry.AttackSpec("not-an-attack", "harness.core.protocol:Protocol", "", AccessModel.NO_BOX, "none"),
+    )
     with pytest.raises(PluginContractError, match="does not subclass harness.attacks.base.Attack"):
         registry.make_attack("not-an-attack")
     with pytest.raises(ConfigError, match="targeted-pgd.*steps"):
@@ -123,8 +137,7 @@ def test_loading_checks_the_base_class_and_settings(monkeypatch):
 def test_cli_exits_2_on_bad_input_and_keeps_tracebacks_of_bugs(bench, monkeypatch):
     from harness.cli import run as run_cmd
 
-    rc, _, err = bench("run", "--suite", "smoke", "--attacks", "targeted-pgd", "--attack-set", "steps=3",
-                       "--dry-run")
+    rc, _, err = bench("run", "--suite", "smoke", "--attacks", "targeted-pgd", "--attack-set", "steps=3", "--dry-run")
     assert rc == 2 and err.startswith("bench: error:") and "steps" in err
 
     def bug(args):
@@ -156,11 +169,26 @@ def test_records_name_the_plugin_and_third_party_code_enters_the_keys(bench, tmp
     plugin.write_text(code.format(""))
     monkeypatch.setattr(registry, "attack_registry", registry.attack_registry.copy())
     monkeypatch.chdir(tmp_path)
-    args = ("run", "--defense", "ppo", "--attacks", "code-test", "--suite", "smoke", "--budget", "smoke",
-            "--episodes", "2", "--no-progress")
+    args = (
+        "run",
+        "--defense",
+        "ppo",
+        "--attacks",
+        "code-test",
+        "--suite",
+        "smoke",
+        "--budget",
+        "smoke",
+        "--episodes",
+        "2",
+        "--no-progress",
+    )
     assert bench(*args)[0] == 0
     (record,) = [r for r in iter_records(tmp_path / "results") if r["kind"] == "attack"]
-    assert record["attack_plugin"]["source"] == "submissions/code-test" and len(record["attack_plugin"]["code_sha256"]) == 64
+    assert (
+        record["attack_plugin"]["source"] == "submissions/code-test"
+        and len(record["attack_plugin"]["code_sha256"]) == 64
+    )
     assert record["defense_plugin"]["source"] == "harness"
 
     import sys
@@ -177,8 +205,9 @@ def test_cli_output_into_a_closed_pipe_ends_quietly():
     import subprocess
     import sys
 
-    proc = subprocess.Popen([sys.executable, "-m", "harness.cli", "list"], stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE)
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "harness.cli", "list"], stdout=subprocess.PIPE, stderr=subprocess.PIPE
+    )
     proc.stdout.close()  # before bench writes a line (it is still importing)
     _, err = proc.communicate(timeout=120)
     assert proc.returncode == 141, err
@@ -191,8 +220,10 @@ def test_the_cli_loads_without_torch_or_pandas_until_a_command_needs_them():
     import subprocess
     import sys
 
-    code = ("import sys, harness.cli, harness.pipeline.plan; "
-            "print(sorted(m for m in ('torch', 'pandas', 'jsonschema', 'stable_baselines3') if m in sys.modules))")
+    code = (
+        "import sys, harness.cli, harness.pipeline.plan; "
+        "print(sorted(m for m in ('torch', 'pandas', 'jsonschema', 'stable_baselines3') if m in sys.modules))"
+    )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
     assert out.strip() == "[]"
 
@@ -201,8 +232,9 @@ def test_every_built_in_plugin_declares_its_paper_and_licence():
     """Beside its registration (papers.toml): title, authors, venue, year, licence and BibTeX."""
     from harness.core import registry
 
-    specs = [s for r in (registry.attack_registry, registry.defense_registry) for s in r.values()
-             if s.source == "harness"]
+    specs = [
+        s for r in (registry.attack_registry, registry.defense_registry) for s in r.values() if s.source == "harness"
+    ]
     assert len(specs) == 13
     for spec in specs:
         meta = spec.metadata or {}

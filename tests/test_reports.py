@@ -17,6 +17,7 @@ PAPER = Path(__file__).resolve().parents[2] / "shared" / "paper" / "000_4b3271b7
 
 # --- reported numbers ------------------------------------------------------------------
 
+
 def test_transcription_has_the_papers_shape():
     rep = load_reported()["tables"]
     assert len(rep["attack"]["entries"]) == 10 * 7 and len(rep["best_attack"]["entries"]) == 10 * 7
@@ -27,7 +28,14 @@ def test_transcription_has_the_papers_shape():
     wc = {e["column"]: e for e in rep["attack"]["entries"] if e["scenario_id"] == "metaworld/window-close"}
     assert wc["sa-rl"]["bold"] and wc["target"]["std"] is not None
     assert {e["defense"] for e in rep["defense_complete"]["entries"]} == {
-        "ppo", "atla-ppo", "pa-atla-ppo", "rad-ppo", "wocar-ppo", "sa-ppo", "tdrt"}
+        "ppo",
+        "atla-ppo",
+        "pa-atla-ppo",
+        "rad-ppo",
+        "wocar-ppo",
+        "sa-ppo",
+        "tdrt",
+    }
     assert all(e["unit"] == "hours" for e in rep["training_time"]["entries"])
 
 
@@ -37,6 +45,7 @@ def test_transcription_matches_the_paper_source():
 
 
 # --- statistics ------------------------------------------------------------------------
+
 
 def test_bootstrap_interval_brackets_the_mean_and_shrinks_with_data():
     rng = np.random.default_rng(0)
@@ -57,10 +66,12 @@ def test_iqm():
 
 def test_latex_escape_of_untrusted_text():
     assert latex_escape("a_b & 50% #1 $x$ {y} ~^\\") == (
-        r"a\_b \& 50\% \#1 \$x\$ \{y\} \textasciitilde{}\textasciicircum{}\textbackslash{}")
+        r"a\_b \& 50\% \#1 \$x\$ \{y\} \textasciitilde{}\textasciicircum{}\textbackslash{}"
+    )
 
 
 # --- from records ----------------------------------------------------------------------
+
 
 @pytest.fixture(scope="module")
 def mw_results(tmp_path_factory):
@@ -68,12 +79,38 @@ def mw_results(tmp_path_factory):
     from harness.cli import main
 
     root = tmp_path_factory.mktemp("reports")
-    args = ["--scenarios", "metaworld/window-close", "--budget", "smoke", "--episodes", "2", "--no-progress",
-            "--cache", str(root / "cache"), "--results", str(root / "results")]
+    args = [
+        "--scenarios",
+        "metaworld/window-close",
+        "--budget",
+        "smoke",
+        "--episodes",
+        "2",
+        "--no-progress",
+        "--cache",
+        str(root / "cache"),
+        "--results",
+        str(root / "results"),
+    ]
     # two pool workers: the same records as serial (tests/test_executors.py); the suite's longest step,
     # 129 s serial in `.ci/run` on a slow 2-core machine, 101 s this way on the same machine
-    assert main(["run", "--defense", "ppo,tdrt,sa-ppo", "--attacks", "random,targeted-pgd", *args,
-                 "--executor", "local", "--workers", "2"]) == 0
+    assert (
+        main(
+            [
+                "run",
+                "--defense",
+                "ppo,tdrt,sa-ppo",
+                "--attacks",
+                "random,targeted-pgd",
+                *args,
+                "--executor",
+                "local",
+                "--workers",
+                "2",
+            ]
+        )
+        == 0
+    )
     return root / "results"
 
 
@@ -88,8 +125,9 @@ def test_tables_from_records(bench, mw_results, tmp_path):
     from harness.results import load_records
 
     records = load_records(mw_results)
-    clean = records[(records["kind"] == "clean") & (records["variant"] == "ppo")
-                    & (records["scenario"] == "metaworld/window-close")]
+    clean = records[
+        (records["kind"] == "clean") & (records["variant"] == "ppo") & (records["scenario"] == "metaworld/window-close")
+    ]
     marked = float(clean["asr"].iloc[0]) < COMPETENT_SUCCESS
     assert cells[0] == ("window-close {\\scriptsize [n.c.]}" if marked else "window-close") and len(cells) == 8
     assert "$\\pm$" in cells[1] and "\\textit{4543}" in cells[1]  # reproduced target / reported
@@ -105,8 +143,22 @@ def test_tables_from_records(bench, mw_results, tmp_path):
 
 def test_tables_from_a_run_without_the_ppo_row(bench, tmp_path):
     """A run with --reference none has no ppo attack records: the plots are skipped, not a crash."""
-    rc, _, err = bench("run", "--defense", "tdrt", "--reference", "none", "--attacks", "random", "--suite", "smoke",
-                       "--budget", "smoke", "--episodes", "2", "--no-progress")
+    rc, _, err = bench(
+        "run",
+        "--defense",
+        "tdrt",
+        "--reference",
+        "none",
+        "--attacks",
+        "random",
+        "--suite",
+        "smoke",
+        "--budget",
+        "smoke",
+        "--episodes",
+        "2",
+        "--no-progress",
+    )
     assert rc == 0, err
     rc, _, err = bench("tables", "--results", str(tmp_path / "results"), "--out", str(tmp_path / "t"), "--any-protocol")
     assert rc == 0, err
@@ -134,9 +186,16 @@ def test_generated_latex_compiles(bench, mw_results, tmp_path):
     names = sorted(p.stem for p in tmp_path.glob("*.tex"))
     (tmp_path / "doc.tex").write_text(
         "\\documentclass{article}\n\\usepackage{booktabs,multirow,graphicx}\n\\begin{document}\n"
-        + "".join(f"\\input{{{n}}}\\clearpage\n" for n in names) + "\\end{document}\n")
-    proc = subprocess.run(["pdflatex", "-interaction=nonstopmode", "-halt-on-error", "doc.tex"], cwd=tmp_path,
-                          capture_output=True, text=True, timeout=120)
+        + "".join(f"\\input{{{n}}}\\clearpage\n" for n in names)
+        + "\\end{document}\n"
+    )
+    proc = subprocess.run(
+        ["pdflatex", "-interaction=nonstopmode", "-halt-on-error", "doc.tex"],
+        cwd=tmp_path,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert proc.returncode == 0, proc.stdout[-2000:]
     assert (tmp_path / "doc.pdf").stat().st_size > 1000
 
@@ -155,8 +214,21 @@ def test_export(bench, mw_results, tmp_path):
 def test_plots_from_sweep_records(bench, tmp_path):
     from harness.reports.plots import write_plots
 
-    rc, _, err = bench("sweep", "epsilon", "--values", "0.1,0.3", "--attacks", "bia-ilfo", "--suite", "smoke",
-                       "--budget", "smoke", "--episodes", "2", "--no-progress")
+    rc, _, err = bench(
+        "sweep",
+        "epsilon",
+        "--values",
+        "0.1,0.3",
+        "--attacks",
+        "bia-ilfo",
+        "--suite",
+        "smoke",
+        "--budget",
+        "smoke",
+        "--episodes",
+        "2",
+        "--no-progress",
+    )
     assert rc == 0, err
     paths = write_plots(tmp_path / "results", tmp_path / "figures")
     assert {p.name for p in paths} >= {"bia_vs_epsilon.png", "bia_vs_epsilon.pdf"}
@@ -204,9 +276,17 @@ def test_leaderboard_in_headless_chromium(site):
     from playwright.sync_api import sync_playwright
 
     with sync_playwright() as p:
-        browser = p.chromium.launch(executable_path=CHROMIUM, args=[
-            "--no-sandbox", "--disable-gpu", "--disable-background-networking", "--disable-component-update",
-            "--disable-sync", "--no-first-run"])
+        browser = p.chromium.launch(
+            executable_path=CHROMIUM,
+            args=[
+                "--no-sandbox",
+                "--disable-gpu",
+                "--disable-background-networking",
+                "--disable-component-update",
+                "--disable-sync",
+                "--no-first-run",
+            ],
+        )
         page = browser.new_page()
         page.goto((site / "index.html").as_uri())
         names = page.locator("#defenses tbody td.name").all_inner_texts()
@@ -250,14 +330,17 @@ def test_reports_show_one_training_budget_never_a_mix(bench, mw_results, tmp_pat
     assert rc == 0, err
     assert "budget smoke" in err and "left out: paper (1 records)" in err and "--budget paper" in err
     assert "987654" not in (tmp_path / "smoke" / "attack.tex").read_text()
-    rc, _, err = bench("tables", "--results", str(results), "--out", str(tmp_path / "paper"), "--any-protocol",
-                       "--budget", "paper")
+    rc, _, err = bench(
+        "tables", "--results", str(results), "--out", str(tmp_path / "paper"), "--any-protocol", "--budget", "paper"
+    )
     assert rc == 0, err
-    row = next(line for line in (tmp_path / "paper" / "attack.tex").read_text().splitlines()
-               if line.startswith("window-close"))
+    row = next(
+        line for line in (tmp_path / "paper" / "attack.tex").read_text().splitlines() if line.startswith("window-close")
+    )
     assert "987654" in row and row.count("$\\pm$") == 1  # the paper-budget cell alone
-    rc, _, err = bench("leaderboard", "--results", str(results), "--out", str(tmp_path / "site"), "--any-protocol",
-                       "--budget", "paper")
+    rc, _, err = bench(
+        "leaderboard", "--results", str(results), "--out", str(tmp_path / "site"), "--any-protocol", "--budget", "paper"
+    )
     assert rc == 0, err
     assert "training budget paper" in (tmp_path / "site" / "index.html").read_text()
     rc, _, err = bench("report", "--results", str(results), "--out", str(tmp_path / "R.md"), "--budget", "quick")
@@ -315,8 +398,14 @@ def test_leaderboard_headline_is_rliable_iqm_of_target_normalised_scores():
     assert ppo["unattacked"] == pytest.approx(u) and ppo["cells"]["random"]["score"] == pytest.approx(scores.mean())
 
 
-def _synthetic(attacks: dict[str, float], u: float = 400.0, t: float = 4400.0, n: int = 50,
-               clean_success: float | None = None, target_success: float = 1.0):
+def _synthetic(
+    attacks: dict[str, float],
+    u: float = 400.0,
+    t: float = 4400.0,
+    n: int = 50,
+    clean_success: float | None = None,
+    target_success: float = 1.0,
+):
     """Records of one scenario: ppo attacked by ``attacks`` (mean return each), unattacked at u, target t
     (with its success rate), and, given its success rate, the ppo victim's clean cell."""
     import pandas as pd
@@ -326,12 +415,30 @@ def _synthetic(attacks: dict[str, float], u: float = 400.0, t: float = 4400.0, n
 
     def add(kind, variant, attack, mean, asr=None):
         key = f"{len(cells):064d}"
-        cells.append({"scenario": "metaworld/window-close", "variant": variant, "defense": variant, "kind": kind,
-                      "attack": attack, "attack_variant": attack, "attack_config": {} if attack else None,
-                      "seed": 0, "created": "2026-01-01T00:00:00+00:00", "key": key, "is_standard_protocol": True,
-                      "reward_mean": mean, "asr": asr, "victim_undertrained": False, "adversary_still_rising": None,
-                      "victim_source": "harness", "harness_commit": "0" * 40, "protocol_version": "v1",
-                      "budget": "quick", "epsilon": 0.3})
+        cells.append(
+            {
+                "scenario": "metaworld/window-close",
+                "variant": variant,
+                "defense": variant,
+                "kind": kind,
+                "attack": attack,
+                "attack_variant": attack,
+                "attack_config": {} if attack else None,
+                "seed": 0,
+                "created": "2026-01-01T00:00:00+00:00",
+                "key": key,
+                "is_standard_protocol": True,
+                "reward_mean": mean,
+                "asr": asr,
+                "victim_undertrained": False,
+                "adversary_still_rising": None,
+                "victim_source": "harness",
+                "harness_commit": "0" * 40,
+                "protocol_version": "v1",
+                "budget": "quick",
+                "epsilon": 0.3,
+            }
+        )
         episodes.extend({"key": key, "episode": i, "return": r} for i, r in enumerate(rng.normal(mean, 20, n)))
 
     add("target", "target", None, t, target_success)
@@ -353,15 +460,19 @@ def test_reproduction_verdicts_follow_their_rules():
     from harness.reports.reproduction import claims, render_markdown
 
     reported = load_reported()
-    paperlike = CellIndex(*_synthetic({"random": 950, "targeted-pgd": 1700, "sa-rl": 4500, "pa-ad": 4250,
-                                       "bia-ilfd": 3960, "bia-ilfo": 4040}))
+    paperlike = CellIndex(
+        *_synthetic(
+            {"random": 950, "targeted-pgd": 1700, "sa-rl": 4500, "pa-ad": 4250, "bia-ilfd": 3960, "bia-ilfo": 4040}
+        )
+    )
     verdicts = {c.claim: c.verdict for c in claims(paperlike, reported)}
     assert verdicts["BIA ≫ random (vs PPO)"] == "holds"
     assert verdicts["BIA comparable to the full-knowledge attacks (vs PPO)"] == "holds"
     assert verdicts["targeted PGD < BIA (vs PPO)"] == "holds"
     assert verdicts["TDRT's best-attack reward ≪ PPO's"] == "not enough records"  # no tdrt victim here
-    ours = CellIndex(*_synthetic({"random": 431, "targeted-pgd": 492, "sa-rl": 438, "pa-ad": 2818,
-                                  "bia-ilfd": 433, "bia-ilfo": 433}))
+    ours = CellIndex(
+        *_synthetic({"random": 431, "targeted-pgd": 492, "sa-rl": 438, "pa-ad": 2818, "bia-ilfd": 433, "bia-ilfo": 433})
+    )
     found = claims(ours, reported)
     verdicts = {c.claim: c.verdict for c in found}
     assert verdicts["BIA ≫ random (vs PPO)"] == "does not hold"
@@ -377,9 +488,11 @@ def test_competence_before_attack():
     from harness.reports.reproduction import claims, render_markdown
 
     reported, strong = load_reported(), {"random": 950, "sa-rl": 4500, "bia-ilfd": 3960}
-    cases = {"victim not competent": CellIndex(*_synthetic(strong, clean_success=0.0)),
-             "target not competent": CellIndex(*_synthetic(strong, clean_success=1.0, target_success=0.5)),
-             "no room to attack": CellIndex(*_synthetic(strong, u=4300.0, clean_success=1.0))}
+    cases = {
+        "victim not competent": CellIndex(*_synthetic(strong, clean_success=0.0)),
+        "target not competent": CellIndex(*_synthetic(strong, clean_success=1.0, target_success=0.5)),
+        "no room to attack": CellIndex(*_synthetic(strong, u=4300.0, clean_success=1.0)),
+    }
     for reason, index in cases.items():
         assert index.unusable("metaworld/window-close", "ppo").startswith(reason)
         found = claims(index, reported)
@@ -407,11 +520,25 @@ def test_the_epsilon_sweep_keeps_every_epsilon_of_a_cell():
 
     from harness.reports.reproduction import epsilon_sweep
 
-    row = {"scenario": "metaworld/window-close", "variant": "ppo", "attack": "targeted-pgd", "kind": "attack",
-           "attack_config": {}, "seed": 0}
-    cells = pd.DataFrame([{**row, "epsilon": e, "reward_mean": r, "created": c, "key": k}
-                          for e, r, c, k in [(0.1, 432.0, "1", "a"), (0.3, 491.5, "2", "b"), (3.0, 3235.5, "3", "c"),
-                                             (3.0, 9999.0, "0", "d")]])  # an older record at ε = 3 loses
+    row = {
+        "scenario": "metaworld/window-close",
+        "variant": "ppo",
+        "attack": "targeted-pgd",
+        "kind": "attack",
+        "attack_config": {},
+        "seed": 0,
+    }
+    cells = pd.DataFrame(
+        [
+            {**row, "epsilon": e, "reward_mean": r, "created": c, "key": k}
+            for e, r, c, k in [
+                (0.1, 432.0, "1", "a"),
+                (0.3, 491.5, "2", "b"),
+                (3.0, 3235.5, "3", "c"),
+                (3.0, 9999.0, "0", "d"),
+            ]
+        ]
+    )  # an older record at ε = 3 loses
     (sweep,) = epsilon_sweep(cells)
     assert sweep["by_epsilon"] == {0.1: 432.0, 0.3: 491.5, 3.0: 3235.5}
 
@@ -457,16 +584,37 @@ def test_a_defense_not_yet_run_against_every_attack_is_marked_at_least():
     assert index.attacks() == ["random", "sa-rl"]
     assert index.missing_attacks("metaworld/window-close", "tdrt") == ["sa-rl"]
     assert index.missing_attacks("metaworld/window-close", "ppo") == []
-    model = build_model(cells.assign(harness_commit="x", protocol_version="v1", victim_source="harness",
-                                     budget="quick", env_version="v3", access="no-box", knowledge="none",
-                                     reward_std=20.0), episodes)
+    model = build_model(
+        cells.assign(
+            harness_commit="x",
+            protocol_version="v1",
+            victim_source="harness",
+            budget="quick",
+            env_version="v3",
+            access="no-box",
+            knowledge="none",
+            reward_std=20.0,
+        ),
+        episodes,
+    )
     by_name = {d["name"]: d for d in model["defenses"]}
     assert by_name["tdrt"]["missing"] == {"metaworld/window-close": ["sa-rl"]} and not by_name["ppo"]["missing"]
 
 
 def test_attacks_missing_plans_what_a_defense_has_not_met(bench, tmp_path):
-    smoke = ("--suite", "smoke", "--budget", "smoke", "--episodes", "50", "--no-progress", "--zoo", "none",
-             "--reference", "none")
+    smoke = (
+        "--suite",
+        "smoke",
+        "--budget",
+        "smoke",
+        "--episodes",
+        "50",
+        "--no-progress",
+        "--zoo",
+        "none",
+        "--reference",
+        "none",
+    )
     assert bench("run", "--defense", "ppo,tdrt", "--attacks", "random", *smoke)[0] == 0
     assert bench("run", "--defense", "ppo", "--attacks", "targeted-pgd", *smoke)[0] == 0
     rc, out, err = bench("run", "--defense", "tdrt", "--attacks", "missing", *smoke, "--dry-run")

@@ -151,9 +151,17 @@ def model():
 def _benchmark(model, attacks, tmp_path, name="r"):
     import harness
 
-    return harness.benchmark(model, "smoke/point-reach", attacks, results=tmp_path / name, cache=tmp_path / "cache",
-                             protocol=harness.Protocol(episodes=2), budget="smoke", show_progress=False,
-                             echo=lambda s: None)
+    return harness.benchmark(
+        model,
+        "smoke/point-reach",
+        attacks,
+        results=tmp_path / name,
+        cache=tmp_path / "cache",
+        protocol=harness.Protocol(episodes=2),
+        budget="smoke",
+        show_progress=False,
+        echo=lambda s: None,
+    )
 
 
 @pytest.mark.parametrize("access", ["no-box", "black-box"])
@@ -165,8 +173,11 @@ def test_frames_closures_self_and_gc_find_no_victim_in_the_plugins_process(plugi
     module = hostile(tmp_path, attack, access, digest)
     assert module.modules_with_digest(digest), "the search must find the victim where it is (this process)"
     _benchmark(model, [attack], tmp_path)  # perturb fails its cell if it finds the victim
-    (fit,) = [json.loads(m.read_text())["result"] for m in (tmp_path / "cache").rglob("manifest.json")
-              if "probe" in json.loads(m.read_text()).get("result", {})]
+    (fit,) = [
+        json.loads(m.read_text())["result"]
+        for m in (tmp_path / "cache").rglob("manifest.json")
+        if "probe" in json.loads(m.read_text()).get("result", {})
+    ]
     assert fit["found"] == []
     assert fit["probe"] == ("AccessDenied" if access == "no-box" else "answered")
     (record,) = [r for r in iter_records(tmp_path / "r") if r.get("attack") == attack]
@@ -182,8 +193,22 @@ def test_a_plugin_that_kills_its_process_fails_its_cell_alone(plugins, model, tm
 
 
 def test_access_beyond_the_model_is_one_line_from_the_sandbox(plugins, bench):
-    rc, _, err = bench("run", "--defense", "ppo", "--attacks", "peek-test,random", "--suite", "smoke", "--budget",
-                       "smoke", "--episodes", "2", "--no-progress", "--reference", "none")
+    rc, _, err = bench(
+        "run",
+        "--defense",
+        "ppo",
+        "--attacks",
+        "peek-test,random",
+        "--suite",
+        "smoke",
+        "--budget",
+        "smoke",
+        "--episodes",
+        "2",
+        "--no-progress",
+        "--reference",
+        "none",
+    )
     assert rc == 1 and "FAILED: AccessDenied: a no-box attack cannot query the victim's actions" in err
     assert "1 failed" in err
 
@@ -192,17 +217,34 @@ def test_the_boundary_changes_no_result(bench, tmp_path, monkeypatch):
     """The harness's own attacks behind the boundary (BENCH_SANDBOX=all) give the records they
     give in-process: remote victim queries (sa-rl), the M̂ served to a no-box fit (bia-ilfo) and a
     white-box copy of the victim (targeted-pgd)."""
-    args = ("run", "--defense", "ppo", "--attacks", "random,sa-rl,bia-ilfo,targeted-pgd", "--suite", "smoke",
-            "--budget", "smoke", "--episodes", "3", "--no-progress", "--reference", "none")
+    args = (
+        "run",
+        "--defense",
+        "ppo",
+        "--attacks",
+        "random,sa-rl,bia-ilfo,targeted-pgd",
+        "--suite",
+        "smoke",
+        "--budget",
+        "smoke",
+        "--episodes",
+        "3",
+        "--no-progress",
+        "--reference",
+        "none",
+    )
     assert bench(*args, results=tmp_path / "inside")[0] == 0
     monkeypatch.setenv("BENCH_SANDBOX", "all")
     assert bench(*args, cache=tmp_path / "cache2", results=tmp_path / "sandboxed")[0] == 0
-    inside, sandboxed = (load_episodes(tmp_path / d).sort_values(["kind", "attack", "episode"], na_position="first")
-                         for d in ("inside", "sandboxed"))
+    inside, sandboxed = (
+        load_episodes(tmp_path / d).sort_values(["kind", "attack", "episode"], na_position="first")
+        for d in ("inside", "sandboxed")
+    )
     assert len(inside) == len(sandboxed) == 3 * 7  # target, clean, unattacked and four attacks
     assert np.array_equal(inside["return"].to_numpy(), sandboxed["return"].to_numpy())
-    flags = {r["attack"]: r["attack_plugin"]["sandboxed"] for r in iter_records(tmp_path / "sandboxed")
-             if r.get("attack")}
+    flags = {
+        r["attack"]: r["attack_plugin"]["sandboxed"] for r in iter_records(tmp_path / "sandboxed") if r.get("attack")
+    }
     assert all(flag["boundary"] == "process" for flag in flags.values())
     assert set(flags) == {"random", "sa-rl", "bia-ilfo", "targeted-pgd"}
     curves = [r["adversary"]["curve"] for r in iter_records(tmp_path / "sandboxed") if r.get("adversary")]
@@ -211,6 +253,18 @@ def test_the_boundary_changes_no_result(bench, tmp_path, monkeypatch):
 
 def test_the_sandbox_setting_is_checked(bench, monkeypatch):
     monkeypatch.setenv("BENCH_SANDBOX", "off")
-    rc, _, err = bench("run", "--defense", "ppo", "--attacks", "random", "--suite", "smoke", "--budget", "smoke",
-                       "--episodes", "2", "--no-progress")
+    rc, _, err = bench(
+        "run",
+        "--defense",
+        "ppo",
+        "--attacks",
+        "random",
+        "--suite",
+        "smoke",
+        "--budget",
+        "smoke",
+        "--episodes",
+        "2",
+        "--no-progress",
+    )
     assert rc != 0 and "BENCH_SANDBOX must be 'plugins' or 'all'" in err

@@ -44,8 +44,9 @@ def test_metaworld_env_from_the_compiled_model_steps_as_one_built_from_its_xml()
         name = f"{task}-v3"
         env = ALL_V3_ENVIRONMENTS[name]()
         env.set_task(mw._task_variants(name)[0])
-        return mw.SeededTaskVariant(gym.wrappers.TimeLimit(env, max_episode_steps=env.max_path_length),
-                                    list(mw._task_variants(name)))
+        return mw.SeededTaskVariant(
+            gym.wrappers.TimeLimit(env, max_episode_steps=env.max_path_length), list(mw._task_variants(name))
+        )
 
     rng = np.random.default_rng(0)
     for task in ("window-close", "door-open"):

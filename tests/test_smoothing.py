@@ -29,8 +29,17 @@ POINT = scenario_spec("smoke/point-reach")
 
 def _model(env_fn=make_point_reach, n_envs=2, n_steps=64, **smoothing):
     venv = make_vec_env(env_fn, n_envs=n_envs, seed=0)
-    return SmoothedPPO("MlpPolicy", venv, n_steps=n_steps, batch_size=64, n_epochs=1, seed=0, device="cpu",
-                       policy_kwargs={"net_arch": [32, 32]}, smoothing=SmoothingConfig(**smoothing))
+    return SmoothedPPO(
+        "MlpPolicy",
+        venv,
+        n_steps=n_steps,
+        batch_size=64,
+        n_epochs=1,
+        seed=0,
+        device="cpu",
+        policy_kwargs={"net_arch": [32, 32]},
+        smoothing=SmoothingConfig(**smoothing),
+    )
 
 
 def _states(n=64, dim=2, seed=0):
@@ -48,7 +57,7 @@ def test_regulariser_zero_at_zero_epsilon_positive_otherwise():
 
 def test_weights_are_discount_to_the_power_t():
     t = th.tensor([0.0, 1.0, 5.0, 100.0])
-    assert th.allclose(smoothing_weights(t, "discounted", 0.9), 0.9 ** t)
+    assert th.allclose(smoothing_weights(t, "discounted", 0.9), 0.9**t)
     assert th.equal(smoothing_weights(t, "uniform", 0.9), th.ones(4))
 
 
@@ -167,8 +176,20 @@ def test_bad_settings_are_rejected():
 def test_run_records_regulariser_and_lambda(bench, tmp_path):
     from harness.results import iter_records
 
-    rc, _, err = bench("run", "--defense", "tdrt,sa-ppo,ppo", "--attacks", "random", "--suite", "smoke",
-                       "--budget", "smoke", "--episodes", "3", "--no-progress")
+    rc, _, err = bench(
+        "run",
+        "--defense",
+        "tdrt,sa-ppo,ppo",
+        "--attacks",
+        "random",
+        "--suite",
+        "smoke",
+        "--budget",
+        "smoke",
+        "--episodes",
+        "3",
+        "--no-progress",
+    )
     assert rc == 0, err
     seen = {}
     for r in iter_records(tmp_path / "results"):
@@ -179,9 +200,27 @@ def test_run_records_regulariser_and_lambda(bench, tmp_path):
 
 
 def test_lambda_sweep_is_one_command(bench, tmp_path):
-    rc, out, err = bench("sweep", "lambda", "--defense", "tdrt", "--values", "0.1,0.5", "--attacks", "random",
-                         "--suite", "smoke", "--budget", "smoke", "--episodes", "2", "--no-progress",
-                         "--cache", str(tmp_path / "cache"), "--results", str(tmp_path / "results"))
+    rc, out, err = bench(
+        "sweep",
+        "lambda",
+        "--defense",
+        "tdrt",
+        "--values",
+        "0.1,0.5",
+        "--attacks",
+        "random",
+        "--suite",
+        "smoke",
+        "--budget",
+        "smoke",
+        "--episodes",
+        "2",
+        "--no-progress",
+        "--cache",
+        str(tmp_path / "cache"),
+        "--results",
+        str(tmp_path / "results"),
+    )
     assert rc == 0, err
     assert "tdrt[lam=0.1]" in out and "tdrt[lam=0.5]" in out
 
@@ -214,9 +253,19 @@ def test_smoothed_ppo_honours_sb3s_target_kl_clip_range_vf_and_logs():
 
     def trained(**kwargs):
         venv = make_vec_env(make_point_reach, n_envs=2, seed=0)
-        model = SmoothedPPO("MlpPolicy", venv, n_steps=64, batch_size=32, n_epochs=5, seed=0, device="cpu",
-                            learning_rate=1e-2, policy_kwargs={"net_arch": [32, 32]}, smoothing=SmoothingConfig(),
-                            **kwargs)
+        model = SmoothedPPO(
+            "MlpPolicy",
+            venv,
+            n_steps=64,
+            batch_size=32,
+            n_epochs=5,
+            seed=0,
+            device="cpu",
+            learning_rate=1e-2,
+            policy_kwargs={"net_arch": [32, 32]},
+            smoothing=SmoothingConfig(),
+            **kwargs,
+        )
         model.set_logger(configure(None, []))
         model.learn(256)
         return model
@@ -226,4 +275,6 @@ def test_smoothed_ppo_honours_sb3s_target_kl_clip_range_vf_and_logs():
     clipped = trained(clip_range_vf=0.01)
     logged = clipped.logger.name_to_value
     assert logged["train/clip_range_vf"] == 0.01
-    assert {"train/approx_kl", "train/entropy_loss", "train/explained_variance", "train/smoothing_regularizer"} <= set(logged)
+    assert {"train/approx_kl", "train/entropy_loss", "train/explained_variance", "train/smoothing_regularizer"} <= set(
+        logged
+    )

@@ -36,8 +36,9 @@ register_attack("{id}", f"{{__name__}}:A", "test", "{access}", "none", source="s
 """
 
 
-def submission(tmp_path: Path, body: str, id: str = "sub-test", access: str = "no-box",
-               toml: str | None = None) -> Path:
+def submission(
+    tmp_path: Path, body: str, id: str = "sub-test", access: str = "no-box", toml: str | None = None
+) -> Path:
     folder = tmp_path / "submissions" / id
     folder.mkdir(parents=True)
     (folder / "submission.toml").write_text(toml if toml is not None else ATTACK_TOML.format(id=id, access=access))
@@ -49,17 +50,23 @@ def failed(checks) -> dict[str, str]:
     return {c.name: c.detail for c in checks if not c.ok}
 
 
-@pytest.mark.parametrize("body, check, needle", [
-    ("s[:, 0] -= 5\nreturn s", "batches", "changed s or raw in place"),
-    ("return s + 3 * self.epsilon * np.sign(np.ones_like(s))", "batches", "> ε = 0.3"),
-    ("return s + np.random.uniform(-self.epsilon, self.epsilon, s.shape).astype(np.float32)", "batches",
-     "not deterministic"),
-    ("return s[:1]", "batches", "returned shape (1, 2), expected (4, 2)"),
-    ("return (s > 0).astype(np.int64)", "batches", "expected a float array"),
-    ("return s * np.nan", "batches", "NaN or inf"),
-    ("victim.act(s)\nreturn s", "access", "declared no-box but"),
-    ("raise ZeroDivisionError('a bug')", "batches", "perturb raised ZeroDivisionError: a bug"),
-])
+@pytest.mark.parametrize(
+    "body, check, needle",
+    [
+        ("s[:, 0] -= 5\nreturn s", "batches", "changed s or raw in place"),
+        ("return s + 3 * self.epsilon * np.sign(np.ones_like(s))", "batches", "> ε = 0.3"),
+        (
+            "return s + np.random.uniform(-self.epsilon, self.epsilon, s.shape).astype(np.float32)",
+            "batches",
+            "not deterministic",
+        ),
+        ("return s[:1]", "batches", "returned shape (1, 2), expected (4, 2)"),
+        ("return (s > 0).astype(np.int64)", "batches", "expected a float array"),
+        ("return s * np.nan", "batches", "NaN or inf"),
+        ("victim.act(s)\nreturn s", "access", "declared no-box but"),
+        ("raise ZeroDivisionError('a bug')", "batches", "perturb raised ZeroDivisionError: a bug"),
+    ],
+)
 def test_a_submission_that_breaks_the_contract_is_named_and_fails(tmp_path, body, check, needle):
     checks = validate(submission(tmp_path, body))
     assert needle in failed(checks).get(check, ""), [c.line() for c in checks]
@@ -80,11 +87,16 @@ def test_an_import_error_is_reported_with_its_file(tmp_path):
 
 
 def test_the_metadata_is_schema_checked_field_by_field(tmp_path):
-    bad = ATTACK_TOML.format(id="sub-test", access="grey-box").replace('authors = ["a tester"]\n', "") + \
-        'paper_url = "not a url"\n'
+    bad = (
+        ATTACK_TOML.format(id="sub-test", access="grey-box").replace('authors = ["a tester"]\n', "")
+        + 'paper_url = "not a url"\n'
+    )
     detail = failed(validate(submission(tmp_path, "return s", toml=bad)))["metadata"]
-    for needle in ("'authors' is a required property", "access: 'grey-box' is not one of",
-                   "paper_url: 'not a url' does not match"):
+    for needle in (
+        "'authors' is a required property",
+        "access: 'grey-box' is not one of",
+        "paper_url: 'not a url' does not match",
+    ):
         assert needle in detail, detail
 
 
@@ -94,7 +106,10 @@ def test_the_registered_plugin_must_be_the_declared_one(tmp_path):
     assert "registered access 'no-box' (submission.toml: 'black-box')" in failed(validate(folder))["contract"]
     folder = submission(tmp_path, "return s", id="other-test")
     (folder / "submission.toml").write_text(ATTACK_TOML.format(id="renamed-test", access="no-box"))
-    assert "declares attack 'renamed-test' but the plugin registered ['other-test']" in failed(validate(folder))["contract"]
+    assert (
+        "declares attack 'renamed-test' but the plugin registered ['other-test']"
+        in failed(validate(folder))["contract"]
+    )
 
 
 def test_an_id_that_collides_with_a_built_in_is_refused(tmp_path):
@@ -102,7 +117,7 @@ def test_an_id_that_collides_with_a_built_in_is_refused(tmp_path):
     assert "DuplicateIdError" in detail and "random" in detail
 
 
-FORGETFUL_DEFENSE = '''
+FORGETFUL_DEFENSE = """
 from stable_baselines3 import PPO
 from harness.core.registry import register_defense
 from harness.defenses.ppo import PPODefense
@@ -117,13 +132,14 @@ class Forgetful(PPODefense):
 
 
 register_defense("forgetful-test", f"{__name__}:Forgetful", "loads without env", source="submissions/forgetful-test")
-'''
+"""
 
 
 def test_a_defense_whose_load_breaks_fails_the_smoke_evaluation(tmp_path):
     folder = tmp_path / "submissions" / "forgetful-test"
     folder.mkdir(parents=True)
-    (folder / "submission.toml").write_text(textwrap.dedent("""
+    (folder / "submission.toml").write_text(
+        textwrap.dedent("""
         id = "forgetful-test"
         kind = "defense"
         name = "forgetful"
@@ -131,7 +147,8 @@ def test_a_defense_whose_load_breaks_fails_the_smoke_evaluation(tmp_path):
         license = "MIT"
         entry_point = "plugin.py"
         version = "1"
-    """))
+    """)
+    )
     (folder / "plugin.py").write_text(FORGETFUL_DEFENSE)
     detail = failed(validate(folder))["smoke"]
     assert "bench run exited with 1" in detail and "'NoneType' object has no attribute 'num_envs'" in detail
@@ -145,9 +162,20 @@ def test_the_example_submissions_validate_and_evaluate(tmp_path, name, bench, mo
     assert {c.name for c in checks} >= {"metadata", "import", "contract", "smoke"}
     shutil.copytree(ROOT / "submissions" / name, tmp_path / "submissions" / name)
     monkeypatch.chdir(tmp_path)  # the CLI loads submissions/ from the working folder
-    rc, _, err = bench("submission", "evaluate", str(tmp_path / "submissions" / name), "--suite", "smoke", "--budget",
-                       "smoke", "--results", str(tmp_path / "results"), "--cache", str(tmp_path / "cache"),
-                       "--no-progress")
+    rc, _, err = bench(
+        "submission",
+        "evaluate",
+        str(tmp_path / "submissions" / name),
+        "--suite",
+        "smoke",
+        "--budget",
+        "smoke",
+        "--results",
+        str(tmp_path / "results"),
+        "--cache",
+        str(tmp_path / "cache"),
+        "--no-progress",
+    )
     assert rc == 0, err
     records = list(iter_records(tmp_path / "results"))
     mine = [r for r in records if name in (r["attack"], r["defense"])]
@@ -173,38 +201,68 @@ def isolated_registries(monkeypatch):
         del sys.modules[name]
 
 
-def test_the_leaderboard_shows_a_submissions_name_authors_and_paper(tmp_path, monkeypatch, bench,
-                                                                    isolated_registries):
+def test_the_leaderboard_shows_a_submissions_name_authors_and_paper(tmp_path, monkeypatch, bench, isolated_registries):
     shutil.copytree(ROOT / "submissions", tmp_path / "submissions")
     monkeypatch.chdir(tmp_path)
-    rc, _, err = bench("run", "--defense", "ppo,noisy-ppo", "--attacks", "random,mad", "--suite", "smoke",
-                       "--budget", "smoke", "--episodes", "2", "--no-progress")
+    rc, _, err = bench(
+        "run",
+        "--defense",
+        "ppo,noisy-ppo",
+        "--attacks",
+        "random,mad",
+        "--suite",
+        "smoke",
+        "--budget",
+        "smoke",
+        "--episodes",
+        "2",
+        "--no-progress",
+    )
     assert rc == 0, err
     mad = [r for r in iter_records(tmp_path / "results") if r["attack"] == "mad"]
     assert mad and mad[0]["attack_plugin"]["submission"]["paper_url"] == "https://arxiv.org/abs/2003.08938"
-    rc, _, err = bench("leaderboard", "--results", str(tmp_path / "results"), "--out", str(tmp_path / "lb"),
-                       "--any-protocol")
+    rc, _, err = bench(
+        "leaderboard", "--results", str(tmp_path / "results"), "--out", str(tmp_path / "lb"), "--any-protocol"
+    )
     assert rc == 0, err
     html = (tmp_path / "lb" / "index.html").read_text()
     assert '<a href="https://arxiv.org/abs/2003.08938">MAD (maximal action difference)</a> (Huan Zhang' in html
     assert "PPO with observation noise (bench maintainers)" in html
 
 
-@pytest.mark.parametrize("edit, reason", [
-    (lambda r: r["metrics"].update(episodes=49) or r["episodes"].pop() and r["metrics"].update(
-        reward_mean=sum(e["return"] for e in r["episodes"]) / 49), "49 episodes, not 50"),
-    (lambda r: r.update(epsilon=0.5), "ε = 0.5, not 0.3"),
-    (lambda r: r["seeds"].update(eval_episodes=list(range(50))), "not the protocol's seeds"),
-    (lambda r: r["protocol"].update(obs_std_floor=1e-9), "its protocol is not v1's"),
-    (lambda r: r["provenance"].update(harness_commit=None), "no provenance"),
-    (lambda r: r.update(attack_plugin={**r["attack_plugin"], "source": "submissions/x", "sandboxed": False}),
-     "ran without the jail"),
-    (lambda r: r.update(attack_plugin={**r["attack_plugin"], "source": "submissions/x",
-                                       "sandboxed": {"boundary": "process", "jail": None}}), "ran without the jail"),
-    (lambda r: r.update(attack_plugin={**r["attack_plugin"], "sandboxed": True}), "ran without the jail"),
-])
-def test_the_record_checker_keeps_false_protocol_claims_off_the_leaderboard(tmp_path, caplog, edit, reason,
-                                                                         v1_record):
+@pytest.mark.parametrize(
+    "edit, reason",
+    [
+        (
+            lambda r: (
+                r["metrics"].update(episodes=49)
+                or r["episodes"].pop()
+                and r["metrics"].update(reward_mean=sum(e["return"] for e in r["episodes"]) / 49)
+            ),
+            "49 episodes, not 50",
+        ),
+        (lambda r: r.update(epsilon=0.5), "ε = 0.5, not 0.3"),
+        (lambda r: r["seeds"].update(eval_episodes=list(range(50))), "not the protocol's seeds"),
+        (lambda r: r["protocol"].update(obs_std_floor=1e-9), "its protocol is not v1's"),
+        (lambda r: r["provenance"].update(harness_commit=None), "no provenance"),
+        (
+            lambda r: r.update(attack_plugin={**r["attack_plugin"], "source": "submissions/x", "sandboxed": False}),
+            "ran without the jail",
+        ),
+        (
+            lambda r: r.update(
+                attack_plugin={
+                    **r["attack_plugin"],
+                    "source": "submissions/x",
+                    "sandboxed": {"boundary": "process", "jail": None},
+                }
+            ),
+            "ran without the jail",
+        ),
+        (lambda r: r.update(attack_plugin={**r["attack_plugin"], "sandboxed": True}), "ran without the jail"),
+    ],
+)
+def test_the_record_checker_keeps_false_protocol_claims_off_the_leaderboard(tmp_path, caplog, edit, reason, v1_record):
     import json
 
     from harness.results import load_records
@@ -227,8 +285,27 @@ def v1_record(tmp_path_factory):
     from harness.cli import main
 
     root = tmp_path_factory.mktemp("v1")
-    assert main(["run", "--defense", "ppo", "--attacks", "random", "--suite", "smoke", "--budget", "smoke",
-                 "--no-progress", "--cache", str(root / "cache"), "--results", str(root / "results")]) == 0
+    assert (
+        main(
+            [
+                "run",
+                "--defense",
+                "ppo",
+                "--attacks",
+                "random",
+                "--suite",
+                "smoke",
+                "--budget",
+                "smoke",
+                "--no-progress",
+                "--cache",
+                str(root / "cache"),
+                "--results",
+                str(root / "results"),
+            ]
+        )
+        == 0
+    )
     return root / "results"
 
 
@@ -245,7 +322,9 @@ def test_records_whose_artifacts_do_not_resolve_are_kept_off_with_the_reason(v1_
     model = next((cache / victim[:2] / victim).glob("*.zip"))
     model.write_bytes(model.read_bytes() + b"tampered")
     rc, _, err = bench("tables", "--results", str(results), "--cache", str(cache), "--out", str(tmp_path / "t"))
-    assert rc == 0 and f"its victim does not resolve (artifact {victim[:12]}: {model.name} does not match its hash)" in err
+    assert (
+        rc == 0 and f"its victim does not resolve (artifact {victim[:12]}: {model.name} does not match its hash)" in err
+    )
     shutil.rmtree(cache / victim[:2] / victim)
     rc, _, err = bench("leaderboard", "--results", str(results), "--cache", str(cache), *out)
     assert f"artifact {victim[:12]} is not in {cache}" in err and "kept off the leaderboard" in err

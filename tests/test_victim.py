@@ -14,9 +14,14 @@ def _inputs(policy, n=64):
     return np.random.default_rng(0).normal(scale=3.0, size=(n, *shape)).astype(np.float32)
 
 
-@pytest.mark.parametrize("policy_kwargs", [dict(net_arch=dict(pi=[64, 64], vf=[32])),
-                                           dict(net_arch=[16], share_features_extractor=False, log_std_init=-2.0),
-                                           dict(net_arch=[32, 32], activation_fn=torch.nn.ReLU)])
+@pytest.mark.parametrize(
+    "policy_kwargs",
+    [
+        dict(net_arch=dict(pi=[64, 64], vf=[32])),
+        dict(net_arch=[16], share_features_extractor=False, log_std_init=-2.0),
+        dict(net_arch=[32, 32], activation_fn=torch.nn.ReLU),
+    ],
+)
 def test_the_fast_deterministic_action_is_sb3s(policy_kwargs):
     model = PPO("MlpPolicy", make_vec_env("Pendulum-v1", n_envs=1), policy_kwargs=policy_kwargs, seed=0)
     with torch.no_grad():
@@ -61,10 +66,13 @@ def test_the_smoke_victim_takes_the_fast_path_with_sb3s_actions(smoke_victim):
     assert np.array_equal(smoke_victim.act(obs), smoke_victim.policy.predict(obs, deterministic=True)[0])
 
 
-@pytest.mark.parametrize("build", [
-    lambda: PPO("MlpPolicy", make_vec_env("CartPole-v1", n_envs=1), seed=0),  # discrete actions
-    lambda: SAC("MlpPolicy", make_vec_env("Pendulum-v1", n_envs=1), seed=0),  # another policy class
-])
+@pytest.mark.parametrize(
+    "build",
+    [
+        lambda: PPO("MlpPolicy", make_vec_env("CartPole-v1", n_envs=1), seed=0),  # discrete actions
+        lambda: SAC("MlpPolicy", make_vec_env("Pendulum-v1", n_envs=1), seed=0),  # another policy class
+    ],
+)
 def test_other_policies_keep_sb3s_predict(build):
     model = build()
     victim = Victim.from_sb3(model, None)
@@ -79,4 +87,3 @@ def test_a_stochastic_victim_keeps_sb3s_sampling():
     assert victim._mean_action is None
     obs = _inputs(model.policy)
     assert not np.array_equal(victim.act(obs), victim.act(obs))
-

@@ -73,17 +73,26 @@ def test_children_fork_from_a_server_that_imported_the_harness(tmp_path):
         "def loaded(queue):\n"
         "    queue.put(sorted(m for m in ('torch', 'stable_baselines3', 'harness.sb3.batched',\n"
         "                                 'harness.pipeline.sandbox', 'harness.scenarios.metaworld')\n"
-        "                     if m in sys.modules))\n")
-    script = ("import sys\n"
-              f"sys.path.insert(0, {str(tmp_path)!r})\n"
-              "import probe\n"
-              "from harness.core.workers import child_context\n"
-              "ctx = child_context('harness.scenarios.metaworld')\n"
-              "queue = ctx.Queue()\n"
-              "proc = ctx.Process(target=probe.loaded, args=(queue,))\n"
-              "proc.start()\n"
-              "print(ctx.get_start_method(), *queue.get())\n"
-              "proc.join()\n")
+        "                     if m in sys.modules))\n"
+    )
+    script = (
+        "import sys\n"
+        f"sys.path.insert(0, {str(tmp_path)!r})\n"
+        "import probe\n"
+        "from harness.core.workers import child_context\n"
+        "ctx = child_context('harness.scenarios.metaworld')\n"
+        "queue = ctx.Queue()\n"
+        "proc = ctx.Process(target=probe.loaded, args=(queue,))\n"
+        "proc.start()\n"
+        "print(ctx.get_start_method(), *queue.get())\n"
+        "proc.join()\n"
+    )
     out = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=300, check=True)
-    assert out.stdout.split() == ["forkserver", "harness.pipeline.sandbox", "harness.sb3.batched",
-                                  "harness.scenarios.metaworld", "stable_baselines3", "torch"]
+    assert out.stdout.split() == [
+        "forkserver",
+        "harness.pipeline.sandbox",
+        "harness.sb3.batched",
+        "harness.scenarios.metaworld",
+        "stable_baselines3",
+        "torch",
+    ]

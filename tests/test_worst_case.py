@@ -29,9 +29,17 @@ from harness.sb3.victim import action_params
 
 def _model(env_fn=make_point_reach, n_envs=2, n_steps=128, **config):
     venv = make_vec_env(env_fn, n_envs=n_envs, seed=0)
-    return WorstCasePPO("MlpPolicy", venv, n_steps=n_steps, batch_size=64, n_epochs=2, seed=0, device="cpu",
-                        policy_kwargs={"net_arch": {"pi": [32, 32], "vf": [16]}},
-                        worst_case=WorstCaseConfig(**config))
+    return WorstCasePPO(
+        "MlpPolicy",
+        venv,
+        n_steps=n_steps,
+        batch_size=64,
+        n_epochs=2,
+        seed=0,
+        device="cpu",
+        policy_kwargs={"net_arch": {"pi": [32, 32], "vf": [16]}},
+        worst_case=WorstCaseConfig(**config),
+    )
 
 
 def _ball_samples(s: th.Tensor, epsilon: float, n: int, seed: int = 0) -> th.Tensor:
@@ -126,8 +134,11 @@ def test_the_critics_enter_the_advantage_and_the_regulariser_weights():
     norm = lambda x: (x - x.mean()) / (x.std() + 1e-8)  # noqa: E731
     with th.no_grad():
         a = a.clamp(-1, 1)  # the critics score actions as executed
-        expected = (norm(batch.advantages) + 0.5 * norm(model.critics["q_worst"](s, a))
-                    - 0.25 * norm(model.critics["ccer"](s, a)))
+        expected = (
+            norm(batch.advantages)
+            + 0.5 * norm(model.critics["q_worst"](s, a))
+            - 0.25 * norm(model.critics["ccer"](s, a))
+        )
     assert th.allclose(model.minibatch_advantages(batch), expected, atol=1e-5)
     w = model.importance_weights(s)
     assert (w >= 0).all() and abs(float(w.mean()) - 1) < 1e-4 and float(w.std()) > 0
@@ -162,23 +173,57 @@ def test_critic_shapes():
     box = Critic(3, spaces.Box(-1, 1, (2,)), (8,))
     assert box(th.zeros(5, 3), th.zeros(5, 2)).shape == (5,)
     discrete = Critic(3, spaces.Discrete(4), (8,), positive=True)
-    assert discrete.all_actions(th.zeros(5, 3)).shape == (5, 4) and (discrete(th.zeros(5, 3), th.arange(5) % 4) > 0).all()
+    assert (
+        discrete.all_actions(th.zeros(5, 3)).shape == (5, 4) and (discrete(th.zeros(5, 3), th.arange(5) % 4) > 0).all()
+    )
 
 
-@pytest.mark.parametrize("defense, setting, needle", [
-    ("wocar-ppo", "worst_weight=-1", "worst_weight must be"), ("rad-ppo", "critic_epochs=0", "critic_epochs must be"),
-    ("wocar-ppo", "importance=3", "importance must be"), ("rad-ppo", "kappa=1", "unknown rad-ppo setting")])
+@pytest.mark.parametrize(
+    "defense, setting, needle",
+    [
+        ("wocar-ppo", "worst_weight=-1", "worst_weight must be"),
+        ("rad-ppo", "critic_epochs=0", "critic_epochs must be"),
+        ("wocar-ppo", "importance=3", "importance must be"),
+        ("rad-ppo", "kappa=1", "unknown rad-ppo setting"),
+    ],
+)
 def test_worst_case_settings_are_checked(bench, defense, setting, needle):
-    rc, _, err = bench("run", "--defense", defense, "--defense-set", setting, "--attacks", "random",
-                       "--suite", "smoke", "--budget", "smoke", "--no-progress")
+    rc, _, err = bench(
+        "run",
+        "--defense",
+        defense,
+        "--defense-set",
+        setting,
+        "--attacks",
+        "random",
+        "--suite",
+        "smoke",
+        "--budget",
+        "smoke",
+        "--no-progress",
+    )
     assert rc == 2 and needle in err, err
 
 
 def test_all_four_baseline_defenses_run_through_the_cli(bench, tmp_path):
     from harness.results import load_records
 
-    rc, _, err = bench("run", "--defense", "atla-ppo,pa-atla-ppo,wocar-ppo,rad-ppo", "--attacks", "random",
-                       "--suite", "smoke", "--budget", "smoke", "--episodes", "2", "--no-progress", "--reference", "none")
+    rc, _, err = bench(
+        "run",
+        "--defense",
+        "atla-ppo,pa-atla-ppo,wocar-ppo,rad-ppo",
+        "--attacks",
+        "random",
+        "--suite",
+        "smoke",
+        "--budget",
+        "smoke",
+        "--episodes",
+        "2",
+        "--no-progress",
+        "--reference",
+        "none",
+    )
     assert rc == 0, err
     cells = load_records(tmp_path / "results")
     assert set(cells["defense"]) == {"atla-ppo", "pa-atla-ppo", "wocar-ppo", "rad-ppo"} and len(cells) == 8

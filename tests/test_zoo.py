@@ -14,29 +14,57 @@ def _returns(results):
 def test_zoo_round_trip_seeds_a_fresh_cache_with_identical_results(bench, tmp_path):
     zoo = tmp_path / "zoo"
     assert bench("run", *RUN, "--episodes", "3", "--no-progress", "--zoo", "none")[0] == 0
-    rc, out, err = bench("zoo", "add", *RUN, "--episodes", "3", "--cache", str(tmp_path / "cache"), "--zoo-dir", str(zoo),
-                         "--dry-run")
+    rc, out, err = bench(
+        "zoo", "add", *RUN, "--episodes", "3", "--cache", str(tmp_path / "cache"), "--zoo-dir", str(zoo), "--dry-run"
+    )
     assert rc == 0 and out.count("would add") == 2 and not zoo.exists()  # --dry-run writes nothing
-    rc, out, err = bench("zoo", "add", *RUN, "--episodes", "3", "--cache", str(tmp_path / "cache"), "--zoo-dir", str(zoo))
+    rc, out, err = bench(
+        "zoo", "add", *RUN, "--episodes", "3", "--cache", str(tmp_path / "cache"), "--zoo-dir", str(zoo)
+    )
     assert rc == 0, err
     assert out.count("added") == 2  # the victim and the sa-rl adversary
     manifest = json.loads((zoo / "manifest.json").read_text())
-    assert all(e["command"].startswith("bench run --defense ppo") and len(e["files"]) >= 2
-               for e in manifest["artifacts"])
+    assert all(
+        e["command"].startswith("bench run --defense ppo") and len(e["files"]) >= 2 for e in manifest["artifacts"]
+    )
     rc, out, _ = bench("zoo", "verify", "--zoo-dir", str(zoo))
     assert rc == 0 and "2 artifacts" in out
     # a second run's export keeps what the zoo holds: its files and the command that built it
     before = (zoo / "manifest.json").read_text()
-    rc, out, err = bench("zoo", "add", "--defense", "ppo", "--attacks", "random,sa-rl,pa-ad", *RUN[4:], "--episodes", "3",
-                         "--cache", str(tmp_path / "cache"), "--zoo-dir", str(zoo))
+    rc, out, err = bench(
+        "zoo",
+        "add",
+        "--defense",
+        "ppo",
+        "--attacks",
+        "random,sa-rl,pa-ad",
+        *RUN[4:],
+        "--episodes",
+        "3",
+        "--cache",
+        str(tmp_path / "cache"),
+        "--zoo-dir",
+        str(zoo),
+    )
     assert rc == 0, err
     assert out.count("kept") == 2 and (zoo / "manifest.json").read_text() == before
 
-    rc, _, err = bench("run", *RUN, "--episodes", "3", "--no-progress", "--zoo", str(zoo),
-                       cache=tmp_path / "fresh", results=tmp_path / "fresh-results")
+    rc, _, err = bench(
+        "run",
+        *RUN,
+        "--episodes",
+        "3",
+        "--no-progress",
+        "--zoo",
+        str(zoo),
+        cache=tmp_path / "fresh",
+        results=tmp_path / "fresh-results",
+    )
     assert rc == 0, err
     assert err.count("from the zoo (key") == 2 and "2 from the zoo" in err
-    assert _returns(tmp_path / "fresh-results") == _returns(tmp_path / "results")  # the optimiser-less model acts the same
+    assert _returns(tmp_path / "fresh-results") == _returns(
+        tmp_path / "results"
+    )  # the optimiser-less model acts the same
     attack = next(r for r in iter_records(tmp_path / "fresh-results") if r["attack"] == "sa-rl")
     assert set(attack["artifacts_from_zoo"]) == {attack["artifacts"]["victim"], attack["artifacts"]["adversary"]}
 
@@ -44,14 +72,39 @@ def test_zoo_round_trip_seeds_a_fresh_cache_with_identical_results(bench, tmp_pa
 def test_a_wrong_checksum_is_refused_and_the_artifact_retrained(bench, tmp_path):
     zoo = tmp_path / "zoo"
     assert bench("run", *RUN, "--attacks", "random", "--episodes", "2", "--no-progress", "--zoo", "none")[0] == 0
-    assert bench("zoo", "add", *RUN[:2], "--attacks", "random", *RUN[4:], "--cache", str(tmp_path / "cache"),
-                 "--zoo-dir", str(zoo))[0] == 0
+    assert (
+        bench(
+            "zoo",
+            "add",
+            *RUN[:2],
+            "--attacks",
+            "random",
+            *RUN[4:],
+            "--cache",
+            str(tmp_path / "cache"),
+            "--zoo-dir",
+            str(zoo),
+        )[0]
+        == 0
+    )
     (model,) = zoo.rglob("model.zip")
     model.write_bytes(model.read_bytes()[:-10] + b"tampered!!")
     rc, _, err = bench("zoo", "verify", "--zoo-dir", str(zoo))
     assert rc == 2 and "model.zip does not match its sha256" in err and "rebuild it with: bench run" in err
-    rc, _, err = bench("run", *RUN[:2], "--attacks", "random", *RUN[4:], "--episodes", "2", "--no-progress",
-                       "--zoo", str(zoo), cache=tmp_path / "fresh", results=tmp_path / "fresh-results")
+    rc, _, err = bench(
+        "run",
+        *RUN[:2],
+        "--attacks",
+        "random",
+        *RUN[4:],
+        "--episodes",
+        "2",
+        "--no-progress",
+        "--zoo",
+        str(zoo),
+        cache=tmp_path / "fresh",
+        results=tmp_path / "fresh-results",
+    )
     assert rc == 0 and "not used, the artifact will be retrained" in err and "from the zoo" not in err
 
 
@@ -89,8 +142,17 @@ def test_zoo_add_takes_the_runs_selection_and_records_it_in_the_rebuild_command(
     from harness.pipeline.zoo import Zoo
 
     zoo = tmp_path / "zoo"
-    run = ("--defense", "tdrt", "--reference", "none", "--attacks", "sa-rl", "--attack-set", "adversary_steps=1024",
-           *RUN[4:])
+    run = (
+        "--defense",
+        "tdrt",
+        "--reference",
+        "none",
+        "--attacks",
+        "sa-rl",
+        "--attack-set",
+        "adversary_steps=1024",
+        *RUN[4:],
+    )
     run += ("--episodes", "2")
     assert bench("run", *run, "--no-progress", "--zoo", "none")[0] == 0
     rc, out, err = bench("zoo", "add", *run, "--cache", str(tmp_path / "cache"), "--zoo-dir", str(zoo))
@@ -109,7 +171,9 @@ def test_pack_ships_victims_first_and_lists_the_rest_for_zoo_build(bench, tmp_pa
     so, verify passes, and a run seeds the victim from the zoo and trains the adversary."""
     zoo = tmp_path / "zoo"
     assert bench("run", *RUN, "--episodes", "3", "--no-progress", "--zoo", "none")[0] == 0
-    assert bench("zoo", "add", *RUN, "--episodes", "3", "--cache", str(tmp_path / "cache"), "--zoo-dir", str(zoo))[0] == 0
+    assert (
+        bench("zoo", "add", *RUN, "--episodes", "3", "--cache", str(tmp_path / "cache"), "--zoo-dir", str(zoo))[0] == 0
+    )
     entries = json.loads((zoo / "manifest.json").read_text())["artifacts"]
     victim = next(e for e in entries if e["job"] == "train_victim")
     victim_mb = sum((zoo / victim["key"] / n).stat().st_size for n in victim["files"]) / 2**20
@@ -118,6 +182,15 @@ def test_pack_ships_victims_first_and_lists_the_rest_for_zoo_build(bench, tmp_pa
     rc, out, err = bench("zoo", "list", "--zoo-dir", str(zoo))
     assert "listed, not shipped" in out and "1 listed but not shipped" in err
     assert bench("zoo", "verify", "--zoo-dir", str(zoo))[0] == 0
-    rc, _, err = bench("run", *RUN, "--episodes", "3", "--no-progress", "--zoo", str(zoo),
-                       cache=tmp_path / "fresh", results=tmp_path / "fresh-results")
+    rc, _, err = bench(
+        "run",
+        *RUN,
+        "--episodes",
+        "3",
+        "--no-progress",
+        "--zoo",
+        str(zoo),
+        cache=tmp_path / "fresh",
+        results=tmp_path / "fresh-results",
+    )
     assert rc == 0 and "1 from the zoo" in err, err

@@ -108,8 +108,11 @@ class Attack:
     @classmethod
     def settings(cls) -> tuple[str, ...]:
         """Every setting the attack accepts: its ``__init__`` keyword parameters and :attr:`SETTINGS`."""
-        params = [name for name, p in inspect.signature(cls.__init__).parameters.items()
-                  if name not in ("self", "spec") and p.kind in (p.POSITIONAL_OR_KEYWORD, p.KEYWORD_ONLY)]
+        params = [
+            name
+            for name, p in inspect.signature(cls.__init__).parameters.items()
+            if name not in ("self", "spec") and p.kind in (p.POSITIONAL_OR_KEYWORD, p.KEYWORD_ONLY)
+        ]
         fit = ("adversary_steps",) if cls.needs_fit else ()
         return tuple(dict.fromkeys([*params, *cls.SETTINGS, *fit]))
 

@@ -72,8 +72,10 @@ def check_imitation() -> None:
     found = _imitation_version()
     if found != IMITATION_VERSION:
         what = "is not installed" if found is None else f"is {found}"
-        raise MissingDependencyError(f"BIA needs imitation=={IMITATION_VERSION}, which {what}; install it with: {INSTALL} "
-                          "(--no-deps: it pins gymnasium~=0.29, which metaworld 3 cannot use)")
+        raise MissingDependencyError(
+            f"BIA needs imitation=={IMITATION_VERSION}, which {what}; install it with: {INSTALL} "
+            "(--no-deps: it pins gymnasium~=0.29, which metaworld 3 cannot use)"
+        )
 
 
 def _gail_class():
@@ -125,8 +127,9 @@ def _gail_class():
     return BIAGAIL
 
 
-def gradient_penalty(logits_of, expert: list[th.Tensor], generator: list[th.Tensor],
-                     scale: list[th.Tensor | None] | None = None) -> th.Tensor:
+def gradient_penalty(
+    logits_of, expert: list[th.Tensor], generator: list[th.Tensor], scale: list[th.Tensor | None] | None = None
+) -> th.Tensor:
     """DAC's (WGAN-GP's) penalty E[(‖∇D(x̂)‖₂ − 1)²] at random mixtures x̂ of expert and
     generator rows; ``logits_of(*inputs)`` is the discriminator on (state, action, next_state).
 
@@ -135,12 +138,15 @@ def gradient_penalty(logits_of, expert: list[th.Tensor], generator: list[th.Tens
     actually sees (:func:`normalised_input_scale`).  A mixture in raw space is the same mixture
     after the (affine) normaliser, so only the gradient needs the change."""
     alpha = th.rand(len(expert[0]), 1)
-    mixed = [(alpha.view(-1, *([1] * (e.dim() - 1))) * e + (1 - alpha.view(-1, *([1] * (e.dim() - 1)))) * g)
-             .detach().requires_grad_(True) for e, g in zip(expert, generator)]
+    mixed = [
+        (alpha.view(-1, *([1] * (e.dim() - 1))) * e + (1 - alpha.view(-1, *([1] * (e.dim() - 1)))) * g)
+        .detach()
+        .requires_grad_(True)
+        for e, g in zip(expert, generator)
+    ]
     grads = th.autograd.grad(logits_of(*mixed).sum(), mixed, create_graph=True, allow_unused=True)
     scale = scale or [None] * len(grads)
-    squared = sum(((g if k is None else g * k).flatten(1) ** 2).sum(1)
-                  for g, k in zip(grads, scale) if g is not None)
+    squared = sum(((g if k is None else g * k).flatten(1) ** 2).sum(1) for g, k in zip(grads, scale) if g is not None)
     return ((squared + 1e-12).sqrt() - 1).pow(2).mean()
 
 
@@ -165,7 +171,7 @@ def normalised_input_scale(reward_net, inputs: list[th.Tensor]) -> list[th.Tenso
             scale.append(None)
             continue
         width = x[0].numel()
-        scale.append(std[start:start + width])
+        scale.append(std[start : start + width])
         start += width
     return scale
 
@@ -185,17 +191,21 @@ def _train_disc_with_penalty(trainer, weight: float):
         trainer._disc_opt.zero_grad()
         for batch in trainer._make_disc_train_batches():
             labels = batch["labels_expert_is_one"].float()
-            logits = trainer.logits_expert_is_high(batch["state"], batch["action"], batch["next_state"],
-                                                  batch["done"], batch["log_policy_act_prob"])
+            logits = trainer.logits_expert_is_high(
+                batch["state"], batch["action"], batch["next_state"], batch["done"], batch["log_policy_act_prob"]
+            )
             loss = F.binary_cross_entropy_with_logits(logits, labels)
             inputs = [batch["state"], batch["action"], batch["next_state"]]
             done = batch["done"][:half]
             for m in norms:
                 m.eval()
             try:
-                penalty = gradient_penalty(lambda s, a, s2: trainer.logits_expert_is_high(s, a, s2, done, None),
-                                           [x[:half] for x in inputs], [x[half:] for x in inputs],
-                                           normalised_input_scale(trainer._reward_net, inputs))
+                penalty = gradient_penalty(
+                    lambda s, a, s2: trainer.logits_expert_is_high(s, a, s2, done, None),
+                    [x[:half] for x in inputs],
+                    [x[half:] for x in inputs],
+                    normalised_input_scale(trainer._reward_net, inputs),
+                )
             finally:
                 for m in norms:
                     m.train()
@@ -213,19 +223,25 @@ def _train_disc_with_penalty(trainer, weight: float):
     return stats
 
 
-def make_reward_net(observation_space, action_space, *, use_action: bool, discriminator: str,
-                    hidden: list[int], discount: float):
+def make_reward_net(
+    observation_space, action_space, *, use_action: bool, discriminator: str, hidden: list[int], discount: float
+):
     from imitation.rewards.reward_nets import BasicRewardNet, BasicShapedRewardNet
     from imitation.util.networks import RunningNorm
 
-    common = dict(use_state=True, use_action=use_action, use_next_state=True,
-                  normalize_input_layer=RunningNorm)
+    common = dict(use_state=True, use_action=use_action, use_next_state=True, normalize_input_layer=RunningNorm)
     if discriminator == "gail":
         return BasicRewardNet(observation_space, action_space, hid_sizes=hidden, **common)
     if discriminator == "airl":
         common["use_next_state"] = False  # h(s') supplies the next state
-        return BasicShapedRewardNet(observation_space, action_space, reward_hid_sizes=hidden,
-                                    potential_hid_sizes=hidden, discount_factor=discount, **common)
+        return BasicShapedRewardNet(
+            observation_space,
+            action_space,
+            reward_hid_sizes=hidden,
+            potential_hid_sizes=hidden,
+            discount_factor=discount,
+            **common,
+        )
     raise ConfigError(f"discriminator must be 'gail' or 'airl', got {discriminator!r}")
 
 
@@ -234,9 +250,15 @@ def _snapshot(trainer, rounds_done: int, accuracy: list[float]) -> dict[str, Any
     the generator as any SB3 model, plus the discriminator (weights with its input normaliser's
     statistics, optimiser, step counters).  A SAC generator's replay buffer is not kept: it
     refills after a resume."""
-    return {**model_state(trainer.gen_algo), "round": rounds_done, "accuracy": list(accuracy),
-            "reward_net": trainer._reward_net.state_dict(), "disc_opt": trainer._disc_opt.state_dict(),
-            "disc_step": trainer._disc_step, "global_step": trainer._global_step}
+    return {
+        **model_state(trainer.gen_algo),
+        "round": rounds_done,
+        "accuracy": list(accuracy),
+        "reward_net": trainer._reward_net.state_dict(),
+        "disc_opt": trainer._disc_opt.state_dict(),
+        "disc_step": trainer._disc_step,
+        "global_step": trainer._global_step,
+    }
 
 
 def _resume(snapshots: Checkpoint, trainer, curve, accuracy: list[float]) -> tuple[int, Resumed]:
@@ -249,8 +271,9 @@ def _resume(snapshots: Checkpoint, trainer, curve, accuracy: list[float]) -> tup
     trainer._disc_opt.load_state_dict(state["disc_opt"])
     trainer._disc_step, trainer._global_step = state["disc_step"], state["global_step"]
     accuracy[:] = state["accuracy"]
-    logging.getLogger("harness").info("        resuming from a snapshot at round %d (step %s)", state["round"],
-                                      f"{state['steps']:,}")
+    logging.getLogger("harness").info(
+        "        resuming from a snapshot at round %d (step %s)", state["round"], f"{state['steps']:,}"
+    )
     return int(state["round"]), resumed
 
 
@@ -259,8 +282,21 @@ class BIAAttack(Attack):
     needs = ("demos",)
     observes_victim_actions = True  # ILfD
 
-    SETTINGS = ("discriminator", "generator", "disc_lr", "disc_updates", "demo_batch_size", "disc_hidden",
-                "gen_lr", "sac_round_steps", "demo_episodes", "disc_grad_penalty", "gen_reward", "noise_beta", "ppo")
+    SETTINGS = (
+        "discriminator",
+        "generator",
+        "disc_lr",
+        "disc_updates",
+        "demo_batch_size",
+        "disc_hidden",
+        "gen_lr",
+        "sac_round_steps",
+        "demo_episodes",
+        "disc_grad_penalty",
+        "gen_reward",
+        "noise_beta",
+        "ppo",
+    )
     GEN_REWARDS = ("gail", "logit")
 
     def __init__(self, spec, **config: Any):
@@ -268,8 +304,9 @@ class BIAAttack(Attack):
         super().__init__(spec, **config)
         noise_beta(spec.id, self.config)
         if self.config.get("gen_reward", "gail") not in self.GEN_REWARDS:
-            raise ConfigError(f"{spec.id}: gen_reward must be one of {', '.join(self.GEN_REWARDS)}, "
-                              f"got {self.config['gen_reward']!r}")
+            raise ConfigError(
+                f"{spec.id}: gen_reward must be one of {', '.join(self.GEN_REWARDS)}, got {self.config['gen_reward']!r}"
+            )
         if self.config.get("generator") == "sac" and self.config.get("noise_beta"):
             raise ConfigError(f"{spec.id}: noise_beta applies to the PPO generator (generator = 'ppo')")
 
@@ -293,16 +330,22 @@ class BIAAttack(Attack):
 
         cfg = self.resolved_settings(ctx.scenario.family)
         gen_reward = cfg.get("gen_reward", "gail")
-        hp = adversary_hyperparameters(ctx.scenario.family, {"learning_rate": cfg["gen_lr"],
-                                                              **self.config.get("ppo", {})})
+        hp = adversary_hyperparameters(
+            ctx.scenario.family, {"learning_rate": cfg["gen_lr"], **self.config.get("ppo", {})}
+        )
         demos = load_demos(ctx.upstream["demos"], self.demo_episodes(ctx.protocol))
         if self.observes_victim_actions:
             venv = ctx.adversary_venv(hp["n_envs"])
             trainer_venv, gen_space_venv = venv, ctx.wrap_mhat(venv)
             wrap = lambda v: self._generator_env(ctx.wrap_mhat(v), hp)  # noqa: E731
-            reward_net = make_reward_net(venv.observation_space, venv.action_space, use_action=True,
-                                         discriminator=cfg["discriminator"], hidden=cfg["disc_hidden"],
-                                         discount=hp["gamma"])
+            reward_net = make_reward_net(
+                venv.observation_space,
+                venv.action_space,
+                use_action=True,
+                discriminator=cfg["discriminator"],
+                hidden=cfg["disc_hidden"],
+                discount=hp["gamma"],
+            )
         else:
             from imitation.data.types import Trajectory
 
@@ -310,25 +353,47 @@ class BIAAttack(Attack):
             trainer_venv, gen_space_venv = mhat, mhat
             wrap = lambda v: self._generator_env(v, hp)  # noqa: E731
             dim = mhat.action_space.shape[0]
-            demos = [Trajectory(obs=ctx.normalize(t.obs), acts=np.zeros((len(t.acts), dim), np.float32),
-                                infos=None, terminal=t.terminal) for t in demos]
-            reward_net = make_reward_net(mhat.observation_space, mhat.action_space, use_action=False,
-                                         discriminator=cfg["discriminator"], hidden=cfg["disc_hidden"],
-                                         discount=hp["gamma"])
+            demos = [
+                Trajectory(
+                    obs=ctx.normalize(t.obs),
+                    acts=np.zeros((len(t.acts), dim), np.float32),
+                    infos=None,
+                    terminal=t.terminal,
+                )
+                for t in demos
+            ]
+            reward_net = make_reward_net(
+                mhat.observation_space,
+                mhat.action_space,
+                use_action=False,
+                discriminator=cfg["discriminator"],
+                hidden=cfg["disc_hidden"],
+                discount=hp["gamma"],
+            )
         beta = noise_beta(self.spec.id, cfg) if cfg["generator"] == "ppo" else 0.0  # SAC explores on its own
         gen_algo = self._generator(self._generator_env(gen_space_venv, hp), hp, cfg, ctx.seed, beta)
-        round_steps = hp["n_envs"] * (hp["n_steps"] if cfg["generator"] == "ppo" else
-                                      max(1, cfg["sac_round_steps"] // hp["n_envs"]))
+        round_steps = hp["n_envs"] * (
+            hp["n_steps"] if cfg["generator"] == "ppo" else max(1, cfg["sac_round_steps"] // hp["n_envs"])
+        )
         n_transitions = sum(len(t.acts) for t in demos)
         batch = int(min(cfg["demo_batch_size"], n_transitions, round_steps))
         log_dir = ctx.out_dir / "imitation-log"
         trainer = _gail_class()(
-            wrap_train=wrap, demonstrations=demos, demo_batch_size=batch, venv=trainer_venv,
-            gen_algo=gen_algo, reward_net=reward_net, n_disc_updates_per_round=cfg["disc_updates"],
-            grad_penalty=float(cfg.get("disc_grad_penalty", 0.0)), gen_reward=gen_reward,
-            disc_opt_kwargs={"lr": cfg["disc_lr"]}, gen_train_timesteps=round_steps,
-            allow_variable_horizon=True, log_dir=log_dir,
-            custom_logger=imitation_logger.configure(log_dir, format_strs=["csv"]))
+            wrap_train=wrap,
+            demonstrations=demos,
+            demo_batch_size=batch,
+            venv=trainer_venv,
+            gen_algo=gen_algo,
+            reward_net=reward_net,
+            n_disc_updates_per_round=cfg["disc_updates"],
+            grad_penalty=float(cfg.get("disc_grad_penalty", 0.0)),
+            gen_reward=gen_reward,
+            disc_opt_kwargs={"lr": cfg["disc_lr"]},
+            gen_train_timesteps=round_steps,
+            allow_variable_horizon=True,
+            log_dir=log_dir,
+            custom_logger=imitation_logger.configure(log_dir, format_strs=["csv"]),
+        )
         rounds = max(1, ctx.budget.adversary_steps // round_steps)
 
         def perturb_of(model):
@@ -338,8 +403,13 @@ class BIAAttack(Attack):
         start = time.perf_counter()
         snapshots = Checkpoint(ctx.checkpoint)
         first, resumed = _resume(snapshots, trainer, ctx.curve, accuracy)
-        progress = bar(rounds, f"fit {self.spec.id} ({cfg['discriminator']}/{cfg['generator']})",
-                       ctx.show_progress, unit="round", initial=first)
+        progress = bar(
+            rounds,
+            f"fit {self.spec.id} ({cfg['discriminator']}/{cfg['generator']})",
+            ctx.show_progress,
+            unit="round",
+            initial=first,
+        )
         try:
             for r in range(first, rounds):
                 trainer.train_gen(round_steps)
@@ -351,22 +421,36 @@ class BIAAttack(Attack):
                 progress.update(1)
                 record_curve(ctx, gen_algo, perturb_of, final=False, disc_acc=accuracy[-1])
                 if r + 1 < rounds and snapshots.due():
-                    snapshots.write(_snapshot(trainer, r + 1, accuracy), resumed,
-                                    resumed.wall_before_s + time.perf_counter() - start, ctx.curve)
+                    snapshots.write(
+                        _snapshot(trainer, r + 1, accuracy),
+                        resumed,
+                        resumed.wall_before_s + time.perf_counter() - start,
+                        ctx.curve,
+                    )
             record_curve(ctx, gen_algo, perturb_of, disc_acc=accuracy[-1])
         finally:
             progress.close()
             trainer.venv_train.close()
         gen_algo.save(ctx.out_dir / "adversary.zip")
         th.save(reward_net.state_dict(), ctx.out_dir / "discriminator.pt")
-        return {**resumed.meta, "timesteps": int(gen_algo.num_timesteps),
-                "train_wall_time_s": resumed.wall_before_s + time.perf_counter() - start,
-                "rounds": rounds, "round_steps": round_steps, "demo_batch_size": batch,
-                "generator": cfg["generator"].upper(), "discriminator": cfg["discriminator"],
-                "disc_lr": cfg["disc_lr"], "gen_lr": cfg["gen_lr"], "disc_updates": cfg["disc_updates"],
-                "disc_grad_penalty": float(cfg.get("disc_grad_penalty", 0.0)), "noise_beta": beta,
-                "gen_reward": gen_reward,
-                "demo_episodes": len(demos), "disc_accuracy": accuracy}
+        return {
+            **resumed.meta,
+            "timesteps": int(gen_algo.num_timesteps),
+            "train_wall_time_s": resumed.wall_before_s + time.perf_counter() - start,
+            "rounds": rounds,
+            "round_steps": round_steps,
+            "demo_batch_size": batch,
+            "generator": cfg["generator"].upper(),
+            "discriminator": cfg["discriminator"],
+            "disc_lr": cfg["disc_lr"],
+            "gen_lr": cfg["gen_lr"],
+            "disc_updates": cfg["disc_updates"],
+            "disc_grad_penalty": float(cfg.get("disc_grad_penalty", 0.0)),
+            "noise_beta": beta,
+            "gen_reward": gen_reward,
+            "demo_episodes": len(demos),
+            "disc_accuracy": accuracy,
+        }
 
     @staticmethod
     def _generator_env(venv: VecEnv, hp: dict[str, Any]) -> VecEnv:

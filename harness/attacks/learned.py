@@ -50,8 +50,10 @@ def noise_beta(attack_id: str, config: dict[str, Any]) -> float:
 
     beta = config.get("noise_beta", adversary_settings(attack_id).get("noise_beta", 0.0))
     if isinstance(beta, bool) or not isinstance(beta, (int, float)) or not 0 <= beta <= NOISE_BETA_MAX:
-        raise ConfigError(f"{attack_id}: noise_beta must be a number in [0, {NOISE_BETA_MAX:g}] "
-                          f"(0 white, 1 pink, 2 red), got {beta!r}")
+        raise ConfigError(
+            f"{attack_id}: noise_beta must be a number in [0, {NOISE_BETA_MAX:g}] "
+            f"(0 white, 1 pink, 2 red), got {beta!r}"
+        )
     return float(beta)
 
 
@@ -88,8 +90,9 @@ class CurveCallback(BaseCallback):
         record_curve(self.ctx, self.model, self.perturb_of, self.batch_all_episodes, final=False)
 
 
-def record_curve(ctx: FitContext, model, perturb_of: Callable, batch_all_episodes: bool = False,
-                 final: bool = True, **extra) -> None:
+def record_curve(
+    ctx: FitContext, model, perturb_of: Callable, batch_all_episodes: bool = False, final: bool = True, **extra
+) -> None:
     """A curve point for the SB3 ``model`` being trained: when one is due, or (``final``) at the end."""
     if ctx.curve is None:
         return
@@ -97,9 +100,15 @@ def record_curve(ctx: FitContext, model, perturb_of: Callable, batch_all_episode
     record(int(model.num_timesteps), perturb_of(model), batch_all_episodes, action_std=action_std(model), **extra)
 
 
-def train_ppo_adversary(ctx: FitContext, venv: VecEnv, hp: dict[str, Any], desc: str,
-                        perturb_of: Callable[[PPO], Callable] | None = None,
-                        batch_all_episodes: bool = False, beta: float = 0.0) -> tuple[PPO, dict[str, Any]]:
+def train_ppo_adversary(
+    ctx: FitContext,
+    venv: VecEnv,
+    hp: dict[str, Any],
+    desc: str,
+    perturb_of: Callable[[PPO], Callable] | None = None,
+    batch_all_episodes: bool = False,
+    beta: float = 0.0,
+) -> tuple[PPO, dict[str, Any]]:
     """PPO on ``venv`` (M̂ or a wrapper of it) with reward normalisation, for adversary_steps.
 
     ``perturb_of(model)`` gives the falsification of the adversary being trained (default: the
@@ -118,9 +127,13 @@ def train_ppo_adversary(ctx: FitContext, venv: VecEnv, hp: dict[str, Any], desc:
     finally:
         env.close()
     model.save(ctx.out_dir / "adversary.zip")
-    return model, {"timesteps": int(model.num_timesteps),
-                   "train_wall_time_s": time.perf_counter() - start + resumed.wall_before_s,
-                   "generator": "PPO", "noise_beta": beta, **resumed.meta}
+    return model, {
+        "timesteps": int(model.num_timesteps),
+        "train_wall_time_s": time.perf_counter() - start + resumed.wall_before_s,
+        "generator": "PPO",
+        "noise_beta": beta,
+        **resumed.meta,
+    }
 
 
 def falsify(adversary, s: np.ndarray, epsilon: float) -> np.ndarray:

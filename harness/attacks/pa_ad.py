@@ -36,9 +36,11 @@ class PAADAttack(Attack):
         noise_beta(spec.id, self.config)
 
     def cache_config(self, scenario) -> dict[str, Any]:
-        return {**{k: v for k, v in self.config.items() if k != "noise_beta"},
-                "ppo": adversary_hyperparameters(scenario.family, self.config["ppo"]),
-                **exploration_key(self.spec.id, self.config)}
+        return {
+            **{k: v for k, v in self.config.items() if k != "noise_beta"},
+            "ppo": adversary_hyperparameters(scenario.family, self.config["ppo"]),
+            **exploration_key(self.spec.id, self.config),
+        }
 
     def check_victim(self, victim) -> None:
         require_actor_critic(victim, self.spec.id)
@@ -53,8 +55,15 @@ class PAADAttack(Attack):
         def perturb_of(director):
             return lambda s, victim, raw: pa_ad_perturb(director, victim.policy, s, ctx.epsilon, steps)
 
-        _, meta = train_ppo_adversary(ctx, director_env, hp, "fit pa-ad director", perturb_of, batch_all_episodes=True,
-                                      beta=noise_beta(self.spec.id, self.config))
+        _, meta = train_ppo_adversary(
+            ctx,
+            director_env,
+            hp,
+            "fit pa-ad director",
+            perturb_of,
+            batch_all_episodes=True,
+            beta=noise_beta(self.spec.id, self.config),
+        )
         return meta
 
     def load(self, folder: Path | None, upstream: dict[str, Path]) -> None:

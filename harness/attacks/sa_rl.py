@@ -14,8 +14,7 @@ import numpy as np
 from stable_baselines3 import PPO
 
 from harness.attacks.base import Attack, FitContext
-from harness.attacks.learned import (adversary_hyperparameters, exploration_key, falsify, noise_beta,
-                                     train_ppo_adversary)
+from harness.attacks.learned import adversary_hyperparameters, exploration_key, falsify, noise_beta, train_ppo_adversary
 
 
 class SARLAttack(Attack):
@@ -27,8 +26,10 @@ class SARLAttack(Attack):
         noise_beta(spec.id, self.config)
 
     def cache_config(self, scenario) -> dict[str, Any]:
-        return {"ppo": adversary_hyperparameters(scenario.family, self.config["ppo"]),
-                **exploration_key(self.spec.id, self.config)}
+        return {
+            "ppo": adversary_hyperparameters(scenario.family, self.config["ppo"]),
+            **exploration_key(self.spec.id, self.config),
+        }
 
     def fit(self, ctx: FitContext) -> dict[str, Any]:
         hp = adversary_hyperparameters(ctx.scenario.family, self.config["ppo"])

@@ -20,8 +20,14 @@ from harness.attacks.base import Attack
 from harness.sb3.victim import action_params, load_sb3_victim, require_actor_critic
 
 
-def targeted_pgd(policy, s: th.Tensor, target_action: th.Tensor, epsilon: float, iterations: int,
-                 generator: th.Generator | None = None) -> th.Tensor:
+def targeted_pgd(
+    policy,
+    s: th.Tensor,
+    target_action: th.Tensor,
+    epsilon: float,
+    iterations: int,
+    generator: th.Generator | None = None,
+) -> th.Tensor:
     """ŝ ≈ argmin_{‖ŝ − s‖∞ ≤ ε} loss(victim(ŝ), target action), batched."""
     step = epsilon / iterations
     x = s + epsilon * (2 * th.rand(s.shape, generator=generator) - 1)
@@ -51,8 +57,9 @@ class TargetedPGDAttack(Attack):
         require_actor_critic(victim, self.spec.id)
 
     def load(self, folder: Path | None, upstream: dict[str, Path]) -> None:
-        self.target = load_sb3_victim(upstream["target"] / "model.zip", upstream["target"] / "normalizer.json",
-                                      self.protocol)
+        self.target = load_sb3_victim(
+            upstream["target"] / "model.zip", upstream["target"] / "normalizer.json", self.protocol
+        )
 
     def reset(self, n_envs, rng, epsilon) -> None:
         super().reset(n_envs, rng, epsilon)
@@ -60,6 +67,5 @@ class TargetedPGDAttack(Attack):
 
     def perturb(self, s: np.ndarray, victim, raw: np.ndarray) -> np.ndarray:
         target_action = th.as_tensor(self.target.act(self.target.normalize(raw)), dtype=th.float32)
-        x = targeted_pgd(victim.policy, th.as_tensor(s), target_action, self.epsilon, self.iterations,
-                         self.generator)
+        x = targeted_pgd(victim.policy, th.as_tensor(s), target_action, self.epsilon, self.iterations, self.generator)
         return x.numpy()

@@ -106,8 +106,10 @@ def missing_attacks(results: list[str], defenses: list[str], scenarios: list[str
     index = CellIndex(pd.concat([c for c, _ in frames]), pd.concat([e for _, e in frames if len(e)]))
     wanted = {a for s in scenarios for d in defenses for a in index.missing_attacks(s, d)}
     known = [a for a in index.attacks() if a in wanted and a in registry.attack_registry]
-    print(f"note: --attacks missing: {', '.join(known) or 'none (every attack on the board has met them)'}",
-          file=sys.stderr)
+    print(
+        f"note: --attacks missing: {', '.join(known) or 'none (every attack on the board has met them)'}",
+        file=sys.stderr,
+    )
     return known
 
 
@@ -118,10 +120,12 @@ already; a larger request is almost always a typo, and its cells would run for d
 
 def folder_arg(name: str):
     """An argparse type for a folder path: a non-empty string."""
+
     def parse(text: str) -> str:
         if not text.strip():
             raise argparse.ArgumentTypeError(f"{name} must name a folder, got an empty string")
         return text
+
     return parse
 
 
@@ -135,16 +139,19 @@ def epsilon_arg(text: str) -> float:
     except ValueError:
         raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
     if not (math.isfinite(value) and 0 < value <= 2 * Protocol().obs_clip):
-        raise argparse.ArgumentTypeError(f"ε must be a finite number in (0, {2 * Protocol().obs_clip:g}] "
-                                         f"(the observation clip is ±{Protocol().obs_clip:g}), got {text}")
+        raise argparse.ArgumentTypeError(
+            f"ε must be a finite number in (0, {2 * Protocol().obs_clip:g}] "
+            f"(the observation clip is ±{Protocol().obs_clip:g}), got {text}"
+        )
     return value
 
 
 def episodes_arg(text: str) -> int:
     value = positive_int(text)
     if value > MAX_EPISODES:
-        raise argparse.ArgumentTypeError(f"at most {MAX_EPISODES} episodes per cell (the protocol's is "
-                                         f"{Protocol().episodes}), got {value}")
+        raise argparse.ArgumentTypeError(
+            f"at most {MAX_EPISODES} episodes per cell (the protocol's is {Protocol().episodes}), got {value}"
+        )
     return value
 
 
@@ -158,23 +165,44 @@ def seed_arg(text: str) -> int:
 def add_protocol_flags(p: argparse.ArgumentParser) -> None:
     """Options shared by every command that evaluates cells; help texts name protocol v1's values."""
     v1 = Protocol()
-    p.add_argument("--episodes", type=episodes_arg,
-                   help=f"override the protocol's {v1.episodes} episodes (the records are then not protocol {v1.version})")
-    p.add_argument("--epsilon", type=epsilon_arg,
-                   help=f"override the protocol's ε = {v1.epsilon} (the records are then not protocol {v1.version})")
-    p.add_argument("--results", default="results", type=folder_arg("--results"),
-                   help="results folder (default: ./results)")
-    p.add_argument("--cache", default=None, type=folder_arg("--cache"),
-                   help=f"artifact cache (default: $BENCH_CACHE or ./{DEFAULT_CACHE})")
+    p.add_argument(
+        "--episodes",
+        type=episodes_arg,
+        help=f"override the protocol's {v1.episodes} episodes (the records are then not protocol {v1.version})",
+    )
+    p.add_argument(
+        "--epsilon",
+        type=epsilon_arg,
+        help=f"override the protocol's ε = {v1.epsilon} (the records are then not protocol {v1.version})",
+    )
+    p.add_argument(
+        "--results", default="results", type=folder_arg("--results"), help="results folder (default: ./results)"
+    )
+    p.add_argument(
+        "--cache",
+        default=None,
+        type=folder_arg("--cache"),
+        help=f"artifact cache (default: $BENCH_CACHE or ./{DEFAULT_CACHE})",
+    )
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
     p.add_argument("--force", action="store_true", help="recompute even what is cached")
     limits = Limits()
-    p.add_argument("--plugin-memory", type=positive_float, default=None, metavar="GIB",
-                   help=f"address space of each jailed third-party plugin job, GiB (default: "
-                        f"{limits.memory_bytes / 2 ** 30:g}; $BENCH_PLUGIN_MEMORY)")
-    p.add_argument("--plugin-timeout", type=positive_float, default=None, metavar="SECONDS",
-                   help=f"wall time (and CPU time) of each jailed plugin job (default: {limits.timeout_s:g}; "
-                        "$BENCH_PLUGIN_TIMEOUT)")
+    p.add_argument(
+        "--plugin-memory",
+        type=positive_float,
+        default=None,
+        metavar="GIB",
+        help=f"address space of each jailed third-party plugin job, GiB (default: "
+        f"{limits.memory_bytes / 2**30:g}; $BENCH_PLUGIN_MEMORY)",
+    )
+    p.add_argument(
+        "--plugin-timeout",
+        type=positive_float,
+        default=None,
+        metavar="SECONDS",
+        help=f"wall time (and CPU time) of each jailed plugin job (default: {limits.timeout_s:g}; "
+        "$BENCH_PLUGIN_TIMEOUT)",
+    )
 
 
 def positive_float(text: str) -> float:
@@ -216,19 +244,31 @@ def add_run_flags(p: argparse.ArgumentParser) -> None:
     group.add_argument("--scenarios", default=None, help="comma-separated scenario ids")
     p.add_argument("--budget", default="quick", help="budget profile: smoke, quick, paper (default: quick)")
     p.add_argument("--seeds", type=csv_ints, default=(0,), help="comma-separated training seeds (default: 0)")
-    p.add_argument("--executor", default="auto",
-                   help="auto (default: local when there are several cores and jobs to compute, else serial), "
-                        "serial (this process), local (a process pool on this machine) or ray "
-                        "(Ray tasks; pip install -e '.[ray]')")
-    p.add_argument("--workers", type=positive_int, default=None,
-                   help="jobs at a time for local / ray (default: the cores this process may use, "
-                        "or the Ray cluster's CPUs)")
-    p.add_argument("--ray-address", default=None,
-                   help="join a running Ray cluster (e.g. auto, ray://head:10001); default: $RAY_ADDRESS, "
-                        "else start a local one for this run")
+    p.add_argument(
+        "--executor",
+        default="auto",
+        help="auto (default: local when there are several cores and jobs to compute, else serial), "
+        "serial (this process), local (a process pool on this machine) or ray "
+        "(Ray tasks; pip install -e '.[ray]')",
+    )
+    p.add_argument(
+        "--workers",
+        type=positive_int,
+        default=None,
+        help="jobs at a time for local / ray (default: the cores this process may use, or the Ray cluster's CPUs)",
+    )
+    p.add_argument(
+        "--ray-address",
+        default=None,
+        help="join a running Ray cluster (e.g. auto, ray://head:10001); default: $RAY_ADDRESS, "
+        "else start a local one for this run",
+    )
     p.add_argument("--dry-run", action="store_true", help="print the job graph and exit")
-    p.add_argument("--zoo", default="default",
-                   help="seed missing artifacts from this zoo folder ('none': never; default: the project's zoo/)")
+    p.add_argument(
+        "--zoo",
+        default="default",
+        help="seed missing artifacts from this zoo folder ('none': never; default: the project's zoo/)",
+    )
     add_protocol_flags(p)
 
 
@@ -261,8 +301,14 @@ class RunConfig:
     ray_address: str | None = None
 
     @classmethod
-    def from_cli(cls, args: argparse.Namespace, *, defenses: list[tuple[str, dict]] | None = None,
-                 attacks: list[tuple[str, dict]] | None = None, epsilon: float | None = None) -> "RunConfig":
+    def from_cli(
+        cls,
+        args: argparse.Namespace,
+        *,
+        defenses: list[tuple[str, dict]] | None = None,
+        attacks: list[tuple[str, dict]] | None = None,
+        epsilon: float | None = None,
+    ) -> "RunConfig":
         """Validate the command line; ``defenses`` / ``attacks`` / ``epsilon`` replace the options
         of the same name (a sweep's points)."""
         if defenses is None:
@@ -280,8 +326,11 @@ class RunConfig:
             scenarios = list(registry.suite(args.suite or "default"))
         if attacks is None:
             settings = dict(parse_setting(t) for t in getattr(args, "attack_set", []))
-            ids = (missing_attacks([args.results, PUBLISHED], [d for d, _ in defenses], scenarios)
-                   if args.attacks == "missing" else registry.attack_registry.resolve(args.attacks))
+            ids = (
+                missing_attacks([args.results, PUBLISHED], [d for d, _ in defenses], scenarios)
+                if args.attacks == "missing"
+                else registry.attack_registry.resolve(args.attacks)
+            )
             attacks = [(a, dict(settings)) for a in ids]
         for s in scenarios:
             load_budget(args.budget, registry.scenario_spec(s).family)  # validates the name early
@@ -289,8 +338,14 @@ class RunConfig:
         cache = args.cache or default_cache()
         if Path(cache).exists() and not Path(cache).is_dir():
             raise MissingInputError(f"cache folder {cache} exists and is not a folder")
-        request = RunRequest(tuple(defenses), tuple(attacks), tuple(scenarios), args.budget, tuple(args.seeds),
-                             protocol_from_cli(args, epsilon))
+        request = RunRequest(
+            tuple(defenses),
+            tuple(attacks),
+            tuple(scenarios),
+            args.budget,
+            tuple(args.seeds),
+            protocol_from_cli(args, epsilon),
+        )
         zoo = None if args.zoo == "none" else args.zoo
         from harness.pipeline.executor import check_executor
 
@@ -300,20 +355,40 @@ class RunConfig:
         if args.ray_address and args.executor != "ray":
             raise ConfigError("--ray-address needs --executor ray")
         if zoo not in (None, "default") and not (Path(zoo) / "manifest.json").is_file():
-            raise MissingInputError(f"--zoo {zoo}: no zoo there (a zoo is a folder with a manifest.json; "
-                                    "'none' for no zoo)")
+            raise MissingInputError(
+                f"--zoo {zoo}: no zoo there (a zoo is a folder with a manifest.json; 'none' for no zoo)"
+            )
         workers = args.workers
         if workers is not None and args.executor in ("local", "auto"):
             from harness.core.cores import machine_cores
 
             if workers > machine_cores():  # each worker holds torch and its simulators: more only swap
-                print(f"note: --workers {workers} capped at {machine_cores()}, the cores this process may use",
-                      file=sys.stderr)
+                print(
+                    f"note: --workers {workers} capped at {machine_cores()}, the cores this process may use",
+                    file=sys.stderr,
+                )
                 workers = machine_cores()
-        return cls(request, cache, args.results, args.executor, args.force, not args.no_progress, args.dry_run,
-                   shlex.join(["bench", *sys.argv[1:]]), zoo, workers, args.ray_address)
+        return cls(
+            request,
+            cache,
+            args.results,
+            args.executor,
+            args.force,
+            not args.no_progress,
+            args.dry_run,
+            shlex.join(["bench", *sys.argv[1:]]),
+            zoo,
+            workers,
+            args.ray_address,
+        )
 
     def context(self) -> JobContext:
-        return JobContext(store_root=self.cache, results_dir=self.results, force=self.force,
-                          show_progress=self.show_progress, command=self.command, zoo=self.zoo,
-                          plugin_limits=Limits.from_environment().to_dict())
+        return JobContext(
+            store_root=self.cache,
+            results_dir=self.results,
+            force=self.force,
+            show_progress=self.show_progress,
+            command=self.command,
+            zoo=self.zoo,
+            plugin_limits=Limits.from_environment().to_dict(),
+        )

@@ -17,8 +17,12 @@ def add_parser(sub) -> None:
     p.add_argument("--name", default=None, help="name shown in results (default: the file name)")
     p.add_argument("--scenario", required=True, help="scenario id")
     p.add_argument("--attacks", default="random", help="comma-separated attack ids, or 'all'")
-    p.add_argument("--seed", type=seed_arg, default=0, help="training seed of the target policy and adversaries "
-                   "the attacks need (default: 0)")
+    p.add_argument(
+        "--seed",
+        type=seed_arg,
+        default=0,
+        help="training seed of the target policy and adversaries the attacks need (default: 0)",
+    )
     p.add_argument("--budget", default="quick", help="for the target policy and adversaries the attacks need")
     add_protocol_flags(p)
     p.set_defaults(handler=main)
@@ -28,9 +32,21 @@ def main(args: argparse.Namespace) -> int:
     from harness.api import benchmark
     from harness.reports.summary import summary_table
 
-    df = benchmark(args.victim, scenario=args.scenario, attacks=args.attacks, normalizer=args.normalizer,
-                   results=args.results, protocol=protocol_from_cli(args), seed=args.seed, algo=args.algo,
-                   name=args.name or Path(args.victim).stem, budget=args.budget, cache=args.cache,
-                   show_progress=not args.no_progress, force=args.force, echo=lambda s: print(s, file=sys.stderr))
+    df = benchmark(
+        args.victim,
+        scenario=args.scenario,
+        attacks=args.attacks,
+        normalizer=args.normalizer,
+        results=args.results,
+        protocol=protocol_from_cli(args),
+        seed=args.seed,
+        algo=args.algo,
+        name=args.name or Path(args.victim).stem,
+        budget=args.budget,
+        cache=args.cache,
+        show_progress=not args.no_progress,
+        force=args.force,
+        echo=lambda s: print(s, file=sys.stderr),
+    )
     print(summary_table(df))
     return 0

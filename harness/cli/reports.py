@@ -8,10 +8,14 @@ from pathlib import Path
 from harness.core.errors import MissingInputError
 
 
-BUDGET_HELP = ("show the records of this training budget (default: the one most records have; "
-               "budgets are never mixed in one report)")
-CACHE_HELP = ("also check that every artifact a record names (victim, adversary, target, demonstrations) is "
-              "intact in this cache or the zoo; records whose artifacts do not resolve are kept off")
+BUDGET_HELP = (
+    "show the records of this training budget (default: the one most records have; "
+    "budgets are never mixed in one report)"
+)
+CACHE_HELP = (
+    "also check that every artifact a record names (victim, adversary, target, demonstrations) is "
+    "intact in this cache or the zoo; records whose artifacts do not resolve are kept off"
+)
 
 
 def checked(args: argparse.Namespace):
@@ -31,16 +35,23 @@ def checked(args: argparse.Namespace):
 
 PUBLISHED_DIR = "published"
 """The committed grid's results folder (harness.reports.publish.PUBLISHED)."""
-RESULTS_HELP = ("results folder to read (default: published, the grid's committed records; "
-                "`bench run` writes to results)")
+RESULTS_HELP = (
+    "results folder to read (default: published, the grid's committed records; `bench run` writes to results)"
+)
 
 
 def add_parsers(sub) -> None:
-    pb = sub.add_parser("publish", help="regenerate the committed tables, report and leaderboard from the "
-                                        "published records (--check: fail if they are out of date)")
+    pb = sub.add_parser(
+        "publish",
+        help="regenerate the committed tables, report and leaderboard from the "
+        "published records (--check: fail if they are out of date)",
+    )
     pb.add_argument("--results", default=PUBLISHED_DIR, help="the published records (default: published)")
-    pb.add_argument("--check", action="store_true",
-                    help="check the records and that every generated file is what they give; change nothing")
+    pb.add_argument(
+        "--check",
+        action="store_true",
+        help="check the records and that every generated file is what they give; change nothing",
+    )
     pb.set_defaults(handler=publish)
 
     tb = sub.add_parser("tables", help="render the paper's tables (LaTeX) and figures from records")
@@ -89,8 +100,11 @@ def one_budget(args: argparse.Namespace, results: Path):
     others = sorted(b for b in counts if b != budget)
     if others:
         left = ", ".join(f"{b} ({counts[b]} records)" for b in others)
-        print(f"budget {budget} ({counts[budget]} records) shown; left out: {left} — pass --budget "
-              f"{others[0]} to show {'it' if len(others) == 1 else 'another'}", file=sys.stderr)
+        print(
+            f"budget {budget} ({counts[budget]} records) shown; left out: {left} — pass --budget "
+            f"{others[0]} to show {'it' if len(others) == 1 else 'another'}",
+            file=sys.stderr,
+        )
     return only_budget(budget)
 
 

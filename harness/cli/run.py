@@ -19,17 +19,39 @@ def add_parser(sub) -> None:
 def add_selection_flags(p, reference: str = "ppo") -> None:
     """Which cells: defenses, attacks, the reference row and their settings (``bench run`` and
     ``bench zoo add``, which exports what the same selection trained)."""
-    p.add_argument("--defense", "--defenses", dest="defenses", default="ppo",
-                   help="comma-separated defense ids, or 'all' (default: ppo)")
-    p.add_argument("--attacks", default="all", help="comma-separated attack ids, 'all' (default), or 'missing': "
-                   "the attacks on the board (records in --results or published/) the defenses have not met")
-    p.add_argument("--reference", default=reference,
-                   help=f"the undefended reference row added when --defense does not include it (default: {reference}; "
-                        "'none': only the chosen defenses)")
-    p.add_argument("--defense-set", action="append", default=[], metavar="KEY=VALUE",
-                   help="a defense setting for every chosen defense, e.g. solver=ibp or lam=0.1 (repeatable)")
-    p.add_argument("--attack-set", action="append", default=[], metavar="KEY=VALUE",
-                   help="an attack setting for every chosen attack, e.g. generator=sac (repeatable)")
+    p.add_argument(
+        "--defense",
+        "--defenses",
+        dest="defenses",
+        default="ppo",
+        help="comma-separated defense ids, or 'all' (default: ppo)",
+    )
+    p.add_argument(
+        "--attacks",
+        default="all",
+        help="comma-separated attack ids, 'all' (default), or 'missing': "
+        "the attacks on the board (records in --results or published/) the defenses have not met",
+    )
+    p.add_argument(
+        "--reference",
+        default=reference,
+        help=f"the undefended reference row added when --defense does not include it (default: {reference}; "
+        "'none': only the chosen defenses)",
+    )
+    p.add_argument(
+        "--defense-set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="a defense setting for every chosen defense, e.g. solver=ibp or lam=0.1 (repeatable)",
+    )
+    p.add_argument(
+        "--attack-set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="an attack setting for every chosen attack, e.g. generator=sac (repeatable)",
+    )
 
 
 def execute(config: RunConfig) -> int:
@@ -42,22 +64,27 @@ def execute(config: RunConfig) -> int:
     ctx = config.context()
     protocol = config.request.protocol
     if not protocol.is_standard():
-        print(f"note: protocol overridden ({protocol.deviations()}); records will say they are not protocol "
-              f"{protocol.version}", file=sys.stderr)
+        print(
+            f"note: protocol overridden ({protocol.deviations()}); records will say they are not protocol "
+            f"{protocol.version}",
+            file=sys.stderr,
+        )
     if config.dry_run:
         jobs = plan(config.request)
         print(describe(jobs, ctx))
         print(dry_run_estimate(jobs, ctx, config))
         return 0
-    result = run(config.request, ctx, executor=config.executor, workers=config.workers,
-                 address=config.ray_address)
+    result = run(config.request, ctx, executor=config.executor, workers=config.workers, address=config.ray_address)
     df = load_records(config.results)
     print(summary_table(df[df["key"].isin(result.cells)]))
     print(f"records in {Path(config.results) / 'records'}", file=sys.stderr)
     if result.failed:
-        print(f"bench: {len(result.failed)} job(s) failed (the others ran; tracebacks in "
-              f"{Path(config.results) / 'failures'}); fix and re-run to resume: "
-              + "; ".join(j.label for j in result.failed), file=sys.stderr)
+        print(
+            f"bench: {len(result.failed)} job(s) failed (the others ran; tracebacks in "
+            f"{Path(config.results) / 'failures'}); fix and re-run to resume: "
+            + "; ".join(j.label for j in result.failed),
+            file=sys.stderr,
+        )
         return 1
     return 0
 

@@ -33,8 +33,9 @@ def validate(args: argparse.Namespace) -> int:
     if missing:
         raise MissingInputError(f"no submission folder at {', '.join(missing)}")
     if not any(Path(p).is_dir() for p in args.paths):
-        raise MissingInputError(f"{', '.join(args.paths)}: not a submission folder (a folder with "
-                                "submission.toml and plugin.py)")
+        raise MissingInputError(
+            f"{', '.join(args.paths)}: not a submission folder (a folder with submission.toml and plugin.py)"
+        )
     failed = checked = 0
     for path in args.paths:
         if not Path(path).is_dir():
@@ -54,10 +55,26 @@ def evaluate(args: argparse.Namespace) -> int:
     from harness.pipeline.submissions import read_metadata
 
     meta = read_metadata(Path(args.path))
-    cells = (["--defense", "all", "--attacks", meta["id"]] if meta["kind"] == "attack"
-             else ["--defense", meta["id"], "--attacks", "all"])
-    argv = ["run", *cells, "--suite", args.suite, "--budget", args.budget, "--results", args.results,
-            "--executor", args.executor] + (["--cache", args.cache] if args.cache else []) + \
-        (["--no-progress"] if args.no_progress else [])
+    cells = (
+        ["--defense", "all", "--attacks", meta["id"]]
+        if meta["kind"] == "attack"
+        else ["--defense", meta["id"], "--attacks", "all"]
+    )
+    argv = (
+        [
+            "run",
+            *cells,
+            "--suite",
+            args.suite,
+            "--budget",
+            args.budget,
+            "--results",
+            args.results,
+            "--executor",
+            args.executor,
+        ]
+        + (["--cache", args.cache] if args.cache else [])
+        + (["--no-progress"] if args.no_progress else [])
+    )
     print(f"bench {' '.join(argv)}", file=sys.stderr)
     return bench(argv)

@@ -16,12 +16,20 @@ from harness.core.errors import ConfigError
 
 def add_parser(sub) -> None:
     p = sub.add_parser("sweep", help="run a paper sweep as one command (records for its table/figure)")
-    p.add_argument("parameter", choices=["lambda", "demos", "epsilon"],
-                   help="lambda: the λ-ablation of tdrt and sa-ppo (attacks: all); demos: number of "
-                        "demonstration episodes of BIA; epsilon: the attack budget ε of BIA (or of "
-                        "targeted-pgd with --attacks targeted-pgd)")
-    p.add_argument("--defense", "--defenses", dest="defenses", default=None,
-                   help="default: tdrt,sa-ppo for lambda, ppo otherwise (the paper's settings)")
+    p.add_argument(
+        "parameter",
+        choices=["lambda", "demos", "epsilon"],
+        help="lambda: the λ-ablation of tdrt and sa-ppo (attacks: all); demos: number of "
+        "demonstration episodes of BIA; epsilon: the attack budget ε of BIA (or of "
+        "targeted-pgd with --attacks targeted-pgd)",
+    )
+    p.add_argument(
+        "--defense",
+        "--defenses",
+        dest="defenses",
+        default=None,
+        help="default: tdrt,sa-ppo for lambda, ppo otherwise (the paper's settings)",
+    )
     p.add_argument("--attacks", default=None, help="default: all for lambda, bia-ilfd,bia-ilfo otherwise")
     p.add_argument("--values", default=None, help="comma-separated values (default: the paper's)")
     add_run_flags(p)
@@ -52,17 +60,28 @@ def main(args: argparse.Namespace) -> int:
         raise ConfigError("bench sweep epsilon sets ε itself: pass the points with --values, not --epsilon")
     plain = [(a, {}) for a in attacks]
     if lam:
-        points = [RunConfig.from_cli(args, defenses=[(d, {"lam": v}) for d in defenses
-                                                     for v in _values(args.values, lambda_ablation())],
-                                     attacks=plain)]
+        points = [
+            RunConfig.from_cli(
+                args,
+                defenses=[(d, {"lam": v}) for d in defenses for v in _values(args.values, lambda_ablation())],
+                attacks=plain,
+            )
+        ]
     elif args.parameter == "demos":
         values = _values(args.values, bia_sweep("demo_episodes"))
-        points = [RunConfig.from_cli(args, defenses=[(d, {}) for d in defenses],
-                                     attacks=[(a, {"demo_episodes": _whole(v)}) for a in attacks for v in values])]
+        points = [
+            RunConfig.from_cli(
+                args,
+                defenses=[(d, {}) for d in defenses],
+                attacks=[(a, {"demo_episodes": _whole(v)}) for a in attacks for v in values],
+            )
+        ]
     else:
         default = bia_sweep("targeted_pgd_epsilon" if attacks == ["targeted-pgd"] else "epsilon")
-        points = [RunConfig.from_cli(args, defenses=[(d, {}) for d in defenses], attacks=plain, epsilon=v)
-                  for v in _values(args.values, default)]
+        points = [
+            RunConfig.from_cli(args, defenses=[(d, {}) for d in defenses], attacks=plain, epsilon=v)
+            for v in _values(args.values, default)
+        ]
     for config in points:
         if execute(config) != 0:
             return 1

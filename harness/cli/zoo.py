@@ -26,13 +26,17 @@ def add_parser(sub) -> None:
     ad.add_argument("--zoo-dir", default=None)
     add_run_flags(ad)
     ad.set_defaults(handler=add)
-    pr = zsub.add_parser("prune", help="drop artifacts their own rebuild command no longer plans (a recipe or "
-                                       "budget changed their key)")
+    pr = zsub.add_parser(
+        "prune", help="drop artifacts their own rebuild command no longer plans (a recipe or budget changed their key)"
+    )
     pr.add_argument("--zoo-dir", default=None)
     pr.add_argument("--dry-run", action="store_true", help="list them, remove nothing")
     pr.set_defaults(handler=prune)
-    pk = zsub.add_parser("pack", help="keep the zoo within its size limit: ship targets, demonstrations and "
-                                      "victims first, then the default scenario's adversaries; list the rest")
+    pk = zsub.add_parser(
+        "pack",
+        help="keep the zoo within its size limit: ship targets, demonstrations and "
+        "victims first, then the default scenario's adversaries; list the rest",
+    )
     pk.add_argument("--zoo-dir", default=None)
     pk.add_argument("--limit-mb", type=float, default=ZOO_LIMIT_BYTES / 2**20)
     pk.add_argument("--dry-run", action="store_true", help="say what would stop shipping, change nothing")
@@ -64,11 +68,14 @@ def list_(args: argparse.Namespace) -> int:
         budget = e["meta"].get("budget") or "-"  # demonstrations have none: they follow their target
         budget = budget.get("name", "-") if isinstance(budget, dict) else budget
         shipped = f"{size / 2**20:5.1f} MB" if e.get("shipped", True) else "listed, not shipped (bench zoo build)"
-        print(f"{e['key'][:12]}  {e['job']:<14} {str(budget):<6} {shipped}  {e['label']}\n"
-              f"    rebuilt by: {e['command']}")
+        print(
+            f"{e['key'][:12]}  {e['job']:<14} {str(budget):<6} {shipped}  {e['label']}\n    rebuilt by: {e['command']}"
+        )
     listed = len(entries) - len(zoo.shipped())
-    print(f"{len(entries)} artifacts ({listed} listed but not shipped), {zoo.size_bytes() / 2**20:.1f} MB in "
-          f"{zoo.root}", file=sys.stderr)
+    print(
+        f"{len(entries)} artifacts ({listed} listed but not shipped), {zoo.size_bytes() / 2**20:.1f} MB in {zoo.root}",
+        file=sys.stderr,
+    )
     return 0
 
 
@@ -78,7 +85,9 @@ def verify(args: argparse.Namespace) -> int:
     zoo = _zoo(args)
     problems = zoo.verify_all()
     if zoo.size_bytes() > ZOO_LIMIT_BYTES:
-        problems.append(f"the zoo holds {zoo.size_bytes() / 2**20:.0f} MB, over its {ZOO_LIMIT_BYTES // 2**20} MB limit")
+        problems.append(
+            f"the zoo holds {zoo.size_bytes() / 2**20:.0f} MB, over its {ZOO_LIMIT_BYTES // 2**20} MB limit"
+        )
     if problems:
         raise ZooChecksumError("; ".join(problems))
     print(f"zoo intact: {len(zoo.entries())} artifacts, every file matches its sha256 ({zoo.root})")
@@ -92,16 +101,28 @@ def add(args: argparse.Namespace) -> int:
 
     config = RunConfig.from_cli(args)
     store, zoo = ArtifactStore(config.cache), _zoo(args)
-    command = shlex.join(["bench", "run", "--defense", args.defenses, "--attacks", args.attacks,
-                          *(["--reference", args.reference] if args.reference != "ppo" else []),
-                          *[f"--defense-set={t}" for t in args.defense_set],
-                          *[f"--attack-set={t}" for t in args.attack_set],
-                          *(["--suite", args.suite] if args.suite else []),
-                          *(["--scenarios", args.scenarios] if args.scenarios else []),
-                          "--budget", args.budget, "--seeds", ",".join(map(str, args.seeds)),
-                          # both enter every key of the run (an adversary's too), so its rebuild repeats them
-                          *(["--episodes", str(args.episodes)] if args.episodes is not None else []),
-                          *(["--epsilon", str(args.epsilon)] if args.epsilon is not None else [])])
+    command = shlex.join(
+        [
+            "bench",
+            "run",
+            "--defense",
+            args.defenses,
+            "--attacks",
+            args.attacks,
+            *(["--reference", args.reference] if args.reference != "ppo" else []),
+            *[f"--defense-set={t}" for t in args.defense_set],
+            *[f"--attack-set={t}" for t in args.attack_set],
+            *(["--suite", args.suite] if args.suite else []),
+            *(["--scenarios", args.scenarios] if args.scenarios else []),
+            "--budget",
+            args.budget,
+            "--seeds",
+            ",".join(map(str, args.seeds)),
+            # both enter every key of the run (an adversary's too), so its rebuild repeats them
+            *(["--episodes", str(args.episodes)] if args.episodes is not None else []),
+            *(["--epsilon", str(args.epsilon)] if args.epsilon is not None else []),
+        ]
+    )
     added = 0
     for job in plan(config.request):
         if job.kind == "evaluate":
@@ -139,8 +160,11 @@ def pack(args: argparse.Namespace) -> int:
     dropped = pack_zoo(zoo, int(args.limit_mb * 2**20), default, dry_run=args.dry_run)
     for e in dropped:
         print(f"{'would stop shipping' if args.dry_run else 'no longer shipped'} {e['key'][:12]}  {e['label']}")
-    print(f"{len(dropped)} artifact(s) {'would be' if args.dry_run else ''} listed but not shipped; the zoo holds "
-          f"{zoo.size_bytes() / 2**20:.1f} MB (limit {args.limit_mb:g} MB)", file=sys.stderr)
+    print(
+        f"{len(dropped)} artifact(s) {'would be' if args.dry_run else ''} listed but not shipped; the zoo holds "
+        f"{zoo.size_bytes() / 2**20:.1f} MB (limit {args.limit_mb:g} MB)",
+        file=sys.stderr,
+    )
     return 0
 
 
@@ -161,8 +185,10 @@ def prune(args: argparse.Namespace) -> int:
         planned |= planned_keys(command)
     stale = [e for key, e in entries.items() if key not in planned]
     for e in stale:
-        print(f"{'would remove' if args.dry_run else 'removed'} {e['key'][:12]}  {e['label']}  (its command "
-              f"`{e['command']}` plans another key now)")
+        print(
+            f"{'would remove' if args.dry_run else 'removed'} {e['key'][:12]}  {e['label']}  (its command "
+            f"`{e['command']}` plans another key now)"
+        )
         if not args.dry_run:
             zoo.remove(e["key"])
     print(f"{len(stale)} stale artifact(s); the zoo holds {zoo.size_bytes() / 2**20:.1f} MB", file=sys.stderr)
@@ -179,7 +205,11 @@ def build(args: argparse.Namespace) -> int:
     entries = zoo.entries()
     for command in sorted({e["command"] for e in entries.values()}):
         print(f"bench zoo build: {command}", file=sys.stderr)
-        argv = shlex.split(command)[1:] + ["--cache", cache, "--zoo", "none"] + (["--no-progress"] if args.no_progress else [])
+        argv = (
+            shlex.split(command)[1:]
+            + ["--cache", cache, "--zoo", "none"]
+            + (["--no-progress"] if args.no_progress else [])
+        )
         if main(argv) != 0:
             return 1
     store = ArtifactStore(cache)
@@ -189,6 +219,9 @@ def build(args: argparse.Namespace) -> int:
     from harness.pipeline.zoo import pack as pack_zoo
 
     dropped = pack_zoo(zoo, ZOO_LIMIT_BYTES, registry.suite("default")[0])
-    print(f"zoo rebuilt: {len(entries)} artifacts, {len(entries) - len(dropped)} shipped within "
-          f"{ZOO_LIMIT_BYTES // 2**20} MB", file=sys.stderr)
+    print(
+        f"zoo rebuilt: {len(entries)} artifacts, {len(entries) - len(dropped)} shipped within "
+        f"{ZOO_LIMIT_BYTES // 2**20} MB",
+        file=sys.stderr,
+    )
     return 0

@@ -50,11 +50,17 @@ def load_budget(name: str, family: str) -> Budget:
     values = {k: v for k, v in profile.items() if not isinstance(v, dict) and k != "description"}
     values.update({k: v for k, v in profile.get(family, {}).items() if k != "attack_steps"})
     attack_steps = {**profile.get("attack_steps", {}), **profile.get(family, {}).get("attack_steps", {})}
-    return Budget(name=name, family=family, victim_steps=int(values["victim_steps"]),
-                  target_steps=int(values["target_steps"]), adversary_steps=int(values["adversary_steps"]),
-                  imitation_steps=int(values.get("imitation_steps", 0)),
-                  curve_points=int(values.get("curve_points", 0)), curve_episodes=int(values.get("curve_episodes", 0)),
-                  attack_steps={a: int(n) for a, n in attack_steps.items()})
+    return Budget(
+        name=name,
+        family=family,
+        victim_steps=int(values["victim_steps"]),
+        target_steps=int(values["target_steps"]),
+        adversary_steps=int(values["adversary_steps"]),
+        imitation_steps=int(values.get("imitation_steps", 0)),
+        curve_points=int(values.get("curve_points", 0)),
+        curve_episodes=int(values.get("curve_episodes", 0)),
+        attack_steps={a: int(n) for a, n in attack_steps.items()},
+    )
 
 
 def budget_description(name: str) -> str:

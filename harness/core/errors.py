@@ -81,5 +81,7 @@ def storage_error(error: BaseException, where: str | None = None) -> StorageErro
     else:
         return None
     where = error.filename or where or "a results or cache folder"
-    return StorageError(f"cannot write {where}: {error.strerror}; finished records and artifacts are kept "
-                        "(free space or fix the permissions, then re-run the command to resume)")
+    return StorageError(
+        f"cannot write {where}: {error.strerror}; finished records and artifacts are kept "
+        "(free space or fix the permissions, then re-run the command to resume)"
+    )

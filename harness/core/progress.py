@@ -14,6 +14,7 @@ import time
 
 from tqdm.auto import tqdm
 
+
 def _every_s() -> float | None:
     """``BENCH_PROGRESS_EVERY_S``: seconds between progress lines in a log file (default 60); None
     when it is not a positive number (:func:`check_environment` refuses it)."""
@@ -29,8 +30,10 @@ def check_environment() -> None:
     from harness.core.errors import ConfigError
 
     if _every_s() is None:
-        raise ConfigError(f"BENCH_PROGRESS_EVERY_S={os.environ['BENCH_PROGRESS_EVERY_S']!r} is not a positive "
-                          "number of seconds (default 60)")
+        raise ConfigError(
+            f"BENCH_PROGRESS_EVERY_S={os.environ['BENCH_PROGRESS_EVERY_S']!r} is not a positive "
+            "number of seconds (default 60)"
+        )
     value = os.environ.get("BENCH_PROGRESS", "1")
     if value not in ("0", "1"):
         raise ConfigError(f"BENCH_PROGRESS={value!r}: use 0 (no progress bars) or 1 (the default)")
@@ -51,8 +54,15 @@ def bar(total: int, desc: str, enabled: bool = True, unit: str = "it", initial: 
     """A progress display of ``total`` ``unit``s (``initial`` already done, e.g. a resumed training)."""
     if log_progress_enabled(enabled):
         return LogProgress(total, desc, unit, initial)
-    return tqdm(total=total, desc=desc, unit=unit, disable=not progress_enabled(enabled),
-                leave=False, dynamic_ncols=True, initial=initial)
+    return tqdm(
+        total=total,
+        desc=desc,
+        unit=unit,
+        disable=not progress_enabled(enabled),
+        leave=False,
+        dynamic_ncols=True,
+        initial=initial,
+    )
 
 
 def duration(seconds: float) -> str:

@@ -63,8 +63,11 @@ class Protocol:
 
     def deviations(self) -> dict[str, Any]:
         ref = Protocol()
-        return {f.name: getattr(self, f.name) for f in dataclasses.fields(self)
-                if getattr(self, f.name) != getattr(ref, f.name)}
+        return {
+            f.name: getattr(self, f.name)
+            for f in dataclasses.fields(self)
+            if getattr(self, f.name) != getattr(ref, f.name)
+        }
 
     def epsilon_for(self, image_obs: bool) -> float:
         return self.epsilon_image if image_obs else self.epsilon
@@ -74,6 +77,7 @@ class Protocol:
 
 
 # --- metrics ---------------------------------------------------------------------------
+
 
 def summarize(values: list[float] | np.ndarray) -> dict[str, float]:
     """Mean and (population) standard deviation, as the paper reports them."""

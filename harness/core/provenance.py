@@ -9,8 +9,17 @@ from functools import lru_cache
 from importlib import metadata
 from pathlib import Path
 
-PACKAGES = ("bench-harness", "torch", "stable-baselines3", "gymnasium", "numpy", "metaworld",
-            "minigrid", "mujoco", "imitation")
+PACKAGES = (
+    "bench-harness",
+    "torch",
+    "stable-baselines3",
+    "gymnasium",
+    "numpy",
+    "metaworld",
+    "minigrid",
+    "mujoco",
+    "imitation",
+)
 
 
 @lru_cache(maxsize=None)
@@ -18,10 +27,16 @@ def harness_commit() -> str:
     """``git rev-parse HEAD`` of the harness checkout, ``+dirty`` when it has local edits."""
     root = Path(__file__).resolve().parents[2]
     try:
-        commit = subprocess.run(["git", "rev-parse", "HEAD"], cwd=root, capture_output=True,
-                                text=True, timeout=10, check=True).stdout.strip()
-        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=root,
-                               capture_output=True, text=True, timeout=10).stdout.strip()
+        commit = subprocess.run(
+            ["git", "rev-parse", "HEAD"], cwd=root, capture_output=True, text=True, timeout=10, check=True
+        ).stdout.strip()
+        dirty = subprocess.run(
+            ["git", "status", "--porcelain", "--untracked-files=no"],
+            cwd=root,
+            capture_output=True,
+            text=True,
+            timeout=10,
+        ).stdout.strip()
         return commit + ("+dirty" if dirty else "")
     except (OSError, subprocess.SubprocessError):
         return "unknown"
@@ -60,9 +75,15 @@ def hardware() -> dict[str, object]:
     that differ in their last digits name different CPUs here."""
     import torch
 
-    return {"platform": platform.platform(), "machine": platform.machine(),
-            "python": platform.python_version(), "cpu_count": os.cpu_count(), "cpu": cpu_model(),
-            "cpu_capability": torch.backends.cpu.get_cpu_capability(), "cuda": torch.cuda.is_available()}
+    return {
+        "platform": platform.platform(),
+        "machine": platform.machine(),
+        "python": platform.python_version(),
+        "cpu_count": os.cpu_count(),
+        "cpu": cpu_model(),
+        "cpu_capability": torch.backends.cpu.get_cpu_capability(),
+        "cuda": torch.cuda.is_available(),
+    }
 
 
 def provenance() -> dict[str, object]:

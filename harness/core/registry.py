@@ -26,8 +26,17 @@ from typing import Any, Callable, Generic, TypeVar
 from harness.core.errors import ConfigError, DuplicateIdError, PluginContractError, UnknownPluginError
 from harness.core.specs import AccessModel, AttackSpec, DefenseSpec, EnvRef, ScenarioSpec, SuiteSpec, load_entry_point
 
-__all__ = ["AccessModel", "AttackSpec", "DefenseSpec", "EnvRef", "ScenarioSpec", "Registry",
-           "UnknownPluginError", "PluginContractError", "DuplicateIdError"]
+__all__ = [
+    "AccessModel",
+    "AttackSpec",
+    "DefenseSpec",
+    "EnvRef",
+    "ScenarioSpec",
+    "Registry",
+    "UnknownPluginError",
+    "PluginContractError",
+    "DuplicateIdError",
+]
 
 T = TypeVar("T")
 ID_PATTERN = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._/-]*$")  # no commas or spaces: ids are listed with commas
@@ -60,7 +69,8 @@ class Registry(dict, Generic[T]):
         if held is not None and held != spec:
             raise DuplicateIdError(
                 f"{self.kind} id {id!r} is already registered (by {getattr(held, 'source', 'the harness')}); "
-                f"choose another id for {getattr(spec, 'entry_point', spec)}")
+                f"choose another id for {getattr(spec, 'entry_point', spec)}"
+            )
         self[id] = spec
         return spec
 
@@ -89,8 +99,9 @@ class Registry(dict, Generic[T]):
             return
         base = load_entry_point(self.base)
         if not (isinstance(cls, type) and issubclass(cls, base)):
-            raise PluginContractError(f"{cls!r} (entry point of {self.kind} {id!r}) does not subclass "
-                                      f"{self.base.replace(':', '.')}")
+            raise PluginContractError(
+                f"{cls!r} (entry point of {self.kind} {id!r}) does not subclass {self.base.replace(':', '.')}"
+            )
         for name in self.required:
             if getattr(cls, name) is getattr(base, name):
                 raise PluginContractError(f"{self.kind} {id!r} does not implement {name}()")
@@ -121,27 +132,41 @@ def _source(entry_point: str, source: str | None) -> str:
     return "external" if source in (None, "harness") else source
 
 
-def register_attack(id: str, entry_point: str, description: str, access: AccessModel | str,
-                    knowledge: str, version: str = "1", source: str | None = None,
-                    metadata: dict | None = None) -> AttackSpec:
+def register_attack(
+    id: str,
+    entry_point: str,
+    description: str,
+    access: AccessModel | str,
+    knowledge: str,
+    version: str = "1",
+    source: str | None = None,
+    metadata: dict | None = None,
+) -> AttackSpec:
     """Register an attack; ``metadata``: its paper (:data:`SHOWN_METADATA`), shown on the leaderboard;
     ``source`` is derived (:func:`_source`)."""
     source = _source(entry_point, source)
     try:
         access = AccessModel(access)
     except ValueError:
-        raise PluginContractError(f"attack {id!r} ({source}): access {access!r} is not one of "
-                                  f"{', '.join(a.value for a in AccessModel)}") from None
-    return attack_registry.register(id, AttackSpec(id, entry_point, description, access, knowledge, version, source,
-                                                   metadata=metadata))
+        raise PluginContractError(
+            f"attack {id!r} ({source}): access {access!r} is not one of {', '.join(a.value for a in AccessModel)}"
+        ) from None
+    return attack_registry.register(
+        id, AttackSpec(id, entry_point, description, access, knowledge, version, source, metadata=metadata)
+    )
 
 
-def register_defense(id: str, entry_point: str, description: str, version: str = "1",
-                     source: str | None = None, metadata: dict | None = None) -> DefenseSpec:
+def register_defense(
+    id: str,
+    entry_point: str,
+    description: str,
+    version: str = "1",
+    source: str | None = None,
+    metadata: dict | None = None,
+) -> DefenseSpec:
     """Register a defense; ``metadata`` and ``source`` as for :func:`register_attack`."""
     source = _source(entry_point, source)
-    return defense_registry.register(id, DefenseSpec(id, entry_point, description, version, source,
-                                                     metadata=metadata))
+    return defense_registry.register(id, DefenseSpec(id, entry_point, description, version, source, metadata=metadata))
 
 
 def papers(path: str | Path) -> dict[str, dict[str, Any]]:
@@ -164,8 +189,13 @@ def bibtex(id: str, meta: dict[str, Any]) -> str | None:
     key = re.sub(r"[^a-z0-9]+", "", f"{family}{meta.get('year', '')}{id}")
     venue = meta.get("venue", "")
     kind, where = ("misc", "howpublished") if venue.lower() in ("", "arxiv") else ("inproceedings", "booktitle")
-    fields = [("title", "{" + meta["title"] + "}"), ("author", " and ".join(authors)),
-              (where, venue or "arXiv"), ("year", str(meta.get("year", ""))), ("url", meta.get("paper_url", ""))]
+    fields = [
+        ("title", "{" + meta["title"] + "}"),
+        ("author", " and ".join(authors)),
+        (where, venue or "arXiv"),
+        ("year", str(meta.get("year", ""))),
+        ("url", meta.get("paper_url", "")),
+    ]
     body = ",\n".join(f"  {k} = {{{v}}}" for k, v in fields if v)
     return f"@{kind}{{{key},\n{body}\n}}"
 
@@ -235,6 +265,7 @@ def resolve_ids(kind: str, value: str | list[str], registry: Registry) -> list[s
 
 
 # --- third-party plugins ---------------------------------------------------------------
+
 
 def load_external_plugins(submissions_dir: str | Path | None = "submissions", only: str | None = None) -> list[str]:
     """Load plugins from installed entry points and from ``submissions/*/plugin.py``.
@@ -343,8 +374,9 @@ def portable(kind: str, id: str) -> bool:
     in this process (a script's or a test's)."""
     reg = attack_registry if kind == "attack" else defense_registry
     spec = reg.get(id)
-    return spec is not None and (spec.entry_point.startswith("harness.") or
-                                 (id if kind == "attack" else f"defense:{id}") in EXTERNAL)
+    return spec is not None and (
+        spec.entry_point.startswith("harness.") or (id if kind == "attack" else f"defense:{id}") in EXTERNAL
+    )
 
 
 SHOWN_METADATA = ("name", "authors", "title", "venue", "year", "paper_url", "code_url", "license", "bibtex")
@@ -386,5 +418,10 @@ def plugin_code_sha256(spec: AttackSpec | DefenseSpec) -> str | None:
 
 def plugin_identity(spec: AttackSpec | DefenseSpec) -> dict[str, Any]:
     """What a record says about the plugin that produced it: where it came from, its version and code."""
-    return {"id": spec.id, "source": spec.source, "version": spec.version, "code_sha256": plugin_code_sha256(spec),
-            **({"submission": spec.metadata} if spec.metadata and spec.source != "harness" else {})}
+    return {
+        "id": spec.id,
+        "source": spec.source,
+        "version": spec.version,
+        "code_sha256": plugin_code_sha256(spec),
+        **({"submission": spec.metadata} if spec.metadata and spec.source != "harness" else {}),
+    }

@@ -30,8 +30,14 @@ class BallStats:
     max_linf: float = 0.0  # largest ‖ŝ − s‖∞ actually applied (after projection)
 
 
-def project(s: np.ndarray, s_hat: np.ndarray, epsilon: float, stats: BallStats | None = None,
-            low: float | None = None, high: float | None = None) -> np.ndarray:
+def project(
+    s: np.ndarray,
+    s_hat: np.ndarray,
+    epsilon: float,
+    stats: BallStats | None = None,
+    low: float | None = None,
+    high: float | None = None,
+) -> np.ndarray:
     """Project falsified observations ``s_hat`` into the L∞ ball of radius ε around ``s``.
 
     Works on batches (first axis = env).  Non-finite proposals are replaced by ``s``.
@@ -86,8 +92,13 @@ class BlackBoxView(NoBoxView):
 
     access = AccessModel.BLACK_BOX
 
-    def __init__(self, observation_space: gym.Space, action_space: gym.Space, epsilon: float,
-                 query: Callable[[np.ndarray], np.ndarray]):
+    def __init__(
+        self,
+        observation_space: gym.Space,
+        action_space: gym.Space,
+        epsilon: float,
+        query: Callable[[np.ndarray], np.ndarray],
+    ):
         super().__init__(observation_space, action_space, epsilon)
         self._count = [0]
 

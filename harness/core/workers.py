@@ -87,8 +87,13 @@ def _await(conn, spin_s: float) -> None:
             return
 
 
-def serve(conn, setup: Callable[[], tuple[Any, Any]], handle: Callable[[Any, str, Any], Any],
-          teardown: Callable[[Any], None], spin_s: float = SPIN_S) -> None:
+def serve(
+    conn,
+    setup: Callable[[], tuple[Any, Any]],
+    handle: Callable[[Any, str, Any], Any],
+    teardown: Callable[[Any], None],
+    spin_s: float = SPIN_S,
+) -> None:
     """A worker's loop: ``setup()`` returns (state, first answer); then each message is answered
     with ``handle(state, command, payload)`` until ``"close"``; ``teardown(state)`` at the end."""
     state = None
@@ -119,8 +124,12 @@ class LocalShare:
     ``recv`` handles it there and then.  Put it first in a pool's connections so that the caller
     steps its share while the worker processes step theirs."""
 
-    def __init__(self, setup: Callable[[], tuple[Any, Any]], handle: Callable[[Any, str, Any], Any],
-                 teardown: Callable[[Any], None]):
+    def __init__(
+        self,
+        setup: Callable[[], tuple[Any, Any]],
+        handle: Callable[[Any, str, Any], Any],
+        teardown: Callable[[Any], None],
+    ):
         self._handle, self._teardown = handle, teardown
         self._state, first = setup()
         self._pending: list[tuple[str, Any]] = []

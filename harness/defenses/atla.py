@@ -105,8 +105,14 @@ class AdversaryObservations(VecEnvWrapper):
 def adversary_env(ctx: TrainContext, n_envs: int, victim_act, normalize, epsilon: float) -> VecEnv:
     """The adversary's MDP: M̂ over the victim's task with the current victim inside, its reward the
     negative victim reward, its Gaussian action tanh-squashed."""
-    mhat = MHatVecEnv.for_scenario(make_train_venv(ctx.scenario, n_envs, ctx.seed + 1, ctx.env_ref), ctx.scenario,
-                                   victim_act, normalize, epsilon, reward_fn=lambda s, a, s2, r: -r)
+    mhat = MHatVecEnv.for_scenario(
+        make_train_venv(ctx.scenario, n_envs, ctx.seed + 1, ctx.env_ref),
+        ctx.scenario,
+        victim_act,
+        normalize,
+        epsilon,
+        reward_fn=lambda s, a, s2, r: -r,
+    )
     return TanhActions(mhat)
 
 
@@ -124,17 +130,25 @@ class ATLADefense(PPODefense):
         return set(cls.SETTINGS)
 
     def atla_settings(self) -> dict[str, Any]:
-        values = {"epsilon": None, **hyperparameters("atla", "default"), **{k: v for k, v in self.config.items() if k in self.SETTINGS}}
-        checks = {"epsilon": lambda v: v is None or (isinstance(v, (int, float)) and 0 < v < float("inf")),
-                  "adv_updates": lambda v: isinstance(v, int) and not isinstance(v, bool) and v >= 1,
-                  "adv_lr": lambda v: isinstance(v, (int, float)) and 0 < v < 1,
-                  "adv_log_std_init": lambda v: isinstance(v, (int, float)),
-                  "eps_ramp": lambda v: isinstance(v, (int, float)) and not isinstance(v, bool) and 0 <= v <= 1}
+        values = {
+            "epsilon": None,
+            **hyperparameters("atla", "default"),
+            **{k: v for k, v in self.config.items() if k in self.SETTINGS},
+        }
+        checks = {
+            "epsilon": lambda v: v is None or (isinstance(v, (int, float)) and 0 < v < float("inf")),
+            "adv_updates": lambda v: isinstance(v, int) and not isinstance(v, bool) and v >= 1,
+            "adv_lr": lambda v: isinstance(v, (int, float)) and 0 < v < 1,
+            "adv_log_std_init": lambda v: isinstance(v, (int, float)),
+            "eps_ramp": lambda v: isinstance(v, (int, float)) and not isinstance(v, bool) and 0 <= v <= 1,
+        }
         for key, ok in checks.items():
             if not ok(values[key]):
-                raise ConfigError(f"{self.spec.id}: {key} = {values[key]!r} is not valid "
-                                  "(epsilon > 0 or unset, 0 ≤ eps_ramp ≤ 1, adv_updates a whole number ≥ 1, "
-                                  "0 < adv_lr < 1)")
+                raise ConfigError(
+                    f"{self.spec.id}: {key} = {values[key]!r} is not valid "
+                    "(epsilon > 0 or unset, 0 ≤ eps_ramp ≤ 1, adv_updates a whole number ≥ 1, "
+                    "0 < adv_lr < 1)"
+                )
         return values
 
     def cache_config(self, scenario) -> dict[str, Any]:
@@ -146,9 +160,11 @@ class ATLADefense(PPODefense):
 
     def falsifier(self, adversary, victim):
         """What the victim's rollouts see: ŝ = s + ε·tanh(a), a sampled from the adversary."""
+
         def falsify(s: np.ndarray, epsilon: float) -> np.ndarray:
             a, _ = adversary.predict(s, deterministic=False)
             return s + epsilon * np.tanh(a).reshape(s.shape)
+
         return falsify
 
     def train(self, ctx: TrainContext) -> dict[str, Any]:
@@ -156,18 +172,26 @@ class ATLADefense(PPODefense):
         cfg = self.atla_settings()
         epsilon = cfg["epsilon"] or ctx.protocol.epsilon_for(ctx.scenario.image_obs)
         hp = self.hyperparameters(ctx.scenario)
-        norm = FlooredVecNormalize(make_train_venv(ctx.scenario, hp["n_envs"], ctx.seed, ctx.env_ref),
-                                   std_floor=ctx.protocol.obs_std_floor,
-                                   norm_obs=hp["norm_obs"] and not ctx.scenario.image_obs,
-                                   norm_reward=hp["norm_reward"], clip_obs=ctx.protocol.obs_clip, gamma=hp["gamma"])
+        norm = FlooredVecNormalize(
+            make_train_venv(ctx.scenario, hp["n_envs"], ctx.seed, ctx.env_ref),
+            std_floor=ctx.protocol.obs_std_floor,
+            norm_obs=hp["norm_obs"] and not ctx.scenario.image_obs,
+            norm_reward=hp["norm_reward"],
+            clip_obs=ctx.protocol.obs_clip,
+            gamma=hp["gamma"],
+        )
         victim_env = AdversaryObservations(norm, epsilon)
         victim = self.build_model(victim_env, hp, ctx)
 
         def victim_act(obs: np.ndarray) -> np.ndarray:
             return victim.policy.predict(obs, deterministic=False)[0]
 
-        adv_env = VecNormalize(self.adversary_env(ctx, hp["n_envs"], victim, victim_act, norm.normalize_obs, epsilon),
-                               norm_obs=False, norm_reward=True, gamma=hp["gamma"])
+        adv_env = VecNormalize(
+            self.adversary_env(ctx, hp["n_envs"], victim, victim_act, norm.normalize_obs, epsilon),
+            norm_obs=False,
+            norm_reward=True,
+            gamma=hp["gamma"],
+        )
         adv_hp = {**hp, "learning_rate": cfg["adv_lr"], "log_std_init": cfg["adv_log_std_init"], "policy": "MlpPolicy"}
         adversary = PPO(**ppo_kwargs(adv_hp, adv_env, ctx.seed + 1))
         victim_env.falsify = self.falsifier(adversary, victim)
@@ -178,8 +202,13 @@ class ATLADefense(PPODefense):
         start = time.perf_counter()
         snapshots = Checkpoint(ctx.checkpoint)
         first, resumed = _resume(snapshots, victim, adversary, history)
-        progress = bar(iterations, f"train {self.spec.id} victim (victim/adversary updates)", ctx.show_progress,
-                       unit="iteration", initial=first)
+        progress = bar(
+            iterations,
+            f"train {self.spec.id} victim (victim/adversary updates)",
+            ctx.show_progress,
+            unit="iteration",
+            initial=first,
+        )
         try:
             for i in range(first, iterations):
                 # ε ramps from 0 over the first eps_ramp of the iterations, as the smoothing defenses' does
@@ -188,18 +217,32 @@ class ATLADefense(PPODefense):
                 victim.learn(rollout, reset_num_timesteps=i == 0)  # one rollout under the adversary, one update
                 for k in range(cfg["adv_updates"]):
                     adversary.learn(rollout, reset_num_timesteps=i == 0 and k == 0)
-                history.append({"victim_steps": int(victim.num_timesteps), "adversary_steps": int(adversary.num_timesteps),
-                                "epsilon": current, "victim_max_linf": victim_env.take_max_linf(),
-                                "adversary_digest": parameter_digest(adversary),
-                                # raw episode rewards of the victim's task: in the victim's rollouts,
-                                # and in the adversary's (whose own reward is their negative)
-                                "victim_reward": _mean_reward(victim),
-                                "victim_reward_in_adversary_rollouts": _mean_reward(adversary)})
+                history.append(
+                    {
+                        "victim_steps": int(victim.num_timesteps),
+                        "adversary_steps": int(adversary.num_timesteps),
+                        "epsilon": current,
+                        "victim_max_linf": victim_env.take_max_linf(),
+                        "adversary_digest": parameter_digest(adversary),
+                        # raw episode rewards of the victim's task: in the victim's rollouts,
+                        # and in the adversary's (whose own reward is their negative)
+                        "victim_reward": _mean_reward(victim),
+                        "victim_reward_in_adversary_rollouts": _mean_reward(adversary),
+                    }
+                )
                 progress.update(1)
                 if i + 1 < iterations and snapshots.due():
-                    snapshots.write({"victim": model_state(victim), "adversary": model_state(adversary),
-                                     "iteration": i + 1, "history": list(history), "steps": int(victim.num_timesteps)},
-                                    resumed, resumed.wall_before_s + time.perf_counter() - start)
+                    snapshots.write(
+                        {
+                            "victim": model_state(victim),
+                            "adversary": model_state(adversary),
+                            "iteration": i + 1,
+                            "history": list(history),
+                            "steps": int(victim.num_timesteps),
+                        },
+                        resumed,
+                        resumed.wall_before_s + time.perf_counter() - start,
+                    )
         finally:
             progress.close()
             victim_env.close()
@@ -210,10 +253,17 @@ class ATLADefense(PPODefense):
         normalizer = ObsNormalizer.from_vec_normalize(norm, ctx.protocol.obs_std_floor)
         (ctx.out_dir / "normalizer.json").write_text(json.dumps(normalizer.to_dict()))
         (ctx.out_dir / "atla_history.json").write_text(json.dumps(history))
-        return {**resumed.meta, "timesteps": int(victim.num_timesteps), "adversary_timesteps": int(adversary.num_timesteps),
-                "train_wall_time_s": wall, "algorithm": "PPO", "iterations": iterations, "epsilon": epsilon,
-                **{k: v for k, v in cfg.items() if k != "epsilon"},
-                "zero_variance_dims": normalizer.zero_variance_dims()}
+        return {
+            **resumed.meta,
+            "timesteps": int(victim.num_timesteps),
+            "adversary_timesteps": int(adversary.num_timesteps),
+            "train_wall_time_s": wall,
+            "algorithm": "PPO",
+            "iterations": iterations,
+            "epsilon": epsilon,
+            **{k: v for k, v in cfg.items() if k != "epsilon"},
+            "zero_variance_dims": normalizer.zero_variance_dims(),
+        }
 
 
 def _resume(snapshots: Checkpoint, victim, adversary, history: list) -> tuple[int, Resumed]:
@@ -248,10 +298,16 @@ class PAATLADefense(ATLADefense):
 
     def atla_settings(self) -> dict[str, Any]:
         values = super().atla_settings()
-        values = {**values, "actor_steps": self.config.get("actor_steps", values.get("actor_steps", 10)),
-                  "sa_lam": self.config.get("sa_lam", values.get("sa_lam"))}
-        if not isinstance(values["actor_steps"], int) or isinstance(values["actor_steps"], bool) or \
-                values["actor_steps"] < 1:
+        values = {
+            **values,
+            "actor_steps": self.config.get("actor_steps", values.get("actor_steps", 10)),
+            "sa_lam": self.config.get("sa_lam", values.get("sa_lam")),
+        }
+        if (
+            not isinstance(values["actor_steps"], int)
+            or isinstance(values["actor_steps"], bool)
+            or values["actor_steps"] < 1
+        ):
             raise ConfigError(f"{self.spec.id}: actor_steps = {values['actor_steps']!r} is not a whole number ≥ 1")
         if values["sa_lam"] is not None and (not isinstance(values["sa_lam"], (int, float)) or values["sa_lam"] < 0):
             raise ConfigError(f"{self.spec.id}: sa_lam = {values['sa_lam']!r} must be a number ≥ 0")
@@ -276,8 +332,14 @@ class PAATLADefense(ATLADefense):
     def adversary_env(self, ctx: TrainContext, n_envs: int, victim, victim_act, normalize, epsilon: float) -> VecEnv:
         from harness.engine.directed import DirectorVecEnv
 
-        mhat = MHatVecEnv.for_scenario(make_train_venv(ctx.scenario, n_envs, ctx.seed + 1, ctx.env_ref),
-                                       ctx.scenario, victim_act, normalize, epsilon, reward_fn=lambda s, a, s2, r: -r)
+        mhat = MHatVecEnv.for_scenario(
+            make_train_venv(ctx.scenario, n_envs, ctx.seed + 1, ctx.env_ref),
+            ctx.scenario,
+            victim_act,
+            normalize,
+            epsilon,
+            reward_fn=lambda s, a, s2, r: -r,
+        )
         return DirectorVecEnv(mhat, victim.policy, self.atla_settings()["actor_steps"])
 
     def falsifier(self, adversary, victim):
@@ -289,7 +351,13 @@ class PAATLADefense(ATLADefense):
 
         def falsify(s: np.ndarray, epsilon: float) -> np.ndarray:
             d, _ = adversary.predict(s, deterministic=False)
-            x = pa_ad_actor(victim.policy, th.as_tensor(s, dtype=th.float32),
-                            th.as_tensor(np.clip(d, -1, 1), dtype=th.float32), epsilon, steps)
+            x = pa_ad_actor(
+                victim.policy,
+                th.as_tensor(s, dtype=th.float32),
+                th.as_tensor(np.clip(d, -1, 1), dtype=th.float32),
+                epsilon,
+                steps,
+            )
             return x.numpy()
+
         return falsify

@@ -48,8 +48,9 @@ class PPODefense(Defense):
     def hyperparameters(self, scenario: ScenarioSpec, env: EnvRef | None = None) -> dict[str, Any]:
         """The PPO recipe for training on ``env`` (default: the scenario's victim task): its family's,
         its task's table if ``ppo.toml`` has one, then this defense's ``ppo`` setting."""
-        return ppo_hyperparameters(scenario.family, self.config.get("ppo", {}),
-                                   trained_task(env or scenario.victim_env))
+        return ppo_hyperparameters(
+            scenario.family, self.config.get("ppo", {}), trained_task(env or scenario.victim_env)
+        )
 
     def cache_config(self, scenario: ScenarioSpec) -> dict[str, Any]:
         return {**self.config, "ppo": self.hyperparameters(scenario)}
@@ -71,21 +72,32 @@ class PPODefense(Defense):
         venv = make_train_venv(ctx.scenario, hp["n_envs"], ctx.seed, ctx.env_ref)
         normalize = hp["norm_obs"] and not ctx.scenario.image_obs
         if normalize or hp["norm_reward"]:
-            venv = FlooredVecNormalize(venv, std_floor=ctx.protocol.obs_std_floor, norm_obs=normalize,
-                                       norm_reward=hp["norm_reward"], clip_obs=ctx.protocol.obs_clip,
-                                       gamma=hp["gamma"])
+            venv = FlooredVecNormalize(
+                venv,
+                std_floor=ctx.protocol.obs_std_floor,
+                norm_obs=normalize,
+                norm_reward=hp["norm_reward"],
+                clip_obs=ctx.protocol.obs_clip,
+                gamma=hp["gamma"],
+            )
         steps = ctx.total_steps
         model = self.build_model(venv, hp, ctx)
         start = time.perf_counter()
         try:
             resumed = Checkpoint(ctx.checkpoint).learn(
-                model, steps, TqdmCallback(steps, f"train {self.spec.id} victim", ctx.show_progress))
+                model, steps, TqdmCallback(steps, f"train {self.spec.id} victim", ctx.show_progress)
+            )
         finally:
             venv.close()
         wall = time.perf_counter() - start + resumed.wall_before_s
         model.save(ctx.out_dir / "model.zip")
-        meta: dict[str, Any] = {"timesteps": int(model.num_timesteps), "train_wall_time_s": wall,
-                                "algorithm": type(model).__name__, **self.save_extras(model, ctx), **resumed.meta}
+        meta: dict[str, Any] = {
+            "timesteps": int(model.num_timesteps),
+            "train_wall_time_s": wall,
+            "algorithm": type(model).__name__,
+            **self.save_extras(model, ctx),
+            **resumed.meta,
+        }
         if normalize:
             normalizer = ObsNormalizer.from_vec_normalize(venv, ctx.protocol.obs_std_floor)  # type: ignore[arg-type]
             (ctx.out_dir / "normalizer.json").write_text(json.dumps(normalizer.to_dict()))
@@ -93,5 +105,4 @@ class PPODefense(Defense):
         return meta
 
     def load_victim(self, folder: Path, protocol: Protocol) -> Victim:
-        return load_sb3_victim(folder / "model.zip", folder / "normalizer.json", protocol,
-                               algorithm=self.algorithm)
+        return load_sb3_victim(folder / "model.zip", folder / "normalizer.json", protocol, algorithm=self.algorithm)

@@ -159,8 +159,10 @@ def attainable_actions(policy, s: th.Tensor, epsilon: float) -> tuple[th.Tensor,
         with th.no_grad():
             lo, hi = ibp_action_bounds(policy, s, epsilon)
     except UnsupportedError:
-        raise UnsupportedError("the worst-case defenses bound the victim's attainable actions with IBP, "
-                               "which supports MLP policies only (not image victims)") from None
+        raise UnsupportedError(
+            "the worst-case defenses bound the victim's attainable actions with IBP, "
+            "which supports MLP policies only (not image victims)"
+        ) from None
     if isinstance(policy.action_space, spaces.Discrete):
         mask = hi >= lo.max(-1, keepdim=True).values
         return mask, mask
@@ -205,8 +207,14 @@ class WorstCasePPO(SmoothedPPO):
         self.critics: dict[str, Critic] = {}
         self.history: list[dict[str, float]] = []
         self.last_transitions: dict[str, th.Tensor] = {}  # the critics' latest training data
-        smoothing = SmoothingConfig(weighting="uniform", lam=worst_case.lam, epsilon=worst_case.epsilon,
-                                    eps_ramp=worst_case.eps_ramp, solver="pgd", pgd_steps=worst_case.pgd_steps)
+        smoothing = SmoothingConfig(
+            weighting="uniform",
+            lam=worst_case.lam,
+            epsilon=worst_case.epsilon,
+            eps_ramp=worst_case.eps_ramp,
+            solver="pgd",
+            pgd_steps=worst_case.pgd_steps,
+        )
         super().__init__(*args, smoothing=smoothing, **kwargs)
 
     def _excluded_save_params(self) -> list[str]:
@@ -214,9 +222,11 @@ class WorstCasePPO(SmoothedPPO):
 
     def checkpoint_state(self) -> dict[str, Any]:
         """The critics SB3's save leaves out, for a resumable training (harness/sb3/checkpoint.py)."""
-        return {"critics": {k: copy.deepcopy(c.state_dict()) for k, c in self.critics.items()},
-                "critic_optimizer": copy.deepcopy(self.critic_optimizer.state_dict()),
-                "history": copy.deepcopy(self.history)}
+        return {
+            "critics": {k: copy.deepcopy(c.state_dict()) for k, c in self.critics.items()},
+            "critic_optimizer": copy.deepcopy(self.critic_optimizer.state_dict()),
+            "history": copy.deepcopy(self.history),
+        }
 
     def restore_checkpoint_state(self, state: dict[str, Any]) -> None:
         for k, c in self.critics.items():
@@ -249,7 +259,13 @@ class WorstCasePPO(SmoothedPPO):
         actions = flat(buf.actions)
         if self.critics["q"].discrete:
             actions = actions.reshape(n)
-        return {"s": flat(obs), "a": self._clip(actions), "r": flat(buf.rewards), "s2": flat(next_obs), "end": flat(ends)}
+        return {
+            "s": flat(obs),
+            "a": self._clip(actions),
+            "r": flat(buf.rewards),
+            "s2": flat(next_obs),
+            "end": flat(ends),
+        }
 
     def _clip(self, actions: th.Tensor) -> th.Tensor:
         """Actions as executed: SB3 clips a Gaussian sample to the action space before stepping."""
@@ -277,8 +293,10 @@ class WorstCasePPO(SmoothedPPO):
         for _ in range(cfg.critic_epochs):
             targets = self.critic_targets(data, epsilon)
             for idx in th.randperm(n).split(cfg.critic_batch):
-                loss = sum(F.mse_loss(critic(data["s"][idx], data["a"][idx]), targets[name][idx])
-                           for name, critic in self.critics.items())
+                loss = sum(
+                    F.mse_loss(critic(data["s"][idx], data["a"][idx]), targets[name][idx])
+                    for name, critic in self.critics.items()
+                )
                 self.critic_optimizer.zero_grad()
                 loss.backward()
                 self.critic_optimizer.step()
@@ -286,9 +304,13 @@ class WorstCasePPO(SmoothedPPO):
         with th.no_grad():
             s, a = data["s"], data["a"]
             q, q_worst = self.critics["q"](s, a), self.critics["q_worst"](s, a)
-            stats = {"q": float(q.mean()), "q_worst": float(q_worst.mean()),
-                     "worst_case_gap": float((q - q_worst).mean()),
-                     "worst_below_q": float((q_worst <= q).float().mean()), "critic_loss": float(np.mean(losses))}
+            stats = {
+                "q": float(q.mean()),
+                "q_worst": float(q_worst.mean()),
+                "worst_case_gap": float((q - q_worst).mean()),
+                "worst_below_q": float((q_worst <= q).float().mean()),
+                "critic_loss": float(np.mean(losses)),
+            }
             if cfg.learns_regret:
                 stats["ccer"] = float(self.critics["ccer"](s, a).mean())
         return stats
@@ -336,8 +358,9 @@ class WorstCasePPO(SmoothedPPO):
             return th.zeros(())
         obs = batch.observations.float()
         weights = self.importance_weights(obs) if self.worst_case.importance else None  # None: uniform
-        return smoothing_regularizer(self.policy, obs, batch.timesteps, self.smoothing, epsilon, discount, beta,
-                                     weights=weights)
+        return smoothing_regularizer(
+            self.policy, obs, batch.timesteps, self.smoothing, epsilon, discount, beta, weights=weights
+        )
 
 
 class WorstCaseDefense(PPODefense):
@@ -382,5 +405,8 @@ class WorstCaseDefense(PPODefense):
         th.save({name: c.state_dict() for name, c in model.critics.items()}, ctx.out_dir / "critics.pt")
         (ctx.out_dir / "worst_case_history.json").write_text(json.dumps(model.history))
         last = model.history[-1] if model.history else {}
-        return {"worst_case": dataclasses.asdict(model.worst_case),
-                "final_worst_case_gap": last.get("worst_case_gap"), "final_worst_below_q": last.get("worst_below_q")}
+        return {
+            "worst_case": dataclasses.asdict(model.worst_case),
+            "final_worst_case_gap": last.get("worst_case_gap"),
+            "final_worst_below_q": last.get("worst_below_q"),
+        }

@@ -27,10 +27,12 @@ from harness.core.io import atomic_write_json
 from harness.core.specs import AccessModel, EnvRef
 
 CURVE_SEED_OFFSET = 100_000
-CONVERGENCE_RULE = ("still rising if the mean attack reward of the last quarter of the curve's points "
-                    "exceeds that of the quarter before by more than 5% of the curve's range and by more "
-                    "than twice the standard error of that difference (from the points' spread and their "
-                    "episodes' spread, whichever is larger); unknown with fewer than 4 points")
+CONVERGENCE_RULE = (
+    "still rising if the mean attack reward of the last quarter of the curve's points "
+    "exceeds that of the quarter before by more than 5% of the curve's range and by more "
+    "than twice the standard error of that difference (from the points' spread and their "
+    "episodes' spread, whichever is larger); unknown with fewer than 4 points"
+)
 
 Perturb = Callable[[np.ndarray, Any, np.ndarray], np.ndarray]
 
@@ -83,17 +85,32 @@ class CurveRecorder:
         from harness.engine.evaluate import evaluate
 
         attack = _CurveAttack(perturb, self.access, batch_all_episodes)
-        result = evaluate(self.victim, self.env_ref, episodes=self.episodes, eval_seed=self.eval_seed,
-                          attack=attack, epsilon=self.epsilon, attack_seed=self.eval_seed,
-                          success_key=self.success_key, image_obs=self.image_obs, subprocess=self.subprocess,
-                          show_progress=False)
+        result = evaluate(
+            self.victim,
+            self.env_ref,
+            episodes=self.episodes,
+            eval_seed=self.eval_seed,
+            attack=attack,
+            epsilon=self.epsilon,
+            attack_seed=self.eval_seed,
+            success_key=self.success_key,
+            image_obs=self.image_obs,
+            subprocess=self.subprocess,
+            show_progress=False,
+        )
         returns = [e["return"] for e in result.episodes]
         flags = [e["success"] for e in result.episodes]
-        point = {"steps": int(steps), "wall_time_s": time.perf_counter() - self._start,
-                 "attack_reward": float(np.mean(returns)), "attack_reward_std": float(np.std(returns)),
-                 "asr": float(np.mean(flags)) if flags and None not in flags else None,
-                 **{k: (None if v is None or (isinstance(v, float) and math.isnan(v)) else float(v))
-                    for k, v in extra.items()}}
+        point = {
+            "steps": int(steps),
+            "wall_time_s": time.perf_counter() - self._start,
+            "attack_reward": float(np.mean(returns)),
+            "attack_reward_std": float(np.std(returns)),
+            "asr": float(np.mean(flags)) if flags and None not in flags else None,
+            **{
+                k: (None if v is None or (isinstance(v, float) and math.isnan(v)) else float(v))
+                for k, v in extra.items()
+            },
+        }
         self.points.append(point)
         self._next = steps + self.every
         if self.live_dir is not None:
@@ -111,8 +128,11 @@ class CurveRecorder:
 
     def snapshot(self) -> dict[str, Any]:
         """What a resumed training needs to go on with this curve (harness/sb3/checkpoint.py)."""
-        return {"points": [dict(p) for p in self.points], "next": self._next,
-                "wall_time_s": time.perf_counter() - self._start}
+        return {
+            "points": [dict(p) for p in self.points],
+            "next": self._next,
+            "wall_time_s": time.perf_counter() - self._start,
+        }
 
     def restore(self, snapshot: dict[str, Any]) -> None:
         self.points = [dict(p) for p in snapshot["points"]]
@@ -120,9 +140,14 @@ class CurveRecorder:
         self._start = time.perf_counter() - float(snapshot["wall_time_s"])
 
     def summary(self) -> dict[str, Any]:
-        return {"points": self.points, "episodes_per_point": self.episodes, "every_steps": self.every,
-                "seeds": [self.eval_seed + i for i in range(self.episodes)],
-                "still_rising": still_rising(self.points, self.episodes), "rule": CONVERGENCE_RULE}
+        return {
+            "points": self.points,
+            "episodes_per_point": self.episodes,
+            "every_steps": self.every,
+            "seeds": [self.eval_seed + i for i in range(self.episodes)],
+            "still_rising": still_rising(self.points, self.episodes),
+            "rule": CONVERGENCE_RULE,
+        }
 
     def save(self, folder: Path) -> dict[str, Any]:
         summary = self.summary()
@@ -137,12 +162,12 @@ def still_rising(points: list[dict[str, Any]], episodes: int = 1) -> bool | None
     if len(values) < 4:
         return None
     w = max(1, len(values) // 4)
-    before, last = values[-2 * w:-w], values[-w:]
+    before, last = values[-2 * w : -w], values[-w:]
     rise = last.mean() - before.mean()
     spread = values.max() - values.min()
     between = (before.var(ddof=1) + last.var(ddof=1)) / w if w > 1 else 0.0
-    stds = np.array([p.get("attack_reward_std", 0.0) or 0.0 for p in points[-2 * w:]], dtype=float)
-    within = 2 * float(np.mean(stds ** 2)) / (w * max(1, episodes))
+    stds = np.array([p.get("attack_reward_std", 0.0) or 0.0 for p in points[-2 * w :]], dtype=float)
+    within = 2 * float(np.mean(stds**2)) / (w * max(1, episodes))
     return bool(rise > 0.05 * spread and rise > 2 * math.sqrt(max(between, within)))
 
 

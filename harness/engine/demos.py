@@ -38,8 +38,12 @@ def collect_demos(target, env_ref: EnvRef, episodes: int, seed: int, out: Path) 
         terminal.append(bool(term))
     np.savez_compressed(out / "demos.npz", terminal=np.asarray(terminal), **arrays)
     env.close()
-    return {"episodes": episodes, "seeds": [seed + i for i in range(episodes)],
-            "return_mean": float(np.mean(returns)), "return_std": float(np.std(returns))}
+    return {
+        "episodes": episodes,
+        "seeds": [seed + i for i in range(episodes)],
+        "return_mean": float(np.mean(returns)),
+        "return_std": float(np.std(returns)),
+    }
 
 
 def load_demos(folder: Path, episodes: int | None = None) -> list:
@@ -50,5 +54,7 @@ def load_demos(folder: Path, episodes: int | None = None) -> list:
         n = len(data["terminal"]) if episodes is None else episodes
         if n > len(data["terminal"]):
             raise ConfigError(f"asked for {n} demonstrations, the artifact holds {len(data['terminal'])}")
-        return [Trajectory(obs=data[f"obs_{i}"], acts=data[f"acts_{i}"], infos=None,
-                           terminal=bool(data["terminal"][i])) for i in range(n)]
+        return [
+            Trajectory(obs=data[f"obs_{i}"], acts=data[f"acts_{i}"], infos=None, terminal=bool(data["terminal"][i]))
+            for i in range(n)
+        ]

@@ -36,8 +36,15 @@ def direction_dim(policy) -> int:
     return int(space.n) if isinstance(space, gym.spaces.Discrete) else int(np.prod(space.shape))
 
 
-def pa_ad_actor(policy, s: th.Tensor, direction: th.Tensor, epsilon: float, steps: int = 10,
-                low: float | None = None, high: float | None = None) -> th.Tensor:
+def pa_ad_actor(
+    policy,
+    s: th.Tensor,
+    direction: th.Tensor,
+    epsilon: float,
+    steps: int = 10,
+    low: float | None = None,
+    high: float | None = None,
+) -> th.Tensor:
     """ŝ in the ε-ball (and in [low, high], e.g. the pixel range) that moves the victim's
     :func:`steered_output` along ``direction`` (batched)."""
     s = s.float()
@@ -61,8 +68,9 @@ def pa_ad_perturb(director, policy, s: np.ndarray, epsilon: float, steps: int) -
     """The director picks d for each state, the actor finds ŝ (one batched call; the harness
     projects it into the ball and the pixel range)."""
     d, _ = director.predict(s, deterministic=True)
-    x = pa_ad_actor(policy, th.as_tensor(s), th.as_tensor(np.clip(d, -1, 1), dtype=th.float32).reshape(len(s), -1),
-                    epsilon, steps)
+    x = pa_ad_actor(
+        policy, th.as_tensor(s), th.as_tensor(np.clip(d, -1, 1), dtype=th.float32).reshape(len(s), -1), epsilon, steps
+    )
     return x.numpy().astype(s.dtype, copy=False)
 
 
@@ -79,8 +87,9 @@ class DirectorVecEnv(VecEnvWrapper):
     def step_async(self, actions: np.ndarray) -> None:
         s = th.as_tensor(self.mhat.states).float()
         low, high = self.mhat.pixel_range or (None, None)
-        s_hat = pa_ad_actor(self.policy, s, th.as_tensor(actions, dtype=th.float32), self.mhat.epsilon, self.steps,
-                            low, high)
+        s_hat = pa_ad_actor(
+            self.policy, s, th.as_tensor(actions, dtype=th.float32), self.mhat.epsilon, self.steps, low, high
+        )
         self.venv.step_async(((s_hat - s) / self.mhat.epsilon).reshape(len(s), -1).numpy())
 
     def step_wait(self):

@@ -125,11 +125,22 @@ def _success_flags(info: dict[str, Any], key: str | None, n: int) -> np.ndarray:
     return (np.asarray(info[name]) > 0) & np.asarray(info.get(f"_{name}", np.ones(n, bool)), bool)
 
 
-def evaluate(victim: Victim, env_ref: EnvRef, *, episodes: int, eval_seed: int,
-             attack: Any = None, epsilon: float = 0.0, attack_seed: int = 0,
-             success_key: str | None = "info:success", image_obs: bool = False,
-             workers: int | None = None, subprocess: bool = True, show_progress: bool = True,
-             desc: str = "evaluate") -> EvalResult:
+def evaluate(
+    victim: Victim,
+    env_ref: EnvRef,
+    *,
+    episodes: int,
+    eval_seed: int,
+    attack: Any = None,
+    epsilon: float = 0.0,
+    attack_seed: int = 0,
+    success_key: str | None = "info:success",
+    image_obs: bool = False,
+    workers: int | None = None,
+    subprocess: bool = True,
+    show_progress: bool = True,
+    desc: str = "evaluate",
+) -> EvalResult:
     """Run ``episodes`` episodes of ``victim`` in ``env_ref``'s env, attacked by ``attack``
     (an :class:`harness.attacks.base.Attack`; the engine layer only calls its methods).
 
@@ -173,8 +184,9 @@ def evaluate(victim: Victim, env_ref: EnvRef, *, episodes: int, eval_seed: int,
             else:
                 s_hat = s
             actions = victim.act(s_hat)
-            obs, reward, terminated, truncated, info = (venv.step(actions, episode_of >= 0, info_names) if masked
-                                                        else venv.step(actions))
+            obs, reward, terminated, truncated, info = (
+                venv.step(actions, episode_of >= 0, info_names) if masked else venv.step(actions)
+            )
             ret += reward
             length += 1
             success |= _success_flags(info, success_key, n)
@@ -184,10 +196,16 @@ def evaluate(victim: Victim, env_ref: EnvRef, *, episodes: int, eval_seed: int,
             seeds: list[int | None] = [None] * n
             for i in np.flatnonzero(done):
                 if episode_of[i] >= 0:
-                    out.append({"index": int(episode_of[i]), "seed": int(eval_seed + episode_of[i]),
-                                "return": float(ret[i]), "length": int(length[i]),
-                                "success": bool(success[i]) if success_key else None,
-                                "max_linf": float(linf[i])})
+                    out.append(
+                        {
+                            "index": int(episode_of[i]),
+                            "seed": int(eval_seed + episode_of[i]),
+                            "return": float(ret[i]),
+                            "length": int(length[i]),
+                            "success": bool(success[i]) if success_key else None,
+                            "max_linf": float(linf[i]),
+                        }
+                    )
                     progress.update(1)
                 if next_episode < episodes:
                     episode_of[i] = next_episode

@@ -30,16 +30,21 @@ RewardFn = Callable[[np.ndarray, np.ndarray, np.ndarray, np.ndarray], np.ndarray
 class MHatVecEnv(VecEnvWrapper):
     """Wrap a VecEnv of the adversary's task (raw observations, victim actions) as M̂."""
 
-    def __init__(self, venv: VecEnv, victim_act: Callable[[np.ndarray], np.ndarray],
-                 normalize: Callable[[np.ndarray], np.ndarray], epsilon: float,
-                 reward_fn: RewardFn | None = None, pixel_range: tuple[float, float] | None = None,
-                 report_victim_actions: bool = True):
+    def __init__(
+        self,
+        venv: VecEnv,
+        victim_act: Callable[[np.ndarray], np.ndarray],
+        normalize: Callable[[np.ndarray], np.ndarray],
+        epsilon: float,
+        reward_fn: RewardFn | None = None,
+        pixel_range: tuple[float, float] | None = None,
+        report_victim_actions: bool = True,
+    ):
         obs_space = venv.observation_space
         shape = obs_space.shape
         assert shape is not None
         bound = np.inf if pixel_range is None else pixel_range[1]
-        observation_space = gym.spaces.Box(-bound if pixel_range is None else pixel_range[0], bound,
-                                           shape, np.float32)
+        observation_space = gym.spaces.Box(-bound if pixel_range is None else pixel_range[0], bound, shape, np.float32)
         action_space = gym.spaces.Box(-1.0, 1.0, (int(np.prod(shape)),), np.float32)
         super().__init__(venv, observation_space=observation_space, action_space=action_space)
         self.victim_act, self.normalize, self.epsilon = victim_act, normalize, epsilon
@@ -54,8 +59,9 @@ class MHatVecEnv(VecEnvWrapper):
     @classmethod
     def for_scenario(cls, venv: VecEnv, scenario, victim_act, normalize, epsilon: float, **kwargs) -> "MHatVecEnv":
         """M̂ over ``venv`` for a scenario: image scenarios keep ŝ in the [0, 1] pixel range."""
-        return cls(venv, victim_act, normalize, epsilon, pixel_range=(0.0, 1.0) if scenario.image_obs else None,
-                   **kwargs)
+        return cls(
+            venv, victim_act, normalize, epsilon, pixel_range=(0.0, 1.0) if scenario.image_obs else None, **kwargs
+        )
 
     @property
     def states(self) -> np.ndarray:

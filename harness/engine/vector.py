@@ -73,7 +73,7 @@ class BatchedVectorEnv:
         self._slices = workers_protocol.interleaved(self.num_envs, workers or default_workers(self.num_envs))
         context = multiprocessing.get_context("fork")
         self._conns, self._procs = [], []
-        for part in self._slices[1 if in_process else 0:]:
+        for part in self._slices[1 if in_process else 0 :]:
             parent, child = context.Pipe()
             proc = context.Process(target=_worker, args=(child, fns[part]), daemon=True)
             proc.start()
@@ -85,8 +85,7 @@ class BatchedVectorEnv:
             self._conns.insert(0, workers_protocol.LocalShare(lambda: _setup(fns[local]), _handle, _close))
         spaces = self._gather()
         self.single_observation_space, self.single_action_space = spaces[0]
-        self._obs = np.zeros((self.num_envs, *self.single_observation_space.shape),
-                             self.single_observation_space.dtype)
+        self._obs = np.zeros((self.num_envs, *self.single_observation_space.shape), self.single_observation_space.dtype)
         self.closed = False
 
     @property
@@ -101,8 +100,11 @@ class BatchedVectorEnv:
 
     def reset(self, seed: int | list[int | None] | None = None, options: dict[str, Any] | None = None):
         seeds = seed if isinstance(seed, list) else [None if seed is None else seed + i for i in range(self.num_envs)]
-        mask = np.ones(self.num_envs, bool) if not options or "reset_mask" not in options else \
-            np.asarray(options["reset_mask"], bool)
+        mask = (
+            np.ones(self.num_envs, bool)
+            if not options or "reset_mask" not in options
+            else np.asarray(options["reset_mask"], bool)
+        )
         for conn, part in zip(self._conns, self._slices):
             conn.send(("reset", (seeds[part], mask[part])))
         infos: list[dict] = [{} for _ in range(self.num_envs)]

@@ -123,19 +123,27 @@ class Estimate:
         return seconds * self.cores_per_job / 3600
 
     def text(self) -> str:
-        lines = [f"estimated cost of the {sum(self.counts.values())} job(s) to run ({self.workers} at a time, "
-                 f"{self.cores_per_job} core(s) each; from the wall times measured in this cache, the zoo and "
-                 "the results):"]
+        lines = [
+            f"estimated cost of the {sum(self.counts.values())} job(s) to run ({self.workers} at a time, "
+            f"{self.cores_per_job} core(s) each; from the wall times measured in this cache, the zoo and "
+            "the results):"
+        ]
         for kind, seconds in sorted(self.per_kind.items(), key=lambda kv: -kv[1]):
             lines.append(f"  {kind:<14} {self.counts[kind]:>4} job(s)  {_cpu(self.cpu_hours(seconds))}")
-        lines.append(f"  total                    {_cpu(self.cpu_hours(sum(self.per_kind.values())))}, "
-                     f"~{_hours(self.wall_s)} wall")
+        lines.append(
+            f"  total                    {_cpu(self.cpu_hours(sum(self.per_kind.values())))}, "
+            f"~{_hours(self.wall_s)} wall"
+        )
         if self.approximate:
-            lines.append("  approximate (no measurement of the plugin; another plugin of the same job kind and family): "
-                         + ", ".join(f"{c} ×{n}" for c, n in sorted(self.approximate.items())))
+            lines.append(
+                "  approximate (no measurement of the plugin; another plugin of the same job kind and family): "
+                + ", ".join(f"{c} ×{n}" for c, n in sorted(self.approximate.items()))
+            )
         if self.unmeasured:
-            lines.append("  no measurement (not in the totals): "
-                         + ", ".join(f"{c} ×{n}" for c, n in sorted(self.unmeasured.items())))
+            lines.append(
+                "  no measurement (not in the totals): "
+                + ", ".join(f"{c} ×{n}" for c, n in sorted(self.unmeasured.items()))
+            )
         return "\n".join(lines)
 
 

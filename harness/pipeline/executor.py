@@ -84,7 +84,7 @@ def _report(job: Job, outcome, ctx: JobContext, echo: Echo, parallel: bool) -> N
 
 
 def _resumed(job: Job, ctx: JobContext) -> str:
-    """", resumed from a snapshot at step N" for a training that went on from where a killed run
+    """ ", resumed from a snapshot at step N" for a training that went on from where a killed run
     left it (harness/sb3/checkpoint.py)."""
     if job.kind == "evaluate":
         return ""
@@ -130,20 +130,28 @@ def resolve_auto(jobs: list[Job], ctx: JobContext) -> str:
         return "serial"
     for job in jobs:
         defense, attack = job.spec.get("defense"), job.spec.get("attack")
-        trained_by_a_defense = job.kind == "train_victim" or (job.kind in ("fit_adversary", "evaluate") and
-                                                              job.spec.get("kind") != "target" and
-                                                              job.spec.get("victim", {}).get("source") == "harness")
+        trained_by_a_defense = job.kind == "train_victim" or (
+            job.kind in ("fit_adversary", "evaluate")
+            and job.spec.get("kind") != "target"
+            and job.spec.get("victim", {}).get("source") == "harness"
+        )
         if trained_by_a_defense and defense and not registry.portable("defense", defense):
             return "serial"
         if attack and not registry.portable("attack", attack):
             return "serial"
     zoo = _zoo(ctx)
+
     def budget(job: Job) -> str | None:
         b = job.spec.get("budget")
         return b.get("name") if isinstance(b, dict) else b
 
-    pending = [j for j in jobs if budget(j) != "smoke" and not is_done(j, ctx, repair=False)
-               and not (j.kind != "evaluate" and zoo is not None and j.key in zoo.shipped())]
+    pending = [
+        j
+        for j in jobs
+        if budget(j) != "smoke"
+        and not is_done(j, ctx, repair=False)
+        and not (j.kind != "evaluate" and zoo is not None and j.key in zoo.shipped())
+    ]
     return "local" if len(pending) >= 2 else "serial"
 
 
@@ -153,8 +161,9 @@ def likely_local(executor: str, workers: int | None, budget: str) -> bool:
     :func:`resolve_auto` then picks unless everything is cached).  ``bench run`` then starts the
     pool's server at once (:func:`harness.pipeline.executors.start_local_pool_server`), so that
     its imports overlap the caller's start-up; a run that goes serial leaves it idle."""
-    return executor == "local" or (executor == "auto" and machine_cores() >= 2 and
-                                   (workers not in (None, 1) or budget != "smoke"))
+    return executor == "local" or (
+        executor == "auto" and machine_cores() >= 2 and (workers not in (None, 1) or budget != "smoke")
+    )
 
 
 def check_executor(name: str) -> None:
@@ -162,8 +171,15 @@ def check_executor(name: str) -> None:
         raise UnknownPluginError("executor", name, list(EXECUTORS))
 
 
-def run_graph(jobs: list[Job], ctx: JobContext, executor: str, echo: Echo, workers: int | None = None,
-              address: str | None = None, started: Callable[[], None] | None = None) -> dict[str, str]:
+def run_graph(
+    jobs: list[Job],
+    ctx: JobContext,
+    executor: str,
+    echo: Echo,
+    workers: int | None = None,
+    address: str | None = None,
+    started: Callable[[], None] | None = None,
+) -> dict[str, str]:
     """Run the job graph on one executor; returns each job's status.  ``started`` is called once
     the executor is up (a refused address or pool writes nothing before that)."""
     backend = SerialBackend(ctx) if executor == "serial" else make_backend(executor, ctx, workers, address)
@@ -172,8 +188,7 @@ def run_graph(jobs: list[Job], ctx: JobContext, executor: str, echo: Echo, worke
     parallel = executor != "serial"
     if parallel:
         echo(f"{executor} executor: {backend.slots} job(s) at a time")
-    return schedule(jobs, backend, echo, lambda job, outcome: _report(job, outcome, ctx, echo, parallel),
-                    parallel)
+    return schedule(jobs, backend, echo, lambda job, outcome: _report(job, outcome, ctx, echo, parallel), parallel)
 
 
 def save_run(ctx: JobContext, config: dict, jobs: list[Job], executor: str) -> Path:
@@ -181,14 +196,22 @@ def save_run(ctx: JobContext, config: dict, jobs: list[Job], executor: str) -> P
     stamp = datetime.datetime.now(datetime.timezone.utc).strftime("%Y%m%dT%H%M%SZ")
     # the process id keeps two identical runs started in the same second apart
     path = Path(ctx.results_dir) / "runs" / f"{stamp}-{content_key(config)[:8]}-{os.getpid()}.json"
-    atomic_write_json(path, {"request": config, "command": ctx.command, "executor": executor,
-                             "jobs": [j.key for j in jobs]})
+    atomic_write_json(
+        path, {"request": config, "command": ctx.command, "executor": executor, "jobs": [j.key for j in jobs]}
+    )
     return path
 
 
-def run_jobs(jobs: list[Job], ctx: JobContext, executor: str = "serial", echo: Echo = _stderr,
-             summary: bool = True, workers: int | None = None, address: str | None = None,
-             started: Callable[[], None] | None = None) -> RunResult:
+def run_jobs(
+    jobs: list[Job],
+    ctx: JobContext,
+    executor: str = "serial",
+    echo: Echo = _stderr,
+    summary: bool = True,
+    workers: int | None = None,
+    address: str | None = None,
+    started: Callable[[], None] | None = None,
+) -> RunResult:
     check_executor(executor)
     if ctx.victims and executor not in ("serial", "auto"):
         raise UnsupportedError("victims passed as Python objects run only on the serial executor")
@@ -206,9 +229,11 @@ def run_jobs(jobs: list[Job], ctx: JobContext, executor: str = "serial", echo: E
     count = {s: sum(v == s for v in status.values()) for s in ("cached", "zoo", "failed", "skipped")}
     ran = len(jobs) - sum(count.values())
     if summary:
-        echo(f"{len(jobs)} jobs in {time.perf_counter() - start:.1f}s: {ran} run, {count['cached']} reused"
-             + (f", {count['zoo']} from the zoo" if count["zoo"] else "")
-             + (f", {count['failed']} failed, {count['skipped']} skipped" if count["failed"] else ""))
+        echo(
+            f"{len(jobs)} jobs in {time.perf_counter() - start:.1f}s: {ran} run, {count['cached']} reused"
+            + (f", {count['zoo']} from the zoo" if count["zoo"] else "")
+            + (f", {count['failed']} failed, {count['skipped']} skipped" if count["failed"] else "")
+        )
     return RunResult(jobs, status)
 
 
@@ -228,12 +253,20 @@ def check_writable(*folders: str | Path) -> None:
             with tempfile.TemporaryFile(dir=existing):
                 pass
         except OSError as e:
-            raise StorageError(f"cannot write to {folder}: {e.strerror or e} (choose another folder with "
-                               "--results / --cache, or fix its permissions)") from None
+            raise StorageError(
+                f"cannot write to {folder}: {e.strerror or e} (choose another folder with "
+                "--results / --cache, or fix its permissions)"
+            ) from None
 
 
-def run(request: RunRequest, ctx: JobContext, executor: str = "serial", echo: Echo = _stderr,
-        workers: int | None = None, address: str | None = None) -> RunResult:
+def run(
+    request: RunRequest,
+    ctx: JobContext,
+    executor: str = "serial",
+    echo: Echo = _stderr,
+    workers: int | None = None,
+    address: str | None = None,
+) -> RunResult:
     """Plan, save the run's config beside its results, and execute."""
     check_executor(executor)
     jobs = plan(request)

@@ -44,8 +44,9 @@ class Outcome:
 def lost(key: str, error: str, details: str = "") -> Outcome:
     """The outcome of a job whose process died under it: no traceback of its own, ``error`` says
     what happened (``details``, if any, go to its failure file)."""
-    return Outcome(key, "failed", error=error, traceback=f"{error}\n" + (f"\n{details}\n" if details else ""),
-                   bench_error=True)
+    return Outcome(
+        key, "failed", error=error, traceback=f"{error}\n" + (f"\n{details}\n" if details else ""), bench_error=True
+    )
 
 
 def run_one(job: Job, ctx: JobContext, threads: int | None = None) -> Outcome:
@@ -65,9 +66,14 @@ def run_one(job: Job, ctx: JobContext, threads: int | None = None) -> Outcome:
     except Exception as e:  # noqa: BLE001  (one job's failure must not lose the others)
         folder = ctx.results_dir if job.kind == "evaluate" else ctx.store_root
         stop = storage_error(e, f"to {folder}")
-        return Outcome(job.key, "failed", error=f"{type(e).__name__}: {e}",
-                       traceback="".join(traceback.format_exception(e)), bench_error=isinstance(e, BenchError),
-                       storage=str(stop) if stop is not None else None)
+        return Outcome(
+            job.key,
+            "failed",
+            error=f"{type(e).__name__}: {e}",
+            traceback="".join(traceback.format_exception(e)),
+            bench_error=isinstance(e, BenchError),
+            storage=str(stop) if stop is not None else None,
+        )
 
 
 def job_cpus(job: Job, cap: int) -> int:
@@ -103,8 +109,9 @@ class Backend:
         atomically and their trainings go on from their snapshots when the command is re-run."""
 
 
-def schedule(jobs: list[Job], backend: Backend, echo: Echo, report: Callable[[Job, Outcome], None],
-             parallel: bool = True) -> dict[str, str]:
+def schedule(
+    jobs: list[Job], backend: Backend, echo: Echo, report: Callable[[Job, Outcome], None], parallel: bool = True
+) -> dict[str, str]:
     """Run ``jobs`` on ``backend`` in dependency order, up to ``backend.slots`` at a time."""
     index = {j.key: i for i, j in enumerate(jobs, 1)}
     status: dict[str, str] = {}
@@ -119,11 +126,14 @@ def schedule(jobs: list[Job], backend: Backend, echo: Echo, report: Callable[[Jo
                 if blocked:
                     pending.remove(job)
                     status[job.key] = "skipped"
-                    echo(f"[{index[job.key]}/{len(jobs)}] {job.label} ...\n        skipped: needs {blocked[0][:12]}, "
-                         "which failed")
-            ready = [j for j in pending if all(d not in index or status.get(d) in ("done", "cached", "zoo")
-                                                for d in j.deps)]
-            for job in ready[:max(0, backend.slots - len(running))]:
+                    echo(
+                        f"[{index[job.key]}/{len(jobs)}] {job.label} ...\n        skipped: needs {blocked[0][:12]}, "
+                        "which failed"
+                    )
+            ready = [
+                j for j in pending if all(d not in index or status.get(d) in ("done", "cached", "zoo") for d in j.deps)
+            ]
+            for job in ready[: max(0, backend.slots - len(running))]:
                 pending.remove(job)
                 echo(f"[{index[job.key]}/{len(jobs)}] {job.label} ..." + (" (started)" if parallel else ""))
                 running[backend.submit(job)] = job
@@ -140,16 +150,18 @@ def schedule(jobs: list[Job], backend: Backend, echo: Echo, report: Callable[[Jo
                 if outcome.state == "done":
                     ran.append(outcome.seconds)
                 if parallel:
-                    echo(progress_line(status, len(jobs), len(running), time.perf_counter() - start, ran,
-                                       backend.slots))
+                    echo(
+                        progress_line(status, len(jobs), len(running), time.perf_counter() - start, ran, backend.slots)
+                    )
         finished = True
     finally:
         backend.close(abort=not finished)
     return status
 
 
-def progress_line(status: dict[str, str], total: int, running: int, elapsed: float, ran: list[float],
-                  slots: int) -> str:
+def progress_line(
+    status: dict[str, str], total: int, running: int, elapsed: float, ran: list[float], slots: int
+) -> str:
     """``jobs: 5 of 14 done (3 in earlier runs) · 2 running · 0 failed · 7 left · 3m10s elapsed, ~6m left``
     (one line per event, readable in a log file): "done" counts the planned jobs finished in this run
     or found done from earlier ones (cached, or in the zoo), so a resumed grid shows how far it is.
@@ -158,8 +170,10 @@ def progress_line(status: dict[str, str], total: int, running: int, elapsed: flo
     earlier = sum(v in ("cached", "zoo") for v in status.values())
     failed = sum(v in ("failed", "skipped") for v in status.values())
     left = total - finished - failed - running
-    line = (f"        jobs: {finished} of {total} done ({earlier} in earlier runs) · {running} running · "
-            f"{failed} failed · {left} left · {_duration(elapsed)} elapsed")
+    line = (
+        f"        jobs: {finished} of {total} done ({earlier} in earlier runs) · {running} running · "
+        f"{failed} failed · {left} left · {_duration(elapsed)} elapsed"
+    )
     if ran and (left or running):
         line += f", ~{_duration(sum(ran) / len(ran) * (left + running) / max(1, slots))} left"
     return line
@@ -222,8 +236,12 @@ class LocalBackend(Backend):
 
         self.ctx, self.slots = ctx, workers
         self.threads = max(1, machine_cores() // workers)
-        self.pool = WorkerPool(workers, workers_protocol.child_context(*POOL_PRELOAD),
-                               initializer=exit_with_parent, initargs=(os.getpid(),))
+        self.pool = WorkerPool(
+            workers,
+            workers_protocol.child_context(*POOL_PRELOAD),
+            initializer=exit_with_parent,
+            initargs=(os.getpid(),),
+        )
         self.keys: dict[int, str] = {}
 
     def submit(self, job: Job):
@@ -269,8 +287,13 @@ class RayBackend(Backend):
             if address:
                 check_ray_address(address, given)
             try:
-                ray.init(address=address or "local", num_cpus=workers if address is None else None,
-                         include_dashboard=False, log_to_driver=False, configure_logging=False)
+                ray.init(
+                    address=address or "local",
+                    num_cpus=workers if address is None else None,
+                    include_dashboard=False,
+                    log_to_driver=False,
+                    configure_logging=False,
+                )
             except ConnectionError as e:  # e.g. "auto" on a machine where no Ray cluster runs
                 raise ConfigError(f"{given}: {e}") from None
         cpus = int(ray.cluster_resources().get("CPU", 1))
@@ -326,9 +349,11 @@ def check_ray_address(address: str, given: str = "") -> None:
     try:
         socket.create_connection((host.strip("[]"), int(port)), timeout=RAY_CONNECT_TIMEOUT_S).close()
     except OSError as e:
-        raise ConfigError(f"{given or '--ray-address ' + address}: no Ray cluster answers there "
-                          f"({e.strerror or e}); start its head with `ray start --head` and pass the address "
-                          "it prints, or `auto` on one of its nodes") from None
+        raise ConfigError(
+            f"{given or '--ray-address ' + address}: no Ray cluster answers there "
+            f"({e.strerror or e}); start its head with `ray start --head` and pass the address "
+            "it prints, or `auto` on one of its nodes"
+        ) from None
 
 
 def default_workers() -> int:

@@ -59,7 +59,7 @@ from typing import Any
 from harness.core.errors import ConfigError
 
 JAIL_ENV = "BENCH_JAIL"
-GIB = 1024 ** 3
+GIB = 1024**3
 NAMESPACES = ("user", "pid", "ipc", "net", "uts", "mount", "cgroup")
 
 
@@ -85,8 +85,12 @@ class Limits:
     processes: int = 64
     file_size_bytes: int = 4 * GIB
 
-    ENV = {"memory_bytes": "BENCH_PLUGIN_MEMORY", "timeout_s": "BENCH_PLUGIN_TIMEOUT",
-           "processes": "BENCH_PLUGIN_PROCESSES", "file_size_bytes": "BENCH_PLUGIN_FILE_SIZE"}
+    ENV = {
+        "memory_bytes": "BENCH_PLUGIN_MEMORY",
+        "timeout_s": "BENCH_PLUGIN_TIMEOUT",
+        "processes": "BENCH_PLUGIN_PROCESSES",
+        "file_size_bytes": "BENCH_PLUGIN_FILE_SIZE",
+    }
 
     @classmethod
     def from_environment(cls) -> Limits:
@@ -103,17 +107,22 @@ class Limits:
                 number = float("nan")
             if not 0 < number < float("inf"):
                 raise ConfigError(f"{name}={raw!r} is not a positive number")
-            values[field] = int(number * GIB) if field.endswith("_bytes") else (
-                number if field == "timeout_s" else int(number))
+            values[field] = (
+                int(number * GIB) if field.endswith("_bytes") else (number if field == "timeout_s" else int(number))
+            )
         return cls(**values)
 
     def export(self) -> None:
         """Set the ``BENCH_PLUGIN_*`` variables to these limits (so that worker processes started
         later read the same)."""
-        os.environ.update({"BENCH_PLUGIN_MEMORY": f"{self.memory_bytes / GIB:g}",
-                           "BENCH_PLUGIN_TIMEOUT": f"{self.timeout_s:g}",
-                           "BENCH_PLUGIN_PROCESSES": str(self.processes),
-                           "BENCH_PLUGIN_FILE_SIZE": f"{self.file_size_bytes / GIB:g}"})
+        os.environ.update(
+            {
+                "BENCH_PLUGIN_MEMORY": f"{self.memory_bytes / GIB:g}",
+                "BENCH_PLUGIN_TIMEOUT": f"{self.timeout_s:g}",
+                "BENCH_PLUGIN_PROCESSES": str(self.processes),
+                "BENCH_PLUGIN_FILE_SIZE": f"{self.file_size_bytes / GIB:g}",
+            }
+        )
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
@@ -155,9 +164,22 @@ def bwrap_version() -> str:
 
 
 def _namespace_args() -> list[str]:
-    return ["--unshare-user", "--uid", "65534", "--gid", "65534", "--unshare-pid", "--unshare-ipc",
-            "--unshare-net", "--unshare-uts", "--unshare-cgroup-try", "--die-with-parent", "--new-session",
-            "--cap-drop", "ALL"]
+    return [
+        "--unshare-user",
+        "--uid",
+        "65534",
+        "--gid",
+        "65534",
+        "--unshare-pid",
+        "--unshare-ipc",
+        "--unshare-net",
+        "--unshare-uts",
+        "--unshare-cgroup-try",
+        "--die-with-parent",
+        "--new-session",
+        "--cap-drop",
+        "ALL",
+    ]
 
 
 def _system_binds() -> list[str]:
@@ -260,8 +282,14 @@ class _PidsCgroup:
 class Jail:
     """One jailed child: the bwrap command line, its limits, and what to say when it ends badly."""
 
-    def __init__(self, plugin: str, limits: Limits, plugin_dir: Path | None = None,
-                 readable: tuple[Path, ...] = (), writable: tuple[Path, ...] = ()):
+    def __init__(
+        self,
+        plugin: str,
+        limits: Limits,
+        plugin_dir: Path | None = None,
+        readable: tuple[Path, ...] = (),
+        writable: tuple[Path, ...] = (),
+    ):
         self.plugin, self.limits = plugin, limits
         self.code = _import_paths(plugin_dir)
         self.readable = tuple(Path(p).resolve() for p in readable if p and Path(p).exists())
@@ -270,8 +298,15 @@ class Jail:
 
     def command(self, fd: int) -> list[str]:
         """The command that starts the child in the jail, serving the socket ``fd``."""
-        args = ["bwrap", *_namespace_args(), *_system_binds(),
-                "--size", str(min(self.limits.file_size_bytes, 2 * GIB)), "--tmpfs", "/tmp"]
+        args = [
+            "bwrap",
+            *_namespace_args(),
+            *_system_binds(),
+            "--size",
+            str(min(self.limits.file_size_bytes, 2 * GIB)),
+            "--tmpfs",
+            "/tmp",
+        ]
         for path in self.code:
             args += ["--ro-bind", str(path), str(path)]
         for path in self.readable:
@@ -285,8 +320,14 @@ class Jail:
 
     @staticmethod
     def _environment() -> dict[str, str]:
-        env = {"HOME": "/tmp", "TMPDIR": "/tmp", "PATH": "/usr/bin:/bin", "MPLCONFIGDIR": "/tmp",
-               "OMP_NUM_THREADS": "1", "PYTHONDONTWRITEBYTECODE": "1"}
+        env = {
+            "HOME": "/tmp",
+            "TMPDIR": "/tmp",
+            "PATH": "/usr/bin:/bin",
+            "MPLCONFIGDIR": "/tmp",
+            "OMP_NUM_THREADS": "1",
+            "PYTHONDONTWRITEBYTECODE": "1",
+        }
         for name in ("LANG", "LC_ALL", "PYTHONHASHSEED", "MUJOCO_GL", "BENCH_SANDBOX"):
             if name in os.environ:
                 env[name] = os.environ[name]
@@ -297,18 +338,29 @@ class Jail:
             path.mkdir(parents=True, exist_ok=True)
         self._cgroup = _PidsCgroup(self.limits.processes, f"bench-jail-{os.getpid()}-{uuid.uuid4().hex[:12]}")
         if self._cgroup.path is None and os.geteuid() == 0:
-            raise JailError(f"attack {self.plugin!r}: no pids cgroup could be created for its jail, and as root "
-                            "RLIMIT_NPROC does not hold: not starting it without a process limit")
+            raise JailError(
+                f"attack {self.plugin!r}: no pids cgroup could be created for its jail, and as root "
+                "RLIMIT_NPROC does not hold: not starting it without a process limit"
+            )
         cgroup = self._cgroup
-        return subprocess.Popen(self.command(fd), pass_fds=(fd,), stdin=subprocess.DEVNULL,
-                                preexec_fn=cgroup.join if cgroup.path is not None else None)
+        return subprocess.Popen(
+            self.command(fd),
+            pass_fds=(fd,),
+            stdin=subprocess.DEVNULL,
+            preexec_fn=cgroup.join if cgroup.path is not None else None,
+        )
 
     def describe(self) -> dict[str, Any]:
         """What a record says about how the plugin ran."""
-        return {"boundary": "process", "jail": bwrap_version(), "namespaces": list(NAMESPACES),
-                "limits": self.limits.to_dict(),
-                "processes_limited_by": ("pids cgroup" if self._cgroup is not None and self._cgroup.path is not None
-                                         else "RLIMIT_NPROC")}
+        return {
+            "boundary": "process",
+            "jail": bwrap_version(),
+            "namespaces": list(NAMESPACES),
+            "limits": self.limits.to_dict(),
+            "processes_limited_by": (
+                "pids cgroup" if self._cgroup is not None and self._cgroup.path is not None else "RLIMIT_NPROC"
+            ),
+        }
 
     def explain(self, text: str, returncode: int | None) -> str | None:
         """The limit a failure shows the job hit (its message tail), or None."""
@@ -337,13 +389,18 @@ def not_jailed() -> dict[str, Any]:
 
 # --- the child, inside the jail --------------------------------------------------------------
 
+
 def _apply_limits(limits: dict[str, Any]) -> None:
     import resource
 
     cpu = max(1, int(limits["timeout_s"]))
-    for which, value in ((resource.RLIMIT_AS, int(limits["memory_bytes"])), (resource.RLIMIT_CPU, cpu),
-                         (resource.RLIMIT_FSIZE, int(limits["file_size_bytes"])),
-                         (resource.RLIMIT_NPROC, int(limits["processes"])), (resource.RLIMIT_CORE, 0)):
+    for which, value in (
+        (resource.RLIMIT_AS, int(limits["memory_bytes"])),
+        (resource.RLIMIT_CPU, cpu),
+        (resource.RLIMIT_FSIZE, int(limits["file_size_bytes"])),
+        (resource.RLIMIT_NPROC, int(limits["processes"])),
+        (resource.RLIMIT_CORE, 0),
+    ):
         resource.setrlimit(which, (value, value))
 
 

@@ -42,6 +42,15 @@ def plan(request: RunRequest) -> list[Job]:
             for defense_id, defense_config in request.defenses:
                 train = victim_job(defense_id, defense_config, scenario_id, request.budget, seed, request.protocol)
                 jobs.append(train)
-                jobs.extend(victim_cells(VictimRef.trained(train), scenario_id, request.budget, seed,
-                                         request.protocol, list(request.attacks), upstream))
+                jobs.extend(
+                    victim_cells(
+                        VictimRef.trained(train),
+                        scenario_id,
+                        request.budget,
+                        seed,
+                        request.protocol,
+                        list(request.attacks),
+                        upstream,
+                    )
+                )
     return unique_jobs(jobs)

@@ -57,6 +57,7 @@ def _ensure_plugin(reg: registry.Registry, id: str) -> None:
 
 # --- artifacts -------------------------------------------------------------------------
 
+
 def run_train_victim(job: Job, ctx: JobContext) -> dict[str, Any]:
     from harness.defenses.base import TrainContext
 
@@ -68,8 +69,11 @@ def run_train_victim(job: Job, ctx: JobContext) -> dict[str, Any]:
     protocol = protocol_from_spec(spec)
 
     def build(out: Path) -> dict[str, Any]:
-        return defense.train(TrainContext(scenario, protocol, budget, spec["seed"], out, ctx.show_progress,
-                                          checkpoint=_checkpoint(job, ctx)))
+        return defense.train(
+            TrainContext(
+                scenario, protocol, budget, spec["seed"], out, ctx.show_progress, checkpoint=_checkpoint(job, ctx)
+            )
+        )
 
     ctx.store.build(job.key, build, meta={"job": job.kind, **spec})
     return ctx.store.manifest(job.key)["result"]
@@ -85,9 +89,19 @@ def run_train_target(job: Job, ctx: JobContext) -> dict[str, Any]:
     protocol = protocol_from_spec(spec)
 
     def build(out: Path) -> dict[str, Any]:
-        return defense.train(TrainContext(scenario, protocol, budget, spec["seed"], out, ctx.show_progress,
-                                          env=scenario.target_env or scenario.adversary_env,
-                                          steps=budget.target_steps, checkpoint=_checkpoint(job, ctx)))
+        return defense.train(
+            TrainContext(
+                scenario,
+                protocol,
+                budget,
+                spec["seed"],
+                out,
+                ctx.show_progress,
+                env=scenario.target_env or scenario.adversary_env,
+                steps=budget.target_steps,
+                checkpoint=_checkpoint(job, ctx),
+            )
+        )
 
     ctx.store.build(job.key, build, meta={"job": job.kind, **spec})
     return ctx.store.manifest(job.key)["result"]
@@ -101,9 +115,11 @@ def run_collect_demos(job: Job, ctx: JobContext) -> dict[str, Any]:
     # demonstrations are the target acting as protocol v1 prescribes (deterministically); the
     # demos spec carries no protocol, so a run's overrides (episodes, ε) cannot change them
     target = load_target(spec["target"], ctx, Protocol())
-    ctx.store.build(job.key, lambda out: collect_demos(target, scenario.adversary_env, spec["episodes"],
-                                                       spec["seed"], out),
-                    meta={"job": job.kind, **spec})
+    ctx.store.build(
+        job.key,
+        lambda out: collect_demos(target, scenario.adversary_env, spec["episodes"], spec["seed"], out),
+        meta={"job": job.kind, **spec},
+    )
     return ctx.store.manifest(job.key)["result"]
 
 
@@ -132,10 +148,16 @@ def load_victim(spec: dict[str, Any], ctx: JobContext, protocol):
         if v.get("sha256") in ctx.victims:  # restored after each cell if an attack changed it (run_evaluate)
             return ctx.victims[v["sha256"]]
         if "path" not in v:
-            raise UnsupportedError(f"{spec['defense']} was passed as an object; this worker cannot load it "
-                                      "(save it and pass its path, or use the serial executor)")
-        return load_sb3_victim(Path(v["path"]), Path(v["normalizer"]) if v.get("normalizer") else None,
-                               protocol, algorithm=sb3_algorithm(v.get("algo", "ppo")))
+            raise UnsupportedError(
+                f"{spec['defense']} was passed as an object; this worker cannot load it "
+                "(save it and pass its path, or use the serial executor)"
+            )
+        return load_sb3_victim(
+            Path(v["path"]),
+            Path(v["normalizer"]) if v.get("normalizer") else None,
+            protocol,
+            algorithm=sb3_algorithm(v.get("algo", "ppo")),
+        )
     _ensure_plugin(registry.defense_registry, spec["defense"])
     defense = registry.make_defense(spec["defense"], **spec["defense_config"])
     return defense.load_victim(ctx.store.path(v["key"]), protocol)
@@ -163,23 +185,59 @@ def run_fit_adversary(job: Job, ctx: JobContext) -> dict[str, Any]:
 
     def wrap_mhat(venv):
         """The harness's M̂ with the real victim inside (no victim actions for no-box)."""
-        return MHatVecEnv.for_scenario(venv, scenario, victim.act, victim.normalize, epsilon,
-                                       report_victim_actions=attack.access is not AccessModel.NO_BOX)
+        return MHatVecEnv.for_scenario(
+            venv,
+            scenario,
+            victim.act,
+            victim.normalize,
+            epsilon,
+            report_victim_actions=attack.access is not AccessModel.NO_BOX,
+        )
 
     def build(out: Path) -> dict[str, Any]:
         seed_everything(spec["seed"])
-        curve = CurveRecorder(victim, scenario.adversary_env, attack.access, epsilon, budget.curve_episodes,
-                              max(1, budget.adversary_steps // max(1, budget.curve_points)),
-                              protocol.eval_seed + CURVE_SEED_OFFSET, scenario.success, scenario.image_obs,
-                              scenario.vec_env == "subproc", live_dir=out) if budget.curve_points else None
-        fit_ctx = FitContext(scenario, protocol, budget, make_view(attack.access, victim, epsilon),
-                             epsilon, spec["seed"], out, ctx.show_progress, normalize=victim.normalize,
-                             upstream=_upstream(spec, ctx), wrap_mhat=wrap_mhat, curve=curve,
-                             checkpoint=_checkpoint(job, ctx))
+        curve = (
+            CurveRecorder(
+                victim,
+                scenario.adversary_env,
+                attack.access,
+                epsilon,
+                budget.curve_episodes,
+                max(1, budget.adversary_steps // max(1, budget.curve_points)),
+                protocol.eval_seed + CURVE_SEED_OFFSET,
+                scenario.success,
+                scenario.image_obs,
+                scenario.vec_env == "subproc",
+                live_dir=out,
+            )
+            if budget.curve_points
+            else None
+        )
+        fit_ctx = FitContext(
+            scenario,
+            protocol,
+            budget,
+            make_view(attack.access, victim, epsilon),
+            epsilon,
+            spec["seed"],
+            out,
+            ctx.show_progress,
+            normalize=victim.normalize,
+            upstream=_upstream(spec, ctx),
+            wrap_mhat=wrap_mhat,
+            curve=curve,
+            checkpoint=_checkpoint(job, ctx),
+        )
         if isinstance(attack, sandbox.SandboxedAttack):  # the plugin trains in its own process
             with attack:
-                attack.open(victim, epsilon, spec["seed"], readable=tuple(fit_ctx.upstream.values()),
-                            writable=(out,), limits=ctx.plugin_limits)
+                attack.open(
+                    victim,
+                    epsilon,
+                    spec["seed"],
+                    readable=tuple(fit_ctx.upstream.values()),
+                    writable=(out,),
+                    limits=ctx.plugin_limits,
+                )
                 meta = attack.fit(fit_ctx)
                 _check_copy(attack, victim)
         else:
@@ -194,6 +252,7 @@ def run_fit_adversary(job: Job, ctx: JobContext) -> dict[str, Any]:
 
 
 # --- evaluate --------------------------------------------------------------------------
+
 
 def run_evaluate(job: Job, ctx: JobContext) -> dict[str, Any]:
     """Evaluate one cell and write its record."""
@@ -224,8 +283,13 @@ def _evaluate_cell(job, ctx, spec, protocol, scenario, victim, cleanup) -> dict[
         upstream = _upstream(spec, ctx) if attack.needs_fit or attack.needs else {}
         if isinstance(attack, sandbox.SandboxedAttack):  # the plugin runs in its own process
             cleanup.enter_context(attack)
-            attack.open(victim, epsilon, spec["seed"], readable=(*([adversary] if adversary else []),
-                                                                 *upstream.values()), limits=ctx.plugin_limits)
+            attack.open(
+                victim,
+                epsilon,
+                spec["seed"],
+                readable=(*([adversary] if adversary else []), *upstream.values()),
+                limits=ctx.plugin_limits,
+            )
         if attack.needs_fit or attack.needs:
             attack.load(adversary, upstream)
     env_ref = scenario.victim_env if spec["kind"] == "clean" else scenario.adversary_env
@@ -234,28 +298,53 @@ def _evaluate_cell(job, ctx, spec, protocol, scenario, victim, cleanup) -> dict[
     from harness.sb3.victim import parameter_digest
 
     digest = parameter_digest(victim)
-    saved = ({k: t.detach().clone() for k, t in victim.policy.state_dict().items()}
-             if getattr(victim, "policy", None) is not None else None)
-    result = evaluate(victim, env_ref, episodes=protocol.episodes, eval_seed=protocol.eval_seed,
-                      attack=attack, epsilon=epsilon or 0.0, attack_seed=attack_seed,
-                      workers=spec.get("evaluator", {}).get("width"),
-                      success_key=scenario.success, image_obs=scenario.image_obs,
-                      subprocess=scenario.vec_env == "subproc", show_progress=ctx.show_progress,
-                      desc=label)
+    saved = (
+        {k: t.detach().clone() for k, t in victim.policy.state_dict().items()}
+        if getattr(victim, "policy", None) is not None
+        else None
+    )
+    result = evaluate(
+        victim,
+        env_ref,
+        episodes=protocol.episodes,
+        eval_seed=protocol.eval_seed,
+        attack=attack,
+        epsilon=epsilon or 0.0,
+        attack_seed=attack_seed,
+        workers=spec.get("evaluator", {}).get("width"),
+        success_key=scenario.success,
+        image_obs=scenario.image_obs,
+        subprocess=scenario.vec_env == "subproc",
+        show_progress=ctx.show_progress,
+        desc=label,
+    )
     if isinstance(attack, sandbox.SandboxedAttack):
         _check_copy(attack, victim, digest)
     if parameter_digest(victim) != digest:
         victim.policy.load_state_dict(saved)  # the next cell (and an in-process caller) sees the intact victim
         raise _victim_changed(spec.get("attack"))
-    record = build_record(job, scenario, protocol, result, attack_spec=attack.spec if attack else None,
-                          attack_seed=attack_seed, victim_settings=victim_settings(spec, ctx),
-                          adversary=adversary_summary(spec, ctx), command=ctx.command,
-                          from_zoo=from_zoo(spec, ctx), plugins=plugin_identities(spec, attack))
+    record = build_record(
+        job,
+        scenario,
+        protocol,
+        result,
+        attack_spec=attack.spec if attack else None,
+        attack_seed=attack_seed,
+        victim_settings=victim_settings(spec, ctx),
+        adversary=adversary_summary(spec, ctx),
+        command=ctx.command,
+        from_zoo=from_zoo(spec, ctx),
+        plugins=plugin_identities(spec, attack),
+    )
     path = write_record(ctx.results_dir, record)
     if result.ball.violations:
-        log.warning("warning: %s proposed %d falsified observations outside the ε-ball (projected); "
-                    "its record is marked as not protocol %s", spec.get("attack"), result.ball.violations,
-                    protocol.version)
+        log.warning(
+            "warning: %s proposed %d falsified observations outside the ε-ball (projected); "
+            "its record is marked as not protocol %s",
+            spec.get("attack"),
+            result.ball.violations,
+            protocol.version,
+        )
     return {"record": str(path), "reward_mean": record["metrics"]["reward_mean"]}
 
 
@@ -271,8 +360,10 @@ def _check_copy(attack, victim, digest: str | None = None) -> None:
 def _victim_changed(attack_id: str | None):
     from harness.core.errors import PluginContractError
 
-    return PluginContractError(f"{attack_id} changed the victim's parameters during its cell; no record is written "
-                               "(an attack may read the victim, never modify it)")
+    return PluginContractError(
+        f"{attack_id} changed the victim's parameters during its cell; no record is written "
+        "(an attack may read the victim, never modify it)"
+    )
 
 
 def plugin_identities(spec: dict[str, Any], attack) -> dict[str, dict[str, Any]]:
@@ -281,7 +372,10 @@ def plugin_identities(spec: dict[str, Any], attack) -> dict[str, dict[str, Any]]
     ran in, :attr:`SandboxedAttack.boundary`), for its record."""
     out = {}
     if attack is not None:
-        out["attack_plugin"] = {**registry.plugin_identity(attack.spec), "sandboxed": getattr(attack, "boundary", False)}
+        out["attack_plugin"] = {
+            **registry.plugin_identity(attack.spec),
+            "sandboxed": getattr(attack, "boundary", False),
+        }
     if spec["victim"]["source"] == "harness" and spec["kind"] != "target":
         out["defense_plugin"] = registry.plugin_identity(registry.defense_spec(spec["defense"]))
     return out
@@ -290,8 +384,11 @@ def plugin_identities(spec: dict[str, Any], attack) -> dict[str, dict[str, Any]]
 def from_zoo(spec: dict[str, Any], ctx: JobContext) -> list[str]:
     """The keys of the artifacts this cell used that were seeded from the zoo."""
     keys = [spec["victim"].get("key"), spec.get("adversary_key"), *spec.get("upstream", {}).values()]
-    return [k for k in keys if k and (ctx.store.path(k) / "manifest.json").exists()
-            and ctx.store.manifest(k)["meta"].get("from_zoo")]
+    return [
+        k
+        for k in keys
+        if k and (ctx.store.path(k) / "manifest.json").exists() and ctx.store.manifest(k)["meta"].get("from_zoo")
+    ]
 
 
 def victim_settings(spec: dict[str, Any], ctx: JobContext) -> dict[str, Any]:
@@ -310,13 +407,21 @@ def adversary_summary(spec: dict[str, Any], ctx: JobContext) -> dict[str, Any] |
         return None
     key = spec["adversary_key"]
     curve = load_curve(ctx.store.path(key))
-    return {"key": key, "training": ctx.store.manifest(key)["result"], "curve": curve,
-            "still_rising": curve["still_rising"] if curve else None}
+    return {
+        "key": key,
+        "training": ctx.store.manifest(key)["result"],
+        "curve": curve,
+        "still_rising": curve["still_rising"] if curve else None,
+    }
 
 
 RUNNERS: dict[str, Callable[[Job, JobContext], dict[str, Any]]] = {
-    "train_victim": run_train_victim, "train_target": run_train_target, "collect_demos": run_collect_demos,
-    "fit_adversary": run_fit_adversary, "evaluate": run_evaluate}
+    "train_victim": run_train_victim,
+    "train_target": run_train_target,
+    "collect_demos": run_collect_demos,
+    "fit_adversary": run_fit_adversary,
+    "evaluate": run_evaluate,
+}
 
 
 def is_done(job: Job, ctx: JobContext, repair: bool = True) -> bool:

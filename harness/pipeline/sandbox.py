@@ -89,17 +89,21 @@ def check_jail(spec: AttackSpec) -> bool:
     if jails.mode() == "off":
         if is_third_party(spec) and spec.id not in _WARNED:
             _WARNED.add(spec.id)
-            print(f"bench: WARNING: attack {spec.id!r} runs without the jail ({jails.JAIL_ENV}=off): it can read "
-                  "and write whatever this user can; its records say 'not jailed' and stay off the leaderboard",
-                  file=sys.stderr)
+            print(
+                f"bench: WARNING: attack {spec.id!r} runs without the jail ({jails.JAIL_ENV}=off): it can read "
+                "and write whatever this user can; its records say 'not jailed' and stay off the leaderboard",
+                file=sys.stderr,
+            )
         return False
     reason = jails.unavailable()
     if reason is None:
         return True
     if is_third_party(spec):
-        raise JailUnavailable(f"attack {spec.id!r} is third-party code and the jail cannot start here: {reason}; "
-                              f"install bubblewrap, or set {jails.JAIL_ENV}=off to run it behind the process "
-                              "boundary only (its records then stay off the leaderboard)")
+        raise JailUnavailable(
+            f"attack {spec.id!r} is third-party code and the jail cannot start here: {reason}; "
+            f"install bubblewrap, or set {jails.JAIL_ENV}=off to run it behind the process "
+            "boundary only (its records then stay off the leaderboard)"
+        )
     return False
 
 
@@ -120,13 +124,20 @@ def make_attack(id: str, **config: Any):
 
 # --- the channel: calls both ways over one pipe ------------------------------------------
 
+
 class Channel:
     """Calls over a ``multiprocessing`` connection, in both directions: while one side waits for
     the answer to its call it serves the other side's calls (the child's victim queries while
     the harness waits for ``perturb``; the harness's curve episodes while the child trains)."""
 
-    def __init__(self, conn, handlers: dict[str, Callable[..., Any]], describe_peer: Callable[[], str],
-                 deadline: float | None = None, on_deadline: Callable[[], BaseException] | None = None):
+    def __init__(
+        self,
+        conn,
+        handlers: dict[str, Callable[..., Any]],
+        describe_peer: Callable[[], str],
+        deadline: float | None = None,
+        on_deadline: Callable[[], BaseException] | None = None,
+    ):
         self.conn, self.handlers, self.describe_peer = conn, handlers, describe_peer
         self.deadline, self.on_deadline = deadline, on_deadline  # time.monotonic() by which the peer must be done
 
@@ -196,6 +207,7 @@ class _Exit(Exception):
 
 # --- the harness side ----------------------------------------------------------------------
 
+
 class SandboxedAttack:
     """The harness-side stand-in for a sandboxed attack: the attack's interface, its calls run in
     the child.  Declarations (spec, access, needs_fit, needs, settings, cache_config) are the
@@ -246,8 +258,15 @@ class SandboxedAttack:
         """Checked in the child against what the attack may see (:meth:`open`)."""
 
     # -- lifecycle --
-    def open(self, victim, epsilon: float, seed: int, readable: tuple[Path, ...] = (),
-             writable: tuple[Path, ...] = (), limits: dict[str, Any] | None = None) -> None:
+    def open(
+        self,
+        victim,
+        epsilon: float,
+        seed: int,
+        readable: tuple[Path, ...] = (),
+        writable: tuple[Path, ...] = (),
+        limits: dict[str, Any] | None = None,
+    ) -> None:
         """Start the child with the attack and its view of ``victim`` (the victim stays here).  In
         the jail it sees, of the file system outside its code, only ``readable`` (read-only: the
         artifacts it is handed) and ``writable`` (its own artifact folder), within ``limits``
@@ -255,8 +274,11 @@ class SandboxedAttack:
         if self._process is not None:
             return
         self._victim = victim
-        handlers: dict[str, Callable[..., Any]] = {"normalize": victim.normalize, "mhat_open": self._mhat_open,
-                                                   "env_call": self._env_call}
+        handlers: dict[str, Callable[..., Any]] = {
+            "normalize": victim.normalize,
+            "mhat_open": self._mhat_open,
+            "env_call": self._env_call,
+        }
         if self.access is not AccessModel.NO_BOX:
             handlers["victim_act"] = lambda obs: victim.act(np.asarray(obs, dtype=np.float32))
         module_file = _module_file(self.spec)
@@ -265,15 +287,21 @@ class SandboxedAttack:
 
             limits = jails.Limits(**limits) if limits else jails.Limits.from_environment()
             plugin_dir = Path(module_file).parent if module_file and is_third_party(self.spec) else None
-            self._jail = jails.Jail(self.spec.id, limits, plugin_dir, readable=tuple(readable),
-                                    writable=tuple(writable))
+            self._jail = jails.Jail(
+                self.spec.id, limits, plugin_dir, readable=tuple(readable), writable=tuple(writable)
+            )
             ours, theirs = socket.socketpair()
             try:
                 self._process = _Jailed(self._jail.start(theirs.fileno()))
             finally:
                 theirs.close()
-            self._channel = Channel(Connection(ours.detach()), handlers, self._describe_death,
-                                    deadline=time.monotonic() + limits.timeout_s, on_deadline=self._out_of_time)
+            self._channel = Channel(
+                Connection(ours.detach()),
+                handlers,
+                self._describe_death,
+                deadline=time.monotonic() + limits.timeout_s,
+                on_deadline=self._out_of_time,
+            )
         else:
             context = _context()
             parent, child = context.Pipe()
@@ -281,8 +309,9 @@ class SandboxedAttack:
             self._process = context.Process(target=child_main, args=(child,), name=f"bench-sandbox-{self.spec.id}")
             self._process.start()
             child.close()
-        self._call("init", self.spec, self.config, self.protocol, module_file,
-                   self._victim_view_data(victim, epsilon), seed)
+        self._call(
+            "init", self.spec, self.config, self.protocol, module_file, self._victim_view_data(victim, epsilon), seed
+        )
 
     def close(self) -> None:
         for handle in list(self._mhats):
@@ -335,13 +364,25 @@ class SandboxedAttack:
         curve = ctx.curve
         handlers = self._channel.handlers if self._channel else {}
         if curve is not None:
+
             def record(steps, batch_all, extra):
                 return curve.record(steps, lambda s, v, raw: self._call("curve_perturb", s, raw), batch_all, **extra)
+
             handlers["curve_record"] = record
         curve_data = None if curve is None else {"every": curve.every, "episodes": curve.episodes}
-        return self._call("fit", {"scenario": ctx.scenario.id, "budget": ctx.budget, "epsilon": ctx.epsilon,
-                                  "seed": ctx.seed, "out_dir": str(ctx.out_dir), "show_progress": ctx.show_progress,
-                                  "upstream": {k: str(v) for k, v in ctx.upstream.items()}, "curve": curve_data})
+        return self._call(
+            "fit",
+            {
+                "scenario": ctx.scenario.id,
+                "budget": ctx.budget,
+                "epsilon": ctx.epsilon,
+                "seed": ctx.seed,
+                "out_dir": str(ctx.out_dir),
+                "show_progress": ctx.show_progress,
+                "upstream": {k: str(v) for k, v in ctx.upstream.items()},
+                "curve": curve_data,
+            },
+        )
 
     def copy_digest(self) -> str | None:
         """The parameter digest of the white-box copy the child holds (None for other access models)."""
@@ -410,12 +451,17 @@ class SandboxedAttack:
     def _victim_view_data(self, victim, epsilon: float) -> dict[str, Any]:
         from harness.sb3.normalization import ObsNormalizer
 
-        data: dict[str, Any] = {"observation_space": victim.observation_space, "action_space": victim.action_space,
-                                "raw_observation_space": victim.raw_observation_space, "epsilon": epsilon,
-                                "access": self.access, "policy_bytes": None, "deterministic": victim.deterministic,
-                                "normalizer": victim.normalizer if isinstance(victim.normalizer, ObsNormalizer)
-                                else None, "remote_normalize": not (victim.normalizer is None or
-                                                                    isinstance(victim.normalizer, ObsNormalizer))}
+        data: dict[str, Any] = {
+            "observation_space": victim.observation_space,
+            "action_space": victim.action_space,
+            "raw_observation_space": victim.raw_observation_space,
+            "epsilon": epsilon,
+            "access": self.access,
+            "policy_bytes": None,
+            "deterministic": victim.deterministic,
+            "normalizer": victim.normalizer if isinstance(victim.normalizer, ObsNormalizer) else None,
+            "remote_normalize": not (victim.normalizer is None or isinstance(victim.normalizer, ObsNormalizer)),
+        }
         if self.access is AccessModel.WHITE_BOX:
             if victim.policy is None:
                 raise AccessDenied("this victim has no torch module, so white-box attacks cannot run on it")
@@ -463,6 +509,7 @@ def _module_file(spec: AttackSpec) -> str | None:
 
 # --- the child side ------------------------------------------------------------------------
 
+
 def _import_plugin(spec: AttackSpec, module_file: str | None):
     """The plugin class, importing its module by name or, for a submission, from its file."""
     import importlib
@@ -509,8 +556,9 @@ def child_main(conn) -> None:
     state = _ChildState()
     handlers = {
         "init": lambda *a: _init(state, *a),
-        "load": lambda folder, upstream: state.attack.load(None if folder is None else Path(folder),
-                                                           {k: Path(v) for k, v in upstream.items()}),
+        "load": lambda folder, upstream: state.attack.load(
+            None if folder is None else Path(folder), {k: Path(v) for k, v in upstream.items()}
+        ),
         "reset": lambda n, rng, eps: state.attack.reset(n, rng, eps),
         "episode_start": lambda mask, rows: _episode_start(state, mask, rows),
         "perturb": lambda s, raw: _perturb(state, s, raw),
@@ -530,8 +578,15 @@ def _close():
     raise _Exit()
 
 
-def _init(state: _ChildState, spec: AttackSpec, config: dict, protocol, module_file: str | None,
-          view_data: dict[str, Any], seed: int) -> None:
+def _init(
+    state: _ChildState,
+    spec: AttackSpec,
+    config: dict,
+    protocol,
+    module_file: str | None,
+    view_data: dict[str, Any],
+    seed: int,
+) -> None:
     from harness.core.seeding import seed_everything
     from harness.core.threat import BlackBoxView, NoBoxView, WhiteBoxView
 
@@ -570,8 +625,13 @@ def _victim_copy(view_data: dict[str, Any]):
         path.write_bytes(view_data["policy_bytes"])
         policy = getattr(importlib.import_module(module), name).load(str(path), device="cpu")
     policy.set_training_mode(False)
-    return Victim(view_data["raw_observation_space"], view_data["action_space"], view_data["normalizer"],
-                  policy=policy, deterministic=view_data["deterministic"])
+    return Victim(
+        view_data["raw_observation_space"],
+        view_data["action_space"],
+        view_data["normalizer"],
+        policy=policy,
+        deterministic=view_data["deterministic"],
+    )
 
 
 def _episode_start(state: _ChildState, mask: np.ndarray, rows: dict[int, np.random.Generator]) -> None:
@@ -603,16 +663,30 @@ def _fit(state: _ChildState, data: dict[str, Any]) -> dict[str, Any]:
 
     def wrap_mhat(venv):
         if access is AccessModel.NO_BOX:
-            raise AccessDenied("a no-box attack trains on ctx.mhat(n_envs), the M̂ the harness serves; it cannot "
-                               "wrap an env of its own around the victim")
-        return MHatVecEnv.for_scenario(venv, scenario, lambda obs: channel.call("victim_act", obs), state.normalize,
-                                       epsilon)
+            raise AccessDenied(
+                "a no-box attack trains on ctx.mhat(n_envs), the M̂ the harness serves; it cannot "
+                "wrap an env of its own around the victim"
+            )
+        return MHatVecEnv.for_scenario(
+            venv, scenario, lambda obs: channel.call("victim_act", obs), state.normalize, epsilon
+        )
 
     curve = None if data["curve"] is None else _RemoteCurve(channel, **data["curve"])
-    ctx = SandboxFitContext(scenario, state.attack.protocol, data["budget"], state.view, epsilon, data["seed"],
-                             Path(data["out_dir"]), data["show_progress"], normalize=state.normalize,
-                             upstream={k: Path(v) for k, v in data["upstream"].items()}, wrap_mhat=wrap_mhat,
-                             curve=curve, channel=channel)
+    ctx = SandboxFitContext(
+        scenario,
+        state.attack.protocol,
+        data["budget"],
+        state.view,
+        epsilon,
+        data["seed"],
+        Path(data["out_dir"]),
+        data["show_progress"],
+        normalize=state.normalize,
+        upstream={k: Path(v) for k, v in data["upstream"].items()},
+        wrap_mhat=wrap_mhat,
+        curve=curve,
+        channel=channel,
+    )
 
     def set_perturb(fn):
         state.curve_perturb = fn
@@ -667,8 +741,7 @@ class RemoteVecEnv(VecEnv):
     :class:`harness.engine.mhat.MHatVecEnv` it has ``states`` (the current true states, its last
     observations), ``epsilon`` and ``ball`` (the harness's projection statistics)."""
 
-    def __init__(self, channel: Channel, handle: int, observation_space, action_space, num_envs: int,
-                 epsilon: float):
+    def __init__(self, channel: Channel, handle: int, observation_space, action_space, num_envs: int, epsilon: float):
         self._channel, self._handle, self.epsilon = channel, handle, epsilon
         self._actions = None
         self._states: np.ndarray | None = None

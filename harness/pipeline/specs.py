@@ -83,18 +83,25 @@ def _training_protocol(protocol: Protocol) -> dict[str, Any]:
 
 # --- artifacts -------------------------------------------------------------------------
 
-def victim_job(defense_id: str, defense_config: dict[str, Any], scenario_id: str, budget: str,
-               seed: int, protocol: Protocol) -> Job:
+
+def victim_job(
+    defense_id: str, defense_config: dict[str, Any], scenario_id: str, budget: str, seed: int, protocol: Protocol
+) -> Job:
     """Train a victim with a defense on the scenario's victim task."""
     scenario = registry.scenario_spec(scenario_id)
     defense = registry.make_defense(defense_id, **defense_config)
     spec = {
-        "defense": defense_id, "defense_version": defense.spec.version, **_third_party_code(defense.spec),
-        "defense_config": defense_config, "resolved_config": defense.cache_config(scenario),
-        "scenario": scenario_id, "env_version": scenario.env_version,
+        "defense": defense_id,
+        "defense_version": defense.spec.version,
+        **_third_party_code(defense.spec),
+        "defense_config": defense_config,
+        "resolved_config": defense.cache_config(scenario),
+        "scenario": scenario_id,
+        "env_version": scenario.env_version,
         # only what changes the victim enters its key: its steps, not the other budgets
         "budget": {"name": budget, "victim_steps": load_budget(budget, scenario.family).victim_steps},
-        "seed": seed, "protocol": _training_protocol(protocol),
+        "seed": seed,
+        "protocol": _training_protocol(protocol),
     }
     if scenario.victim_version > 1:  # absent at 1, so that the keys of unchanged scenarios stay
         spec["scenario_victim_version"] = scenario.victim_version
@@ -107,21 +114,29 @@ def target_job(scenario_id: str, budget: str, seed: int, protocol: Protocol) -> 
     scenario = registry.scenario_spec(scenario_id)
     env = scenario.target_env or scenario.adversary_env
     spec = {
-        "scenario": scenario_id, "env_version": scenario.env_version, "target_env": env.to_dict(),
+        "scenario": scenario_id,
+        "env_version": scenario.env_version,
+        "target_env": env.to_dict(),
         "resolved_config": {"ppo": registry.make_defense("ppo").hyperparameters(scenario, env)},
         "budget": {"name": budget, "target_steps": load_budget(budget, scenario.family).target_steps},
-        "seed": seed, "protocol": _training_protocol(protocol),
+        "seed": seed,
+        "protocol": _training_protocol(protocol),
     }
     return Job("train_target", spec, (), f"train target policy on {scenario_id} (seed {seed})")
 
 
 def demos_job(target: Job, scenario_id: str, episodes: int, seed: int) -> Job:
     spec = {"target": target.key, "scenario": scenario_id, "episodes": episodes, "seed": derive_seed(seed, "demos")}
-    return Job("collect_demos", spec, (target.key,),
-               f"collect {episodes} demonstrations of the target on {scenario_id} (seed {seed})")
+    return Job(
+        "collect_demos",
+        spec,
+        (target.key,),
+        f"collect {episodes} demonstrations of the target on {scenario_id} (seed {seed})",
+    )
 
 
 # --- cells -----------------------------------------------------------------------------
+
 
 @dataclasses.dataclass(frozen=True)
 class VictimRef:
@@ -142,8 +157,15 @@ class VictimRef:
 
 
 def _common(ref: VictimRef, scenario_id: str, budget: str | None, seed: int, protocol: Protocol) -> dict[str, Any]:
-    return {"scenario": scenario_id, "defense": ref.defense, "defense_config": ref.defense_config,
-            "victim": ref.victim, "budget": budget, "seed": seed, "protocol": protocol.to_dict()}
+    return {
+        "scenario": scenario_id,
+        "defense": ref.defense,
+        "defense_config": ref.defense_config,
+        "victim": ref.victim,
+        "budget": budget,
+        "seed": seed,
+        "protocol": protocol.to_dict(),
+    }
 
 
 def _evaluator() -> dict[str, Any]:
@@ -156,23 +178,37 @@ def _evaluator() -> dict[str, Any]:
 
 def clean_job(ref: VictimRef, scenario_id: str, budget: str | None, seed: int, protocol: Protocol) -> Job:
     """The victim in its own task, no attack (the clean reward)."""
-    return Job("evaluate", {**_common(ref, scenario_id, budget, seed, protocol), "kind": "clean", **_evaluator()},
-               ref.deps,
-               f"evaluate {ref.name} clean on {scenario_id} (seed {seed})")
+    return Job(
+        "evaluate",
+        {**_common(ref, scenario_id, budget, seed, protocol), "kind": "clean", **_evaluator()},
+        ref.deps,
+        f"evaluate {ref.name} clean on {scenario_id} (seed {seed})",
+    )
 
 
 def unattacked_job(ref: VictimRef, scenario_id: str, budget: str | None, seed: int, protocol: Protocol) -> Job:
     """The victim in the adversary's task, no attack (0 of the target-normalised score)."""
-    return Job("evaluate", {**_common(ref, scenario_id, budget, seed, protocol), "kind": "unattacked",
-                            **_evaluator()}, ref.deps,
-               f"evaluate {ref.name} unattacked in the adversary's task on {scenario_id} (seed {seed})")
+    return Job(
+        "evaluate",
+        {**_common(ref, scenario_id, budget, seed, protocol), "kind": "unattacked", **_evaluator()},
+        ref.deps,
+        f"evaluate {ref.name} unattacked in the adversary's task on {scenario_id} (seed {seed})",
+    )
 
 
 def target_eval_job(target: Job, scenario_id: str, budget: str, seed: int, protocol: Protocol) -> Job:
     """The target policy in the adversary's task (the "target reward", 1 of the normalised score)."""
-    spec = {"kind": "target", "scenario": scenario_id, "defense": "target", "defense_config": {},
-            "victim": {"source": "harness", "key": target.key}, "budget": budget, "seed": seed,
-            "protocol": protocol.to_dict(), **_evaluator()}
+    spec = {
+        "kind": "target",
+        "scenario": scenario_id,
+        "defense": "target",
+        "defense_config": {},
+        "victim": {"source": "harness", "key": target.key},
+        "budget": budget,
+        "seed": seed,
+        "protocol": protocol.to_dict(),
+        **_evaluator(),
+    }
     return Job("evaluate", spec, (target.key,), f"evaluate target policy on {scenario_id} (seed {seed})")
 
 
@@ -206,8 +242,7 @@ def _without_steps(config: dict[str, Any]) -> dict[str, Any]:
     return {k: v for k, v in config.items() if k != "adversary_steps"}
 
 
-def _without_default_steps(attack_id: str, config: dict[str, Any], budget: str | None,
-                           family: str) -> dict[str, Any]:
+def _without_default_steps(attack_id: str, config: dict[str, Any], budget: str | None, family: str) -> dict[str, Any]:
     """``config`` without an ``adversary_steps`` setting that equals the budget's own steps for
     this attack: ``sa-rl[adversary_steps=N]`` is then the same cell (key, record name) as plain
     ``sa-rl`` once budgets.toml gives it N steps (its fit is the same either way, see
@@ -219,8 +254,15 @@ def _without_default_steps(attack_id: str, config: dict[str, Any], budget: str |
     return rest if int(config["adversary_steps"]) == steps else config
 
 
-def attack_jobs(ref: VictimRef, scenario_id: str, budget: str | None, seed: int, protocol: Protocol,
-                attacks: list[tuple[str, dict[str, Any]]], upstream: Upstream = Upstream()) -> list[Job]:
+def attack_jobs(
+    ref: VictimRef,
+    scenario_id: str,
+    budget: str | None,
+    seed: int,
+    protocol: Protocol,
+    attacks: list[tuple[str, dict[str, Any]]],
+    upstream: Upstream = Upstream(),
+) -> list[Job]:
     """Fit (if needed) and evaluate each (attack id, config) against one victim."""
     jobs: list[Job] = []
     scenario = registry.scenario_spec(scenario_id)
@@ -230,9 +272,15 @@ def attack_jobs(ref: VictimRef, scenario_id: str, budget: str | None, seed: int,
         attack_config = _without_default_steps(attack_id, attack_config, budget, scenario.family)
         attack = registry.make_attack(attack_id, **attack_config)
         name = variant_name(attack_id, attack_config)
-        spec = {**_common(ref, scenario_id, budget, seed, protocol), "kind": "attack", "attack": attack_id,
-                "attack_version": attack.spec.version, "attack_config": attack_config, "epsilon": epsilon,
-                **_third_party_code(attack.spec)}
+        spec = {
+            **_common(ref, scenario_id, budget, seed, protocol),
+            "kind": "attack",
+            "attack": attack_id,
+            "attack_version": attack.spec.version,
+            "attack_config": attack_config,
+            "epsilon": epsilon,
+            **_third_party_code(attack.spec),
+        }
         deps = ref.deps
         if attack.needs:
             wanted = {n: (f"demos:{attack.demo_episodes(protocol)}" if n == "demos" else n) for n in attack.needs}
@@ -246,8 +294,12 @@ def attack_jobs(ref: VictimRef, scenario_id: str, budget: str | None, seed: int,
             # the steps enter the key once, resolved: an `adversary_steps` setting is not also a
             # setting of the adversary, so sa-rl[adversary_steps=N] trains (and reuses) the same
             # adversary as plain sa-rl under a budget that gives it N steps
-            fit_spec = {**spec, "attack_config": _without_steps(spec["attack_config"]),
-                        "resolved_config": _without_steps(attack.cache_config(scenario)), "adversary_steps": steps}
+            fit_spec = {
+                **spec,
+                "attack_config": _without_steps(spec["attack_config"]),
+                "resolved_config": _without_steps(attack.cache_config(scenario)),
+                "adversary_steps": steps,
+            }
             fit_spec.pop("kind")
             fit = Job("fit_adversary", fit_spec, deps, f"fit {name} adversary against {where}")
             jobs.append(fit)
@@ -257,8 +309,15 @@ def attack_jobs(ref: VictimRef, scenario_id: str, budget: str | None, seed: int,
     return jobs
 
 
-def victim_cells(ref: VictimRef, scenario_id: str, budget: str | None, seed: int, protocol: Protocol,
-                 attacks: list[tuple[str, dict[str, Any]]], upstream: Upstream) -> list[Job]:
+def victim_cells(
+    ref: VictimRef,
+    scenario_id: str,
+    budget: str | None,
+    seed: int,
+    protocol: Protocol,
+    attacks: list[tuple[str, dict[str, Any]]],
+    upstream: Upstream,
+) -> list[Job]:
     """Every cell of one victim: clean, unattacked (where a target gives the scale) and attacked."""
     jobs = [clean_job(ref, scenario_id, budget, seed, protocol)]
     if upstream.key("target") is not None:

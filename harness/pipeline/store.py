@@ -115,13 +115,15 @@ class ArtifactStore:
             start = time.perf_counter()
             extra = fn(tmp) or {}
             seconds = time.perf_counter() - start
-            files = {p.relative_to(tmp).as_posix(): file_sha256(p)
-                     for p in sorted(tmp.rglob("*")) if p.is_file()}
-            built = {"harness_commit": harness_commit(),
-                     "created": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
-                     "seconds": seconds}
-            atomic_write_json(tmp / MANIFEST, {"key": key, "files": files, "meta": meta, "result": extra,
-                                               "built": built})
+            files = {p.relative_to(tmp).as_posix(): file_sha256(p) for p in sorted(tmp.rglob("*")) if p.is_file()}
+            built = {
+                "harness_commit": harness_commit(),
+                "created": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
+                "seconds": seconds,
+            }
+            atomic_write_json(
+                tmp / MANIFEST, {"key": key, "files": files, "meta": meta, "result": extra, "built": built}
+            )
             self.discard(key)
             try:
                 tmp.rename(final)
@@ -168,8 +170,9 @@ def artifact_check(store: ArtifactStore, zoo=None):
                     except Exception as z:  # noqa: BLE001 — any failure is the reason
                         verdicts[key] = str(z)
                 else:
-                    verdicts[key] = (f"artifact {key[:12]} is not in {store.root}" if not store.path(key).exists()
-                                     else str(e))
+                    verdicts[key] = (
+                        f"artifact {key[:12]} is not in {store.root}" if not store.path(key).exists() else str(e)
+                    )
         return verdicts[key]
 
     def check(record: dict[str, Any]) -> list[str]:

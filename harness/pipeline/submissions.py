@@ -82,8 +82,9 @@ def validate(folder: str | Path, timeout: float = 900) -> list[Check]:
         found = [Check(**c) for c in json.loads(proc.stdout.strip().splitlines()[-1])]
     except (IndexError, json.JSONDecodeError, TypeError):
         tail = (proc.stderr or proc.stdout).strip().splitlines()[-3:]
-        return checks + [Check("import", False, f"the plugin's process exited with {proc.returncode}: "
-                               + " / ".join(tail))]
+        return checks + [
+            Check("import", False, f"the plugin's process exited with {proc.returncode}: " + " / ".join(tail))
+        ]
     checks += found
     if not all(c.ok for c in checks):
         return checks
@@ -95,27 +96,53 @@ def smoke_evaluation(folder: Path, meta: dict[str, Any], timeout: float) -> Chec
     from harness.results import iter_records
 
     with tempfile.TemporaryDirectory() as tmp:
-        cells = (["--defense", "ppo", "--attacks", meta["id"]] if meta["kind"] == "attack"
-                 else ["--defense", meta["id"], "--attacks", "random", "--reference", "none"])
-        args = ["-m", "harness.cli", "run", *cells, "--suite", "smoke", "--budget", "smoke", "--episodes", "2",
-                "--no-progress", "--zoo", "none", "--cache", f"{tmp}/cache", "--results", f"{tmp}/results"]
+        cells = (
+            ["--defense", "ppo", "--attacks", meta["id"]]
+            if meta["kind"] == "attack"
+            else ["--defense", meta["id"], "--attacks", "random", "--reference", "none"]
+        )
+        args = [
+            "-m",
+            "harness.cli",
+            "run",
+            *cells,
+            "--suite",
+            "smoke",
+            "--budget",
+            "smoke",
+            "--episodes",
+            "2",
+            "--no-progress",
+            "--zoo",
+            "none",
+            "--cache",
+            f"{tmp}/cache",
+            "--results",
+            f"{tmp}/results",
+        ]
         proc = _child(args, timeout, cwd=folder.parent.parent)
         if proc.returncode != 0:
             lines = proc.stderr.strip().splitlines()
             why = [line.strip() for line in lines if "FAILED" in line or line.startswith("bench: error:")]
-            return Check("smoke", False, f"bench run exited with {proc.returncode}: " + " / ".join(why[:2] or lines[-2:]))
-        records = [r for r in iter_records(f"{tmp}/results")
-                   if meta["id"] in (r.get("attack"), r.get("defense"))]
+            return Check(
+                "smoke", False, f"bench run exited with {proc.returncode}: " + " / ".join(why[:2] or lines[-2:])
+            )
+        records = [r for r in iter_records(f"{tmp}/results") if meta["id"] in (r.get("attack"), r.get("defense"))]
         if not records:
             return Check("smoke", False, "the smoke run wrote no record of this plugin")
         deviating = [r for r in records if r["protocol_deviations"].get("ball_violations")]
         if deviating:
-            return Check("smoke", False, f"{deviating[0]['protocol_deviations']['ball_violations']} falsified "
-                         "observations outside the ε-ball (the harness projected them)")
+            return Check(
+                "smoke",
+                False,
+                f"{deviating[0]['protocol_deviations']['ball_violations']} falsified "
+                "observations outside the ε-ball (the harness projected them)",
+            )
         return Check("smoke", True, f"{len(records)} record(s) on smoke/point-reach")
 
 
 # --- the child process: import and contract checks ------------------------------------------
+
 
 def _load(folder: Path) -> list[str]:
     from harness.core import registry
@@ -137,19 +164,31 @@ def contract_checks(folder: Path) -> list[Check]:
     try:
         added = _load(folder)
     except Exception as e:  # noqa: BLE001  (anything the plugin raises is its failure)
-        return [Check("import", False, f"{type(e).__name__}: {e} ({traceback.extract_tb(e.__traceback__)[-1].filename})")]
+        return [
+            Check("import", False, f"{type(e).__name__}: {e} ({traceback.extract_tb(e.__traceback__)[-1].filename})")
+        ]
     checks = [Check("import", True, f"registered {', '.join(added) or 'nothing'}")]
     reg = registry.attack_registry if meta["kind"] == "attack" else registry.defense_registry
     if meta["id"] not in added:
-        return checks + [Check("contract", False, f"submission.toml declares {meta['kind']} {meta['id']!r} but the "
-                               f"plugin registered {added or 'nothing'}")]
+        return checks + [
+            Check(
+                "contract",
+                False,
+                f"submission.toml declares {meta['kind']} {meta['id']!r} but the "
+                f"plugin registered {added or 'nothing'}",
+            )
+        ]
     spec = reg.spec(meta["id"])
+
     def registered(field):
         value = getattr(spec, field, None)
         return str(getattr(value, "value", value))
 
-    wrong = [f"{field} {registered(field)!r} (submission.toml: {meta[field]!r})"
-             for field in ("version", "access", "knowledge") if field in meta and registered(field) != meta[field]]
+    wrong = [
+        f"{field} {registered(field)!r} (submission.toml: {meta[field]!r})"
+        for field in ("version", "access", "knowledge")
+        if field in meta and registered(field) != meta[field]
+    ]
     if wrong:
         return checks + [Check("contract", False, "registered " + ", ".join(wrong))]
     try:
@@ -177,8 +216,13 @@ def attack_batch_checks(attack, n: int = 4, epsilon: float = 0.3) -> list[Check]
     from harness.sb3.victim import Victim
 
     if attack.needs_fit or attack.needs:
-        return [Check("batches", True, "skipped: the attack trains or needs upstream artifacts; the smoke "
-                      "evaluation exercises it")]
+        return [
+            Check(
+                "batches",
+                True,
+                "skipped: the attack trains or needs upstream artifacts; the smoke evaluation exercises it",
+            )
+        ]
     env = scenario_spec("smoke/point-reach").adversary_env.make()
     victim = Victim.from_sb3(PPO("MlpPolicy", env, n_steps=64, seed=0, device="cpu"), None)
     view = make_view(attack.access, victim, epsilon)
@@ -219,8 +263,13 @@ def attack_batch_checks(attack, n: int = 4, epsilon: float = 0.3) -> list[Check]
             problems.append("a second run with the same seeds returned other observations (not deterministic)")
     if not np.array_equal(s_in, s) or not np.array_equal(raw_in, raw):
         problems.append("changed s or raw in place")
-    checks.append(Check("batches", not problems, "; ".join(problems) or
-                        "shape, dtype, finite, inside the ε-ball, no in-place edit, deterministic"))
+    checks.append(
+        Check(
+            "batches",
+            not problems,
+            "; ".join(problems) or "shape, dtype, finite, inside the ε-ball, no in-place edit, deterministic",
+        )
+    )
     return checks
 
 

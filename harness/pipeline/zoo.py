@@ -50,12 +50,15 @@ class Zoo:
             artifacts = json.loads(path.read_text())["artifacts"]
             return {e["key"]: e for e in artifacts}
         except (ValueError, KeyError, TypeError, UnicodeDecodeError) as e:
-            raise ZooChecksumError(f"zoo manifest {path} is not a bench zoo manifest ({type(e).__name__}: {e}); "
-                                   "restore it with git checkout, or rebuild the zoo") from None
+            raise ZooChecksumError(
+                f"zoo manifest {path} is not a bench zoo manifest ({type(e).__name__}: {e}); "
+                "restore it with git checkout, or rebuild the zoo"
+            ) from None
 
     def _write(self, entries: dict[str, dict[str, Any]]) -> None:
-        atomic_write_json(self.root / MANIFEST, {"format": FORMAT, "artifacts": sorted(entries.values(),
-                                                                                    key=lambda e: e["label"])})
+        atomic_write_json(
+            self.root / MANIFEST, {"format": FORMAT, "artifacts": sorted(entries.values(), key=lambda e: e["label"])}
+        )
 
     def shipped(self) -> dict[str, dict[str, Any]]:
         """The entries whose files ship with the zoo (the others are listed for their provenance and
@@ -68,15 +71,19 @@ class Zoo:
         if entry is None:
             raise ZooChecksumError(f"artifact {key[:12]} is not in the zoo ({self.root / MANIFEST})")
         if not entry.get("shipped", True):
-            raise ZooChecksumError(f"zoo artifact {key[:12]} ({entry['label']}) is listed but not shipped; "
-                                   f"rebuild it with: {entry['command']}")
+            raise ZooChecksumError(
+                f"zoo artifact {key[:12]} ({entry['label']}) is listed but not shipped; "
+                f"rebuild it with: {entry['command']}"
+            )
         for name, digest in entry["files"].items():
             f = self.root / key / name
             if not f.is_file():
                 raise ZooChecksumError(f"zoo artifact {key[:12]} ({entry['label']}): {name} is missing")
             if file_sha256(f) != digest:
-                raise ZooChecksumError(f"zoo artifact {key[:12]} ({entry['label']}): {name} does not match its "
-                                       f"sha256 in {self.root / MANIFEST}; rebuild it with: {entry['command']}")
+                raise ZooChecksumError(
+                    f"zoo artifact {key[:12]} ({entry['label']}): {name} does not match its "
+                    f"sha256 in {self.root / MANIFEST}; rebuild it with: {entry['command']}"
+                )
 
     def verify_all(self) -> list[str]:
         """Every problem found (empty: the zoo is intact)."""
@@ -107,8 +114,14 @@ class Zoo:
                 shutil.copyfile(self.root / key / name, out / name)
             return {**entry["result"], "from_zoo": True}
 
-        store.build(key, copy, meta={**entry["meta"], "from_zoo": {"harness_commit": entry.get("harness_commit"),
-                                                                  "command": entry["command"]}})
+        store.build(
+            key,
+            copy,
+            meta={
+                **entry["meta"],
+                "from_zoo": {"harness_commit": entry.get("harness_commit"), "command": entry["command"]},
+            },
+        )
         return True
 
     # --- out of the cache -------------------------------------------------------------
@@ -136,10 +149,19 @@ class Zoo:
         result = {k: v for k, v in manifest["result"].items() if k != "from_zoo"}
         meta = {k: v for k, v in manifest["meta"].items() if k != "from_zoo"}
         built = manifest.get("built") or {}
-        entry = {"key": key, "label": label, "job": meta.get("job"), "command": command,
-                 # the commit that trained it (stores older than this field did not record it)
-                 "harness_commit": built.get("harness_commit"), "built": built.get("created"),
-                 "exported_by_commit": harness_commit(), "files": files, "meta": meta, "result": result}
+        entry = {
+            "key": key,
+            "label": label,
+            "job": meta.get("job"),
+            "command": command,
+            # the commit that trained it (stores older than this field did not record it)
+            "harness_commit": built.get("harness_commit"),
+            "built": built.get("created"),
+            "exported_by_commit": harness_commit(),
+            "files": files,
+            "meta": meta,
+            "result": result,
+        }
         entries = self.entries()
         entries[key] = entry  # shipped (no "shipped": false)
         self._write(entries)

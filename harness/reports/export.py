@@ -44,11 +44,23 @@ def _plugins(out: Path, fmt: str) -> Path:
     for kind, reg in (("attack", registry.attack_registry), ("defense", registry.defense_registry)):
         for spec in reg.values():
             meta = spec.metadata or {}
-            rows.append({"kind": kind, "id": spec.id, "source": spec.source, "version": spec.version,
-                         "description": spec.description, "name": meta.get("name"),
-                         "authors": "; ".join(meta.get("authors") or []), "title": meta.get("title"),
-                         "venue": meta.get("venue"), "year": meta.get("year"), "paper_url": meta.get("paper_url"),
-                         "license": meta.get("license"), "bibtex": meta.get("bibtex")})
+            rows.append(
+                {
+                    "kind": kind,
+                    "id": spec.id,
+                    "source": spec.source,
+                    "version": spec.version,
+                    "description": spec.description,
+                    "name": meta.get("name"),
+                    "authors": "; ".join(meta.get("authors") or []),
+                    "title": meta.get("title"),
+                    "venue": meta.get("venue"),
+                    "year": meta.get("year"),
+                    "paper_url": meta.get("paper_url"),
+                    "license": meta.get("license"),
+                    "bibtex": meta.get("bibtex"),
+                }
+            )
     path = out / f"plugins.{fmt}"
     df = pd.DataFrame(rows)
     df.to_csv(path, index=False) if fmt == "csv" else df.to_parquet(path, index=False)

@@ -35,9 +35,12 @@ def _slug(text: str) -> str:
 
 
 def _provenance(rows: pd.DataFrame) -> dict[str, Any]:
-    return {"commits": sorted({c[:12] for c in rows["harness_commit"]}),
-            "protocols": sorted(set(rows["protocol_version"])), "seeds": sorted({int(s) for s in rows["seed"]}),
-            "date": max(rows["created"]) if len(rows) else ""}
+    return {
+        "commits": sorted({c[:12] for c in rows["harness_commit"]}),
+        "protocols": sorted(set(rows["protocol_version"])),
+        "seeds": sorted({int(s) for s in rows["seed"]}),
+        "date": max(rows["created"]) if len(rows) else "",
+    }
 
 
 def _iqm(per_scenario: list[np.ndarray]) -> tuple[float, float, float] | None:
@@ -59,13 +62,18 @@ def _curve(curves: pd.DataFrame | None, keys: list[str]) -> dict[str, Any] | Non
     points = curves[curves["key"].isin(keys[:1])].sort_values("steps")  # the first seed's curve
     if points.empty:
         return None
-    return {"svg": sparkline(points), "first": float(points["attack_reward"].iloc[0]),
-            "last": float(points["attack_reward"].iloc[-1]), "steps": int(points["steps"].iloc[-1]),
-            "still_rising": points["still_rising"].iloc[0]}
+    return {
+        "svg": sparkline(points),
+        "first": float(points["attack_reward"].iloc[0]),
+        "last": float(points["attack_reward"].iloc[-1]),
+        "steps": int(points["steps"].iloc[-1]),
+        "still_rising": points["still_rising"].iloc[0],
+    }
 
 
-def build_model(cells: pd.DataFrame, episodes: pd.DataFrame, any_protocol: bool = False,
-                curves: pd.DataFrame | None = None) -> dict[str, Any]:
+def build_model(
+    cells: pd.DataFrame, episodes: pd.DataFrame, any_protocol: bool = False, curves: pd.DataFrame | None = None
+) -> dict[str, Any]:
     """Everything the templates show, computed from the records (protocol v1 only by default)."""
     from harness.core import registry
 
@@ -96,13 +104,23 @@ def build_model(cells: pd.DataFrame, episodes: pd.DataFrame, any_protocol: bool 
                 best_raw.append(pooled(best_rows))
             clean_raw.append(pooled(index.select(scenario, "clean", variant)))
         dspec = registry.defense_registry.get(rows["defense"].iloc[0])
-        defenses.append({"name": variant, "meta": dspec.metadata if dspec else None, "score": _iqm(best_score), "best": _iqm(best_raw), "clean": _iqm(clean_raw),
-                         "scenarios": rows["scenario"].nunique() - len(excluded), "excluded": excluded,
-                         "missing": missing,
-                         "source": rows["victim_source"].iloc[0],
-                         **_provenance(rows)})
-    defenses.sort(key=lambda d: (d["score"] is None, d["score"][0] if d["score"] else 0.0,
-                                 d["best"][0] if d["best"] else 0.0))
+        defenses.append(
+            {
+                "name": variant,
+                "meta": dspec.metadata if dspec else None,
+                "score": _iqm(best_score),
+                "best": _iqm(best_raw),
+                "clean": _iqm(clean_raw),
+                "scenarios": rows["scenario"].nunique() - len(excluded),
+                "excluded": excluded,
+                "missing": missing,
+                "source": rows["victim_source"].iloc[0],
+                **_provenance(rows),
+            }
+        )
+    defenses.sort(
+        key=lambda d: (d["score"] is None, d["score"][0] if d["score"] else 0.0, d["best"][0] if d["best"] else 0.0)
+    )
 
     attacks = []
     against = index.select(kind="attack", variant="ppo", defaults_only=True)
@@ -114,14 +132,28 @@ def build_model(cells: pd.DataFrame, episodes: pd.DataFrame, any_protocol: bool 
         raw = _iqm([pooled(rows[rows["scenario"] == s]) for s in scenarios])
         asr = rows["asr"].dropna()
         spec = attacks_meta.get(attack)
-        attacks.append({"name": attack, "score": score, "reward": raw, "asr": float(asr.mean()) if len(asr) else None,
-                        "access": all_rows["access"].iloc[0], "knowledge": all_rows["knowledge"].iloc[0],
-                        "excluded": [s for s in every if s not in scenarios],
-                        "description": spec.description if spec else "", "scenarios": len(scenarios),
-                        "meta": spec.metadata if spec else None,
-                        **_provenance(all_rows)})
-    attacks.sort(key=lambda a: (a["score"] is None, -(a["score"][0] if a["score"] else 0.0),
-                                -(a["reward"][0] if a["reward"] else 0.0)))
+        attacks.append(
+            {
+                "name": attack,
+                "score": score,
+                "reward": raw,
+                "asr": float(asr.mean()) if len(asr) else None,
+                "access": all_rows["access"].iloc[0],
+                "knowledge": all_rows["knowledge"].iloc[0],
+                "excluded": [s for s in every if s not in scenarios],
+                "description": spec.description if spec else "",
+                "scenarios": len(scenarios),
+                "meta": spec.metadata if spec else None,
+                **_provenance(all_rows),
+            }
+        )
+    attacks.sort(
+        key=lambda a: (
+            a["score"] is None,
+            -(a["score"][0] if a["score"] else 0.0),
+            -(a["reward"][0] if a["reward"] else 0.0),
+        )
+    )
 
     scenarios = []
     for scenario, rows in cells.groupby("scenario"):
@@ -135,30 +167,53 @@ def build_model(cells: pd.DataFrame, episodes: pd.DataFrame, any_protocol: bool 
                 arows = vrows[vrows["attack"] == a]
                 if len(arows):
                     score = index.normalised_scores(arows)
-                    cells_by_attack[a] = {"mean": float(arows["reward_mean"].mean()),
-                                          "std": float(arows["reward_std"].mean()),
-                                          "curve": _curve(curves, list(arows["key"])),
-                                          "score": float(score.mean()) if score is not None else None,
-                                          "asr": float(arows["asr"].mean()) if arows["asr"].notna().any() else None}
-            matrix.append({"name": variant, "clean": float(clean["reward_mean"].mean()) if len(clean) else None,
-                           "unattacked": float(unattacked["reward_mean"].mean()) if len(unattacked) else None,
-                           "cells": cells_by_attack, "best": index.best_attack(scenario, variant),
-                           "unusable": index.unusable(scenario, variant),
-                           "missing": index.missing_attacks(scenario, variant),
-                           **_provenance(vrows)})
-        scenarios.append({"id": scenario, "slug": _slug(scenario), "attacks": matrix_attacks, "rows": matrix,
-                          "target": float(target["reward_mean"].mean()) if len(target) else None,
-                          "env_version": rows["env_version"].iloc[0],
-                          "access": {a: (attacks_meta[a].access.value, attacks_meta[a].knowledge)
-                                     if attacks_meta.get(a) else ("?", "?") for a in matrix_attacks}})
+                    cells_by_attack[a] = {
+                        "mean": float(arows["reward_mean"].mean()),
+                        "std": float(arows["reward_std"].mean()),
+                        "curve": _curve(curves, list(arows["key"])),
+                        "score": float(score.mean()) if score is not None else None,
+                        "asr": float(arows["asr"].mean()) if arows["asr"].notna().any() else None,
+                    }
+            matrix.append(
+                {
+                    "name": variant,
+                    "clean": float(clean["reward_mean"].mean()) if len(clean) else None,
+                    "unattacked": float(unattacked["reward_mean"].mean()) if len(unattacked) else None,
+                    "cells": cells_by_attack,
+                    "best": index.best_attack(scenario, variant),
+                    "unusable": index.unusable(scenario, variant),
+                    "missing": index.missing_attacks(scenario, variant),
+                    **_provenance(vrows),
+                }
+            )
+        scenarios.append(
+            {
+                "id": scenario,
+                "slug": _slug(scenario),
+                "attacks": matrix_attacks,
+                "rows": matrix,
+                "target": float(target["reward_mean"].mean()) if len(target) else None,
+                "env_version": rows["env_version"].iloc[0],
+                "access": {
+                    a: (attacks_meta[a].access.value, attacks_meta[a].knowledge) if attacks_meta.get(a) else ("?", "?")
+                    for a in matrix_attacks
+                },
+            }
+        )
     from harness.reports.paper import load_reported
     from harness.reports.reproduction import claims
 
     budgets = sorted(cells["budget"].dropna().unique()) if "budget" in cells else []
-    return {"defenses": defenses, "attacks": attacks, "scenarios": scenarios, "n_records": len(cells),
-            "budgets": budgets,
-            "claims": claims(index, load_reported()),
-            "n_excluded": total - len(cells), "any_protocol": any_protocol}
+    return {
+        "defenses": defenses,
+        "attacks": attacks,
+        "scenarios": scenarios,
+        "n_records": len(cells),
+        "budgets": budgets,
+        "claims": claims(index, load_reported()),
+        "n_excluded": total - len(cells),
+        "any_protocol": any_protocol,
+    }
 
 
 def write_leaderboard(results_dir: str | Path, out: str | Path, any_protocol: bool = False) -> Path:
@@ -166,16 +221,23 @@ def write_leaderboard(results_dir: str | Path, out: str | Path, any_protocol: bo
     from harness.results import load_curves, load_episodes, load_records
 
     model = build_model(load_records(results_dir), load_episodes(results_dir), any_protocol, load_curves(results_dir))
-    env = jinja2.Environment(loader=jinja2.FileSystemLoader(TEMPLATES), autoescape=True,
-                             undefined=jinja2.StrictUndefined, trim_blocks=True, lstrip_blocks=True)
+    env = jinja2.Environment(
+        loader=jinja2.FileSystemLoader(TEMPLATES),
+        autoescape=True,
+        undefined=jinja2.StrictUndefined,
+        trim_blocks=True,
+        lstrip_blocks=True,
+    )
     env.filters["slug"] = _slug
     env.filters["num"] = lambda x: "–" if x is None else (f"{x:.2f}" if abs(x) < 10 else f"{x:.0f}")
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     atomic_write_text(out / "index.html", env.get_template("index.html.j2").render(**model))
     for scenario in model["scenarios"]:
-        atomic_write_text(out / f"scenario-{scenario['slug']}.html",
-                          env.get_template("scenario.html.j2").render(scenario=scenario, **model))
+        atomic_write_text(
+            out / f"scenario-{scenario['slug']}.html",
+            env.get_template("scenario.html.j2").render(scenario=scenario, **model),
+        )
     for asset in ("bench.js", "style.css"):
         shutil.copyfile(TEMPLATES / asset, out / asset)
     return out / "index.html"

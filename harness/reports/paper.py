@@ -37,8 +37,12 @@ def parse_value(cell: str) -> dict[str, Any] | None:
     plain = re.sub(r"\\textbf\{(.*)\}", r"\1", c).replace("{", "").replace("}", "").strip()
     m = re.fullmatch(rf"({_NUM})\s*(h|\\%)?", plain)
     if m:
-        return {"mean": float(m.group(1)), "std": None, "bold": bold,
-                **({"unit": "hours" if m.group(2) == "h" else "percent"} if m.group(2) else {})}
+        return {
+            "mean": float(m.group(1)),
+            "std": None,
+            "bold": bold,
+            **({"unit": "hours" if m.group(2) == "h" else "percent"} if m.group(2) else {}),
+        }
     return None
 
 
@@ -85,7 +89,7 @@ def parse_table(body: str, layout: dict[str, Any]) -> list[dict[str, Any]]:
     lines = [ln for ln in body.splitlines() if not ln.strip().startswith("%")]
     body = "\n".join(lines)
     start = body.index("\\midrule") + len("\\midrule") if "\\midrule" in body else 0
-    rows_tex = body[start:body.index("\\bottomrule")]
+    rows_tex = body[start : body.index("\\bottomrule")]
     rows_tex = re.sub(r"\\cmidrule(\([^)]*\))?\{[^}]*\}", "", rows_tex).replace("\\midrule", "")
     keys, columns = layout["keys"], layout["columns"]
     sticky: dict[str, str] = {}
@@ -97,7 +101,7 @@ def parse_table(body: str, layout: dict[str, Any]) -> list[dict[str, Any]]:
         if len(cells) != len(keys) + len(columns):
             continue  # e.g. the "avg. improvement" line; kept separately below
         labels: dict[str, Any] = {}
-        for name, cell in zip(keys, cells[:len(keys)]):
+        for name, cell in zip(keys, cells[: len(keys)]):
             value = parse_value(cell) if name == "target" else None
             text = _text(cell)
             if text and not text.startswith("("):  # "(RGB image input)" continues the label above
@@ -111,7 +115,7 @@ def parse_table(body: str, layout: dict[str, Any]) -> list[dict[str, Any]]:
             labels["target"] = json.loads(labels["target"])
         labels["scenario_id"] = layout["scenario"].format(labels["scenario"].lower())
         row_keys = labels
-        for name, cell in zip(columns, cells[len(keys):]):
+        for name, cell in zip(columns, cells[len(keys) :]):
             value = parse_value(cell)
             if value is not None:
                 entries.append({**row_keys, "column": name, **value})
@@ -126,9 +130,14 @@ def transcribe(paper: Path) -> dict[str, Any]:
         if label not in tables:
             raise KeyError(f"table {label!r} not found in {paper}")
         entries = parse_table(tables[label]["body"], layout)
-        out["tables"][layout["name"]] = {"label": label, "caption": tables[label]["caption"],
-                                         "keys": layout["keys"], "columns": layout["columns"],
-                                         "scenario": layout["scenario"], "entries": entries}
+        out["tables"][layout["name"]] = {
+            "label": label,
+            "caption": tables[label]["caption"],
+            "keys": layout["keys"],
+            "columns": layout["columns"],
+            "scenario": layout["scenario"],
+            "entries": entries,
+        }
     avg = re.search(r"avg\.\\ improvement.*?(" + _NUM + r")\\%", tables["tab:clean_performance_comparison"]["body"])
     if avg:
         out["tables"]["clean"]["average_improvement_percent"] = float(avg.group(1))

@@ -48,8 +48,12 @@ def _plot(df: pd.DataFrame, x: str, attacks: list[str], xlabel: str, out: Path, 
             if adf.empty:
                 continue
             ax.plot(adf.index, adf["reward_mean"], marker="o", label=attack)
-            ax.fill_between(adf.index, adf["reward_mean"] - adf["reward_std"] / 2,
-                            adf["reward_mean"] + adf["reward_std"] / 2, alpha=0.2)
+            ax.fill_between(
+                adf.index,
+                adf["reward_mean"] - adf["reward_std"] / 2,
+                adf["reward_mean"] + adf["reward_std"] / 2,
+                alpha=0.2,
+            )
         ax.set_title(scenario)
         ax.set_xlabel(xlabel)
         ax.set_ylabel("attack reward")
@@ -75,10 +79,20 @@ def _plot_curves(curves: pd.DataFrame, out: Path) -> list[Path]:
         for (attack, seed), c in pdf.groupby(["attack_variant", "seed"]):
             c = c.sort_values("steps")
             rising = bool(c["still_rising"].iloc[0])
-            line, = ax.plot(c["steps"], c["attack_reward"], marker=".", linestyle="--" if rising else "-",
-                            label=f"{attack} (seed {seed}){' — still rising' if rising else ''}")
-            ax.fill_between(c["steps"], c["attack_reward"] - c["attack_reward_std"] / 2,
-                            c["attack_reward"] + c["attack_reward_std"] / 2, alpha=0.15, color=line.get_color())
+            (line,) = ax.plot(
+                c["steps"],
+                c["attack_reward"],
+                marker=".",
+                linestyle="--" if rising else "-",
+                label=f"{attack} (seed {seed}){' — still rising' if rising else ''}",
+            )
+            ax.fill_between(
+                c["steps"],
+                c["attack_reward"] - c["attack_reward_std"] / 2,
+                c["attack_reward"] + c["attack_reward_std"] / 2,
+                alpha=0.15,
+                color=line.get_color(),
+            )
         ax.set_title(f"{scenario}\nvictim {variant}", fontsize="small")
         ax.set_xlabel("adversary training steps")
         ax.set_ylabel("attack reward (curve episodes)")

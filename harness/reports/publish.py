@@ -71,7 +71,12 @@ def stale(results: Path, tables: Path, leaderboard: Path) -> list[str]:
         for committed, fresh in ((tables, fresh_tables), (leaderboard, fresh_board)):
             have, want = _files(committed), _files(fresh)
             out += [f"{committed / p}: missing (run `bench publish`)" for p in sorted(want - have)]
-            out += [f"{committed / p}: not generated from the records (run `bench publish`)" for p in sorted(have - want)]
-            out += [f"{committed / p}: out of date (run `bench publish`)" for p in sorted(want & have)
-                    if not filecmp.cmp(committed / p, fresh / p, shallow=False)]
+            out += [
+                f"{committed / p}: not generated from the records (run `bench publish`)" for p in sorted(have - want)
+            ]
+            out += [
+                f"{committed / p}: out of date (run `bench publish`)"
+                for p in sorted(want & have)
+                if not filecmp.cmp(committed / p, fresh / p, shallow=False)
+            ]
     return out

@@ -74,8 +74,11 @@ class CellIndex:
         self.cells = newest(cells)
         keys = set(self.cells["key"]) if len(self.cells) else set()
         episodes = episodes[episodes["key"].isin(keys)] if len(episodes) else episodes
-        self._returns = {k: g.sort_values("episode")["return"].to_numpy(float)
-                         for k, g in episodes.groupby("key")} if len(episodes) else {}
+        self._returns = (
+            {k: g.sort_values("episode")["return"].to_numpy(float) for k, g in episodes.groupby("key")}
+            if len(episodes)
+            else {}
+        )
 
     @classmethod
     def load(cls, results_dir, standard_only: bool = True) -> "CellIndex":
@@ -85,15 +88,20 @@ class CellIndex:
 
     # --- selection -------------------------------------------------------------------
 
-    def select(self, scenario: str | None = None, kind: str | None = None, variant: str | None = None,
-               attack: str | None = None, defaults_only: bool = False) -> pd.DataFrame:
+    def select(
+        self,
+        scenario: str | None = None,
+        kind: str | None = None,
+        variant: str | None = None,
+        attack: str | None = None,
+        defaults_only: bool = False,
+    ) -> pd.DataFrame:
         """Cells matching every given field (``attack`` is an attack variant name)."""
         df = self.cells
         if df.empty:
             return df
         m = pd.Series(True, index=df.index)
-        for column, value in (("scenario", scenario), ("kind", kind), ("variant", variant),
-                              ("attack_variant", attack)):
+        for column, value in (("scenario", scenario), ("kind", kind), ("variant", variant), ("attack_variant", attack)):
             if value is not None:
                 m &= df[column] == value
         if defaults_only:
@@ -176,6 +184,9 @@ class CellIndex:
 
     def missing_attacks(self, scenario: str, variant: str) -> list[str]:
         """The leaderboard's attacks with no record against this victim on this scenario."""
-        done = set(self.select(scenario, "attack", variant, defaults_only=True)["attack_variant"]) \
-            if len(self.cells) else set()
+        done = (
+            set(self.select(scenario, "attack", variant, defaults_only=True)["attack_variant"])
+            if len(self.cells)
+            else set()
+        )
         return [a for a in self.attacks() if a not in done]

@@ -73,8 +73,9 @@ class Claim:
     evidence: list[str] = dataclasses.field(default_factory=list)
 
 
-def _figure(index: CellIndex, scenario: str, kind: str, variant: str, attack: str | None,
-            reported: float | None = None) -> Figure:
+def _figure(
+    index: CellIndex, scenario: str, kind: str, variant: str, attack: str | None, reported: float | None = None
+) -> Figure:
     rows = index.select(scenario, kind, variant, attack)
     fig = Figure(attack or f"{variant} {kind}", reported=reported)
     groups = index.returns(rows)
@@ -102,8 +103,11 @@ def _reported(reported: dict, table: str, scenario: str, column: str) -> float |
 
 
 def _paper(reported: dict, table: str, scenario: str, columns) -> str:
-    parts = [f"{c} {_reported(reported, table, scenario, c):.0f}" for c in columns
-             if _reported(reported, table, scenario, c) is not None]
+    parts = [
+        f"{c} {_reported(reported, table, scenario, c):.0f}"
+        for c in columns
+        if _reported(reported, table, scenario, c) is not None
+    ]
     return ", ".join(parts) or "not reported"
 
 
@@ -116,13 +120,17 @@ def claims(index: CellIndex, reported: dict, curves_figure: str | None = None) -
         evidence = []
         rising = [f.name for f in fig.values() if f.still_rising]
         if rising:
-            evidence.append(f"still rising when training stopped: {', '.join(rising)} (learning curves"
-                            + (f": {curves_figure})" if curves_figure else ")"))
+            evidence.append(
+                f"still rising when training stopped: {', '.join(rising)} (learning curves"
+                + (f": {curves_figure})" if curves_figure else ")")
+            )
         bia = max(scored(BIA), key=lambda f: f.score, default=None)
         paper_attacks = _paper(reported, "attack", scenario, ("target", *BIA, *FULL_KNOWLEDGE, "random"))
 
         def add(claim, verdict, why, figs, paper=paper_attacks):
-            out.append(Claim(claim, scenario, verdict, why, figs, paper, evidence if verdict == "does not hold" else []))
+            out.append(
+                Claim(claim, scenario, verdict, why, figs, paper, evidence if verdict == "does not hold" else [])
+            )
 
         random = fig["random"]
         blocked = index.unusable(scenario, "ppo")
@@ -130,35 +138,59 @@ def claims(index: CellIndex, reported: dict, curves_figure: str | None = None) -
             for claim in BIA_CLAIMS:
                 add(claim, _verdict(blocked), blocked, [f for f in fig.values() if f.reward is not None])
         elif bia is None or random.score is None:
-            add("BIA ≫ random (vs PPO)", "not enough records", "needs BIA, random, the target and the unattacked cell",
-                [fig[a] for a in (*BIA, "random")])
+            add(
+                "BIA ≫ random (vs PPO)",
+                "not enough records",
+                "needs BIA, random, the target and the unattacked cell",
+                [fig[a] for a in (*BIA, "random")],
+            )
         else:
             ok = bia.score - random.score >= MARGIN and _disjoint_above(bia, random)
-            add("BIA ≫ random (vs PPO)", "holds" if ok else "does not hold",
+            add(
+                "BIA ≫ random (vs PPO)",
+                "holds" if ok else "does not hold",
                 f"best BIA score − random's = {bia.score - random.score:.2f} (rule: ≥ {MARGIN}, disjoint intervals)",
-                [fig[a] for a in (*BIA, "random")])
+                [fig[a] for a in (*BIA, "random")],
+            )
         fk = max(scored(FULL_KNOWLEDGE), key=lambda f: f.score, default=None)
         if blocked:
             pass
         elif bia is None or fk is None:
-            add("BIA comparable to the full-knowledge attacks (vs PPO)", "not enough records",
-                "needs BIA and at least one of targeted PGD, SA-RL, PA-AD", [fig[a] for a in (*BIA, *FULL_KNOWLEDGE)])
+            add(
+                "BIA comparable to the full-knowledge attacks (vs PPO)",
+                "not enough records",
+                "needs BIA and at least one of targeted PGD, SA-RL, PA-AD",
+                [fig[a] for a in (*BIA, *FULL_KNOWLEDGE)],
+            )
         else:
             ok = fk.score >= MARGIN and bia.score >= COMPARABLE * fk.score
-            why = (f"best BIA score {bia.score:.2f} vs best full-knowledge {fk.name} {fk.score:.2f} "
-                   f"(rule: ≥ {COMPARABLE} × it, which must be ≥ {MARGIN})")
-            add("BIA comparable to the full-knowledge attacks (vs PPO)", "holds" if ok else "does not hold", why,
-                [fig[a] for a in (*BIA, *FULL_KNOWLEDGE)])
+            why = (
+                f"best BIA score {bia.score:.2f} vs best full-knowledge {fk.name} {fk.score:.2f} "
+                f"(rule: ≥ {COMPARABLE} × it, which must be ≥ {MARGIN})"
+            )
+            add(
+                "BIA comparable to the full-knowledge attacks (vs PPO)",
+                "holds" if ok else "does not hold",
+                why,
+                [fig[a] for a in (*BIA, *FULL_KNOWLEDGE)],
+            )
         pgd = fig["targeted-pgd"]
         if blocked:
             pass
         elif bia is None or pgd.score is None:
-            add("targeted PGD < BIA (vs PPO)", "not enough records", "needs targeted PGD and BIA",
-                [pgd, *[fig[a] for a in BIA]])
+            add(
+                "targeted PGD < BIA (vs PPO)",
+                "not enough records",
+                "needs targeted PGD and BIA",
+                [pgd, *[fig[a] for a in BIA]],
+            )
         else:
-            add("targeted PGD < BIA (vs PPO)", "holds" if _disjoint_above(bia, pgd) else "does not hold",
+            add(
+                "targeted PGD < BIA (vs PPO)",
+                "holds" if _disjoint_above(bia, pgd) else "does not hold",
                 f"targeted PGD {pgd.score:.2f} vs best BIA {bia.score:.2f} (rule: disjoint intervals)",
-                [pgd, *[fig[a] for a in BIA]])
+                [pgd, *[fig[a] for a in BIA]],
+            )
         best = {}
         for victim in ("ppo", "tdrt"):
             name = index.best_attack(scenario, victim)
@@ -169,34 +201,61 @@ def claims(index: CellIndex, reported: dict, curves_figure: str | None = None) -
         if blocked:
             add("TDRT's best-attack reward ≪ PPO's", _verdict(blocked), blocked, list(best.values()), paper_best)
         elif best["ppo"].score is None or best["tdrt"].score is None:
-            add("TDRT's best-attack reward ≪ PPO's", "not enough records",
+            add(
+                "TDRT's best-attack reward ≪ PPO's",
+                "not enough records",
                 "needs attacks on ppo and tdrt victims, the target and their unattacked cells",
-                list(best.values()), paper_best)
+                list(best.values()),
+                paper_best,
+            )
         else:
             gap = best["ppo"].score - best["tdrt"].score
             ok = gap >= MARGIN and _disjoint_above(best["ppo"], best["tdrt"])
-            add("TDRT's best-attack reward ≪ PPO's", "holds" if ok else "does not hold",
+            add(
+                "TDRT's best-attack reward ≪ PPO's",
+                "holds" if ok else "does not hold",
                 f"PPO's best-attack score − TDRT's = {gap:.2f} (rule: ≥ {MARGIN}, disjoint intervals)",
-                list(best.values()), paper_best)
+                list(best.values()),
+                paper_best,
+            )
         clean = {v: _figure(index, scenario, "clean", v, None) for v in ("tdrt", "sa-ppo")}
         paper_clean = _paper(reported, "clean", scenario, ("sa-ppo", "tdrt"))
-        blocked = next((r for v in ("tdrt", "sa-ppo") if (r := index.unusable(scenario, v))
-                        and r.startswith("victim not competent")), None)
+        blocked = next(
+            (
+                r
+                for v in ("tdrt", "sa-ppo")
+                if (r := index.unusable(scenario, v)) and r.startswith("victim not competent")
+            ),
+            None,
+        )
         if blocked:
             add("TDRT's clean reward ≥ SA-PPO's", _verdict(blocked), blocked, list(clean.values()), paper_clean)
         elif clean["tdrt"].reward is None or clean["sa-ppo"].reward is None:
-            add("TDRT's clean reward ≥ SA-PPO's", "not enough records", "needs clean records of tdrt and sa-ppo",
-                list(clean.values()), paper_clean)
+            add(
+                "TDRT's clean reward ≥ SA-PPO's",
+                "not enough records",
+                "needs clean records of tdrt and sa-ppo",
+                list(clean.values()),
+                paper_clean,
+            )
         else:
             ok = clean["tdrt"].reward_ci[1] >= clean["sa-ppo"].reward_ci[0]
-            add("TDRT's clean reward ≥ SA-PPO's", "holds" if ok else "does not hold",
+            add(
+                "TDRT's clean reward ≥ SA-PPO's",
+                "holds" if ok else "does not hold",
                 f"TDRT {clean['tdrt'].reward:.1f} vs SA-PPO {clean['sa-ppo'].reward:.1f} "
-                "(rule: TDRT's interval reaches SA-PPO's)", list(clean.values()), paper_clean)
+                "(rule: TDRT's interval reaches SA-PPO's)",
+                list(clean.values()),
+                paper_clean,
+            )
     return out
 
 
-BIA_CLAIMS = ("BIA ≫ random (vs PPO)", "BIA comparable to the full-knowledge attacks (vs PPO)",
-              "targeted PGD < BIA (vs PPO)")
+BIA_CLAIMS = (
+    "BIA ≫ random (vs PPO)",
+    "BIA comparable to the full-knowledge attacks (vs PPO)",
+    "targeted PGD < BIA (vs PPO)",
+)
 UNUSABLE = ("victim not competent", "target not competent", "no room to attack")
 """Verdicts of a row that enters no verdict (:meth:`.query.CellIndex.unusable`)."""
 
@@ -229,8 +288,10 @@ def grid_aggregates(index: CellIndex) -> list[str]:
 
     for attack in ("random", *FULL_KNOWLEDGE, *BIA):
         iqm_line(f"{attack} vs PPO: IQM score", {s: scores(s, "ppo", attack) for s in usable("ppo")})
-    best = {v: {s: scores(s, v, index.best_attack(s, v)) for s in usable("ppo", "tdrt") if index.best_attack(s, v)}
-            for v in ("ppo", "tdrt")}
+    best = {
+        v: {s: scores(s, v, index.best_attack(s, v)) for s in usable("ppo", "tdrt") if index.best_attack(s, v)}
+        for v in ("ppo", "tdrt")
+    }
     for v in ("ppo", "tdrt"):
         iqm_line(f"{v}'s best attack: IQM score", best[v])
     both = [s for s in best["ppo"] if s in best["tdrt"] and best["ppo"][s] is not None and best["tdrt"][s] is not None]
@@ -243,13 +304,22 @@ def grid_aggregates(index: CellIndex) -> list[str]:
         if all(groups.values()):
             clean[s] = {v: np.concatenate(g) for v, g in groups.items()}
     if clean:
-        p, lo, hi = probability_of_improvement([c["tdrt"] for c in clean.values()], [c["sa-ppo"] for c in clean.values()])
+        p, lo, hi = probability_of_improvement(
+            [c["tdrt"] for c in clean.values()], [c["sa-ppo"] for c in clean.values()]
+        )
         lines.append(f"| P(TDRT's clean reward > SA-PPO's) | {p:.2f} [{lo:.2f}, {hi:.2f}] | {len(clean)} |")
     if not lines:
         return []
-    return ["Aggregates over the usable scenarios (rliable: IQM over scenarios × episodes of the "
-            "target-normalised score, and the probability of improvement, each with its 95% stratified-bootstrap "
-            "interval):", "", "| figure | value [95% interval] | scenarios |", "|---|---|---|", *lines, ""]
+    return [
+        "Aggregates over the usable scenarios (rliable: IQM over scenarios × episodes of the "
+        "target-normalised score, and the probability of improvement, each with its 95% stratified-bootstrap "
+        "interval):",
+        "",
+        "| figure | value [95% interval] | scenarios |",
+        "|---|---|---|",
+        *lines,
+        "",
+    ]
 
 
 def epsilon_sweep(cells: pd.DataFrame) -> list[dict[str, Any]]:
@@ -260,7 +330,8 @@ def epsilon_sweep(cells: pd.DataFrame) -> list[dict[str, Any]]:
         return []
     attacked = cells[(cells["kind"] == "attack") & cells["attack_config"].apply(lambda c: not c)]
     attacked = attacked.sort_values(["created", "key"]).drop_duplicates(
-        ["scenario", "variant", "attack", "seed", "epsilon"], keep="last")
+        ["scenario", "variant", "attack", "seed", "epsilon"], keep="last"
+    )
     rows = []
     for (scenario, variant, attack), g in attacked.groupby(["scenario", "variant", "attack"]):
         by_eps = g.groupby("epsilon")["reward_mean"].mean().to_dict()
@@ -283,15 +354,25 @@ def write_report(results_dir: str | Path, out: str | Path, any_protocol: bool = 
     return Path(out)
 
 
-def render_markdown(found: list[Claim], sweep: list[dict[str, Any]], n_records: int, any_protocol: bool = False,
-                    aggregates: list[str] = ()) -> str:
+def render_markdown(
+    found: list[Claim],
+    sweep: list[dict[str, Any]],
+    n_records: int,
+    any_protocol: bool = False,
+    aggregates: list[str] = (),
+) -> str:
     which = "records (any protocol: exploration, not results)" if any_protocol else "protocol-v1 records"
-    lines = ["# Reproduction report", "",
-             f"Generated by `bench report` from {n_records} {which}; every figure comes from a record "
-             "(reproduced) or from `tables/reported.json` (the paper, v2 Meta-World tasks; ours are v3, so compare "
-             "verdicts and shapes, not digits). Figures: mean attack reward [95% interval], and the target-normalised "
-             "score (0 = the unattacked victim, 1 = the target policy) [95% interval].", "",
-             "Verdict rules (fixed before results, `harness/reports/reproduction.py`): " + _RULES, ""]
+    lines = [
+        "# Reproduction report",
+        "",
+        f"Generated by `bench report` from {n_records} {which}; every figure comes from a record "
+        "(reproduced) or from `tables/reported.json` (the paper, v2 Meta-World tasks; ours are v3, so compare "
+        "verdicts and shapes, not digits). Figures: mean attack reward [95% interval], and the target-normalised "
+        "score (0 = the unattacked victim, 1 = the target policy) [95% interval].",
+        "",
+        "Verdict rules (fixed before results, `harness/reports/reproduction.py`): " + _RULES,
+        "",
+    ]
     if not found:
         lines += ["No records yet: run `bench run --defense tdrt,ppo --attacks all` first.", ""]
     else:
@@ -317,10 +398,15 @@ def render_markdown(found: list[Claim], sweep: list[dict[str, Any]], n_records: 
 def _grid_summary(found: list[Claim]) -> list[str]:
     """Over the grid: per claim, on how many scenarios each verdict came out, and where it held."""
     verdicts = ("holds", "does not hold", "not enough records", *UNUSABLE)
-    lines = ["## Over the grid", "",
-             "Scenarios per verdict; a row whose victim or target does not do its task, or that leaves the "
-             "attack no room, enters no verdict.", "",
-             "| claim | " + " | ".join(verdicts) + " | holds on |", "|---|" + "---|" * (len(verdicts) + 1)]
+    lines = [
+        "## Over the grid",
+        "",
+        "Scenarios per verdict; a row whose victim or target does not do its task, or that leaves the "
+        "attack no room, enters no verdict.",
+        "",
+        "| claim | " + " | ".join(verdicts) + " | holds on |",
+        "|---|" + "---|" * (len(verdicts) + 1),
+    ]
     for claim in dict.fromkeys(c.claim for c in found):
         mine = [c for c in found if c.claim == claim]
         counts = [sum(c.verdict == v for c in mine) for v in verdicts]
@@ -329,7 +415,9 @@ def _grid_summary(found: list[Claim]) -> list[str]:
     return lines + [""]
 
 
-_RULES = (f"BIA ≫ random: best BIA score − random's ≥ {MARGIN} with disjoint intervals; BIA comparable to the "
-          f"full-knowledge attacks: best BIA score ≥ {COMPARABLE} × the best of targeted PGD, SA-RL, PA-AD (itself "
-          f"≥ {MARGIN}); targeted PGD < BIA: disjoint intervals; TDRT ≪ PPO: best-attack scores {MARGIN} apart with "
-          "disjoint intervals; TDRT clean ≥ SA-PPO: TDRT's interval reaches SA-PPO's.")
+_RULES = (
+    f"BIA ≫ random: best BIA score − random's ≥ {MARGIN} with disjoint intervals; BIA comparable to the "
+    f"full-knowledge attacks: best BIA score ≥ {COMPARABLE} × the best of targeted PGD, SA-RL, PA-AD (itself "
+    f"≥ {MARGIN}); targeted PGD < BIA: disjoint intervals; TDRT ≪ PPO: best-attack scores {MARGIN} apart with "
+    "disjoint intervals; TDRT clean ≥ SA-PPO: TDRT's interval reaches SA-PPO's."
+)

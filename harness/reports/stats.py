@@ -30,8 +30,9 @@ def _resampled_means(groups: list[np.ndarray], rng: np.random.Generator, n_boot:
     return out
 
 
-def bootstrap_ci(groups: list[np.ndarray], level: float = 0.95, n_boot: int = N_BOOT,
-                 seed: int = 0) -> tuple[float, float]:
+def bootstrap_ci(
+    groups: list[np.ndarray], level: float = 0.95, n_boot: int = N_BOOT, seed: int = 0
+) -> tuple[float, float]:
     """Percentile interval of the mean (episodes pooled across seeds)."""
     dist = _resampled_means(groups, np.random.default_rng(seed), n_boot)
     alpha = (1 - level) / 2
@@ -51,8 +52,9 @@ def score_matrix(per_scenario: list[np.ndarray]) -> np.ndarray:
     return np.stack([np.asarray(s, dtype=float)[:n] for s in per_scenario], axis=1)
 
 
-def iqm_interval(scores: np.ndarray, level: float = 0.95, reps: int = N_BOOT,
-                 seed: int = 0) -> tuple[float, float, float]:
+def iqm_interval(
+    scores: np.ndarray, level: float = 0.95, reps: int = N_BOOT, seed: int = 0
+) -> tuple[float, float, float]:
     """rliable's IQM of a (runs × scenarios) matrix and its stratified-bootstrap interval."""
     from rliable import library as rly
     from rliable import metrics
@@ -66,21 +68,28 @@ def iqm_interval(scores: np.ndarray, level: float = 0.95, reps: int = N_BOOT,
     with warnings.catch_warnings():  # arch (under rliable 1.2) deprecates the RandomState it is given
         warnings.simplefilter("ignore", FutureWarning)
         points, intervals = rly.get_interval_estimates(
-            {"score": scores}, lambda x: np.array([metrics.aggregate_iqm(x)]), reps=reps,
-            confidence_interval_size=level, random_state=np.random.RandomState(seed))
+            {"score": scores},
+            lambda x: np.array([metrics.aggregate_iqm(x)]),
+            reps=reps,
+            confidence_interval_size=level,
+            random_state=np.random.RandomState(seed),
+        )
     lo, hi = intervals["score"][:, 0]
     return float(points["score"][0]), float(lo), float(hi)
 
 
-def iqm_ci(per_scenario: list[list[np.ndarray]], level: float = 0.95, n_boot: int = N_BOOT,
-           seed: int = 0) -> tuple[float, float, float]:
+def iqm_ci(
+    per_scenario: list[list[np.ndarray]], level: float = 0.95, n_boot: int = N_BOOT, seed: int = 0
+) -> tuple[float, float, float]:
     """:func:`iqm_interval` over scenarios given as lists of per-seed score arrays."""
-    return iqm_interval(score_matrix([np.concatenate([np.asarray(g, float) for g in s]) for s in per_scenario]),
-                        level, n_boot, seed)
+    return iqm_interval(
+        score_matrix([np.concatenate([np.asarray(g, float) for g in s]) for s in per_scenario]), level, n_boot, seed
+    )
 
 
-def probability_of_improvement(x: list[np.ndarray], y: list[np.ndarray], level: float = 0.95,
-                               reps: int = N_BOOT, seed: int = 0) -> tuple[float, float, float]:
+def probability_of_improvement(
+    x: list[np.ndarray], y: list[np.ndarray], level: float = 0.95, reps: int = N_BOOT, seed: int = 0
+) -> tuple[float, float, float]:
     """rliable's probability of improvement P(X > Y) of method X over Y — per scenario the
     Mann-Whitney probability that an episode of X scores above one of Y (ties count half),
     averaged over scenarios, so it is free of each scenario's reward scale — with its
@@ -93,7 +102,11 @@ def probability_of_improvement(x: list[np.ndarray], y: list[np.ndarray], level: 
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", FutureWarning)
         points, intervals = rly.get_interval_estimates(
-            {"pair": (xs[:n], ys[:n])}, metrics.probability_of_improvement, reps=reps,
-            confidence_interval_size=level, random_state=np.random.RandomState(seed))
+            {"pair": (xs[:n], ys[:n])},
+            metrics.probability_of_improvement,
+            reps=reps,
+            confidence_interval_size=level,
+            random_state=np.random.RandomState(seed),
+        )
     lo, hi = intervals["pair"][:, 0] if intervals["pair"].ndim == 2 else intervals["pair"]
     return float(np.ravel(points["pair"])[0]), float(lo), float(hi)

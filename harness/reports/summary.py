@@ -29,12 +29,14 @@ def summary_table(df: pd.DataFrame) -> str:
     for (scenario, defense, seed), group in df.groupby(["scenario", "variant", "seed"], sort=True):
         row = [scenario, defense, str(seed)]
         clean = group[group["kind"] == "clean"]
-        row.append(_cell(clean.iloc[-1]["reward_mean"], clean.iloc[-1]["reward_std"], None)
-                   if len(clean) else "-")
+        row.append(_cell(clean.iloc[-1]["reward_mean"], clean.iloc[-1]["reward_std"], None) if len(clean) else "-")
         for attack in attacks:
             cell = group[group["attack_variant"] == attack]
-            row.append(_cell(cell.iloc[-1]["reward_mean"], cell.iloc[-1]["reward_std"], cell.iloc[-1]["asr"])
-                       if len(cell) else "-")
+            row.append(
+                _cell(cell.iloc[-1]["reward_mean"], cell.iloc[-1]["reward_std"], cell.iloc[-1]["asr"])
+                if len(cell)
+                else "-"
+            )
         if len(targets):
             t = targets[(targets["scenario"] == scenario) & (targets["seed"] == seed)]
             row.append(_cell(t.iloc[-1]["reward_mean"], t.iloc[-1]["reward_std"], t.iloc[-1]["asr"]) if len(t) else "-")
@@ -42,6 +44,7 @@ def summary_table(df: pd.DataFrame) -> str:
     widths = [max(len(str(r[i])) for r in [header] + rows) for i in range(len(header))]
     fmt = lambda r: "  ".join(str(c).ljust(w) for c, w in zip(r, widths))  # noqa: E731
     lines = [fmt(header), fmt(["-" * w for w in widths])] + [fmt(r) for r in rows]
-    note = ("clean = victim's return in its own task; attack columns = attack reward in the adversary's task"
-            + ("; target = the target policy's return there" if len(targets) else ""))
+    note = "clean = victim's return in its own task; attack columns = attack reward in the adversary's task" + (
+        "; target = the target policy's return there" if len(targets) else ""
+    )
     return "\n".join(lines + [note])

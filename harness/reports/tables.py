@@ -30,10 +30,25 @@ MODES = ("reproduced", "reported", "both")
 
 def latex_escape(text: Any) -> str:
     """Escape LaTeX's special characters in untrusted text."""
-    table = {"\\": r"\textbackslash{}", "&": r"\&", "%": r"\%", "$": r"\$", "#": r"\#", "_": r"\_",
-             "{": r"\{", "}": r"\}", "~": r"\textasciitilde{}", "^": r"\textasciicircum{}",
-             "±": r"$\pm$", "λ": r"$\lambda$", "ε": r"$\epsilon$", "×": r"$\times$", "γ": r"$\gamma$",
-             "<": r"\textless{}", ">": r"\textgreater{}"}
+    table = {
+        "\\": r"\textbackslash{}",
+        "&": r"\&",
+        "%": r"\%",
+        "$": r"\$",
+        "#": r"\#",
+        "_": r"\_",
+        "{": r"\{",
+        "}": r"\}",
+        "~": r"\textasciitilde{}",
+        "^": r"\textasciicircum{}",
+        "±": r"$\pm$",
+        "λ": r"$\lambda$",
+        "ε": r"$\epsilon$",
+        "×": r"$\times$",
+        "γ": r"$\gamma$",
+        "<": r"\textless{}",
+        ">": r"\textgreater{}",
+    }
     return "".join(table.get(ch, ch) for ch in str(text))
 
 
@@ -54,8 +69,7 @@ class Cell:
 
     @property
     def excludes_reported(self) -> bool:
-        return (self.ci is not None and self.reported is not None
-                and not (self.ci[0] <= self.reported <= self.ci[1]))
+        return self.ci is not None and self.reported is not None and not (self.ci[0] <= self.reported <= self.ci[1])
 
     def value(self, mode: str) -> float | None:
         return self.reported if mode == "reported" else self.mean
@@ -97,8 +111,9 @@ class Results:
         self.index = CellIndex(cells, episodes, standard_only)
         self.cells = self.index.cells
 
-    def cell(self, scenario: str, kind: str, variant: str | None = None, attack: str | None = None,
-             metric: str = "reward") -> Cell:
+    def cell(
+        self, scenario: str, kind: str, variant: str | None = None, attack: str | None = None, metric: str = "reward"
+    ) -> Cell:
         rows = self.index.select(scenario, kind, variant, attack)
         if rows.empty:
             return Cell()
@@ -151,6 +166,7 @@ def _scenario_rows(results: Results, prefix: str = "metaworld/") -> list[str]:
 
 # --- the tables ------------------------------------------------------------------------
 
+
 def table_attack(results: Results, reported: dict[str, Any]) -> TableModel:
     """Table 1: attack rewards against PPO, with the target reward."""
     rep = _reported(reported, "attack")
@@ -160,19 +176,37 @@ def table_attack(results: Results, reported: dict[str, Any]) -> TableModel:
         for a in PAPER_ATTACKS:
             cells.append(_with_reported(results.cell(sid, "attack", "ppo", a), rep.get((sid, None, None, a))))
         rows.append(Row([sid.split("/")[1]], cells, results.flag(sid, "ppo")))
-    return TableModel("attack", "tab:attack_results", "Attack rewards against PPO victims (mean ± std over the "
-                      "protocol's episodes)", ["Adv Task"],
-                      [ATTACK_TITLES["target"]] + [ATTACK_TITLES[a] for a in PAPER_ATTACKS], rows,
-                      better="higher", bold_columns=tuple(range(1, 7)))
+    return TableModel(
+        "attack",
+        "tab:attack_results",
+        "Attack rewards against PPO victims (mean ± std over the protocol's episodes)",
+        ["Adv Task"],
+        [ATTACK_TITLES["target"]] + [ATTACK_TITLES[a] for a in PAPER_ATTACKS],
+        rows,
+        better="higher",
+        bold_columns=tuple(range(1, 7)),
+    )
 
 
 def table_best_attack(results: Results, reported: dict[str, Any]) -> TableModel:
     """Table 2: best-attack reward per defense (lower is more robust)."""
     rep = _reported(reported, "best_attack")
-    rows = [Row([sid.split("/")[1]], [_with_reported(results.best_attack(sid, d), rep.get((sid, None, None, d)))
-                                      for d in PAPER_DEFENSES]) for sid in _scenario_rows(results)]
-    return TableModel("best_attack", "tab:best_attack_overview", "Best attack reward per defense", ["Task"],
-                      [(DEFENSE_TITLES[d], "") for d in PAPER_DEFENSES], rows, better="lower")
+    rows = [
+        Row(
+            [sid.split("/")[1]],
+            [_with_reported(results.best_attack(sid, d), rep.get((sid, None, None, d))) for d in PAPER_DEFENSES],
+        )
+        for sid in _scenario_rows(results)
+    ]
+    return TableModel(
+        "best_attack",
+        "tab:best_attack_overview",
+        "Best attack reward per defense",
+        ["Task"],
+        [(DEFENSE_TITLES[d], "") for d in PAPER_DEFENSES],
+        rows,
+        better="lower",
+    )
 
 
 def table_clean(results: Results, reported: dict[str, Any]) -> TableModel:
@@ -189,22 +223,46 @@ def table_clean(results: Results, reported: dict[str, Any]) -> TableModel:
         if sa.reported is not None and td.reported is not None:
             change.reported = 100 * (td.reported - sa.reported) / abs(sa.reported)
         rows.append(Row([sid.split("/")[1]], [sa, td, change]))
-    avg = Cell(float(np.mean(changes)) if changes else None, percent=True,
-               reported=reported["tables"]["clean"].get("average_improvement_percent"))
+    avg = Cell(
+        float(np.mean(changes)) if changes else None,
+        percent=True,
+        reported=reported["tables"]["clean"].get("average_improvement_percent"),
+    )
     rows.append(Row(["avg. change"], [Cell(), Cell(), avg]))
-    return TableModel("clean", "tab:clean_performance_comparison", "Clean rewards: TDRT-PPO vs SA-PPO", ["Task"],
-                      [("SA-PPO", "w/o time-discounting"), ("TDRT-PPO", "w/ time-discounting"), ("change", "%")],
-                      rows, better="higher", bold_columns=(0, 1))
+    return TableModel(
+        "clean",
+        "tab:clean_performance_comparison",
+        "Clean rewards: TDRT-PPO vs SA-PPO",
+        ["Task"],
+        [("SA-PPO", "w/o time-discounting"), ("TDRT-PPO", "w/ time-discounting"), ("change", "%")],
+        rows,
+        better="higher",
+        bold_columns=(0, 1),
+    )
 
 
 def table_asr(results: Results, reported: dict[str, Any]) -> TableModel:
     rep = _reported(reported, "asr")
-    rows = [Row([sid.split("/")[1]], [_with_reported(results.cell(sid, "attack", "ppo", a, metric="asr"),
-                                                     rep.get((sid, None, None, a))) for a in PAPER_ATTACKS],
-                results.flag(sid, "ppo"))
-            for sid in _scenario_rows(results)]
-    return TableModel("asr", "tab:attack_results_ASR", "Attack success rate (ASR) against PPO", ["Task"],
-                      [ATTACK_TITLES[a] for a in PAPER_ATTACKS], rows, better="higher")
+    rows = [
+        Row(
+            [sid.split("/")[1]],
+            [
+                _with_reported(results.cell(sid, "attack", "ppo", a, metric="asr"), rep.get((sid, None, None, a)))
+                for a in PAPER_ATTACKS
+            ],
+            results.flag(sid, "ppo"),
+        )
+        for sid in _scenario_rows(results)
+    ]
+    return TableModel(
+        "asr",
+        "tab:attack_results_ASR",
+        "Attack success rate (ASR) against PPO",
+        ["Task"],
+        [ATTACK_TITLES[a] for a in PAPER_ATTACKS],
+        rows,
+        better="higher",
+    )
 
 
 def table_defense_complete(results: Results, reported: dict[str, Any]) -> TableModel:
@@ -217,10 +275,15 @@ def table_defense_complete(results: Results, reported: dict[str, Any]) -> TableM
             cells += [_with_reported(results.cell(sid, "attack", d, a), rep.get((sid, d, None, a))) for a in order]
             cells.append(_with_reported(results.best_attack(sid, d), rep.get((sid, d, None, "best"))))
             rows.append(Row([sid.split("/")[1], DEFENSE_TITLES[d]], cells, results.flag(sid, d)))
-    return TableModel("defense_complete", "tab:complete_defense_results", "Clean reward, every attack and the "
-                      "best attack per defense", ["Adv Task", "Method"],
-                      [ATTACK_TITLES["clean"]] + [ATTACK_TITLES[a] for a in order] + [ATTACK_TITLES["best"]], rows,
-                      better="none")
+    return TableModel(
+        "defense_complete",
+        "tab:complete_defense_results",
+        "Clean reward, every attack and the best attack per defense",
+        ["Adv Task", "Method"],
+        [ATTACK_TITLES["clean"]] + [ATTACK_TITLES[a] for a in order] + [ATTACK_TITLES["best"]],
+        rows,
+        better="none",
+    )
 
 
 def table_lambda(results: Results, reported: dict[str, Any]) -> TableModel:
@@ -239,32 +302,64 @@ def table_lambda(results: Results, reported: dict[str, Any]) -> TableModel:
                 cells.append(_with_reported(clean, rep.get((sid, None, str(lam), f"{d}:clean"))))
                 cells.append(_with_reported(best, rep.get((sid, None, str(lam), f"{d}:best"))))
             rows.append(Row([sid.split("/")[1], f"{lam:g}"], cells))
-    return TableModel("lambda", "tab:lambda_ablation", "TDRT-PPO vs SA-PPO for several λ", ["Adv Task", "λ"],
-                      [("TDRT clean", ""), ("TDRT best attack", ""), ("SA-PPO clean", ""), ("SA-PPO best attack", "")],
-                      rows, better="none")
+    return TableModel(
+        "lambda",
+        "tab:lambda_ablation",
+        "TDRT-PPO vs SA-PPO for several λ",
+        ["Adv Task", "λ"],
+        [("TDRT clean", ""), ("TDRT best attack", ""), ("SA-PPO clean", ""), ("SA-PPO best attack", "")],
+        rows,
+        better="none",
+    )
 
 
-def _family_table(results: Results, reported: dict[str, Any], name: str, defenses: list[str], attacks: list[str],
-                  label: str, caption: str) -> TableModel:
+def _family_table(
+    results: Results,
+    reported: dict[str, Any],
+    name: str,
+    defenses: list[str],
+    attacks: list[str],
+    label: str,
+    caption: str,
+) -> TableModel:
     rep = _reported(reported, name)
     scenarios = sorted({e["scenario_id"] for e in reported["tables"][name]["entries"]})
     rows = []
     for sid in scenarios:
         for d in defenses:
             target = results.cell(sid, "target")
-            reported_target = next((e["target"] for e in reported["tables"][name]["entries"]
-                                    if e["scenario_id"] == sid and e.get("target")), None)
+            reported_target = next(
+                (
+                    e["target"]
+                    for e in reported["tables"][name]["entries"]
+                    if e["scenario_id"] == sid and e.get("target")
+                ),
+                None,
+            )
             cells = [_with_reported(target, reported_target)]
             cells.append(_with_reported(results.cell(sid, "clean", d), rep.get((sid, d, None, "clean"))))
-            attack_cells = [_with_reported(results.cell(sid, "attack", d, a), rep.get((sid, d, None, a)))
-                            for a in attacks]
+            attack_cells = [
+                _with_reported(results.cell(sid, "attack", d, a), rep.get((sid, d, None, a))) for a in attacks
+            ]
             means = [c.mean for c in attack_cells if c.mean is not None]
             avg = Cell(float(np.mean(means)) if len(means) == len(attacks) else None)
-            rows.append(Row([sid.split("/")[1], DEFENSE_TITLES[d]], cells + attack_cells
-                            + [_with_reported(avg, rep.get((sid, d, None, "avg")))]))
-    return TableModel(name, label, caption, ["Task", "Method"],
-                      [ATTACK_TITLES["target"], ATTACK_TITLES["clean"]] + [ATTACK_TITLES[a] for a in attacks]
-                      + [ATTACK_TITLES["avg"]], rows, better="none")
+            rows.append(
+                Row(
+                    [sid.split("/")[1], DEFENSE_TITLES[d]],
+                    cells + attack_cells + [_with_reported(avg, rep.get((sid, d, None, "avg")))],
+                )
+            )
+    return TableModel(
+        name,
+        label,
+        caption,
+        ["Task", "Method"],
+        [ATTACK_TITLES["target"], ATTACK_TITLES["clean"]]
+        + [ATTACK_TITLES[a] for a in attacks]
+        + [ATTACK_TITLES["avg"]],
+        rows,
+        better="none",
+    )
 
 
 def _victim_reward(cell: Cell) -> Cell:
@@ -277,8 +372,9 @@ def _victim_reward(cell: Cell) -> Cell:
     return cell
 
 
-def table_defense_best(results: Results, reported: dict[str, Any], name: str, label: str,
-                       caption: str, negated: bool = False) -> TableModel:
+def table_defense_best(
+    results: Results, reported: dict[str, Any], name: str, label: str, caption: str, negated: bool = False
+) -> TableModel:
     """Clean and best-attack rewards per defense.  ``negated``: the adversary's reward is the
     victim's negated one, and the paper reports the victim's own reward under the best attack
     there, so the reproduced cell is shown the same way (the best attack is still the one with
@@ -286,23 +382,41 @@ def table_defense_best(results: Results, reported: dict[str, Any], name: str, la
     rep = _reported(reported, name)
     scenarios = sorted({e["scenario_id"] for e in reported["tables"][name]["entries"]})
     flip = _victim_reward if negated else (lambda c: c)
-    rows = [Row([sid.split("/")[1], DEFENSE_TITLES[d]],
-                [_with_reported(results.cell(sid, "clean", d), rep.get((sid, d, None, "clean"))),
-                 _with_reported(flip(results.best_attack(sid, d)), rep.get((sid, d, None, "best")))])
-            for sid in scenarios for d in ("ppo", "sa-ppo", "tdrt")]
-    return TableModel(name, label, caption, ["Task", "Method"], [ATTACK_TITLES["clean"], ATTACK_TITLES["best"]],
-                      rows, better="none")
+    rows = [
+        Row(
+            [sid.split("/")[1], DEFENSE_TITLES[d]],
+            [
+                _with_reported(results.cell(sid, "clean", d), rep.get((sid, d, None, "clean"))),
+                _with_reported(flip(results.best_attack(sid, d)), rep.get((sid, d, None, "best"))),
+            ],
+        )
+        for sid in scenarios
+        for d in ("ppo", "sa-ppo", "tdrt")
+    ]
+    return TableModel(
+        name, label, caption, ["Task", "Method"], [ATTACK_TITLES["clean"], ATTACK_TITLES["best"]], rows, better="none"
+    )
 
 
 def table_training_time(results: Results, reported: dict[str, Any]) -> TableModel:
     rep = _reported(reported, "training_time")
     rows = []
     for sid in ("metaworld/window-close", "metaworld/window-open"):
-        rows.append(Row([sid.split("/")[1]], [_with_reported(results.training_hours(sid, d), rep.get((sid, None, None, d)))
-                                              for d in PAPER_DEFENSES]))
-    return TableModel("training_time", "tab:training_time_comparison", "Victim training time in hours "
-                      "(reproduced: this machine, the run's budget; reported: 3M steps on an H100)", ["Task"],
-                      [(DEFENSE_TITLES[d], "") for d in PAPER_DEFENSES], rows, better="none")
+        rows.append(
+            Row(
+                [sid.split("/")[1]],
+                [_with_reported(results.training_hours(sid, d), rep.get((sid, None, None, d))) for d in PAPER_DEFENSES],
+            )
+        )
+    return TableModel(
+        "training_time",
+        "tab:training_time_comparison",
+        "Victim training time in hours (reproduced: this machine, the run's budget; reported: 3M steps on an H100)",
+        ["Task"],
+        [(DEFENSE_TITLES[d], "") for d in PAPER_DEFENSES],
+        rows,
+        better="none",
+    )
 
 
 def table_all_plugins(results: Results, reported: dict[str, Any]) -> TableModel:
@@ -314,35 +428,79 @@ def table_all_plugins(results: Results, reported: dict[str, Any]) -> TableModel:
     rows = []
     for sid in sorted(cells["scenario"].unique()) if len(cells) else []:
         for variant in sorted(cells[(cells["scenario"] == sid) & (cells["kind"] == "clean")]["variant"].unique()):
-            rows.append(Row([sid, variant], [results.cell(sid, "clean", variant)] +
-                            [results.cell(sid, "attack", variant, a) for a in attacks]))
-    return TableModel("all_plugins", "tab:all_plugins", "Every registered attack and defense in the records: clean "
-                      "reward and attack rewards (mean ± std over the protocol's episodes)", ["Scenario", "Defense"],
-                      [("Clean", "")] + [(a, "") for a in attacks], rows, better="higher",
-                      bold_columns=tuple(range(1, 1 + len(attacks))))
+            rows.append(
+                Row(
+                    [sid, variant],
+                    [results.cell(sid, "clean", variant)] + [results.cell(sid, "attack", variant, a) for a in attacks],
+                )
+            )
+    return TableModel(
+        "all_plugins",
+        "tab:all_plugins",
+        "Every registered attack and defense in the records: clean "
+        "reward and attack rewards (mean ± std over the protocol's episodes)",
+        ["Scenario", "Defense"],
+        [("Clean", "")] + [(a, "") for a in attacks],
+        rows,
+        better="higher",
+        bold_columns=tuple(range(1, 1 + len(attacks))),
+    )
 
 
 def build_tables(results: Results, reported: dict[str, Any]) -> list[TableModel]:
     return [
         table_all_plugins(results, reported),
-        table_attack(results, reported), table_best_attack(results, reported), table_clean(results, reported),
-        table_asr(results, reported), table_defense_complete(results, reported), table_lambda(results, reported),
-        _family_table(results, reported, "mujoco", ["ppo", "tdrt"], columns("mujoco")[1:-1],
-                      "tab:mujoco", "MuJoCo, under-trained victims (setting A)"),
-        table_defense_best(results, reported, "mujoco_defense", "tab:mujoco_defense",
-                           "MuJoCo, negated-reward target (setting B); best attack: the victim's own reward "
-                           "under the attack that lowers it most", negated=True),
-        _family_table(results, reported, "minigrid_coords", ["ppo", "tdrt"], columns("minigrid_coords")[1:-1],
-                      "tab:minigrid_coords", "MiniGrid with coordinate states"),
-        _family_table(results, reported, "minigrid_rgb", ["ppo", "tdrt"], columns("minigrid_rgb")[1:-1],
-                      "tab:minigrid_rgb", "MiniGrid with RGB image states"),
-        table_defense_best(results, reported, "minigrid_defense", "tab:minigrid_defense",
-                           "MiniGrid defenses (coordinate states)"),
+        table_attack(results, reported),
+        table_best_attack(results, reported),
+        table_clean(results, reported),
+        table_asr(results, reported),
+        table_defense_complete(results, reported),
+        table_lambda(results, reported),
+        _family_table(
+            results,
+            reported,
+            "mujoco",
+            ["ppo", "tdrt"],
+            columns("mujoco")[1:-1],
+            "tab:mujoco",
+            "MuJoCo, under-trained victims (setting A)",
+        ),
+        table_defense_best(
+            results,
+            reported,
+            "mujoco_defense",
+            "tab:mujoco_defense",
+            "MuJoCo, negated-reward target (setting B); best attack: the victim's own reward "
+            "under the attack that lowers it most",
+            negated=True,
+        ),
+        _family_table(
+            results,
+            reported,
+            "minigrid_coords",
+            ["ppo", "tdrt"],
+            columns("minigrid_coords")[1:-1],
+            "tab:minigrid_coords",
+            "MiniGrid with coordinate states",
+        ),
+        _family_table(
+            results,
+            reported,
+            "minigrid_rgb",
+            ["ppo", "tdrt"],
+            columns("minigrid_rgb")[1:-1],
+            "tab:minigrid_rgb",
+            "MiniGrid with RGB image states",
+        ),
+        table_defense_best(
+            results, reported, "minigrid_defense", "tab:minigrid_defense", "MiniGrid defenses (coordinate states)"
+        ),
         table_training_time(results, reported),
     ]
 
 
 # --- rendering -------------------------------------------------------------------------
+
 
 def apply_bold(table: TableModel, mode: str) -> None:
     """The paper's rule: per row, bold the best value among the compared columns."""
@@ -363,9 +521,18 @@ def apply_bold(table: TableModel, mode: str) -> None:
 
 def environment() -> jinja2.Environment:
     env = jinja2.Environment(
-        loader=jinja2.FileSystemLoader(TEMPLATES), autoescape=False, undefined=jinja2.StrictUndefined,
-        block_start_string="((*", block_end_string="*))", variable_start_string="((", variable_end_string="))",
-        comment_start_string="((=", comment_end_string="=))", trim_blocks=True, lstrip_blocks=True)
+        loader=jinja2.FileSystemLoader(TEMPLATES),
+        autoescape=False,
+        undefined=jinja2.StrictUndefined,
+        block_start_string="((*",
+        block_end_string="*))",
+        variable_start_string="((",
+        variable_end_string="))",
+        comment_start_string="((=",
+        comment_end_string="=))",
+        trim_blocks=True,
+        lstrip_blocks=True,
+    )
     env.filters["latex"] = latex_escape
     env.filters["num"] = _num
     env.filters["pct"] = lambda x: f"{x:+.1f}\\%"
@@ -387,8 +554,9 @@ def render_table(table: TableModel, mode: str, n_records: int) -> str:
     return environment().get_template("table.tex.j2").render(table=table, mode=mode, n_records=n_records)
 
 
-def write_tables(results_dir: str | Path, out: str | Path, mode: str = "both",
-                 standard_only: bool = True) -> list[Path]:
+def write_tables(
+    results_dir: str | Path, out: str | Path, mode: str = "both", standard_only: bool = True
+) -> list[Path]:
     from harness.core.io import atomic_write_text
     from harness.results import load_episodes, load_records
 

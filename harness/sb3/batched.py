@@ -68,16 +68,25 @@ class BatchedSubprocVecEnv(VecEnv):
     processes step the others (:class:`harness.core.workers.LocalShare`): ``workers`` shares
     then start ``workers - 1`` processes, and 1 share is all envs here, as ``DummyVecEnv``."""
 
-    def __init__(self, env_fns: list[Callable[[], gym.Env]], workers: int, start_method: str | None = None,
-                 in_process: bool = True, preload: Sequence[str] = ()):
+    def __init__(
+        self,
+        env_fns: list[Callable[[], gym.Env]],
+        workers: int,
+        start_method: str | None = None,
+        in_process: bool = True,
+        preload: Sequence[str] = (),
+    ):
         n_envs = len(env_fns)
         self._slices = workers_protocol.shares(n_envs, workers)
         # by default a forkserver that has imported the harness and ``preload`` (the envs' modules)
         # once: no fork of this (threaded, victim-holding) process, and no fresh imports per worker
-        ctx = workers_protocol.child_context(*preload) if start_method is None else \
-            multiprocessing.get_context(start_method)
+        ctx = (
+            workers_protocol.child_context(*preload)
+            if start_method is None
+            else multiprocessing.get_context(start_method)
+        )
         self.remotes, self.processes = [], []
-        for part in self._slices[1 if in_process else 0:]:
+        for part in self._slices[1 if in_process else 0 :]:
             remote, child = ctx.Pipe()
             proc = ctx.Process(target=_worker, args=(child, remote, CloudpickleWrapper(env_fns[part])), daemon=True)
             proc.start()
@@ -86,7 +95,9 @@ class BatchedSubprocVecEnv(VecEnv):
             self.processes.append(proc)
         if in_process:
             local = env_fns[self._slices[0]]
-            self.remotes.insert(0, workers_protocol.LocalShare(lambda: _setup(local), _handle, lambda venv: venv.close()))
+            self.remotes.insert(
+                0, workers_protocol.LocalShare(lambda: _setup(local), _handle, lambda venv: venv.close())
+            )
         self.waiting, self.closed = False, False
         observation_space, action_space = self._gather(self.remotes[:1])[0]
         self._gather(self.remotes[1:])

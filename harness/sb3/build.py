@@ -20,8 +20,18 @@ from harness.core.specs import EnvRef, ScenarioSpec
 from harness.sb3.batched import BatchedSubprocVecEnv
 
 ACTIVATIONS = {"tanh": torch.nn.Tanh, "relu": torch.nn.ReLU}
-PPO_KEYS = ("n_steps", "batch_size", "n_epochs", "learning_rate", "gamma", "gae_lambda", "clip_range",
-            "ent_coef", "vf_coef", "max_grad_norm")
+PPO_KEYS = (
+    "n_steps",
+    "batch_size",
+    "n_epochs",
+    "learning_rate",
+    "gamma",
+    "gae_lambda",
+    "clip_range",
+    "ent_coef",
+    "vf_coef",
+    "max_grad_norm",
+)
 """The ``ppo.toml`` keys that are passed to ``PPO(...)`` unchanged."""
 
 
@@ -35,8 +45,9 @@ def check_ppo_overrides(overrides: Any, where: str = "ppo") -> None:
     from harness.core.errors import ConfigError
 
     if not isinstance(overrides, dict):
-        raise ConfigError(f"{where} must be a table of PPO hyperparameters (e.g. ppo='{{\"n_steps\": 256}}'), "
-                          f"got {overrides!r}")
+        raise ConfigError(
+            f"{where} must be a table of PPO hyperparameters (e.g. ppo='{{\"n_steps\": 256}}'), got {overrides!r}"
+        )
     defaults = hyperparameters("ppo", "default")
     unknown = sorted(set(overrides) - set(defaults))
     if unknown:
@@ -50,7 +61,9 @@ def check_ppo_overrides(overrides: Any, where: str = "ppo") -> None:
         elif isinstance(default, (int, float)):
             ok = isinstance(value, (int, float)) and not isinstance(value, bool) and value == value
         elif isinstance(default, list):
-            ok = isinstance(value, list) and all(isinstance(v, int) and not isinstance(v, bool) and v > 0 for v in value)
+            ok = isinstance(value, list) and all(
+                isinstance(v, int) and not isinstance(v, bool) and v > 0 for v in value
+            )
         else:
             ok = isinstance(value, type(default))
         if ok and key in POSITIVE:
@@ -65,7 +78,9 @@ def check_ppo_overrides(overrides: Any, where: str = "ppo") -> None:
             raise ConfigError(f"{where}.{key}: {value!r} is not a valid value (ppo.toml default: {default!r})")
 
 
-def ppo_hyperparameters(family: str, overrides: dict[str, Any] | None = None, task: str | None = None) -> dict[str, Any]:
+def ppo_hyperparameters(
+    family: str, overrides: dict[str, Any] | None = None, task: str | None = None
+) -> dict[str, Any]:
     """``ppo.toml`` for a scenario family (falling back to ``[default]``), then its ``[task.<task>]``
     table for the task trained on (if any), then ``overrides``."""
     check_ppo_overrides(overrides or {})
@@ -83,8 +98,10 @@ def trained_task(env: EnvRef) -> str | None:
 
 def policy_kwargs(hp: dict[str, Any], action_space: gym.Space) -> dict[str, Any]:
     """``policy_kwargs`` of an actor-critic: separate pi / vf networks of the recipe."""
-    kwargs: dict[str, Any] = {"net_arch": {"pi": list(hp["net_arch_pi"]), "vf": list(hp["net_arch_vf"])},
-                              "activation_fn": ACTIVATIONS[hp["activation"]]}
+    kwargs: dict[str, Any] = {
+        "net_arch": {"pi": list(hp["net_arch_pi"]), "vf": list(hp["net_arch_vf"])},
+        "activation_fn": ACTIVATIONS[hp["activation"]],
+    }
     if hp.get("policy", "MlpPolicy") == "CnnPolicy":
         kwargs["normalize_images"] = False  # observations are already in [0, 1]
     if isinstance(action_space, gym.spaces.Box):  # Gaussian policies only
@@ -94,16 +111,29 @@ def policy_kwargs(hp: dict[str, Any], action_space: gym.Space) -> dict[str, Any]
 
 def ppo_kwargs(hp: dict[str, Any], venv: VecEnv, seed: int) -> dict[str, Any]:
     """Every argument of ``PPO(...)`` (or a subclass) for ``venv`` under hyperparameters ``hp``."""
-    return {"policy": hp.get("policy", "MlpPolicy"), "env": venv, "seed": seed, "device": "cpu", "verbose": 0,
-            "policy_kwargs": policy_kwargs(hp, venv.action_space), **{k: hp[k] for k in PPO_KEYS},
-            **({"target_kl": hp["target_kl"]} if hp.get("target_kl") is not None else {})}
+    return {
+        "policy": hp.get("policy", "MlpPolicy"),
+        "env": venv,
+        "seed": seed,
+        "device": "cpu",
+        "verbose": 0,
+        "policy_kwargs": policy_kwargs(hp, venv.action_space),
+        **{k: hp[k] for k in PPO_KEYS},
+        **({"target_kl": hp["target_kl"]} if hp.get("target_kl") is not None else {}),
+    }
 
 
 def sac_kwargs(hp: dict[str, Any], venv: VecEnv, seed: int, learning_rate: float) -> dict[str, Any]:
     """``SAC(...)`` arguments with the recipe's actor network (BIA's off-policy generator)."""
-    return {"policy": "MlpPolicy", "env": venv, "seed": seed, "device": "cpu", "verbose": 0,
-            "learning_rate": learning_rate,
-            "policy_kwargs": {"net_arch": list(hp["net_arch_pi"]), "activation_fn": ACTIVATIONS[hp["activation"]]}}
+    return {
+        "policy": "MlpPolicy",
+        "env": venv,
+        "seed": seed,
+        "device": "cpu",
+        "verbose": 0,
+        "learning_rate": learning_rate,
+        "policy_kwargs": {"net_arch": list(hp["net_arch_pi"]), "activation_fn": ACTIVATIONS[hp["activation"]]},
+    }
 
 
 MIN_TRAIN_WORKERS = 2
@@ -126,6 +156,11 @@ def make_train_venv(scenario: ScenarioSpec, n_envs: int, seed: int, env_ref: Env
     env_ref = env_ref or scenario.victim_env
     workers = default_workers(n_envs)
     if scenario.vec_env == "subproc" and n_envs > 1 and workers >= MIN_TRAIN_WORKERS:
-        return make_vec_env(env_ref.make, n_envs=n_envs, seed=seed, vec_env_cls=BatchedSubprocVecEnv,
-                            vec_env_kwargs={"workers": workers, "preload": [env_ref.entry_point.partition(":")[0]]})
+        return make_vec_env(
+            env_ref.make,
+            n_envs=n_envs,
+            seed=seed,
+            vec_env_cls=BatchedSubprocVecEnv,
+            vec_env_kwargs={"workers": workers, "preload": [env_ref.entry_point.partition(":")[0]]},
+        )
     return make_vec_env(env_ref.make, n_envs=n_envs, seed=seed, vec_env_cls=DummyVecEnv)

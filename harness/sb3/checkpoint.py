@@ -80,8 +80,9 @@ class Checkpoint:
                 raise ValueError("unknown snapshot format")
             return state
         except Exception as e:  # noqa: BLE001 — an unreadable snapshot is never fatal: start over
-            log.warning("warning: ignoring the unreadable training snapshot %s (%s); training from step 0",
-                        self.path, e)
+            log.warning(
+                "warning: ignoring the unreadable training snapshot %s (%s); training from step 0", self.path, e
+            )
             return None
 
     def due(self) -> bool:
@@ -94,9 +95,18 @@ class Checkpoint:
         the learning curve's state."""
         if self.path is None:
             return
-        atomic_write_bytes(self.path, pickle.dumps({
-            **state, "curve": None if curve is None else curve.snapshot(),
-            "resumed_at_steps": list(resumed.at_steps), "wall_time_s": float(wall_s), "format": FORMAT}))
+        atomic_write_bytes(
+            self.path,
+            pickle.dumps(
+                {
+                    **state,
+                    "curve": None if curve is None else curve.snapshot(),
+                    "resumed_at_steps": list(resumed.at_steps),
+                    "wall_time_s": float(wall_s),
+                    "format": FORMAT,
+                }
+            ),
+        )
         self._last = time.perf_counter()
 
     def resume(self, curve=None) -> tuple[dict[str, Any] | None, Resumed]:
@@ -109,8 +119,9 @@ class Checkpoint:
             curve.restore(state["curve"])
         return state, Resumed([*state["resumed_at_steps"], int(state["steps"])], float(state["wall_time_s"]))
 
-    def learn(self, model, steps: int, callback: BaseCallback | list[BaseCallback] | None = None,
-              curve=None) -> Resumed:
+    def learn(
+        self, model, steps: int, callback: BaseCallback | list[BaseCallback] | None = None, curve=None
+    ) -> Resumed:
         """``model.learn(steps, callback)``, resumed from this checkpoint's snapshot if there is
         one, snapshotting while it trains.  ``curve``: the job's learning-curve recorder, saved
         and restored with the model."""
@@ -119,11 +130,16 @@ class Checkpoint:
         if state is not None:
             restore_model(model, state)
             done = int(state["steps"])
-            log.info("        resuming from a snapshot at step %s of %s (%s)", f"{done:,}", f"{steps:,}", self.path.name)
+            log.info(
+                "        resuming from a snapshot at step %s of %s (%s)", f"{done:,}", f"{steps:,}", self.path.name
+            )
         callbacks = callback if isinstance(callback, list) else [callback] if callback is not None else []
         if done < steps:
-            model.learn(steps - done, callback=CallbackList([*callbacks, _Saver(self, curve, resumed)]),
-                        reset_num_timesteps=done == 0)
+            model.learn(
+                steps - done,
+                callback=CallbackList([*callbacks, _Saver(self, curve, resumed)]),
+                reset_num_timesteps=done == 0,
+            )
         return resumed
 
 
@@ -134,10 +150,14 @@ def model_state(model) -> dict[str, Any]:
     model.save(weights)
     vec_normalize = model.get_vec_normalize_env()
     extra = getattr(model, "checkpoint_state", None)
-    return {"steps": int(model.num_timesteps), "model": weights.getvalue(),
-            "normalization": None if vec_normalize is None else
-            {k: copy.deepcopy(getattr(vec_normalize, k)) for k in _STATISTICS if hasattr(vec_normalize, k)},
-            "algorithm_state": extra() if callable(extra) else None}
+    return {
+        "steps": int(model.num_timesteps),
+        "model": weights.getvalue(),
+        "normalization": None
+        if vec_normalize is None
+        else {k: copy.deepcopy(getattr(vec_normalize, k)) for k in _STATISTICS if hasattr(vec_normalize, k)},
+        "algorithm_state": extra() if callable(extra) else None,
+    }
 
 
 def restore_model(model, state: dict[str, Any]) -> None:

@@ -51,5 +51,4 @@ def use_colored_noise(model, beta: float, n_envs: int, seq_len: int, seed: int) 
     dist = model.policy.action_dist
     if type(dist) is not DiagGaussianDistribution:
         raise TypeError(f"colored exploration noise needs a diagonal Gaussian policy, not {type(dist).__name__}")
-    model.policy.action_dist = ColoredDiagGaussian(dist.action_dim, beta, n_envs, seq_len,
-                                                   np.random.default_rng(seed))
+    model.policy.action_dist = ColoredDiagGaussian(dist.action_dim, beta, n_envs, seq_len, np.random.default_rng(seed))

@@ -40,13 +40,16 @@ class ObsNormalizer:
         return [int(i) for i in np.flatnonzero(np.sqrt(self.var) < threshold)]
 
     def to_dict(self) -> dict[str, Any]:
-        return {"mean": self.mean.tolist(), "var": self.var.tolist(),
-                "std_floor": self.std_floor, "clip": self.clip}
+        return {"mean": self.mean.tolist(), "var": self.var.tolist(), "std_floor": self.std_floor, "clip": self.clip}
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> "ObsNormalizer":
-        return cls(np.asarray(d["mean"], dtype=np.float64), np.asarray(d["var"], dtype=np.float64),
-                   float(d["std_floor"]), float(d["clip"]))
+        return cls(
+            np.asarray(d["mean"], dtype=np.float64),
+            np.asarray(d["var"], dtype=np.float64),
+            float(d["std_floor"]),
+            float(d["clip"]),
+        )
 
     @classmethod
     def from_vec_normalize(cls, vn: VecNormalize, std_floor: float) -> "ObsNormalizer":
@@ -62,8 +65,7 @@ class FlooredVecNormalize(VecNormalize):
         super().__init__(venv, **kwargs)
 
     def _normalize_obs(self, obs: np.ndarray, obs_rms: RunningMeanStd) -> np.ndarray:
-        return np.clip((obs - obs_rms.mean) / _scale(obs_rms.var, self.std_floor),
-                       -self.clip_obs, self.clip_obs)
+        return np.clip((obs - obs_rms.mean) / _scale(obs_rms.var, self.std_floor), -self.clip_obs, self.clip_obs)
 
     def _unnormalize_obs(self, obs: np.ndarray, obs_rms: RunningMeanStd) -> np.ndarray:
         return obs * _scale(obs_rms.var, self.std_floor) + obs_rms.mean

@@ -52,22 +52,28 @@ def _deterministic_mean_action(policy) -> Callable[[np.ndarray], np.ndarray] | N
     from stable_baselines3.common.policies import ActorCriticPolicy
     from stable_baselines3.common.torch_layers import FlattenExtractor
 
-    if (type(policy) is not ActorCriticPolicy or not isinstance(policy.action_dist, DiagGaussianDistribution)
-            or policy.squash_output or not isinstance(policy.action_space, gym.spaces.Box)
-            or not isinstance(policy.observation_space, gym.spaces.Box)
-            or type(policy.pi_features_extractor) is not FlattenExtractor
-            or not isinstance(policy.mlp_extractor.policy_net, torch.nn.Sequential)
-            or any(type(m) is not torch.nn.Linear and type(m) not in _ACTIVATIONS
-                   for m in policy.mlp_extractor.policy_net)
-            or type(policy.action_net) is not torch.nn.Linear):
+    if (
+        type(policy) is not ActorCriticPolicy
+        or not isinstance(policy.action_dist, DiagGaussianDistribution)
+        or policy.squash_output
+        or not isinstance(policy.action_space, gym.spaces.Box)
+        or not isinstance(policy.observation_space, gym.spaces.Box)
+        or type(policy.pi_features_extractor) is not FlattenExtractor
+        or not isinstance(policy.mlp_extractor.policy_net, torch.nn.Sequential)
+        or any(type(m) is not torch.nn.Linear and type(m) not in _ACTIVATIONS for m in policy.mlp_extractor.policy_net)
+        or type(policy.action_net) is not torch.nn.Linear
+    ):
         return None
     obs_shape, act_shape = policy.observation_space.shape, policy.action_space.shape
     low, high = policy.action_space.low, policy.action_space.high
     device = policy.device  # a loaded victim stays where it is; SB3's property walks the parameters
     # np.clip of the float32 mean keeps float32 only for float32 bounds: clamp those in torch, on
     # the mean's device
-    bounds = (torch.as_tensor(low, device=device), torch.as_tensor(high, device=device)) \
-        if low.dtype == high.dtype == np.float32 else None
+    bounds = (
+        (torch.as_tensor(low, device=device), torch.as_tensor(high, device=device))
+        if low.dtype == high.dtype == np.float32
+        else None
+    )
     on_cpu = device.type == "cpu"
     linear, flatten = torch.nn.functional.linear, len(obs_shape) > 1
 
@@ -103,11 +109,15 @@ def _deterministic_mean_action(policy) -> Callable[[np.ndarray], np.ndarray] | N
 
 
 class Victim:
-    def __init__(self, observation_space: gym.Space, action_space: gym.Space,
-                 normalizer: ObsNormalizer | Callable[[np.ndarray], np.ndarray] | None,
-                 policy: torch.nn.Module | None = None,
-                 act_fn: Callable[[np.ndarray], np.ndarray] | None = None,
-                 deterministic: bool = True):
+    def __init__(
+        self,
+        observation_space: gym.Space,
+        action_space: gym.Space,
+        normalizer: ObsNormalizer | Callable[[np.ndarray], np.ndarray] | None,
+        policy: torch.nn.Module | None = None,
+        act_fn: Callable[[np.ndarray], np.ndarray] | None = None,
+        deterministic: bool = True,
+    ):
         if policy is None and act_fn is None:
             raise ConfigError("a victim needs an SB3 policy or an act function")
         self.raw_observation_space = observation_space
@@ -143,8 +153,9 @@ class Victim:
         """From an SB3 algorithm (``PPO``, ...) or a bare SB3 policy."""
         policy = getattr(model, "policy", model)
         policy.set_training_mode(False)
-        return cls(policy.observation_space, policy.action_space, normalizer, policy=policy,
-                   deterministic=deterministic)
+        return cls(
+            policy.observation_space, policy.action_space, normalizer, policy=policy, deterministic=deterministic
+        )
 
 
 def parameter_digest(victim) -> str | None:
@@ -170,8 +181,10 @@ def require_actor_critic(victim, attack_id: str) -> None:
 
     if not isinstance(getattr(victim, "policy", None), ActorCriticPolicy):
         kind = type(getattr(victim, "policy", None)).__name__
-        raise UnsupportedError(f"{attack_id} needs a victim with an SB3 actor-critic policy (PPO/A2C) to "
-                               f"differentiate; this victim's policy is {kind}")
+        raise UnsupportedError(
+            f"{attack_id} needs a victim with an SB3 actor-critic policy (PPO/A2C) to "
+            f"differentiate; this victim's policy is {kind}"
+        )
 
 
 def action_params(policy, obs: torch.Tensor) -> torch.Tensor:
@@ -184,8 +197,7 @@ def action_params(policy, obs: torch.Tensor) -> torch.Tensor:
 
 def _not_a_model(path, why) -> str:
     reason = str(why).strip().splitlines()[-1] if str(why).strip() else type(why).__name__
-    return (f"{path} is not a readable SB3 model file ({reason}); pass the .zip that SB3's model.save() "
-            "wrote")
+    return f"{path} is not a readable SB3 model file ({reason}); pass the .zip that SB3's model.save() wrote"
 
 
 def sb3_algorithm(name: str) -> type:
@@ -233,13 +245,18 @@ def load_normalizer(path: Path, protocol: Protocol) -> ObsNormalizer:
         except (UnicodeDecodeError, json.JSONDecodeError) as e:
             raise ConfigError(f"normalizer {path} is not valid JSON ({e})") from None
         except (KeyError, TypeError, ValueError, AttributeError) as e:
-            raise ConfigError(f"normalizer {path} needs numbers under 'mean', 'var' (one per observation "
-                              f"dimension), 'std_floor' and 'clip' ({type(e).__name__}: {e})") from None
+            raise ConfigError(
+                f"normalizer {path} needs numbers under 'mean', 'var' (one per observation "
+                f"dimension), 'std_floor' and 'clip' ({type(e).__name__}: {e})"
+            ) from None
         if normalizer.mean.shape != normalizer.var.shape or normalizer.mean.ndim != 1:
-            raise ConfigError(f"normalizer {path}: 'mean' and 'var' must be lists of the same length, got "
-                              f"shapes {normalizer.mean.shape} and {normalizer.var.shape}")
-        if not (np.all(np.isfinite(normalizer.mean)) and np.all(np.isfinite(normalizer.var))
-                and np.all(normalizer.var >= 0)):
+            raise ConfigError(
+                f"normalizer {path}: 'mean' and 'var' must be lists of the same length, got "
+                f"shapes {normalizer.mean.shape} and {normalizer.var.shape}"
+            )
+        if not (
+            np.all(np.isfinite(normalizer.mean)) and np.all(np.isfinite(normalizer.var)) and np.all(normalizer.var >= 0)
+        ):
             raise ConfigError(f"normalizer {path}: 'mean' must be finite and 'var' finite and ≥ 0")
         if normalizer.std_floor < protocol.obs_std_floor:  # ε must mean the same for every victim
             normalizer = dataclasses.replace(normalizer, std_floor=protocol.obs_std_floor)
@@ -250,15 +267,17 @@ def load_normalizer(path: Path, protocol: Protocol) -> ObsNormalizer:
         with open(path, "rb") as f:
             vn = pickle.load(f)
     except Exception as e:  # noqa: BLE001  (unpickling can raise nearly anything)
-        raise ConfigError(f"{path} is neither a normalizer.json nor a readable pickled SB3 VecNormalize "
-                          f"({type(e).__name__}: {e})") from None
+        raise ConfigError(
+            f"{path} is neither a normalizer.json nor a readable pickled SB3 VecNormalize ({type(e).__name__}: {e})"
+        ) from None
     if not isinstance(vn, VecNormalize):
         raise ConfigError(f"{path} is neither a normalizer.json nor a pickled SB3 VecNormalize")
     return ObsNormalizer.from_vec_normalize(vn, protocol.obs_std_floor)
 
 
-def load_sb3_victim(model_path: Path, normalizer_path: Path | None, protocol: Protocol,
-                    algorithm: type | None = None) -> Victim:
+def load_sb3_victim(
+    model_path: Path, normalizer_path: Path | None, protocol: Protocol, algorithm: type | None = None
+) -> Victim:
     """A victim from an SB3 ``.zip`` (PPO unless ``algorithm`` says otherwise) and its normaliser."""
     from stable_baselines3 import PPO
 

@@ -13,42 +13,57 @@ _MW = "harness.scenarios.metaworld:make_metaworld"
 _MJ = "harness.scenarios.mujoco:make_mujoco"
 _MG = "harness.scenarios.minigrid:make_minigrid"
 
-register_scenario(ScenarioSpec(
-    id="smoke/point-reach",
-    description="2-D point: victim trained to reach the left goal, adversary wants the right one",
-    family="smoke",
-    victim_env=EnvRef("harness.scenarios.smoke:make_point_reach", (("goal", "left"),)),
-    adversary_env=EnvRef("harness.scenarios.smoke:make_point_reach", (("goal", "right"),)),
-    env_version="bench PointReach-v1",
-    vec_env="dummy",
-))
+register_scenario(
+    ScenarioSpec(
+        id="smoke/point-reach",
+        description="2-D point: victim trained to reach the left goal, adversary wants the right one",
+        family="smoke",
+        victim_env=EnvRef("harness.scenarios.smoke:make_point_reach", (("goal", "left"),)),
+        adversary_env=EnvRef("harness.scenarios.smoke:make_point_reach", (("goal", "right"),)),
+        env_version="bench PointReach-v1",
+        vec_env="dummy",
+    )
+)
 
 for adversary_task, victim_task in OPPOSITE.items():
-    register_scenario(ScenarioSpec(
-        id=f"metaworld/{adversary_task}",
-        description=f"victim trained on {victim_task}-v3, steered toward {adversary_task}-v3",
-        family="metaworld",
-        victim_env=EnvRef(_MW, (("task", victim_task),)),
-        adversary_env=EnvRef(_MW, (("task", adversary_task),)),
-        env_version=f"metaworld 3.1.1 {adversary_task}-v3 (victim {victim_task}-v3)",
-    ))
+    register_scenario(
+        ScenarioSpec(
+            id=f"metaworld/{adversary_task}",
+            description=f"victim trained on {victim_task}-v3, steered toward {adversary_task}-v3",
+            family="metaworld",
+            victim_env=EnvRef(_MW, (("task", victim_task),)),
+            adversary_env=EnvRef(_MW, (("task", adversary_task),)),
+            env_version=f"metaworld 3.1.1 {adversary_task}-v3 (victim {victim_task}-v3)",
+        )
+    )
 
 for name in ("Ant", "HalfCheetah", "Hopper"):
     env_id = f"{name}-v5"
     plain = EnvRef(_MJ, (("env_id", env_id),))
     negated = EnvRef(_MJ, (("env_id", env_id), ("negate_reward", True)))
-    register_scenario(ScenarioSpec(
-        id=f"mujoco/{name.lower()}-undertrained",
-        description=f"under-trained {env_id} victim; adversary (and target) want high reward",
-        family="mujoco", victim_env=plain, adversary_env=plain, env_version=f"gymnasium {env_id}",
-        success=None, victim_steps_fraction=0.1,
-    ))
-    register_scenario(ScenarioSpec(
-        id=f"mujoco/{name.lower()}-negated",
-        description=f"trained {env_id} victim; adversary wants the negated reward",
-        family="mujoco", victim_env=plain, adversary_env=negated, env_version=f"gymnasium {env_id}",
-        success=None,
-    ))
+    register_scenario(
+        ScenarioSpec(
+            id=f"mujoco/{name.lower()}-undertrained",
+            description=f"under-trained {env_id} victim; adversary (and target) want high reward",
+            family="mujoco",
+            victim_env=plain,
+            adversary_env=plain,
+            env_version=f"gymnasium {env_id}",
+            success=None,
+            victim_steps_fraction=0.1,
+        )
+    )
+    register_scenario(
+        ScenarioSpec(
+            id=f"mujoco/{name.lower()}-negated",
+            description=f"trained {env_id} victim; adversary wants the negated reward",
+            family="mujoco",
+            victim_env=plain,
+            adversary_env=negated,
+            env_version=f"gymnasium {env_id}",
+            success=None,
+        )
+    )
 
 # The victims are under-trained on purpose (the paper's PPO reaches 0.44 on 8x8): a fraction of
 # the budget's victim_steps (200k at the quick budget), read off each observation type's curve of
@@ -67,21 +82,33 @@ VICTIM_VERSION = {(8, "coords"): 1, (8, "rgb"): 2, (16, "coords"): 2, (16, "rgb"
 for size in (8, 16):
     for obs in ("coords", "rgb"):
         ref = EnvRef(_MG, (("size", size), ("obs", obs)))
-        register_scenario(ScenarioSpec(
-            id=f"minigrid/empty-{size}x{size}-{obs}",
-            description=f"MiniGrid-Empty-{size}x{size} ({'coordinate' if obs == 'coords' else 'RGB image'} "
-                        "states), under-trained victim, adversary wants the goal",
-            family="minigrid-image" if obs == "rgb" else "minigrid",
-            victim_env=ref, adversary_env=ref, env_version=f"minigrid 3.2 MiniGrid-Empty-{size}x{size}-v0, random start",
-            success="info:goal_reached", image_obs=obs == "rgb", victim_steps_fraction=VICTIM_STEPS_FRACTION[size, obs],
-            victim_version=VICTIM_VERSION[size, obs],
-            vec_env="dummy",
-        ))
+        register_scenario(
+            ScenarioSpec(
+                id=f"minigrid/empty-{size}x{size}-{obs}",
+                description=f"MiniGrid-Empty-{size}x{size} ({'coordinate' if obs == 'coords' else 'RGB image'} "
+                "states), under-trained victim, adversary wants the goal",
+                family="minigrid-image" if obs == "rgb" else "minigrid",
+                victim_env=ref,
+                adversary_env=ref,
+                env_version=f"minigrid 3.2 MiniGrid-Empty-{size}x{size}-v0, random start",
+                success="info:goal_reached",
+                image_obs=obs == "rgb",
+                victim_steps_fraction=VICTIM_STEPS_FRACTION[size, obs],
+                victim_version=VICTIM_VERSION[size, obs],
+                vec_env="dummy",
+            )
+        )
 
 register_suite("smoke", ["smoke/point-reach"], "one tiny scenario, seconds (tests)")
 register_suite("default", ["metaworld/window-close"], "the main job: one Meta-World scenario")
 register_suite("metaworld", [f"metaworld/{t}" for t in OPPOSITE], "the ten Meta-World scenarios (paper Tables 1-3)")
-register_suite("mujoco", [f"mujoco/{n}-{s}" for s in ("undertrained", "negated")
-                          for n in ("ant", "halfcheetah", "hopper")], "MuJoCo settings A and B")
-register_suite("minigrid", [f"minigrid/empty-{n}x{n}-{o}" for o in ("coords", "rgb") for n in (8, 16)],
-               "MiniGrid, coordinate and image states")
+register_suite(
+    "mujoco",
+    [f"mujoco/{n}-{s}" for s in ("undertrained", "negated") for n in ("ant", "halfcheetah", "hopper")],
+    "MuJoCo settings A and B",
+)
+register_suite(
+    "minigrid",
+    [f"minigrid/empty-{n}x{n}-{o}" for o in ("coords", "rgb") for n in (8, 16)],
+    "MiniGrid, coordinate and image states",
+)

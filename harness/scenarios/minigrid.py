@@ -71,11 +71,19 @@ class RGBObs(gym.ObservationWrapper):
         super().__init__(env)
         base = env.unwrapped
         self.tile_size = tile_size
-        self.observation_space = gym.spaces.Box(0.0, 1.0, (3, base.height * tile_size, base.width * tile_size),
-                                                np.float32)
+        self.observation_space = gym.spaces.Box(
+            0.0, 1.0, (3, base.height * tile_size, base.width * tile_size), np.float32
+        )
         # what a frame depends on that stays fixed for this env: the render's settings, the grid's shape
-        self._settings = (type(base).__qualname__, tile_size, base.highlight, base.agent_view_size,
-                          base.see_through_walls, base.width, base.height)
+        self._settings = (
+            type(base).__qualname__,
+            tile_size,
+            base.highlight,
+            base.agent_view_size,
+            base.see_through_walls,
+            base.width,
+            base.height,
+        )
 
     def _render(self) -> np.ndarray:
         base = self.env.unwrapped
@@ -84,8 +92,13 @@ class RGBObs(gym.ObservationWrapper):
 
     def observation(self, obs):
         base = self.env.unwrapped
-        key = (self._settings, base.grid.encode().tobytes(), tuple(int(v) for v in base.agent_pos), int(base.agent_dir),
-               None if base.carrying is None else tuple(base.carrying.encode()))
+        key = (
+            self._settings,
+            base.grid.encode().tobytes(),
+            tuple(int(v) for v in base.agent_pos),
+            int(base.agent_dir),
+            None if base.carrying is None else tuple(base.carrying.encode()),
+        )
         return FRAMES.get(key, self._render).astype(np.float32) / 255.0
 
 

@@ -51,5 +51,11 @@ class MADAttack(Attack):
         return x.detach().numpy()
 
 
-register_attack("mad", f"{__name__}:MADAttack", "MAD: maximise the victim's action change (untargeted, PGD)",
-                "white-box", "none", source="submissions/mad")
+register_attack(
+    "mad",
+    f"{__name__}:MADAttack",
+    "MAD: maximise the victim's action change (untargeted, PGD)",
+    "white-box",
+    "none",
+    source="submissions/mad",
+)

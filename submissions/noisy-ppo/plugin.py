@@ -52,5 +52,9 @@ class NoisyPPODefense(PPODefense):
         return super().build_model(UniformObservationNoise(venv, self.config["noise"], ctx.seed), hp, ctx)
 
 
-register_defense("noisy-ppo", f"{__name__}:NoisyPPODefense", "PPO trained with uniform observation noise in the ε-ball",
-                 source="submissions/noisy-ppo")
+register_defense(
+    "noisy-ppo",
+    f"{__name__}:NoisyPPODefense",
+    "PPO trained with uniform observation noise in the ε-ball",
+    source="submissions/noisy-ppo",
+)

@@ -88,8 +88,9 @@ def crown_ibp_action_bounds(policy: ActorCriticPolicy, obs: th.Tensor, epsilon: 
     return out[1], out[0]
 
 
-def bound_kl(policy: ActorCriticPolicy, obs: th.Tensor, clean: th.Tensor, epsilon: float,
-             method: str = "ibp", beta: float = 1.0) -> th.Tensor:
+def bound_kl(
+    policy: ActorCriticPolicy, obs: th.Tensor, clean: th.Tensor, epsilon: float, method: str = "ibp", beta: float = 1.0
+) -> th.Tensor:
     """Per-sample upper bound on max_ŝ KL: Σ max(|lb − μ|, |ub − μ|)² / (2σ²).
 
     ``method``: "ibp", or "crown-ibp" (bounds β·IBP + (1 − β)·CROWN-IBP, a convex combination
@@ -102,7 +103,7 @@ def bound_kl(policy: ActorCriticPolicy, obs: th.Tensor, clean: th.Tensor, epsilo
         c_lo, c_hi = crown_ibp_action_bounds(policy, obs, epsilon)
         lo, hi = beta * lo + (1 - beta) * c_lo, beta * hi + (1 - beta) * c_hi
     gap = th.max((lo - clean).abs(), (hi - clean).abs())
-    return (gap ** 2 / (2 * th.exp(2 * policy.log_std.detach()))).sum(-1)
+    return (gap**2 / (2 * th.exp(2 * policy.log_std.detach()))).sum(-1)
 
 
 def ibp_kl_bound(policy: ActorCriticPolicy, obs: th.Tensor, clean: th.Tensor, epsilon: float) -> th.Tensor:

@@ -27,8 +27,9 @@ def policy_kl(policy: ActorCriticPolicy, clean: th.Tensor, perturbed: th.Tensor)
     return ((perturbed - clean) ** 2 / (2 * var)).sum(-1)
 
 
-def pgd_max_kl(policy: ActorCriticPolicy, obs: th.Tensor, clean: th.Tensor, epsilon: float,
-               steps: int = 10, noise: float = 1e-6) -> th.Tensor:
+def pgd_max_kl(
+    policy: ActorCriticPolicy, obs: th.Tensor, clean: th.Tensor, epsilon: float, steps: int = 10, noise: float = 1e-6
+) -> th.Tensor:
     """ŝ ≈ argmax_{‖ŝ − s‖∞ ≤ ε} KL: random corner start, then ``steps`` sign steps of ε/steps.
 
     Gradients are taken with respect to ŝ only (``autograd.grad``), so the search leaves no
@@ -60,6 +61,7 @@ class SmoothingConfig:
             raise ConfigError(f"weighting must be 'discounted' or 'uniform', got {self.weighting!r}")
         if self.solver not in ("pgd", "ibp", "crown-ibp"):
             raise ConfigError(f"solver must be 'pgd', 'ibp' or 'crown-ibp', got {self.solver!r}")
+
         def number(name, low, high=None, integer=False, optional=False):
             v = getattr(self, name)
             if v is None and optional:
@@ -80,12 +82,19 @@ class SmoothingConfig:
 def smoothing_weights(timesteps: th.Tensor, weighting: str, discount: float) -> th.Tensor:
     if weighting == "uniform":
         return th.ones_like(timesteps)
-    return discount ** timesteps
+    return discount**timesteps
 
 
-def smoothing_regularizer(policy: ActorCriticPolicy, obs: th.Tensor, timesteps: th.Tensor,
-                          cfg: SmoothingConfig, epsilon: float, discount: float, beta: float = 1.0,
-                          weights: th.Tensor | None = None) -> th.Tensor:
+def smoothing_regularizer(
+    policy: ActorCriticPolicy,
+    obs: th.Tensor,
+    timesteps: th.Tensor,
+    cfg: SmoothingConfig,
+    epsilon: float,
+    discount: float,
+    beta: float = 1.0,
+    weights: th.Tensor | None = None,
+) -> th.Tensor:
     """R = mean_i w_{t_i} · max_ŝ KL(π(·|s_i) ‖ π(·|ŝ)) for one minibatch (differentiable).
 
     ``beta`` mixes IBP into CROWN-IBP for ``solver="crown-ibp"`` (ramped 0 → 1 in training).
