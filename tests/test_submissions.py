@@ -337,3 +337,31 @@ def test_bench_tables_has_a_table_of_every_attack_and_defense_in_the_records(v1_
     assert rc == 0, err
     tex = (tmp_path / "tables" / "all_plugins.tex").read_text()
     assert "smoke/point-reach" in tex and "random" in tex and "ppo" in tex
+
+
+def test_a_submission_folder_anywhere_validates_and_plans_from_any_folder(tmp_path):
+    """`bench submission validate|evaluate PATH` for a folder outside the checkout, run from a third
+    folder: the plugin is loaded from PATH (BENCH_SUBMISSIONS), not from ./submissions."""
+    import subprocess
+    import sys
+
+    folder = tmp_path / "elsewhere" / "far-attack"
+    folder.mkdir(parents=True)
+    (folder / "submission.toml").write_text(ATTACK_TOML.format(id="far-attack", access="no-box"))
+    (folder / "plugin.py").write_text(ATTACK_PY.format(id="far-attack", access="no-box", body="        return s"))
+    cwd = tmp_path / "somewhere-else"
+    cwd.mkdir()
+
+    def bench(*args):
+        return subprocess.run([sys.executable, "-m", "harness.cli", *args], capture_output=True, text=True, cwd=cwd)
+
+    done = bench("submission", "validate", str(folder))
+    assert done.returncode == 0 and "PASS  smoke" in done.stdout, done.stdout + done.stderr
+    plan = bench("submission", "evaluate", str(folder), "--suite", "smoke", "--budget", "smoke", "--dry-run")
+    assert plan.returncode == 0, plan.stderr
+    assert "evaluate far-attack against ppo on smoke/point-reach" in plan.stdout
+    assert "evaluate target policy on smoke/point-reach" in plan.stdout  # the headline score's T and U
+    assert "evaluate ppo unattacked" in plan.stdout and "estimated cost" in plan.stdout
+    assert not (cwd / "results").exists()  # a dry run writes nothing
+    missing = bench("submission", "evaluate", str(tmp_path / "nowhere"))
+    assert missing.returncode == 2 and missing.stderr.strip().startswith("bench: error:")

@@ -265,6 +265,12 @@ def add_run_flags(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument("--dry-run", action="store_true", help="print the job graph and exit")
     p.add_argument(
+        "--scored",
+        action="store_true",
+        help="also train the target policy and evaluate the unattacked cells when no attack needs them "
+        "(the T and U of the target-normalised score)",
+    )
+    p.add_argument(
         "--zoo",
         default="default",
         help="seed missing artifacts from this zoo folder ('none': never; default: the project's zoo/)",
@@ -345,6 +351,7 @@ class RunConfig:
             args.budget,
             tuple(args.seeds),
             protocol_from_cli(args, epsilon),
+            scored=bool(getattr(args, "scored", False)),
         )
         zoo = None if args.zoo == "none" else args.zoo
         from harness.pipeline.executor import check_executor

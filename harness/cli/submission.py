@@ -21,6 +21,12 @@ def add_parser(sub) -> None:
     e.add_argument("--cache", default=None)
     e.add_argument("--executor", default="serial")
     e.add_argument("--no-progress", action="store_true")
+    e.add_argument("--dry-run", action="store_true", help="print the job graph and its estimated cost, and exit")
+    e.add_argument(
+        "--publish",
+        action="store_true",
+        help="write the records into published/ and regenerate the committed pages (bench publish)",
+    )
     e.set_defaults(handler=evaluate)
 
 
@@ -51,10 +57,23 @@ def validate(args: argparse.Namespace) -> int:
 
 
 def evaluate(args: argparse.Namespace) -> int:
+    """The submission (a folder anywhere) against every registered counterpart, through ``bench run``:
+    its cells and the target and unattacked cells its normalised score needs."""
+    import os
+
     from harness.cli import main as bench
+    from harness.core.errors import MissingInputError
+    from harness.core.registry import SUBMISSIONS_ENV
     from harness.pipeline.submissions import read_metadata
 
-    meta = read_metadata(Path(args.path))
+    folder = Path(args.path).resolve()
+    if not (folder / "plugin.py").is_file():
+        raise MissingInputError(f"{args.path}: not a submission folder (a folder with submission.toml and plugin.py)")
+    meta = read_metadata(folder)
+    if args.publish:
+        from harness.cli.reports import PUBLISHED_DIR
+
+        args.results = PUBLISHED_DIR
     cells = (
         ["--defense", "all", "--attacks", meta["id"]]
         if meta["kind"] == "attack"
@@ -64,6 +83,7 @@ def evaluate(args: argparse.Namespace) -> int:
         [
             "run",
             *cells,
+            "--scored",
             "--suite",
             args.suite,
             "--budget",
@@ -75,6 +95,18 @@ def evaluate(args: argparse.Namespace) -> int:
         ]
         + (["--cache", args.cache] if args.cache else [])
         + (["--no-progress"] if args.no_progress else [])
+        + (["--dry-run"] if args.dry_run else [])
     )
-    print(f"bench {' '.join(argv)}", file=sys.stderr)
-    return bench(argv)
+    print(f"{SUBMISSIONS_ENV}={folder} bench {' '.join(argv)}", file=sys.stderr)
+    saved = os.environ.get(SUBMISSIONS_ENV)
+    os.environ[SUBMISSIONS_ENV] = os.pathsep.join(filter(None, [str(folder), saved]))
+    try:
+        rc = bench(argv)
+    finally:
+        if saved is None:
+            os.environ.pop(SUBMISSIONS_ENV, None)
+        else:
+            os.environ[SUBMISSIONS_ENV] = saved
+    if rc == 0 and args.publish and not args.dry_run:
+        rc = bench(["publish"])
+    return rc

@@ -17,6 +17,7 @@ import contextlib
 import dataclasses
 
 import importlib.util
+import os
 import re
 import sys
 from importlib import metadata
@@ -291,8 +292,15 @@ def load_external_plugins(submissions_dir: str | Path | None = "submissions", on
             except Exception as e:  # noqa: BLE001 — a broken plugin is reported and skipped, never fatal
                 _broken(where, e, ep.name)
             _name_source(_registered() - loaded, f"{dist}=={ep.dist.version}" if dist else "external")
+    plugins: list[Path] = []
     if submissions_dir is not None and Path(submissions_dir).is_dir():
-        for plugin in sorted(Path(submissions_dir).glob(f"{only or '*'}/plugin.py")):
+        plugins += sorted(Path(submissions_dir).glob(f"{only or '*'}/plugin.py"))
+    if only is None:  # submission folders named by path, from anywhere (`bench submission evaluate PATH`)
+        for folder in filter(None, os.environ.get(SUBMISSIONS_ENV, "").split(os.pathsep)):
+            if (Path(folder) / "plugin.py").is_file():
+                plugins.append(Path(folder).resolve() / "plugin.py")
+    if plugins:
+        for plugin in plugins:
             name = f"_bench_submission_{plugin.parent.name.replace('-', '_')}"
             where = f"submission {plugin.parent}"
             if name in sys.modules or where in BROKEN:
@@ -309,7 +317,7 @@ def load_external_plugins(submissions_dir: str | Path | None = "submissions", on
                 del sys.modules[name]
                 _broken(where, e, plugin.parent.name)
                 continue
-            _name_source(_registered() - loaded, f"submission:{plugin.parent.name}")
+            _name_source(_registered() - loaded, f"submissions/{plugin.parent.name}")
             _attach_metadata(plugin.parent / "submission.toml", name)
     after = set(attack_registry) | {f"defense:{d}" for d in defense_registry}
     EXTERNAL.update(after - before)
@@ -327,6 +335,9 @@ def _name_source(added: set[tuple[str, str]], source: str) -> None:
         if reg[id].source == "external":
             reg[id] = dataclasses.replace(reg[id], source=source)
 
+
+SUBMISSIONS_ENV = "BENCH_SUBMISSIONS"
+"""Submission folders to load wherever they are (``os.pathsep``-separated), beside ``./submissions/*``."""
 
 BROKEN: dict[str, tuple[str, str]] = {}
 """Plugins that failed to import or register: where (entry point or submission folder) ->

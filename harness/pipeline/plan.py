@@ -22,6 +22,9 @@ class RunRequest:
     budget: str = "quick"
     seeds: tuple[int, ...] = (0,)
     protocol: Protocol = Protocol()
+    scored: bool = False
+    """Plan the target policy and the unattacked cells even when no attack needs the target: the T
+    and U of the target-normalised score that the leaderboard ranks by."""
 
     def to_dict(self) -> dict[str, Any]:
         d = dataclasses.asdict(self)
@@ -37,7 +40,7 @@ def plan(request: RunRequest) -> list[Job]:
     attacks = [registry.make_attack(a, **cfg) for a, cfg in request.attacks]
     for scenario_id in request.scenarios:
         for seed in request.seeds:
-            upstream = upstream_jobs(scenario_id, seed, request.budget, request.protocol, attacks)
+            upstream = upstream_jobs(scenario_id, seed, request.budget, request.protocol, attacks, request.scored)
             jobs.extend(upstream.jobs)
             for defense_id, defense_config in request.defenses:
                 train = victim_job(defense_id, defense_config, scenario_id, request.budget, seed, request.protocol)

@@ -224,9 +224,12 @@ class Upstream:
         return dict(self.keys).get(name)
 
 
-def upstream_jobs(scenario_id: str, seed: int, budget: str, protocol: Protocol, attacks: list) -> Upstream:
-    """The target policy, its evaluation and its demonstrations, if any attack needs them."""
-    if not any(att.needs for att in attacks):
+def upstream_jobs(
+    scenario_id: str, seed: int, budget: str, protocol: Protocol, attacks: list, scored: bool = False
+) -> Upstream:
+    """The target policy, its evaluation and its demonstrations, if any attack needs them (the
+    target and its evaluation also when ``scored``: the normalised score's T)."""
+    if not scored and not any(att.needs for att in attacks):
         return Upstream()
     target = target_job(scenario_id, budget, seed, protocol)
     jobs = [target, target_eval_job(target, scenario_id, budget, seed, protocol)]

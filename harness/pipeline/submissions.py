@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import os
 import subprocess
 import sys
 import tempfile
@@ -64,8 +65,16 @@ def read_metadata(folder: Path) -> dict[str, Any]:
     return meta
 
 
-def _child(args: list[str], timeout: float, cwd: Path | None = None) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, *args], capture_output=True, text=True, timeout=timeout, cwd=cwd)
+def _child(
+    args: list[str], timeout: float, cwd: Path | None = None, submission: Path | None = None
+) -> subprocess.CompletedProcess:
+    """``python ARGS`` in a child; ``submission``: a folder it loads wherever it is (``BENCH_SUBMISSIONS``)."""
+    from harness.core.registry import SUBMISSIONS_ENV
+
+    env = dict(os.environ)
+    if submission is not None:
+        env[SUBMISSIONS_ENV] = os.pathsep.join(filter(None, [str(submission), env.get(SUBMISSIONS_ENV)]))
+    return subprocess.run([sys.executable, *args], capture_output=True, text=True, timeout=timeout, cwd=cwd, env=env)
 
 
 def validate(folder: str | Path, timeout: float = 900) -> list[Check]:
@@ -120,7 +129,7 @@ def smoke_evaluation(folder: Path, meta: dict[str, Any], timeout: float) -> Chec
             "--results",
             f"{tmp}/results",
         ]
-        proc = _child(args, timeout, cwd=folder.parent.parent)
+        proc = _child(args, timeout, cwd=folder.parent.parent, submission=folder)
         if proc.returncode != 0:
             lines = proc.stderr.strip().splitlines()
             why = [line.strip() for line in lines if "FAILED" in line or line.startswith("bench: error:")]
