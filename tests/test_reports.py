@@ -620,3 +620,20 @@ def test_attacks_missing_plans_what_a_defense_has_not_met(bench, tmp_path):
     rc, out, err = bench("run", "--defense", "tdrt", "--attacks", "missing", *smoke, "--dry-run")
     assert rc == 0 and "--attacks missing: targeted-pgd" in err, err
     assert "evaluate targeted-pgd against tdrt" in out and "evaluate random against tdrt" not in out
+
+
+def test_the_main_page_draws_each_family_with_intervals():
+    """Per family, every attack against ppo and every defense under its best attack, as inline SVG
+    (no script, no request) whose bars are the IQM scores the tables rank by."""
+    from harness.reports.leaderboard import build_model
+
+    cells, episodes = _synthetic({"random": 900.0, "sa-rl": 4000.0}, clean_success=1.0)
+    model = build_model(cells, episodes, any_protocol=True)
+    (chart,) = model["charts"]
+    assert chart["family"] == "metaworld" and chart["scenarios"] == 1
+    svg = chart["attacks"]
+    assert svg.startswith("<svg") and "<script" not in svg and "http" not in svg.replace("http://www.w3.org", "")
+    assert svg.index(">sa-rl<") < svg.index(">random<")  # strongest first
+    sa_rl = next(a for a in model["attacks"] if a["name"] == "sa-rl")
+    assert f"sa-rl: {sa_rl['score'][0]:.2f} [" in svg
+    assert ">ppo<" in chart["defenses"]

@@ -71,6 +71,84 @@ def _curve(curves: pd.DataFrame | None, keys: list[str]) -> dict[str, Any] | Non
     }
 
 
+def interval_chart(rows: list[tuple[str, tuple[float, float, float]]], width: int = 420, bar: int = 16) -> str:
+    """An inline SVG: one row per (label, (point, lo, hi)), a bar to the point and a whisker over
+    the interval, on an axis from min(0, lo) to max(1, hi) with 0 (no effect) and 1 (the target
+    behaviour) marked.  Static markup: no script, no request."""
+    from html import escape
+
+    lo = min([0.0] + [r[1][1] for r in rows])
+    hi = max([1.0] + [r[1][2] for r in rows])
+    left, right = 120, width - 10
+
+    def x(v: float) -> float:
+        return left + (v - lo) / ((hi - lo) or 1.0) * (right - left)
+
+    height = bar * len(rows) + 22
+    parts = [
+        f'<svg class="chart" width="{width}" height="{height}" viewBox="0 0 {width} {height}" role="img">',
+        *(
+            f'<line x1="{x(v):.1f}" y1="0" x2="{x(v):.1f}" y2="{height - 16}" class="axis"/>'
+            f'<text x="{x(v):.1f}" y="{height - 4}" class="tick">{v:g}</text>'
+            for v in (0.0, 1.0)
+        ),
+    ]
+    for i, (label, (point, low, high)) in enumerate(rows):
+        y = i * bar + 2
+        parts.append(f'<text x="{left - 6}" y="{y + bar - 5}" class="label">{escape(label)}</text>')
+        parts.append(
+            f'<rect x="{min(x(0), x(point)):.1f}" y="{y + 2}" width="{abs(x(point) - x(0)):.1f}" '
+            f'height="{bar - 6}" class="bar"><title>{escape(label)}: {point:.2f} [{low:.2f}, {high:.2f}]</title></rect>'
+        )
+        parts.append(
+            f'<line x1="{x(low):.1f}" y1="{y + bar / 2 - 1:.1f}" x2="{x(high):.1f}" y2="{y + bar / 2 - 1:.1f}" '
+            'class="whisker"/>'
+        )
+    parts.append("</svg>")
+    return "".join(parts)
+
+
+def family_charts(index: CellIndex) -> list[dict[str, Any]]:
+    """Per scenario family: every attack's target-normalised score against ``ppo`` and every
+    defense's under its best attack (rliable IQM over the family's usable scenarios × episodes,
+    95% stratified-bootstrap intervals), as inline SVG."""
+    cells = index.cells
+    out = []
+    for family in sorted({s.split("/")[0] for s in cells["scenario"].unique()}):
+        scenarios = sorted(s for s in cells["scenario"].unique() if s.split("/")[0] == family)
+        attack_rows, defense_rows = [], []
+        usable = [s for s in scenarios if not index.unusable(s, "ppo")]
+        against = index.select(kind="attack", variant="ppo", defaults_only=True)
+        for attack in sorted(against["attack"].dropna().unique()):
+            score = _iqm(
+                [
+                    index.normalised_scores(against[(against["attack"] == attack) & (against["scenario"] == s)])
+                    for s in usable
+                ]
+            )
+            if score is not None:
+                attack_rows.append((attack, score))
+        for variant in sorted(cells[cells["kind"] == "attack"]["variant"].unique()):
+            per = []
+            for s in scenarios:
+                best = None if index.unusable(s, variant) else index.best_attack(s, variant)
+                if best is not None:
+                    per.append(index.normalised_scores(index.select(s, "attack", variant, best)))
+            score = _iqm(per)
+            if score is not None:
+                defense_rows.append((variant, score))
+        if attack_rows or defense_rows:
+            out.append(
+                {
+                    "family": family,
+                    "scenarios": len(usable),
+                    "attacks": interval_chart(sorted(attack_rows, key=lambda r: -r[1][0])) if attack_rows else None,
+                    "defenses": interval_chart(sorted(defense_rows, key=lambda r: r[1][0])) if defense_rows else None,
+                }
+            )
+    return out
+
+
 def build_model(
     cells: pd.DataFrame, episodes: pd.DataFrame, any_protocol: bool = False, curves: pd.DataFrame | None = None
 ) -> dict[str, Any]:
@@ -211,6 +289,7 @@ def build_model(
         "n_records": len(cells),
         "budgets": budgets,
         "claims": claims(index, load_reported()),
+        "charts": family_charts(index),
         "n_excluded": total - len(cells),
         "any_protocol": any_protocol,
     }
