@@ -365,3 +365,32 @@ def test_a_submission_folder_anywhere_validates_and_plans_from_any_folder(tmp_pa
     assert not (cwd / "results").exists()  # a dry run writes nothing
     missing = bench("submission", "evaluate", str(tmp_path / "nowhere"))
     assert missing.returncode == 2 and missing.stderr.strip().startswith("bench: error:")
+
+
+def test_bench_compare_judges_a_rerun_cell_by_cell(v1_record, tmp_path, bench):
+    """A re-run whose returns are equal is identical; one whose mean moved less than the tolerance
+    (another machine's last bits) agrees within it; a larger move differs, and exits 1."""
+    import json
+
+    from harness.reports.compare import REPRODUCTION_RTOL
+
+    rerun = tmp_path / "rerun"
+    shutil.copytree(v1_record, rerun)
+    rc, out, err = bench("compare", str(v1_record), str(rerun))
+    assert rc == 0 and "differs" not in out and "0 agrees within tolerance, 0 differs" in err
+    (path, *_) = sorted((rerun / "records").glob("*random*.json"))
+    record = json.loads(path.read_text())
+
+    def shift(relative):
+        edited = json.loads(json.dumps(record))
+        delta = relative * abs(edited["metrics"]["reward_mean"])
+        edited["episodes"][0]["return"] += delta * len(edited["episodes"])
+        edited["metrics"]["reward_mean"] += delta
+        path.write_text(json.dumps(edited))
+
+    shift(REPRODUCTION_RTOL / 3)
+    rc, out, err = bench("compare", str(v1_record), str(rerun))
+    assert rc == 0 and "agrees within tolerance" in out and "1 of 50 episodes differ" in out
+    shift(REPRODUCTION_RTOL * 3)
+    rc, out, err = bench("compare", str(v1_record), str(rerun))
+    assert rc == 1 and any(line.startswith("differs ") for line in out.splitlines())

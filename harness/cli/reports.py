@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import sys
 from pathlib import Path
 
 from harness.core.errors import MissingInputError
@@ -53,6 +54,16 @@ def add_parsers(sub) -> None:
         help="check the records and that every generated file is what they give; change nothing",
     )
     pb.set_defaults(handler=publish)
+
+    cp = sub.add_parser(
+        "compare",
+        help="judge a re-run against reference records, cell by cell: identical, agrees within "
+        "tolerance, or differs (exit 1 if any differs)",
+    )
+    cp.add_argument("reference", help="the reference results folder (e.g. published)")
+    cp.add_argument("rerun", help="the re-run's results folder")
+    cp.add_argument("--rtol", type=float, default=None, help="relative tolerance on a cell's mean (default: 3e-3)")
+    cp.set_defaults(handler=compare)
 
     tb = sub.add_parser("tables", help="render the paper's tables (LaTeX) and figures from records")
     tb.add_argument("--results", default=PUBLISHED_DIR, help=RESULTS_HELP)
@@ -154,6 +165,21 @@ def report(args: argparse.Namespace) -> int:
     with checked(args), one_budget(args, results):
         print(write_report(results, args.out, args.any_protocol))
     return 0
+
+
+def compare(args: argparse.Namespace) -> int:
+    from harness.core.errors import MissingInputError
+    from harness.reports.compare import REPRODUCTION_RTOL, compare as judge
+
+    for folder in (args.reference, args.rerun):
+        if not (Path(folder) / "records").is_dir():
+            raise MissingInputError(f"{folder}: no records/ folder there (a results folder holds records/*.json)")
+    found = judge(args.reference, args.rerun, args.rtol if args.rtol is not None else REPRODUCTION_RTOL)
+    for c in found:
+        print(c.line())
+    counts = {v: sum(c.verdict == v for c in found) for v in ("identical", "agrees within tolerance", "differs")}
+    print(", ".join(f"{n} {v}" for v, n in counts.items()) + f" ({len(found)} cells in both folders)", file=sys.stderr)
+    return 1 if counts["differs"] else 0
 
 
 def publish(args: argparse.Namespace) -> int:
