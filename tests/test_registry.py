@@ -1,6 +1,7 @@
 import subprocess
 import sys
 import textwrap
+from pathlib import Path
 
 import pytest
 
@@ -241,3 +242,28 @@ def test_every_built_in_plugin_declares_its_paper_and_licence():
         for field in ("name", "title", "authors", "venue", "year", "license"):
             assert meta.get(field), f"{spec.id}: no {field}"
         assert meta["bibtex"].startswith("@") and meta["title"] in meta["bibtex"], spec.id
+
+
+def test_a_copy_of_random_py_registers_itself(tmp_path, monkeypatch):
+    """The example attack is a complete plugin in at most 25 lines: copied into a submission folder
+    with another id, it registers itself when loaded and runs."""
+    import numpy as np
+
+    from harness.core import registry
+
+    source = (Path(registry.__file__).parents[1] / "attacks" / "random.py").read_text()
+    assert len(source.splitlines()) <= 25
+    assert '@attack("random"' in source
+    folder = tmp_path / "submissions" / "copied"
+    folder.mkdir(parents=True)
+    (folder / "plugin.py").write_text(source.replace('@attack("random"', '@attack("copied"'))
+    monkeypatch.setattr(registry, "attack_registry", registry.attack_registry.copy())
+    assert "copied" in registry.load_external_plugins(tmp_path / "submissions")
+    spec = registry.attack_spec("copied")
+    assert spec.entry_point == "_bench_submission_copied:RandomAttack" and spec.source == "submissions/copied"
+    attack = registry.make_attack("copied")
+    attack.reset(2, np.random.default_rng(0), 0.3)
+    attack.episode_rngs = [np.random.default_rng(i) for i in range(2)]
+    s = np.zeros((2, 3), np.float32)
+    out = attack.perturb(s, None, s)
+    assert out.shape == (2, 3) and np.abs(out).max() <= 0.3 and np.abs(out).max() > 0

@@ -157,6 +157,36 @@ def register_attack(
     )
 
 
+def attack(
+    id: str,
+    *,
+    access: AccessModel | str,
+    knowledge: str,
+    description: str,
+    version: str = "1",
+    metadata: dict | None = None,
+):
+    """Class decorator: register the decorated :class:`~harness.attacks.base.Attack` subclass as
+    attack ``id`` (its entry point is the class itself), as :func:`register_attack` would.
+
+    :param id: the attack's id in ``bench run --attacks``.
+    :param access: ``no-box``, ``black-box`` or ``white-box``: what of the victim it may use.
+    :param knowledge: what else it knows (``none``, ``target policy``, ``demonstrations``, ...).
+    :param description: one line for ``bench list``.
+    :param version: bump it when a change should invalidate what the attack produced.
+    :param metadata: its paper (:data:`SHOWN_METADATA`), shown on the leaderboard.
+    """
+
+    def decorate(cls):
+        entry_point = f"{cls.__module__}:{cls.__qualname__}"
+        held = attack_registry.get(id)
+        if held is None or held.entry_point != entry_point:  # a built-in is declared lazily too (attacks/__init__)
+            register_attack(id, entry_point, description, access, knowledge, version, metadata=metadata)
+        return cls
+
+    return decorate
+
+
 def register_defense(
     id: str,
     entry_point: str,
