@@ -16,7 +16,8 @@ import pandas as pd
 
 
 def _save(fig, out: Path, name: str) -> list[Path]:
-    """Write ``fig`` as ``name.png`` and ``name.pdf`` in ``out`` and close it."""
+    """Write ``fig`` as ``name.png`` and ``name.pdf`` in ``out`` and close it, byte for byte the same
+    for the same records (no creation date in the PDF; `bench publish --check` compares bytes)."""
     import matplotlib.pyplot as plt
 
     fig.tight_layout()
@@ -24,7 +25,7 @@ def _save(fig, out: Path, name: str) -> list[Path]:
     paths = []
     for ext in ("png", "pdf"):
         path = out / f"{name}.{ext}"
-        fig.savefig(path)
+        fig.savefig(path, metadata={"CreationDate": None} if ext == "pdf" else {"Software": None})
         paths.append(path)
     plt.close(fig)
     return paths

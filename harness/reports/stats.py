@@ -11,6 +11,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import warnings
 
 import numpy as np
@@ -52,6 +53,19 @@ def score_matrix(per_scenario: list[np.ndarray]) -> np.ndarray:
     return np.stack([np.asarray(s, dtype=float)[:n] for s in per_scenario], axis=1)
 
 
+@contextlib.contextmanager
+def _global_seed(seed: int):
+    """NumPy's global generator seeded for the block, then restored: arch (under rliable) ignores
+    the RandomState rliable hands it and draws from the global one, so without this the same
+    records gave other intervals on every run (and the committed pages could not be checked)."""
+    state = np.random.get_state()
+    np.random.seed(seed)
+    try:
+        yield
+    finally:
+        np.random.set_state(state)
+
+
 def iqm_interval(
     scores: np.ndarray, level: float = 0.95, reps: int = N_BOOT, seed: int = 0
 ) -> tuple[float, float, float]:
@@ -65,7 +79,7 @@ def iqm_interval(
     if len(scores) == 1:  # one run: nothing to resample
         point = iqm(scores)
         return point, point, point
-    with warnings.catch_warnings():  # arch (under rliable 1.2) deprecates the RandomState it is given
+    with warnings.catch_warnings(), _global_seed(seed):  # arch deprecates the RandomState it is given
         warnings.simplefilter("ignore", FutureWarning)
         points, intervals = rly.get_interval_estimates(
             {"score": scores},
@@ -99,7 +113,7 @@ def probability_of_improvement(
 
     xs, ys = score_matrix(list(x)), score_matrix(list(y))
     n = min(len(xs), len(ys))
-    with warnings.catch_warnings():
+    with warnings.catch_warnings(), _global_seed(seed):
         warnings.simplefilter("ignore", FutureWarning)
         points, intervals = rly.get_interval_estimates(
             {"pair": (xs[:n], ys[:n])},
