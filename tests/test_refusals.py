@@ -551,3 +551,19 @@ def test_a_refused_ray_address_leaves_no_run_log(tmp_path):
     )
     assert proc.returncode == 2, proc.stderr
     assert not (tmp_path / "r").exists() and not (tmp_path / "c").exists()
+
+
+def test_a_named_submission_folder_without_a_plugin_is_reported_and_bench_goes_on(bench, monkeypatch, tmp_path):
+    from harness.core import registry
+
+    monkeypatch.setattr(registry, "BROKEN", {})
+    monkeypatch.setenv("BENCH_SUBMISSIONS", str(tmp_path / "nowhere"))
+    rc, out, err = bench("list", "attacks")
+    assert rc == 0 and "random" in out
+    assert f"BENCH_SUBMISSIONS names {tmp_path / 'nowhere'}, which holds no plugin.py" in err
+
+
+@pytest.mark.parametrize("value", ["-1", "0", "abc", "inf"])
+def test_bench_compare_refuses_a_tolerance_that_is_not_positive(bench, value):
+    rc, _, err = bench("compare", "published", "published", "--rtol", value)
+    assert rc == 2 and err.strip().startswith("bench: error: argument --rtol") and len(err.strip().splitlines()) == 1

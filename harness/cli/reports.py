@@ -6,6 +6,8 @@ import argparse
 import sys
 from pathlib import Path
 
+from harness.cli.config import positive_float
+
 from harness.core.errors import MissingInputError
 
 
@@ -62,7 +64,9 @@ def add_parsers(sub) -> None:
     )
     cp.add_argument("reference", help="the reference results folder (e.g. published)")
     cp.add_argument("rerun", help="the re-run's results folder")
-    cp.add_argument("--rtol", type=float, default=None, help="relative tolerance on a cell's mean (default: 3e-3)")
+    cp.add_argument(
+        "--rtol", type=positive_float, default=None, help="relative tolerance on a cell's mean (default: 3e-3)"
+    )
     cp.set_defaults(handler=compare)
 
     tb = sub.add_parser("tables", help="render the paper's tables (LaTeX) and figures from records")

@@ -329,6 +329,12 @@ def load_external_plugins(submissions_dir: str | Path | None = "submissions", on
         for folder in filter(None, os.environ.get(SUBMISSIONS_ENV, "").split(os.pathsep)):
             if (Path(folder) / "plugin.py").is_file():
                 plugins.append(Path(folder).resolve() / "plugin.py")
+            elif f"submission {folder}" not in BROKEN:
+                _broken(
+                    f"submission {folder}",
+                    FileNotFoundError(f"{SUBMISSIONS_ENV} names {folder}, which holds no plugin.py"),
+                    Path(folder).name,
+                )
     if plugins:
         for plugin in plugins:
             name = f"_bench_submission_{plugin.parent.name.replace('-', '_')}"
