@@ -280,3 +280,26 @@ def test_third_party_code_does_not_run_where_the_jail_cannot_start(isolated_regi
     rc, _, err = bench(*RUN, "--attacks", "snoop,random")
     assert rc == 1 and "the jail cannot start here: bubblewrap (bwrap) is not installed" in err
     assert {r["attack"] for r in iter_records(tmp_path / "results") if r.get("attack")} == {"random"}
+
+
+def test_the_jail_runs_the_harness_its_parent_runs(tmp_path):
+    """A checkout on the parent's path (a worktree, a copy) is the harness inside the jail too, not
+    the installed one; and the interpreter is found by the environment's real path."""
+    import shutil
+    import subprocess
+    import sys
+
+    checkout = tmp_path / "checkout"
+    shutil.copytree(Path(jail.__file__).parents[1], checkout / "harness", ignore=shutil.ignore_patterns("__pycache__"))
+    probe = (
+        "import subprocess, sys\n"
+        "from harness.pipeline import jail\n"
+        "cmd = jail.Jail('probe', jail.Limits()).command(3)\n"
+        "cmd = cmd[: cmd.index('--') + 2] + ['-c', 'import harness; print(harness.__file__)']\n"
+        "print(subprocess.run(cmd, capture_output=True, text=True, check=True).stdout.strip())\n"
+    )
+    env = {**os.environ, "PYTHONPATH": str(checkout)}
+    out = subprocess.run(
+        [sys.executable, "-c", probe], cwd=tmp_path, env=env, capture_output=True, text=True, check=True
+    ).stdout.strip()
+    assert out == str(checkout / "harness" / "__init__.py")

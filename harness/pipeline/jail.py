@@ -197,6 +197,13 @@ def _package_dir() -> Path:
     return Path(__file__).resolve().parents[1]  # harness/
 
 
+def _interpreter() -> str:
+    """The interpreter under its environment's resolved path (the one bound in the jail): a venv
+    reached through a symbolic link is found by its real path, the link not being in the jail."""
+    inside = Path(sys.prefix).resolve() / "bin" / Path(sys.executable).name
+    return str(inside) if inside.exists() else sys.executable
+
+
 def _import_paths(plugin_dir: Path | None) -> list[Path]:
     """The read-only tree of code: the interpreter's installation and environment, installed
     packages, the harness package, the plugin's folder — never a folder that holds the package
@@ -316,7 +323,7 @@ class Jail:
         args += ["--remount-ro", "/", "--chdir", "/tmp", "--clearenv"]
         for name, value in self._environment().items():
             args += ["--setenv", name, value]
-        return [*args, "--", sys.executable, "-m", __name__, str(fd), json.dumps(self.limits.to_dict())]
+        return [*args, "--", _interpreter(), "-m", __name__, str(fd), json.dumps(self.limits.to_dict())]
 
     @staticmethod
     def _environment() -> dict[str, str]:
@@ -327,6 +334,8 @@ class Jail:
             "MPLCONFIGDIR": "/tmp",
             "OMP_NUM_THREADS": "1",
             "PYTHONDONTWRITEBYTECODE": "1",
+            # the harness the parent runs (an installed one, or a checkout on its path), first
+            "PYTHONPATH": str(_package_dir().parent),
         }
         for name in ("LANG", "LC_ALL", "PYTHONHASHSEED", "MUJOCO_GL", "BENCH_SANDBOX"):
             if name in os.environ:
