@@ -256,9 +256,22 @@ def site(mw_results, tmp_path_factory):
     hostile["defense"] = hostile["variant"] = "<script>window.__pwned = 1</script>evil"
     hostile["key"] = "f" * 64
     (results / "records" / "hostile.json").write_text(json.dumps(hostile))
+    # tdrt not yet run against targeted PGD: a stale entry
+    (stale,) = [p for p in (results / "records").glob("*.json") if _is(p, "attack", "tdrt", "targeted-pgd")]
+    stale.unlink()
+    # targeted PGD against ppo at a second ε: an ε-sweep on the scenario page
+    (pgd,) = [p for p in (results / "records").glob("*.json") if _is(p, "attack", "ppo", "targeted-pgd")]
+    swept = json.loads(pgd.read_text())
+    swept.update(epsilon=0.1, key="e" * 64)
+    (results / "records" / "swept.json").write_text(json.dumps(swept))
     out = tmp_path_factory.mktemp("site")
     write_leaderboard(results, out, any_protocol=True)
     return out
+
+
+def _is(path, kind, defense, attack=None) -> bool:
+    record = json.loads(path.read_text())
+    return (record["kind"], record["defense"], record.get("attack")) == (kind, defense, attack)
 
 
 def test_leaderboard_is_static_and_offline(site):
@@ -288,6 +301,8 @@ def test_leaderboard_in_headless_chromium(site):
             ],
         )
         page = browser.new_page()
+        requests = []
+        page.on("request", lambda r: requests.append(r.url))
         page.goto((site / "index.html").as_uri())
         names = page.locator("#defenses tbody td.name").all_inner_texts()
         assert set(names) == {"ppo", "sa-ppo", "tdrt", "<script>window.__pwned = 1</script>evil"}
@@ -306,10 +321,50 @@ def test_leaderboard_in_headless_chromium(site):
         copied = page.evaluate("document.body.dataset.lastBibtex")
         assert copied.startswith("@") and "title = {" in copied
 
+        # a stale entry shows its mark, with the command that runs what it has not met
+        tdrt = page.locator("#defenses tbody tr", has=page.locator("td.name", has_text="tdrt"))
+        assert tdrt.locator(".stale").first.is_visible() and "targeted-pgd" in tdrt.inner_text()
+        assert "bench run --defense tdrt --attacks missing" in tdrt.inner_text()
+
+        # filters: by access model (attacks) and by scenario family (every section)
+        rows = page.locator("#attacks tbody tr")
+        page.select_option("#filter-access", "white-box")
+        shown = [r.locator("td.name").inner_text() for r in rows.all() if r.is_visible()]
+        assert shown == ["targeted-pgd"]
+        page.select_option("#filter-access", "")
+        assert sum(r.is_visible() for r in rows.all()) == 2
+        assert page.locator("#filter-family option").all_inner_texts() == ["all", "metaworld"]
+        scenario_links = page.locator("li[data-family]")
+        page.evaluate("document.querySelector('li[data-family]').dataset.family = 'other'")  # a second family
+        page.select_option("#filter-family", "metaworld")
+        assert not scenario_links.first.is_visible() and page.locator("#claims tbody tr").first.is_visible()
+        page.select_option("#filter-family", "")
+        assert scenario_links.first.is_visible()
+        assert page.evaluate("Array.from(document.images).every(i => i.complete && i.naturalWidth > 0)")
+
         page.click("a[href='scenario-metaworld-window-close.html']")
         assert page.locator("#matrix tbody tr").count() == 4
         assert "white-box" in page.locator("#matrix thead").inner_text()
+        sweep = page.locator("figure.sweep svg.line-chart")  # an inline chart, drawn with its lines
+        assert sweep.is_visible() and "targeted-pgd vs ppo" in sweep.text_content()
+        assert sweep.locator("polyline").count() == 1 and sweep.bounding_box()["height"] > 100
         browser.close()
+    assert requests and all(url.startswith("file://") for url in requests), requests
+
+
+def test_every_link_of_the_leaderboard_resolves(site):
+    """Relative links name files of the site; absolute ones are papers' (never loaded by the page)."""
+    import re
+
+    pages = sorted(site.glob("*.html"))
+    assert len(pages) >= 2
+    for page in pages:
+        html = page.read_text()
+        for target in re.findall(r'(?:href|src)="([^"#]+)', html):
+            if target.startswith(("http://", "https://")):
+                assert re.search(rf'<a [^>]*href="{re.escape(target)}"', html), f"{page.name} loads {target}"
+            else:
+                assert (site / target).is_file(), f"{page.name}: {target} does not resolve"
 
 
 def test_reports_show_one_training_budget_never_a_mix(bench, mw_results, tmp_path):
@@ -637,3 +692,6 @@ def test_the_main_page_draws_each_family_with_intervals():
     sa_rl = next(a for a in model["attacks"] if a["name"] == "sa-rl")
     assert f"sa-rl: {sa_rl['score'][0]:.2f} [" in svg
     assert ">ppo<" in chart["defenses"]
+    profile = chart["profile"]  # rliable's performance profile of each defense under its best attack
+    assert profile.startswith("<svg") and "<script" not in profile and profile.count("<polyline") == 1
+    assert "fraction of episodes &gt; τ" in profile

@@ -25,7 +25,8 @@ import numpy as np
 import pandas as pd
 
 from harness.reports.query import CellIndex
-from harness.reports.stats import iqm_interval, score_matrix
+from harness.reports.stats import iqm_interval, performance_profile, score_matrix
+from harness.reports.svg import Line, interval_chart, line_chart, sparkline
 
 TEMPLATES = Path(__file__).parent / "templates" / "leaderboard"
 
@@ -48,14 +49,6 @@ def _iqm(per_scenario: list[np.ndarray]) -> tuple[float, float, float] | None:
     return iqm_interval(score_matrix(per_scenario)) if per_scenario else None
 
 
-def sparkline(points: pd.DataFrame, width: int = 90, height: int = 24) -> str:
-    """SVG polyline coordinates of a learning curve (attack reward vs steps), drawn inline."""
-    x, y = points["steps"].to_numpy(float), points["attack_reward"].to_numpy(float)
-    x = (x - x.min()) / (np.ptp(x) or 1.0) * (width - 2) + 1
-    y = height - 1 - (y - y.min()) / (np.ptp(y) or 1.0) * (height - 2)
-    return " ".join(f"{a:.1f},{b:.1f}" for a, b in zip(x, y))
-
-
 def _curve(curves: pd.DataFrame | None, keys: list[str]) -> dict[str, Any] | None:
     if curves is None or curves.empty:
         return None
@@ -63,7 +56,7 @@ def _curve(curves: pd.DataFrame | None, keys: list[str]) -> dict[str, Any] | Non
     if points.empty:
         return None
     return {
-        "svg": sparkline(points),
+        "svg": sparkline(points["steps"], points["attack_reward"]),
         "first": float(points["attack_reward"].iloc[0]),
         "last": float(points["attack_reward"].iloc[-1]),
         "steps": int(points["steps"].iloc[-1]),
@@ -71,41 +64,69 @@ def _curve(curves: pd.DataFrame | None, keys: list[str]) -> dict[str, Any] | Non
     }
 
 
-def interval_chart(rows: list[tuple[str, tuple[float, float, float]]], width: int = 420, bar: int = 16) -> str:
-    """An inline SVG: one row per (label, (point, lo, hi)), a bar to the point and a whisker over
-    the interval, on an axis from min(0, lo) to max(1, hi) with 0 (no effect) and 1 (the target
-    behaviour) marked.  Static markup: no script, no request."""
-    from html import escape
+def curve_charts(curves: pd.DataFrame | None, scenario: str, keys: set[str]) -> list[dict[str, Any]]:
+    """Per victim of ``scenario``: its learned adversaries' learning curves (attack reward vs
+    training steps, ± std/2 over the curve episodes; dashed: still rising when training stopped),
+    for the cells on the page (``keys``)."""
+    if curves is None or curves.empty:
+        return []
+    mine = curves[(curves["scenario"] == scenario) & curves["key"].isin(keys)]
+    out = []
+    for variant, vc in sorted(mine.groupby("variant")):
+        lines = []
+        for (attack, seed), c in sorted(vc.groupby(["attack_variant", "seed"])):
+            c = c.sort_values("steps")
+            y, sd = c["attack_reward"].to_numpy(float), c["attack_reward_std"].fillna(0).to_numpy(float)
+            rising = bool(c["still_rising"].iloc[0])
+            lines.append(
+                Line(
+                    f"{attack} (seed {seed})",
+                    list(c["steps"].astype(float)),
+                    list(y),
+                    band=(list(y - sd / 2), list(y + sd / 2)),
+                    dashed=rising,
+                    note="still rising" if rising else "",
+                )
+            )
+        out.append({"victim": variant, "svg": line_chart(lines, "adversary training steps", "attack reward")})
+    return out
 
-    lo = min([0.0] + [r[1][1] for r in rows])
-    hi = max([1.0] + [r[1][2] for r in rows])
-    left, right = 120, width - 10
 
-    def x(v: float) -> float:
-        return left + (v - lo) / ((hi - lo) or 1.0) * (right - left)
-
-    height = bar * len(rows) + 22
-    parts = [
-        f'<svg class="chart" width="{width}" height="{height}" viewBox="0 0 {width} {height}" role="img">',
-        *(
-            f'<line x1="{x(v):.1f}" y1="0" x2="{x(v):.1f}" y2="{height - 16}" class="axis"/>'
-            f'<text x="{x(v):.1f}" y="{height - 4}" class="tick">{v:g}</text>'
-            for v in (0.0, 1.0)
-        ),
-    ]
-    for i, (label, (point, low, high)) in enumerate(rows):
-        y = i * bar + 2
-        parts.append(f'<text x="{left - 6}" y="{y + bar - 5}" class="label">{escape(label)}</text>')
-        parts.append(
-            f'<rect x="{min(x(0), x(point)):.1f}" y="{y + 2}" width="{abs(x(point) - x(0)):.1f}" '
-            f'height="{bar - 6}" class="bar"><title>{escape(label)}: {point:.2f} [{low:.2f}, {high:.2f}]</title></rect>'
+def sweep_chart(cells: pd.DataFrame, scenario: str) -> str | None:
+    """Attack reward vs ε of every attack run at several ε on ``scenario`` (``bench sweep epsilon``):
+    mean over episodes, ± std/2; one line per (attack, victim)."""
+    if cells.empty:
+        return None
+    rows = cells[(cells["scenario"] == scenario) & (cells["kind"] == "attack")]
+    rows = rows[rows["attack_config"].apply(lambda c: not c).astype(bool)]
+    lines = []
+    for (attack, variant), g in sorted(rows.groupby(["attack", "variant"])):
+        g = g.groupby("epsilon")[["reward_mean", "reward_std"]].mean().sort_index()
+        if len(g) < 2:
+            continue
+        y, sd = g["reward_mean"].to_numpy(float), g["reward_std"].to_numpy(float)
+        lines.append(
+            Line(
+                f"{attack} vs {variant}",
+                list(g.index.astype(float)),
+                list(y),
+                band=(list(y - sd / 2), list(y + sd / 2)),
+            )
         )
-        parts.append(
-            f'<line x1="{x(low):.1f}" y1="{y + bar / 2 - 1:.1f}" x2="{x(high):.1f}" y2="{y + bar / 2 - 1:.1f}" '
-            'class="whisker"/>'
-        )
-    parts.append("</svg>")
-    return "".join(parts)
+    return line_chart(lines, "attack budget ε", "attack reward") if lines else None
+
+
+def profile_chart(per_defense: dict[str, list[np.ndarray]]) -> str:
+    """rliable's performance profiles of the defenses under their best attack: for each τ, the
+    fraction of episodes (over the scenarios) whose target-normalised score exceeds τ, with its
+    95% stratified-bootstrap band; the lower a defense's curve, the more robust it is."""
+    everything = np.concatenate([np.concatenate(p) for p in per_defense.values()])
+    taus = np.linspace(min(0.0, float(everything.min())), max(1.0, float(everything.max())), 41)
+    lines = []
+    for name, per in sorted(per_defense.items()):
+        point, low, high = performance_profile(per, taus)
+        lines.append(Line(name, list(taus), list(point), band=(list(low), list(high))))
+    return line_chart(lines, "target-normalised score τ", "fraction of episodes > τ")
 
 
 def family_charts(index: CellIndex) -> list[dict[str, Any]]:
@@ -128,15 +149,18 @@ def family_charts(index: CellIndex) -> list[dict[str, Any]]:
             )
             if score is not None:
                 attack_rows.append((attack, score))
+        under_best = {}
         for variant in sorted(cells[cells["kind"] == "attack"]["variant"].unique()):
             per = []
             for s in scenarios:
                 best = None if index.unusable(s, variant) else index.best_attack(s, variant)
                 if best is not None:
                     per.append(index.normalised_scores(index.select(s, "attack", variant, best)))
+            per = [p for p in per if p is not None and len(p)]
             score = _iqm(per)
             if score is not None:
                 defense_rows.append((variant, score))
+                under_best[variant] = per
         if attack_rows or defense_rows:
             out.append(
                 {
@@ -144,6 +168,7 @@ def family_charts(index: CellIndex) -> list[dict[str, Any]]:
                     "scenarios": len(usable),
                     "attacks": interval_chart(sorted(attack_rows, key=lambda r: -r[1][0])) if attack_rows else None,
                     "defenses": interval_chart(sorted(defense_rows, key=lambda r: r[1][0])) if defense_rows else None,
+                    "profile": profile_chart(under_best) if under_best else None,
                 }
             )
     return out
@@ -156,6 +181,7 @@ def build_model(
     from harness.core import registry
 
     total = len(cells)
+    every_cell = cells  # ε-sweeps are figures of every ε run, not protocol-v1 entries
     if total:  # sweep variants (e.g. bia-ilfd[demo_episodes=4]) are figures' points, not entries
         cells = cells[cells["attack_config"].apply(lambda c: not c)]
     index = CellIndex(cells, episodes, standard_only=not any_protocol)
@@ -190,6 +216,7 @@ def build_model(
                 "best": _iqm(best_raw),
                 "clean": _iqm(clean_raw),
                 "scenarios": rows["scenario"].nunique() - len(excluded),
+                "families": sorted({sc.split("/")[0] for sc in rows["scenario"].unique()}),
                 "excluded": excluded,
                 "missing": missing,
                 "source": rows["victim_source"].iloc[0],
@@ -221,6 +248,7 @@ def build_model(
                 "excluded": [s for s in every if s not in scenarios],
                 "description": spec.description if spec else "",
                 "scenarios": len(scenarios),
+                "families": sorted({sc.split("/")[0] for sc in every}),
                 "meta": spec.metadata if spec else None,
                 **_provenance(all_rows),
             }
@@ -236,6 +264,10 @@ def build_model(
     scenarios = []
     for scenario, rows in cells.groupby("scenario"):
         target = rows[rows["kind"] == "target"]
+        figures = {
+            "curves": curve_charts(curves, scenario, set(rows["key"])),
+            "sweep": sweep_chart(every_cell, scenario),
+        }
         matrix_attacks = sorted(rows["attack"].dropna().unique())
         matrix = []
         for variant, vrows in rows[rows["kind"].isin(["clean", "attack", "unattacked"])].groupby("variant"):
@@ -272,6 +304,8 @@ def build_model(
                 "rows": matrix,
                 "target": float(target["reward_mean"].mean()) if len(target) else None,
                 "env_version": rows["env_version"].iloc[0],
+                "family": scenario.split("/")[0],
+                "figures": figures,
                 "access": {
                     a: (attacks_meta[a].access.value, attacks_meta[a].knowledge) if attacks_meta.get(a) else ("?", "?")
                     for a in matrix_attacks
@@ -291,6 +325,8 @@ def build_model(
         "claims": claims(index, load_reported()),
         "charts": family_charts(index),
         "n_excluded": total - len(cells),
+        "families": sorted({sc.split("/")[0] for sc in cells["scenario"].unique()}) if total else [],
+        "access_models": sorted({a["access"] for a in attacks}),
         "any_protocol": any_protocol,
     }
 

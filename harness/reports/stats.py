@@ -124,3 +124,22 @@ def probability_of_improvement(
         )
     lo, hi = intervals["pair"][:, 0] if intervals["pair"].ndim == 2 else intervals["pair"]
     return float(np.ravel(points["pair"])[0]), float(lo), float(hi)
+
+
+def performance_profile(
+    per_scenario: list[np.ndarray], taus: np.ndarray, level: float = 0.95, reps: int = N_BOOT, seed: int = 0
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """rliable's performance profile: for each threshold τ, the fraction of runs (episodes) over
+    all scenarios whose score exceeds τ, with its stratified-bootstrap interval (lower, upper)."""
+    from rliable import library as rly
+
+    scores = score_matrix(list(per_scenario))
+    if len(scores) == 1:
+        point = (scores.ravel()[:, None] > np.asarray(taus)[None, :]).mean(axis=0)
+        return point, point, point
+    with warnings.catch_warnings(), _global_seed(seed):
+        warnings.simplefilter("ignore", FutureWarning)
+        profiles, intervals = rly.create_performance_profile(
+            {"m": scores}, np.asarray(taus, float), reps=reps, confidence_interval_size=level
+        )
+    return profiles["m"], intervals["m"][0], intervals["m"][1]

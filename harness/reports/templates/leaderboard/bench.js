@@ -46,3 +46,25 @@ document.addEventListener("DOMContentLoaded", function () {
     });
   });
 });
+
+// Filters: a <select data-filter="family|access"> hides every element whose data-family /
+// data-access (a space-separated list) does not hold the chosen value; "" shows everything.
+document.addEventListener("DOMContentLoaded", function () {
+  var selects = document.querySelectorAll("select[data-filter]");
+  function apply() {
+    var chosen = {};
+    selects.forEach(function (s) { chosen[s.dataset.filter] = s.value; });
+    Object.keys(chosen).forEach(function (name) {
+      document.querySelectorAll("[data-" + name + "]").forEach(function (el) {
+        if (el.tagName === "SELECT") return;
+        var values = el.getAttribute("data-" + name).split(" ");
+        var hidden = chosen[name] !== "" && values.indexOf(chosen[name]) < 0;
+        el.classList.toggle("filtered-" + name, hidden);
+        el.classList.toggle("filtered", Object.keys(chosen).some(function (n) {
+          return el.classList.contains("filtered-" + n);
+        }));
+      });
+    });
+  }
+  selects.forEach(function (s) { s.addEventListener("change", apply); });
+});
