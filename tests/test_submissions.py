@@ -1,11 +1,13 @@
 """`bench submission validate|evaluate`: what a careless or hostile submission cannot get past."""
 
+import json
 import shutil
 import textwrap
 from pathlib import Path
 
 import pytest
 
+from harness.pipeline import jail
 from harness.pipeline.submissions import validate
 from harness.results import iter_records
 
@@ -394,3 +396,71 @@ def test_bench_compare_judges_a_rerun_cell_by_cell(v1_record, tmp_path, bench):
     shift(REPRODUCTION_RTOL * 3)
     rc, out, err = bench("compare", str(v1_record), str(rerun))
     assert rc == 1 and any(line.startswith("differs ") for line in out.splitlines())
+
+
+EDGE_ATTACK = """
+import numpy as np
+
+from harness.attacks.base import Attack
+from harness.core.registry import attack
+
+
+@attack("edge", access="no-box", knowledge="none", version="1", description="each coordinate to an edge of the ball")
+class EdgeAttack(Attack):
+    def perturb(self, s, victim, raw):
+        signs = np.stack([np.where(rng.random(s.shape[1:]) < 0.5, -1.0, 1.0) for rng in self.episode_rngs])
+        return s + (self.epsilon * signs).astype(np.float32)
+"""
+
+EDGE_METADATA = """
+id = "edge"
+kind = "attack"
+name = "Edge noise"
+authors = ["A. Submitter"]
+paper_url = "https://example.org/edge"
+title = "Noise on the edge of the ball"
+venue = "a workshop"
+year = 2026
+license = "MIT"
+access = "no-box"
+knowledge = "none"
+entry_point = "plugin.py"
+version = "1"
+"""
+
+
+@pytest.mark.skipif(jail.unavailable() is not None, reason="the published grid holds only jailed third-party records")
+def test_a_submission_by_pull_request_end_to_end(tmp_path, bench, monkeypatch, isolated_registries):
+    """The path CONTRIBUTING.md describes, in a checkout with an empty published grid: add
+    submissions/<id>/, validate it, evaluate it with --publish (records into published/, pages
+    regenerated), and CI's check passes — and fails, naming the file, on an edited record."""
+    checkout = tmp_path / "checkout"
+    folder = checkout / "submissions" / "edge"
+    folder.mkdir(parents=True)
+    (folder / "plugin.py").write_text(EDGE_ATTACK)
+    (folder / "submission.toml").write_text(EDGE_METADATA)
+    (checkout / "published" / "records").mkdir(parents=True)
+    monkeypatch.chdir(checkout)
+
+    assert bench("submission", "validate", "submissions/edge")[0] == 0
+    rc, _, err = bench(
+        "submission", "evaluate", "submissions/edge", "--suite", "smoke", "--budget", "smoke", "--publish",
+        "--cache", str(tmp_path / "cache"), "--no-progress",
+    )  # fmt: skip
+    assert rc == 0, err
+    mine = [r for r in iter_records(checkout / "published") if r["attack"] == "edge"]
+    assert {r["defense"] for r in mine} >= {"ppo", "tdrt", "sa-ppo"}
+    assert all(r["is_standard_protocol"] and r["attack_plugin"]["sandboxed"]["jail"] for r in mine)
+    assert all(r["attack_plugin"]["source"] == "submissions/edge" for r in mine)
+    page = (checkout / "leaderboard" / "index.html").read_text()
+    assert ">edge<" in page and "Noise on the edge of the ball" in page
+    assert (checkout / "tables" / "generated" / "REPRODUCTION.md").is_file()
+    rc, _, err = bench("publish", "--check")
+    assert rc == 0, err
+
+    path = next((checkout / "published" / "records").glob("*edge*.json"))
+    record = json.loads(path.read_text())
+    record["metrics"]["reward_mean"] += 1.0
+    path.write_text(json.dumps(record))
+    rc, _, err = bench("publish", "--check")
+    assert rc != 0 and path.name in err
