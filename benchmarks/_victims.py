@@ -33,7 +33,7 @@ def zoo_victim(scenario_id: str, prefix: str = "bench-") -> Victim:
 
     from harness.core import registry
     from harness.core.protocol import Protocol
-    from harness.pipeline.specs import victim_job
+    from harness.pipeline.jobs import victim_job
     from harness.pipeline.store import ArtifactStore
     from harness.pipeline.zoo import Zoo
 

@@ -53,7 +53,7 @@ class SteeredVictim:
 def swap_demos(jobs, attack: str, defense: str, demos_key: str, note: str):
     """The planned fit and evaluate jobs of ``attack`` against ``defense`` with their
     demonstrations replaced by the artifact ``demos_key`` (so with keys of their own)."""
-    from harness.pipeline.specs import Job
+    from harness.pipeline.jobs import Job
 
     fit = next(j for j in jobs if j.kind == "fit_adversary" and j.spec["attack"] == attack)
     cell = next(
@@ -82,7 +82,7 @@ def main() -> None:
     from harness.core.io import content_key
     from harness.core.protocol import Protocol
     from harness.engine.demos import collect_demos
-    from harness.pipeline.executor import run_jobs
+    from harness.pipeline.run import run_jobs
     from harness.pipeline.plan import RunRequest, plan
     from harness.pipeline.runners import JobContext
     from harness.pipeline.store import ArtifactStore

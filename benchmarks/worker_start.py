@@ -44,7 +44,7 @@ def vec_env_start(scenario, start_method: str | None) -> float:
 def pool_start(context) -> float:
     """Seconds until the local executor's pool of two workers has each imported the job runner
     and answered."""
-    from harness.pipeline.pool import WorkerPool
+    from harness.pipeline.backends.pool import WorkerPool
 
     start = time.perf_counter()
     pool = WorkerPool(2, context)
@@ -58,7 +58,7 @@ def _job(_: int) -> int:
     """Import what a job imports first (torch, SB3, gymnasium, the job runner)."""
     import importlib
 
-    from harness.pipeline.executors import POOL_PRELOAD
+    from harness.pipeline.backends.local import POOL_PRELOAD
 
     for module in POOL_PRELOAD:
         importlib.import_module(module)
@@ -69,7 +69,7 @@ def main() -> None:
     import harness  # noqa: F401
     from harness.core import workers
     from harness.core.registry import scenario_spec
-    from harness.pipeline.executors import POOL_PRELOAD
+    from harness.pipeline.backends.local import POOL_PRELOAD
 
     p = argparse.ArgumentParser()
     p.add_argument("--scenario", default="metaworld/window-open")

@@ -28,9 +28,9 @@ from harness.core import registry
 from harness.core.errors import ConfigError, MissingInputError
 from harness.core.io import file_sha256
 from harness.core.protocol import Protocol
-from harness.pipeline.executor import run_jobs, save_run
+from harness.pipeline.run import run_jobs, save_run
 from harness.pipeline.runners import JobContext
-from harness.pipeline.specs import VictimRef, unique_jobs, upstream_jobs, victim_cells
+from harness.pipeline.jobs import VictimRef, unique_jobs, upstream_jobs, victim_cells
 from harness.sb3.victim import Victim, detect_algorithm, load_normalizer, parameter_digest, sb3_algorithm
 
 

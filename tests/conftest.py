@@ -53,7 +53,7 @@ def smoke_victim(tmp_path_factory):
     """A PPO victim trained on the smoke scenario at the smoke budget (shared by tests)."""
     from harness.core.protocol import Protocol
     from harness.pipeline.runners import JobContext, run_train_victim
-    from harness.pipeline.specs import victim_job
+    from harness.pipeline.jobs import victim_job
 
     root = tmp_path_factory.mktemp("victim")
     ctx = JobContext(store_root=str(root / "cache"), results_dir=str(root / "results"), show_progress=False)

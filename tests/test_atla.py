@@ -10,7 +10,7 @@ import pytest
 from harness.core import registry
 from harness.core.protocol import Protocol
 from harness.pipeline.runners import JobContext, run_train_victim
-from harness.pipeline.specs import victim_job
+from harness.pipeline.jobs import victim_job
 
 
 def _train(tmp_path, defense="atla-ppo", **config):

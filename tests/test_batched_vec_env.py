@@ -160,7 +160,7 @@ def test_a_process_pinned_to_one_core_steps_its_envs_itself():
     code = (
         "import os; os.sched_setaffinity(0, {min(os.sched_getaffinity(0))});"
         "from harness.core.cores import default_workers, machine_cores;"
-        "from harness.pipeline.executors import default_workers as pool_workers;"
+        "from harness.pipeline.backends import default_workers as pool_workers;"
         "print(machine_cores(), default_workers(8), pool_workers())"
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout

@@ -154,7 +154,7 @@ def test_three_processes_executing_one_job_leave_one_intact_entry(tmp_path):
         import harness
         from harness.core.protocol import Protocol
         from harness.pipeline.runners import JobContext, execute
-        from harness.pipeline.specs import victim_job
+        from harness.pipeline.jobs import victim_job
         job = victim_job("ppo", {{}}, "smoke/point-reach", "smoke", 0, Protocol())
         ctx = JobContext(store_root={str(tmp_path / "cache")!r}, results_dir={str(tmp_path / "r")!r},
                          show_progress=False, zoo=None)
@@ -354,7 +354,7 @@ def test_a_full_disk_ends_a_run_at_once_stopping_the_jobs_still_running(tmp_path
 
 def test_a_pool_worker_that_dies_fails_its_own_call_and_is_replaced():
     from harness.core import workers
-    from harness.pipeline.pool import WorkerPool
+    from harness.pipeline.backends.pool import WorkerPool
 
     pool = WorkerPool(2, workers.child_context())
     try:
@@ -374,7 +374,7 @@ def test_a_pool_worker_that_dies_fails_its_own_call_and_is_replaced():
 
 
 def test_the_progress_line_counts_jobs_and_estimates_what_is_left():
-    from harness.pipeline.executors import progress_line
+    from harness.pipeline.backends.base import progress_line
 
     status = {"a": "done", "b": "cached", "c": "failed", "d": "skipped"}
     line = progress_line(status, total=10, running=2, elapsed=75, ran=[30.0, 90.0], slots=2)
@@ -387,7 +387,7 @@ def test_the_progress_line_counts_jobs_and_estimates_what_is_left():
 def test_auto_runs_side_by_side_only_what_a_worker_can_make_and_is_worth_a_pool(tmp_path, monkeypatch):
     from harness.core import registry
     from harness.core.protocol import Protocol
-    from harness.pipeline.executor import resolve_auto
+    from harness.pipeline.run import resolve_auto
     from harness.pipeline.plan import RunRequest, plan
     from harness.pipeline.runners import JobContext
 
@@ -440,7 +440,7 @@ def test_long_steps_write_progress_lines_to_a_log_file(monkeypatch, capsys):
 def test_a_run_likely_on_the_local_pool_says_so_before_it_is_planned(monkeypatch):
     """``bench run`` starts the local pool's server before it loads plugins and plans when the run
     will likely use the pool: explicit ``local``, or ``auto`` on several cores unless smoke."""
-    from harness.pipeline.executor import likely_local
+    from harness.pipeline.run import likely_local
 
     monkeypatch.setattr("os.cpu_count", lambda: 2)
     assert likely_local("local", None, "smoke") and likely_local("auto", None, "quick")
@@ -458,8 +458,8 @@ def test_the_local_pool_server_started_early_serves_the_pool_with_its_imports_do
         import sys
         from multiprocessing import forkserver
         from harness.core import workers
-        from harness.pipeline.executors import POOL_PRELOAD, start_local_pool_server
-        from harness.pipeline.pool import WorkerPool
+        from harness.pipeline.backends.local import POOL_PRELOAD, start_local_pool_server
+        from harness.pipeline.backends.pool import WorkerPool
 
         def loaded():
             return "torch" in sys.modules

@@ -113,7 +113,7 @@ def test_failed_build_leaves_no_artifact(tmp_path):
 def test_cache_keys_depend_only_on_the_budget_that_matters(monkeypatch):
     import dataclasses
 
-    import harness.pipeline.specs as specs
+    import harness.pipeline.jobs as specs
     from harness.configs import load_budget
     from harness.pipeline.plan import RunRequest, plan
 

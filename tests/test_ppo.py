@@ -8,7 +8,7 @@ from harness.core.protocol import Protocol
 from harness.core.registry import make_defense, scenario_spec
 from harness.engine.evaluate import evaluate
 from harness.pipeline.runners import JobContext, run_train_victim
-from harness.pipeline.specs import victim_job
+from harness.pipeline.jobs import victim_job
 
 
 def _train(tmp_path, scenario: str, budget: str):

@@ -1,6 +1,6 @@
 """Cache keys are the contract between the code and every trained artifact (cache, zoo).
 
-These keys were computed before the refactor that introduced :mod:`harness.pipeline.specs`;
+These keys were computed before the refactor that introduced :mod:`harness.pipeline.jobs`;
 a change that moves them orphans every cached victim and adversary, so it must be deliberate
 (and then these pins change in the same commit, with a note saying why).
 """
@@ -136,7 +136,7 @@ def test_a_changed_victim_definition_gets_new_victim_keys_and_nothing_else_moves
     import dataclasses
 
     from harness.core import registry
-    from harness.pipeline.specs import victim_job
+    from harness.pipeline.jobs import victim_job
 
     rgb = registry.scenario_spec("minigrid/empty-8x8-rgb")
     assert rgb.victim_version == 2 and rgb.victim_steps_fraction < 0.1
@@ -288,7 +288,7 @@ def test_a_task_recipe_moves_only_the_keys_of_what_trains_on_that_task(monkeypat
 
     import harness.configs as configs
     from harness.core.protocol import Protocol
-    from harness.pipeline.specs import target_job, victim_job
+    from harness.pipeline.jobs import target_job, victim_job
 
     def keys():
         return {

@@ -21,7 +21,7 @@ from harness.defenses.worst_case import (
     worst_case_value,
 )
 from harness.pipeline.runners import JobContext, run_train_victim
-from harness.pipeline.specs import victim_job
+from harness.pipeline.jobs import victim_job
 from harness.scenarios.minigrid import make_minigrid
 from harness.scenarios.smoke import make_point_reach
 from harness.sb3.victim import action_params

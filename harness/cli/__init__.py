@@ -75,8 +75,8 @@ def main(argv: list[str] | None = None) -> int:
 
         with plugin_limits(args):
             if args.handler in (run.main, sweep.main) and not args.dry_run:
-                from harness.pipeline.executor import likely_local
-                from harness.pipeline.executors import start_local_pool_server
+                from harness.pipeline.run import likely_local
+                from harness.pipeline.backends.local import start_local_pool_server
 
                 if likely_local(args.executor, args.workers, args.budget):
                     start_local_pool_server()  # its imports overlap the plugins' below

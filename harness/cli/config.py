@@ -2,7 +2,7 @@
 
 lm-evaluation-harness's ``EvaluatorConfig.from_cli`` pattern: argparse only collects strings;
 :meth:`RunConfig.from_cli` turns them into a validated config, and the subcommand forwards
-it to the library (:func:`harness.pipeline.executor.run`).
+it to the library (:func:`harness.pipeline.run.run`).
 """
 
 from __future__ import annotations
@@ -354,7 +354,7 @@ class RunConfig:
             scored=bool(getattr(args, "scored", False)),
         )
         zoo = None if args.zoo == "none" else args.zoo
-        from harness.pipeline.executor import check_executor
+        from harness.pipeline.run import check_executor
 
         check_executor(args.executor)
         if args.executor == "serial" and args.workers not in (None, 1):

@@ -56,7 +56,7 @@ def add_selection_flags(p, reference: str = "ppo") -> None:
 
 def execute(config: RunConfig) -> int:
     """Run one validated config (also each point of ``bench sweep``)."""
-    from harness.pipeline.executor import describe, run
+    from harness.pipeline.run import describe, run
     from harness.pipeline.plan import plan
     from harness.reports.summary import summary_table
     from harness.results import load_records

@@ -40,7 +40,7 @@ EVAL_WIDTH = 8
 """Episodes run side by side in one evaluation (fewer when the cell has fewer episodes)."""
 
 EVALUATOR = {"width": EVAL_WIDTH, "attack_rng": "per-episode"}
-"""What of the evaluator enters an evaluation cell's key (:mod:`harness.pipeline.specs`)."""
+"""What of the evaluator enters an evaluation cell's key (:mod:`harness.pipeline.jobs`)."""
 
 
 def episode_rng(attack_seed: int, episode: int) -> np.random.Generator:

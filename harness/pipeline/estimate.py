@@ -24,7 +24,7 @@ import statistics
 from pathlib import Path
 from typing import Any, Iterable
 
-from harness.pipeline.specs import Job
+from harness.pipeline.jobs import Job
 
 _ON = re.compile(r" on (\S+)")
 

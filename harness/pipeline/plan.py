@@ -7,7 +7,7 @@ from typing import Any
 
 from harness.core import registry
 from harness.core.protocol import Protocol
-from harness.pipeline.specs import Job, VictimRef, unique_jobs, upstream_jobs, victim_cells, victim_job
+from harness.pipeline.jobs import Job, VictimRef, unique_jobs, upstream_jobs, victim_cells, victim_job
 
 
 @dataclasses.dataclass(frozen=True)

@@ -12,7 +12,7 @@ from typing import Any
 from harness.core.protocol import Protocol, attack_success_rate, summarize
 from harness.core.provenance import provenance
 from harness.core.specs import AttackSpec, ScenarioSpec
-from harness.pipeline.specs import Job, variant_name
+from harness.pipeline.jobs import Job, variant_name
 from harness.results import SCHEMA_VERSION
 
 

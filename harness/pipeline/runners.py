@@ -1,7 +1,7 @@
 """Job runners: one pure function per job kind, ``run_<kind>(job, ctx)``.
 
 A runner's output lands in the content-addressed store (artifacts) or the results folder
-(records) under the job's key (:mod:`harness.pipeline.specs`).  Jobs are plain data and the
+(records) under the job's key (:mod:`harness.pipeline.jobs`).  Jobs are plain data and the
 runners importable, so any executor can run them.  Kinds: ``train_victim`` →
 ``fit_adversary`` → ``evaluate``; attacks that know the target policy or its demonstrations
 add ``train_target`` and ``collect_demos``.
@@ -23,7 +23,7 @@ from harness.core.protocol import Protocol
 from harness.core.seeding import derive_seed, seed_everything
 from harness.core.specs import AccessModel
 from harness.pipeline.records import build_record
-from harness.pipeline.specs import Job, protocol_from_spec
+from harness.pipeline.jobs import Job, protocol_from_spec
 from harness.pipeline.store import ArtifactStore
 
 log = logging.getLogger("harness")

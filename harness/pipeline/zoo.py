@@ -1,6 +1,6 @@
 """The zoo: trained artifacts committed with the project, so a run need not retrain them.
 
-``zoo/manifest.json`` lists each artifact by its cache key (:mod:`harness.pipeline.specs`)
+``zoo/manifest.json`` lists each artifact by its cache key (:mod:`harness.pipeline.jobs`)
 with the sha256 of every file, the store metadata it was built with, the harness commit that
 built it and the exact ``bench`` command that rebuilds it.  Files live in ``zoo/<key>/``.
 SB3 models are stored without their optimiser state (a fresh optimiser's replaces it): the

@@ -1,5 +1,5 @@
 """Running a job graph: :func:`run` plans and executes on ``serial``, ``local`` or ``ray``
-(:mod:`harness.pipeline.executors`), writing one line per job and a summary.
+(:mod:`harness.pipeline.backends`), writing one line per job and a summary.
 
 :func:`run` plans a request once, saves the run's config beside its results and hands the
 jobs to an executor; :func:`run_jobs` runs an already built job list (the Python API).
@@ -18,10 +18,11 @@ from typing import Callable
 from harness.core.cores import machine_cores
 from harness.core.errors import StorageError, UnknownPluginError, UnsupportedError, storage_error
 from harness.core.io import atomic_write_json, atomic_write_text, content_key
-from harness.pipeline.executors import Backend, make_backend, run_one, schedule
+from harness.pipeline.backends import EXECUTORS, make_backend
+from harness.pipeline.backends.base import schedule
 from harness.pipeline.plan import RunRequest, plan
 from harness.pipeline.runners import JobContext, is_done
-from harness.pipeline.specs import Job
+from harness.pipeline.jobs import Job
 
 Echo = Callable[[str], None]
 
@@ -95,27 +96,6 @@ def _resumed(job: Job, ctx: JobContext) -> str:
     return f", resumed from a snapshot at step {steps[-1]:,}" if steps else ""
 
 
-class SerialBackend(Backend):
-    """This process, one job at a time, in the plan's order."""
-
-    slots = 1
-
-    def __init__(self, ctx: JobContext):
-        self.ctx = ctx
-        self.outcomes: dict[int, object] = {}
-
-    def submit(self, job: Job):
-        handle = len(self.outcomes)
-        self.outcomes[handle] = run_one(job, self.ctx)
-        return handle
-
-    def wait(self, handles):
-        return [(h, self.outcomes.pop(h)) for h in handles]
-
-
-EXECUTORS = ("auto", "serial", "local", "ray")
-
-
 def resolve_auto(jobs: list[Job], ctx: JobContext) -> str:
     """What ``--executor auto`` (the default) runs on: ``local`` — one job per core, side by side —
     when this machine has several cores and at least two jobs are left to compute; ``serial`` for
@@ -159,7 +139,7 @@ def likely_local(executor: str, workers: int | None, budget: str) -> bool:
     """Whether a run will likely run on the local pool, before it is planned: ``local``, or
     ``auto`` with several workers, or on several cores at a budget other than smoke (what
     :func:`resolve_auto` then picks unless everything is cached).  ``bench run`` then starts the
-    pool's server at once (:func:`harness.pipeline.executors.start_local_pool_server`), so that
+    pool's server at once (:func:`harness.pipeline.backends.local.start_local_pool_server`), so that
     its imports overlap the caller's start-up; a run that goes serial leaves it idle."""
     return executor == "local" or (
         executor == "auto" and machine_cores() >= 2 and (workers not in (None, 1) or budget != "smoke")
@@ -182,7 +162,7 @@ def run_graph(
 ) -> dict[str, str]:
     """Run the job graph on one executor; returns each job's status.  ``started`` is called once
     the executor is up (a refused address or pool writes nothing before that)."""
-    backend = SerialBackend(ctx) if executor == "serial" else make_backend(executor, ctx, workers, address)
+    backend = make_backend(executor, ctx, workers, address)
     if started is not None:
         started()
     parallel = executor != "serial"
