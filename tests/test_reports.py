@@ -656,7 +656,8 @@ def test_a_defense_not_yet_run_against_every_attack_is_marked_at_least():
     assert by_name["tdrt"]["missing"] == {"metaworld/window-close": ["sa-rl"]} and not by_name["ppo"]["missing"]
 
 
-def test_attacks_missing_plans_what_a_defense_has_not_met(bench, tmp_path):
+def test_attacks_missing_plans_what_a_defense_has_not_met(bench, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)  # the board is this run's records only: no published/ grid here
     smoke = (
         "--suite",
         "smoke",
