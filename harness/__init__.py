@@ -13,11 +13,14 @@ __version__ = "0.1.0"
 compat.install()  # the module paths that moved stay importable, with a DeprecationWarning
 
 
-def benchmark(*args, **kwargs):
-    """Evaluate your own victim under the protocol (see :func:`harness.api.benchmark`)."""
-    from harness.api import benchmark as _benchmark
+def __getattr__(name: str):
+    """``harness.benchmark`` is :func:`harness.api.benchmark` itself (its signature and
+    documentation), imported on first use so that ``import harness`` stays light."""
+    if name == "benchmark":
+        from harness.api import benchmark
 
-    return _benchmark(*args, **kwargs)
+        return benchmark
+    raise AttributeError(f"module 'harness' has no attribute {name!r}")
 
 
 __all__ = ["Protocol", "PROTOCOL_VERSION", "benchmark", "__version__"]

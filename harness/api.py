@@ -140,11 +140,30 @@ def benchmark(
     executor: str = "serial",
     echo: Callable[[str], None] = print,
 ) -> pd.DataFrame:
-    """Evaluate ``policy`` (an SB3 model or policy, a :class:`Victim`, or a path to an SB3
-    ``.zip``) on ``scenario``: a clean cell plus one cell per attack, under ``protocol``
-    (default: protocol v1).  Target policies, demonstrations and adversaries the attacks
-    need are trained at ``budget`` and cached in ``cache``.  Returns the records as a
-    DataFrame, one row per cell.
+    """Evaluate your own victim under the protocol: a clean cell plus one cell per attack.
+
+    Args:
+        policy: an SB3 model or policy, a :class:`Victim`, or the path of an SB3 ``.zip``.
+        scenario: a scenario id (``bench list scenarios``), e.g. ``"metaworld/window-close"``.
+        attacks: attack ids, comma-separated or a list, or ``"all"``.
+        normalizer: the path of the SB3 ``VecNormalize`` statistics the policy was trained with
+            (``.pkl``), if it was; observations are normalised with them before the policy acts.
+        results: the folder the records are written to.
+        protocol: the evaluation protocol (default: protocol v1: 50 episodes, ε = 0.3); records
+            under another are marked not protocol v1.
+        seed: the training seed of the target policies, demonstrations and adversaries.
+        name: how the victim is named in the records (``victim.source = "external"``).
+        algo: the SB3 algorithm class of a ``.zip`` (``"auto"``: read from the file).
+        budget: the budget profile (``smoke``, ``quick``, ``paper``) of what the attacks train.
+        cache: the artifact cache (default: ``$BENCH_CACHE`` or ``./.bench-cache``).
+        show_progress: progress bars on long jobs.
+        force: recompute what is cached.
+        executor: where the jobs run; the default ``"serial"`` is the one that shares this
+            process, where the victim lives, with its jobs.
+        echo: where the per-job lines go.
+
+    Returns:
+        The records as a DataFrame, one row per cell (:func:`harness.results.load_records`).
     """
     from harness.results import load_records
 
@@ -159,7 +178,7 @@ def benchmark(
     check_victim_spaces(victim, spec_scenario)
     from harness.pipeline import sandbox
 
-    attacks_made = [sandbox.make_attack(a) for a in attack_ids]
+    attacks_made = [sandbox.runnable_attack(a) for a in attack_ids]
     for attack in attacks_made:  # a sandboxed attack checks its view of the victim in its own process
         attack.check_victim(victim)
     store = cache or os.environ.get("BENCH_CACHE", ".bench-cache")

@@ -28,9 +28,9 @@ def test_unknown_id_lists_valid_ids_and_closest_match():
 
 
 def test_resolve_all_and_lists():
-    assert registry.resolve_ids("attack", "all", registry.attack_registry) == list(registry.attack_registry)
+    assert registry.attack_registry.resolve("all") == list(registry.attack_registry)
     with pytest.raises(UnknownPluginError):
-        registry.resolve_ids("defense", "ppo,nope", registry.defense_registry)
+        registry.defense_registry.resolve("ppo,nope")
 
 
 def test_import_is_lazy_and_loads_no_third_party_plugins():
@@ -267,3 +267,16 @@ def test_a_copy_of_random_py_registers_itself(tmp_path, monkeypatch):
     s = np.zeros((2, 3), np.float32)
     out = attack.perturb(s, None, s)
     assert out.shape == (2, 3) and np.abs(out).max() <= 0.3 and np.abs(out).max() > 0
+
+
+def test_harness_benchmark_is_the_api_function_with_its_signature():
+    import inspect
+
+    import harness
+    from harness import api
+
+    assert harness.benchmark is api.benchmark
+    params = inspect.signature(harness.benchmark).parameters
+    assert list(params)[:3] == ["policy", "scenario", "attacks"]
+    documented = inspect.getdoc(harness.benchmark)
+    assert all(f"    {name}:" in documented for name in params), "every parameter is documented"

@@ -280,21 +280,6 @@ def make_defense(id: str, **config: Any):
     return _construct(defense_registry, id, config)
 
 
-def check_attack(attack: Any) -> None:
-    """Reject an attack that does not implement the contract of :class:`harness.attacks.base.Attack`."""
-    attack_registry.check(type(attack), getattr(getattr(attack, "spec", None), "id", type(attack).__name__))
-
-
-def check_defense(defense: Any) -> None:
-    """Reject a defense that does not implement the contract of :class:`harness.defenses.base.Defense`."""
-    defense_registry.check(type(defense), getattr(getattr(defense, "spec", None), "id", type(defense).__name__))
-
-
-def resolve_ids(kind: str, value: str | list[str], registry: Registry) -> list[str]:
-    """Turn ``"all"`` or a comma-separated list into validated ids (in the given order)."""
-    return registry.resolve(value)
-
-
 # --- third-party plugins ---------------------------------------------------------------
 
 

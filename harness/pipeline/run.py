@@ -19,12 +19,10 @@ from harness.core.cores import machine_cores
 from harness.core.errors import StorageError, UnknownPluginError, UnsupportedError, storage_error
 from harness.core.io import atomic_write_json, atomic_write_text, content_key
 from harness.pipeline.backends import EXECUTORS, make_backend
-from harness.pipeline.backends.base import schedule
+from harness.pipeline.backends.base import Echo, schedule
 from harness.pipeline.plan import RunRequest, plan
 from harness.pipeline.runners import JobContext, is_done
 from harness.pipeline.jobs import Job
-
-Echo = Callable[[str], None]
 
 
 def _stderr(text: str) -> None:

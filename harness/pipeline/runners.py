@@ -1,4 +1,5 @@
-"""Job runners: one pure function per job kind, ``run_<kind>(job, ctx)``.
+"""Job runners: one function per job kind, ``run_<kind>(job, ctx)``, whose output depends only on
+the job's spec (its key) and the artifacts it names.
 
 A runner's output lands in the content-addressed store (artifacts) or the results folder
 (records) under the job's key (:mod:`harness.pipeline.jobs`).  Jobs are plain data and the
@@ -175,7 +176,7 @@ def run_fit_adversary(job: Job, ctx: JobContext) -> dict[str, Any]:
     _ensure_plugin(registry.attack_registry, spec["attack"])
     protocol = protocol_from_spec(spec)
     scenario = registry.scenario_spec(spec["scenario"])
-    attack = sandbox.make_attack(spec["attack"], **spec["attack_config"])
+    attack = sandbox.runnable_attack(spec["attack"], **spec["attack_config"])
     attack.protocol = protocol
     victim = load_victim(spec, ctx, protocol)
     epsilon = spec["epsilon"]
@@ -276,7 +277,7 @@ def _evaluate_cell(job, ctx, spec, protocol, scenario, victim, cleanup) -> dict[
     attack, epsilon = None, None
     if spec["kind"] == "attack":
         _ensure_plugin(registry.attack_registry, spec["attack"])
-        attack = sandbox.make_attack(spec["attack"], **spec["attack_config"])
+        attack = sandbox.runnable_attack(spec["attack"], **spec["attack_config"])
         attack.protocol = protocol
         epsilon = spec["epsilon"]
         adversary = ctx.store.path(spec["adversary_key"]) if attack.needs_fit else None

@@ -115,8 +115,8 @@ def is_sandboxed(spec: AttackSpec) -> bool:
     return mode == "all" or not spec.entry_point.startswith("harness.")
 
 
-def make_attack(id: str, **config: Any):
-    """The attack the pipeline runs: the plugin object itself for the harness's own attacks, a
+def runnable_attack(id: str, **config: Any):
+    """The attack the pipeline runs (built by :func:`harness.core.registry.make_attack`): the plugin object itself for the harness's own attacks, a
     :class:`SandboxedAttack` for third-party ones."""
     attack = registry.make_attack(id, **config)
     return SandboxedAttack(attack) if is_sandboxed(attack.spec) else attack
