@@ -280,3 +280,22 @@ def test_harness_benchmark_is_the_api_function_with_its_signature():
     assert list(params)[:3] == ["policy", "scenario", "attacks"]
     documented = inspect.getdoc(harness.benchmark)
     assert all(f"    {name}:" in documented for name in params), "every parameter is documented"
+
+
+def test_a_defense_declared_with_the_decorator_registers_itself(tmp_path, monkeypatch):
+    from harness.core import registry
+
+    folder = tmp_path / "submissions" / "wide-ppo"
+    folder.mkdir(parents=True)
+    (folder / "plugin.py").write_text(
+        "from harness.core.registry import defense\n"
+        "from harness.defenses.ppo import PPODefense\n\n\n"
+        '@defense("wide-ppo", description="PPO, declared once")\n'
+        "class WidePPO(PPODefense):\n"
+        "    pass\n"
+    )
+    monkeypatch.setattr(registry, "defense_registry", registry.defense_registry.copy())
+    assert "wide-ppo" in registry.load_external_plugins(tmp_path / "submissions")
+    spec = registry.defense_spec("wide-ppo")
+    assert spec.entry_point == "_bench_submission_wide_ppo:WidePPO" and spec.source == "submissions/wide-ppo"
+    assert type(registry.make_defense("wide-ppo")).__name__ == "WidePPO"

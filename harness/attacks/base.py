@@ -16,8 +16,9 @@ The harness projects ``ŝ`` into the ε-ball (counting violations) before the vi
 so an attack never needs to clip — but an attack that relies on the harness clipping it
 shows up as violations in its records.
 
-Attacks that learn an adversary set ``needs_fit = True`` and implement :meth:`fit`,
-:meth:`save` and :meth:`load`; the pipeline caches the fitted adversary as an artifact.
+Attacks that learn an adversary set ``needs_fit = True`` and implement :meth:`fit` (which writes
+the adversary into ``ctx.out_dir``) and :meth:`load` (which reads it back); the pipeline caches
+the fitted adversary as an artifact.  ``attacks/sa_rl.py`` is the learned example to follow.
 """
 
 from __future__ import annotations
@@ -25,7 +26,7 @@ from __future__ import annotations
 import dataclasses
 import inspect
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any, Callable
 
 import numpy as np
 
@@ -33,24 +34,37 @@ from harness.core.errors import ConfigError
 from harness.core.protocol import Protocol
 from harness.core.specs import AttackSpec
 
+if TYPE_CHECKING:
+    from harness.configs import Budget
+    from harness.core.specs import ScenarioSpec
+    from harness.core.threat import NoBoxView
+    from harness.engine.curves import CurveRecorder
+
 
 @dataclasses.dataclass(frozen=True)
 class FitContext:
-    scenario: Any  # ScenarioSpec
-    protocol: Any  # Protocol
-    budget: Any  # Budget
-    victim: Any  # a view of the victim (harness.core.threat), restricted to the access model
+    """Everything :meth:`Attack.fit` may use."""
+
+    scenario: ScenarioSpec
+    protocol: Protocol
+    budget: Budget
+    """The fit's budget (:meth:`Attack.adversary_budget`): ``budget.adversary_steps`` to train."""
+    victim: NoBoxView
+    """A view of the victim restricted to the attack's access model (:mod:`harness.core.threat`)."""
     epsilon: float
     seed: int
     out_dir: Path
+    """Where :meth:`Attack.fit` writes the adversary (what :meth:`Attack.load` reads back)."""
     show_progress: bool = True
-    normalize: Any = None  # the victim's frozen normaliser (raw -> normalised observations)
-    upstream: dict[str, Path] = dataclasses.field(default_factory=dict)  # e.g. {"target": folder}
-    wrap_mhat: Any = None
+    normalize: Callable[[np.ndarray], np.ndarray] | None = None
+    """The victim's frozen normaliser (raw → normalised observations), or None."""
+    upstream: dict[str, Path] = dataclasses.field(default_factory=dict)
+    """The folders of the upstream artifacts in :attr:`Attack.needs` (e.g. ``{"target": folder}``)."""
+    wrap_mhat: Callable[[Any], Any] | None = None
     """``wrap_mhat(venv)``: the harness's M̂ (:mod:`harness.engine.mhat`) over a VecEnv of the
     adversary's task, with the real victim inside; for no-box attacks its ``info`` carries no
     victim actions.  The attack never needs the victim itself to train on M̂."""
-    curve: Any = None
+    curve: CurveRecorder | None = None
     """A :class:`harness.engine.curves.CurveRecorder` (or None): call
     ``curve.maybe_record(steps, perturb, **extra)`` while training, with ``perturb(s, victim, raw)``
     the current adversary's falsification; the harness evaluates it under the protocol's
@@ -150,16 +164,48 @@ class Attack:
         return fitted if steps is None else dataclasses.replace(fitted, adversary_steps=int(steps))
 
     def fit(self, ctx: FitContext) -> dict[str, Any]:
+        """Learn the adversary (``needs_fit`` attacks only) and write it into ``ctx.out_dir``.
+
+        Args:
+            ctx: what the fit may use (:class:`FitContext`).
+
+        Returns:
+            JSON-able facts about the fit (steps, wall time, final statistics) for the artifact's
+            manifest and the records that use it.
+        """
         raise NotImplementedError(f"attack {self.spec.id!r} has needs_fit but no fit()")
 
     def load(self, folder: Path | None, upstream: dict[str, Path]) -> None:
-        """Load what :meth:`fit` wrote into ``folder`` and the upstream artifacts it needs."""
+        """Load what :meth:`fit` wrote and the upstream artifacts the attack needs.
+
+        Args:
+            folder: the fitted adversary's folder (None for attacks without ``needs_fit``).
+            upstream: the folders of the artifacts in :attr:`needs`, by name.
+        """
 
     def reset(self, n_envs: int, rng: np.random.Generator, epsilon: float) -> None:
+        """Start a batch of ``n_envs`` parallel episodes (override to set up per-batch state,
+        calling ``super().reset``).
+
+        Args:
+            n_envs: the batch's rows.
+            rng: a generator seeded for the batch (per-episode randomness: :attr:`episode_rngs`).
+            epsilon: the L∞ budget, in the units of the normalised observations ``s``.
+        """
         self.n_envs, self.rng, self.epsilon = n_envs, rng, epsilon
 
     def episode_start(self, mask: np.ndarray) -> None:
         """Envs where ``mask`` is True begin a new episode (reset per-episode state)."""
 
     def perturb(self, s: np.ndarray, victim, raw: np.ndarray) -> np.ndarray:
+        """The falsified observations of one step.
+
+        Args:
+            s: the true normalised observations, ``(n_envs, *obs_shape)``.
+            victim: a view of the victim limited to the attack's access model.
+            raw: the same observations before normalisation.
+
+        Returns:
+            ``ŝ`` of the shape of ``s``; the harness projects it into the ε-ball around ``s``.
+        """
         raise NotImplementedError

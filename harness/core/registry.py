@@ -200,6 +200,26 @@ def register_defense(
     return defense_registry.register(id, DefenseSpec(id, entry_point, description, version, source, metadata=metadata))
 
 
+def defense(id: str, *, description: str, version: str = "1", metadata: dict | None = None):
+    """Class decorator: register the decorated :class:`~harness.defenses.base.Defense` subclass as
+    defense ``id`` (its entry point is the class itself), as :func:`register_defense` would.
+
+    :param id: the defense's id in ``bench run --defense``.
+    :param description: one line for ``bench list``.
+    :param version: bump it when a change should invalidate the victims it trained.
+    :param metadata: its paper (:data:`SHOWN_METADATA`), shown on the leaderboard.
+    """
+
+    def decorate(cls):
+        entry_point = f"{cls.__module__}:{cls.__qualname__}"
+        held = defense_registry.get(id)
+        if held is None or held.entry_point != entry_point:
+            register_defense(id, entry_point, description, version, metadata=metadata)
+        return cls
+
+    return decorate
+
+
 def papers(path: str | Path) -> dict[str, dict[str, Any]]:
     """A ``papers.toml`` beside a plugin package's registrations: plugin id -> its paper's metadata,
     each with its BibTeX (:func:`bibtex`) unless the table gives one."""
