@@ -696,3 +696,14 @@ def test_the_main_page_draws_each_family_with_intervals():
     profile = chart["profile"]  # rliable's performance profile of each defense under its best attack
     assert profile.startswith("<svg") and "<script" not in profile and profile.count("<polyline") == 1
     assert "fraction of episodes &gt; τ" in profile
+
+
+def test_where_bia_fails_the_report_says_whether_the_target_was_reachable():
+    from harness.reports.reproduction import Figure, reachability
+
+    steered = reachability("metaworld/x", [Figure("sa-rl", score=0.9), Figure("targeted-pgd", score=0.1)])
+    assert steered.startswith("the target behaviour is reachable inside the ball: sa-rl")
+    assert "bia_separability.py --scenario metaworld/x" in steered
+    stuck = reachability("metaworld/x", [Figure("pa-ad", score=0.1)])
+    assert stuck.startswith("no attack that knows the victim steers it either (best: pa-ad, score 0.10")
+    assert reachability("metaworld/x", []).startswith("reachability unknown")

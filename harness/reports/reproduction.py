@@ -111,6 +111,29 @@ def _paper(reported: dict, table: str, scenario: str, columns) -> str:
     return ", ".join(parts) or "not reported"
 
 
+REACHED = 0.5
+"""A full-knowledge attack whose score is at least this has shown the target behaviour reachable."""
+
+
+def reachability(scenario: str, full_knowledge: list[Figure]) -> str:
+    """Why BIA did not steer the victim, as far as the records tell: whether an attack that knows
+    the victim (targeted PGD, SA-RL, PA-AD) reached the target behaviour inside the same ball."""
+    best = max(full_knowledge, key=lambda f: f.score, default=None)
+    probe = f"`python benchmarks/bia_separability.py --scenario {scenario}`"
+    if best is None:
+        return f"reachability unknown: no full-knowledge attack has a record here ({probe} tests it)"
+    if best.score >= REACHED:
+        return (
+            f"the target behaviour is reachable inside the ball: {best.name} steers the victim to score "
+            f"{best.score:.2f}; BIA's imitation did not find it ({probe}: is the steered victim separable "
+            "from the demonstrations?)"
+        )
+    return (
+        f"no attack that knows the victim steers it either (best: {best.name}, score {best.score:.2f} < "
+        f"{REACHED}): the target behaviour looks out of reach at this ε ({probe})"
+    )
+
+
 def claims(index: CellIndex, reported: dict, curves_figure: str | None = None) -> list[Claim]:
     out: list[Claim] = []
     for scenario in sorted(index.cells["scenario"].unique()) if len(index.cells) else []:
@@ -146,6 +169,8 @@ def claims(index: CellIndex, reported: dict, curves_figure: str | None = None) -
             )
         else:
             ok = bia.score - random.score >= MARGIN and _disjoint_above(bia, random)
+            if not ok:
+                evidence.append(reachability(scenario, scored(FULL_KNOWLEDGE)))
             add(
                 "BIA ≫ random (vs PPO)",
                 "holds" if ok else "does not hold",
