@@ -30,8 +30,8 @@ from typing import TYPE_CHECKING, Any, Callable
 
 import numpy as np
 
-from harness.core.errors import ConfigError
 from harness.core.protocol import Protocol
+from harness.core.settings import check_known, check_number
 from harness.core.specs import AttackSpec
 
 if TYPE_CHECKING:
@@ -104,18 +104,10 @@ class Attack:
     """Setting names an attack takes through ``**config`` (besides its ``__init__`` parameters)."""
 
     def __init__(self, spec: AttackSpec, **config: Any):
-        valid = set(self.settings())
-        unknown = set(config) - valid
-        if unknown:
-            raise ConfigError(f"unknown {spec.id} setting(s) {sorted(unknown)}; valid: {sorted(valid) or 'none'}")
-        if "adversary_steps" in config:
-            n = config["adversary_steps"]
-            if isinstance(n, bool) or not isinstance(n, int) or n < 1:
-                raise ConfigError(f"{spec.id}: adversary_steps must be a whole number ≥ 1, got {n!r}")
-        if "demo_episodes" in config:
-            n = config["demo_episodes"]
-            if isinstance(n, bool) or not isinstance(n, int) or n < 1:
-                raise ConfigError(f"{spec.id}: demo_episodes must be a whole number ≥ 1, got {n!r}")
+        check_known(spec.id, config, self.settings())
+        for name in ("adversary_steps", "demo_episodes"):
+            if name in config:
+                check_number(spec.id, name, config[name], 1, integer=True)
         self.spec = spec
         self.config = dict(config)
 

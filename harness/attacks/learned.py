@@ -12,7 +12,7 @@ from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.vec_env import VecEnv, VecNormalize
 
 from harness.attacks.base import FitContext
-from harness.core.errors import ConfigError
+from harness.core.settings import check_number
 from harness.sb3.build import ppo_hyperparameters, ppo_kwargs
 from harness.sb3.checkpoint import Checkpoint
 from harness.sb3.exploration import use_colored_noise
@@ -49,11 +49,7 @@ def noise_beta(attack_id: str, config: dict[str, Any]) -> float:
     from harness.configs import adversary_settings
 
     beta = config.get("noise_beta", adversary_settings(attack_id).get("noise_beta", 0.0))
-    if isinstance(beta, bool) or not isinstance(beta, (int, float)) or not 0 <= beta <= NOISE_BETA_MAX:
-        raise ConfigError(
-            f"{attack_id}: noise_beta must be a number in [0, {NOISE_BETA_MAX:g}] "
-            f"(0 white, 1 pink, 2 red), got {beta!r}"
-        )
+    check_number(attack_id, "noise_beta", beta, 0, NOISE_BETA_MAX, note=" (0 white, 1 pink, 2 red)")
     return float(beta)
 
 

@@ -16,7 +16,7 @@ from typing import Any
 from stable_baselines3 import PPO
 from stable_baselines3.common.vec_env import VecEnv
 
-from harness.core.errors import ConfigError
+from harness.core.settings import check_known
 from harness.core.protocol import Protocol
 from harness.core.seeding import seed_everything
 from harness.core.specs import EnvRef, ScenarioSpec
@@ -34,10 +34,7 @@ class PPODefense(Defense):
 
     def __init__(self, spec, **config: Any):
         super().__init__(spec, **config)
-        valid = {"ppo"} | self.settings()
-        unknown = set(self.config) - valid
-        if unknown:
-            raise ConfigError(f"unknown {spec.id} setting(s) {sorted(unknown)}; valid: {sorted(valid)}")
+        check_known(spec.id, self.config, {"ppo"} | self.settings())
         check_ppo_overrides(self.config.get("ppo", {}), f"{spec.id}: ppo")
 
     @classmethod

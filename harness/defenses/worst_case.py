@@ -52,6 +52,7 @@ import torch as th
 import torch.nn.functional as F
 from gymnasium import spaces
 
+from harness.core import settings
 from harness.core.errors import ConfigError, UnsupportedError
 from harness.core.protocol import Protocol
 from harness.defenses.base import TrainContext
@@ -83,9 +84,7 @@ class WorstCaseConfig:
         object.__setattr__(self, "critic_arch", tuple(self.critic_arch))
 
         def check(name, ok, what):
-            value = getattr(self, name)
-            if not ok(value):
-                raise ConfigError(f"{name} must be {what}, got {value!r}")
+            settings.check(None, name, getattr(self, name), ok, what)
 
         number = lambda v: isinstance(v, (int, float)) and not isinstance(v, bool) and v == v  # noqa: E731
         whole = lambda v: isinstance(v, int) and not isinstance(v, bool) and v >= 1  # noqa: E731

@@ -13,7 +13,7 @@ import torch.nn.functional as F
 from gymnasium import spaces
 from stable_baselines3.common.policies import ActorCriticPolicy
 
-from harness.core.errors import ConfigError
+from harness.core.settings import check_choice, check_number
 from harness.defenses.smoothing.bounds import bound_kl
 from harness.sb3.victim import action_params
 
@@ -57,20 +57,11 @@ class SmoothingConfig:
     discount: float | None = None  # γ in w_t; None = the PPO discount
 
     def __post_init__(self):
-        if self.weighting not in ("discounted", "uniform"):
-            raise ConfigError(f"weighting must be 'discounted' or 'uniform', got {self.weighting!r}")
-        if self.solver not in ("pgd", "ibp", "crown-ibp"):
-            raise ConfigError(f"solver must be 'pgd', 'ibp' or 'crown-ibp', got {self.solver!r}")
+        check_choice(None, "weighting", self.weighting, ("discounted", "uniform"))
+        check_choice(None, "solver", self.solver, ("pgd", "ibp", "crown-ibp"))
 
         def number(name, low, high=None, integer=False, optional=False):
-            v = getattr(self, name)
-            if v is None and optional:
-                return
-            ok = not isinstance(v, bool) and isinstance(v, int if integer else (int, float))
-            if not ok or not (low <= v and (high is None or v <= high)) or v != v:
-                kind = "a whole number" if integer else "a number"
-                span = f"≥ {low}" if high is None else f"in [{low}, {high}]"
-                raise ConfigError(f"{name} must be {kind} {span}{' (or absent)' if optional else ''}, got {v!r}")
+            check_number(None, name, getattr(self, name), low, high, integer=integer, optional=optional)
 
         number("lam", 0)
         number("epsilon", 0)
