@@ -64,7 +64,9 @@ def test_curves_are_recorded_in_the_artifact_and_the_records(bench, tmp_path):
     assert not results.cell("smoke/point-reach", "attack", "ppo", "random").unconverged
     write_leaderboard(tmp_path / "results", tmp_path / "site", any_protocol=True)
     page = (tmp_path / "site" / "scenario-smoke-point-reach.html").read_text()
-    assert page.count("<polyline") == 2 and "not converged" in page
+    assert page.count('<svg class="curve"') == 2 and "not converged" in page  # a sparkline per learned cell
+    figure = page[page.index('<figure class="curves">') :]  # and the curves drawn in full, one line each
+    assert figure.count("<polyline") == 2 and "sa-rl (seed 0) — still rising" in figure
 
 
 def test_recording_the_curve_does_not_change_the_adversary(tmp_path, monkeypatch):
