@@ -1,4 +1,4 @@
-"""Can BIA's discriminator be fooled by a victim that *is* steered?  A diagnostic for issue 10.
+"""Can BIA's discriminator be fooled by a victim that *is* steered?
 
 BIA-ILfD's discriminator sees the victim's (s, a, s') and must not tell them from the target
 policy's demonstrations.  SA-RL and PA-AD steer the quick `ppo` victim on window-close at ε = 0.3

@@ -1,4 +1,4 @@
-"""Evaluation throughput against the physical limit, measured in one run (issue 13, item 1).
+"""Evaluation throughput against the physical limit, measured in one run.
 
 For one 50-episode cell on a Meta-World scenario (default window-close, the zoo's quick ppo
 victim, unattacked) it prints steps/s of

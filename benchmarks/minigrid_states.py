@@ -1,5 +1,4 @@
-"""MiniGrid's states as MiniGrid computes them and as the scenarios do, measured in one run
-(issue 13, hot paths).
+"""MiniGrid's states as MiniGrid computes them and as the scenarios do, measured in one run.
 
 A profile of ``minigrid/empty-8x8-rgb`` (pyinstrument, random steps) put 70% of an env step in
 MiniGrid's full-grid render (``get_full_render``: a Python loop over the cells, plus the agent's

@@ -1,5 +1,5 @@
-"""CPU time and peak memory of a whole `bench run`, every process it starts included (issue 13,
-items 3 and 5), measured in one run.
+"""CPU time and peak memory of a whole `bench run`, every process it starts included, measured
+in one run.
 
     python benchmarks/run_cost.py smoke      # every attack against ppo and tdrt, smoke budget (goal: < 60 CPU-s)
     python benchmarks/run_cost.py quick      # the default job at the quick budget from the zoo (goal: < 4 GiB)

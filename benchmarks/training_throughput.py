@@ -1,4 +1,4 @@
-"""Training throughput of the victim recipe, measured in one run (issue 13, item 1).
+"""Training throughput of the victim recipe, measured in one run.
 
 SB3 PPO with the Meta-World recipe of ``ppo.toml`` (8 envs, 500-step rollouts, 10 epochs) trains
 for the same steps and seed on three VecEnvs:

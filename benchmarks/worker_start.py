@@ -1,4 +1,4 @@
-"""Starting the harness's child processes, measured in one run (issue 13, hot paths).
+"""Starting the harness's child processes, measured in one run.
 
 A training job with several cores starts env worker processes, and the local executor starts
 its pool of job workers.  Both fork from one server process that has imported the harness once

@@ -63,7 +63,7 @@ def test_targeted_pgd_beats_random_noise_on_the_action_loss(smoke_victim):
 
 
 def test_pa_ad_actor_moves_the_victim_action_toward_the_direction(smoke_victim):
-    """Pins the sign REFERENCE-NOTES flags in the public MuJoCo code."""
+    """Pins the FGSM sign that looks inverted in the public MuJoCo code."""
     policy = smoke_victim.policy
     s = th.as_tensor(np.random.default_rng(1).normal(size=(64, 2)), dtype=th.float32)
     d = th.as_tensor(np.random.default_rng(2).normal(size=(64, 2)), dtype=th.float32)

@@ -1,4 +1,4 @@
-"""The Meta-World zero-variance pitfall (REFERENCE-NOTES), on the real v3 envs."""
+"""The Meta-World zero-variance pitfall (constant observation dimensions), on the real v3 envs."""
 
 import numpy as np
 import pytest

@@ -42,7 +42,7 @@ def test_point_reach_victim_learns_at_quick_budget(tmp_path):
 
 @pytest.mark.slow
 def test_metaworld_victim_learns_at_quick_budget(tmp_path):
-    """REFERENCE-NOTES recipe: 10/10 success on window-open-v3 at 300k steps (~4 min)."""
+    """ppo.toml's Meta-World recipe: 10/10 success on window-open-v3 at 300k steps (~4 min)."""
     _, _, victim = _train(tmp_path, "metaworld/window-close", "quick")
     scenario = scenario_spec("metaworld/window-close")
     result = evaluate(victim, scenario.victim_env, episodes=10, eval_seed=100, show_progress=False)

@@ -16,11 +16,11 @@ PINNED = {
         "train target policy on metaworld/window-close (seed 0)": "2384e05d3ebf5e52187d971c6a3b59837ed75060ea1463a348762607a1349642",
         "train ppo victim on metaworld/window-close (seed 0)": "9f9c464857e49e8f8c3694b2fd745f16d5a570a0fd3f541a1bb2828fec3018b1",
         "train tdrt victim on metaworld/window-close (seed 0)": "5a9fbe58fc12c58157fec9475b88085785d8f0574ed183726c6fe98e93349e43",
-        # adversaries: changed deliberately (issue 10) when quick.adversary_steps went from 200k
+        # adversaries: changed deliberately when quick.adversary_steps went from 200k
         # to 300k and the PPO adversaries of SA-RL and BIA explore with pink noise by default
         "fit sa-rl adversary against ppo on metaworld/window-close (seed 0)": "fd9c75abafc98e5204dea7f32dfc2693e6019dd538b7b121dd111fef228a2e51",
         "fit bia-ilfd adversary against tdrt on metaworld/window-close (seed 0)": "d347e79b893561c4fc68f4df99bf286c213f1cc0adbd4556db2291cd45fd1ed9",
-        # evaluation cells: changed deliberately (issue 13) when the evaluator's fixed batch width
+        # evaluation cells: changed deliberately when the evaluator's fixed batch width
         # and per-episode attack streams entered their keys; artifacts' keys did not move
         "evaluate random against ppo on metaworld/window-close (seed 0)": "2d1783c5eb1436a3ba6c69950b1d14e3a9d9f8ee897e73736bd6a685ff2b0517",
     },
@@ -29,7 +29,7 @@ PINNED = {
         "train ppo victim on metaworld/window-close (seed 0)": "080fbf7f36f1ad06236497224306c179332af6e3728e91245c22786c6bd676a4",
         "train tdrt victim on metaworld/window-close (seed 0)": "bd00f522e13503f459cf5ae70e2ae5884490dcf1df30f0e7e8c5830da0cf3761",
         "collect 20 demonstrations of the target on metaworld/window-close (seed 0)": "b310f70e504b89ea2c10b68e199543dcb9bd6cfa3fe37ec7d6ce1b02cec16fbd",
-        # SA-RL: changed deliberately (issue 10) when its curve against the paper ppo victim,
+        # SA-RL: changed deliberately when its curve against the paper ppo victim,
         # still rising at 1M, levelled off by 1.9M and budgets.toml gave it 3M (attack_steps)
         "fit sa-rl adversary against ppo on metaworld/window-close (seed 0)": "460a4dfc2a96c469e6b684e0ac406afc7836bd0c2b8a5432afab04540e88e840",
         # the zoo's paper-budget adversaries whose curves level off within adversary_steps

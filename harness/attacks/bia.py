@@ -6,7 +6,7 @@ falsified state and whose dynamics contain the victim) yields an adversary that 
 victim toward the target behavior.  Two plugins:
 
 - ``bia-ilfd`` (black-box): the discriminator sees the composite policy's
-  (s, a_victim, s') — never the adversary's own action ŝ.  Following REFERENCE-NOTES, M̂ is a
+  (s, a_victim, s') — never the adversary's own action ŝ.  M̂ is a
   VecEnvWrapper *above* imitation's buffering and reward wrappers: the trainer gets the real
   env (so its buffer records victim actions, the same space as the target's demonstrations),
   the reward net is built on the real env's spaces, and the generator trains on M̂.
@@ -30,7 +30,7 @@ paper's ILfD algorithm) to the discriminator loss: λ·E[(‖∇D(x̂)‖ − 1)
 demonstration and generator rows, with the gradient taken in the discriminator's normalised
 input space (:func:`normalised_input_scale`).  It keeps the discriminator from saturating, the failure
 measured on the quick Meta-World cell (accuracy ≥ 0.97 from the third round, so GAIL's reward
-is flat; REFERENCE-NOTES).
+is flat).
 """
 
 from __future__ import annotations

@@ -26,7 +26,7 @@ IMAGE_TARGET_KL = 0.05
 
 
 def adversary_hyperparameters(family: str, overrides: dict[str, Any]) -> dict[str, Any]:
-    """The victim recipe for the family (REFERENCE-NOTES), with the attack's overrides.
+    """The victim recipe for the family (``ppo.toml``), with the attack's overrides.
 
     Adversaries act on M̂, whose observations are flat vectors, so their policy is an MLP
     whatever the victim's is.  Against an image victim the adversary's Gaussian has one

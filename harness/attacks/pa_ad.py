@@ -5,7 +5,7 @@ action space; the *actor* finds ŝ in the ball by PGD pushing the victim's actio
 minimising −(cos(Δμ, d) + ‖Δμ‖) with Δμ = μ(ŝ) − μ(s).  The director is trained on the
 adversary task's reward through M̂ with the actor inside its dynamics.
 
-REFERENCE-NOTES: the public MuJoCo code's FGSM sign looks inverted relative to the Atari
+The public MuJoCo code's FGSM sign looks inverted relative to the Atari
 code.  Here the actor *descends* the loss above, so the victim's action moves toward d;
 ``tests/test_attacks.py`` pins the sign.  For a discrete-action victim (MiniGrid) d lives in the
 space of the victim's action probabilities (:mod:`harness.engine.directed`).

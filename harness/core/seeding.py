@@ -11,7 +11,7 @@ import numpy as np
 def seed_everything(seed: int) -> np.random.Generator:
     """Seed python, numpy and torch, pin torch to one thread; return a numpy Generator.
 
-    One torch thread is both the fastest setting for small MLPs on 2 cores (REFERENCE-NOTES)
+    One torch thread is both the fastest setting for small MLPs on 2 cores
     and what makes CPU training bit-for-bit repeatable.
     """
     import torch  # here, not at import: `bench --help` and the planner need no torch

@@ -2,7 +2,7 @@
 adversary"), one of the paper's defense baselines: the victim trains against an adversary that
 trains against it.
 
-Each iteration (REFERENCE-NOTES, "ATLA"):
+Each iteration (as in ATLA's public code):
 
 0. ε ramps linearly from 0 to its value over the first ``eps_ramp`` of the iterations (as the
    smoothing defenses' does; measured at the quick budget on window-open, a full-ε adversary from

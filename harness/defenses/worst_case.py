@@ -2,7 +2,7 @@
 
 **WocaR-PPO** (Liang et al. 2022, "Efficient adversarial training without attacking:
 worst-case-aware robust RL"), as its paper describes it, with the two errors of its public code
-fixed (REFERENCE-NOTES) and its missing state-importance weights restored:
+fixed and its missing state-importance weights restored:
 
 1. *Worst-attack critic*: Q̲(s, a) = r + γ·min_{â ∈ A_ε(s')} Q̲(s', â), where A_ε(s') contains
    every action {π(ŝ') : ŝ' ∈ B_ε(s')} an adversary in the ε-ball can make the victim take at s'.

@@ -4,7 +4,7 @@ Shared by the ``pa-ad`` attack (:mod:`harness.attacks.pa_ad`, whose director pic
 to steer the victim toward the adversary's task) and the ``pa-atla-ppo`` defense (whose director
 minimises the victim's own reward while the victim trains against it).  The actor *descends*
 −(cos(Δμ, d) + ‖Δμ‖), Δμ = μ(ŝ) − μ(s), so μ moves toward d (``tests/test_attacks.py`` pins the
-sign; REFERENCE-NOTES: the public MuJoCo code's FGSM sign looks inverted).
+sign; the public MuJoCo code's FGSM sign looks inverted).
 
 For a discrete-action victim the "action" the director steers is the victim's action
 distribution (PA-AD's policy-perturbation space for discrete actions): Δ = π(·|ŝ) − π(·|s),

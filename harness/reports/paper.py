@@ -1,6 +1,6 @@
 """The paper's reported numbers, transcribed from its LaTeX source into data.
 
-``python -m harness.reports.paper ../shared/paper/000_4b3271b711e0cea2.txt`` parses the
+``python -m harness.reports.paper PAPER.tex`` (the paper's LaTeX source) parses the
 tables listed in :data:`LAYOUTS` (mean ± std cells, plain numbers, bold marks, multirow
 groups) and writes ``tables/reported.json``: one entry per number, naming the table label
 and row it came from.  The parser reads the numbers; the layouts only name the columns, so

@@ -3,7 +3,7 @@
 SB3's PPO explores with i.i.d. Gaussian noise each step.  On M̂ that noise averages out in the
 victim's behaviour: measured on the quick window-close cell, SA-RL's initial noise leaves the
 victim at its unattacked return (430.6 vs 430.7), while one random corner held for a whole
-episode already reaches 561 ± 522 (REFERENCE-NOTES).  Colored noise with power spectrum
+episode already reaches 561 ± 522.  Colored noise with power spectrum
 ∝ 1/f^β (β = 0 white, 1 pink, 2 red) keeps each step's marginal N(0, 1) — so PPO's Gaussian
 log-probabilities and ratios stay as they are — while successive steps are correlated, which
 gives the adversary's early rollouts perturbations coherent enough to move the victim
