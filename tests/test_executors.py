@@ -284,7 +284,7 @@ def test_a_job_whose_worker_process_is_killed_fails_alone(tmp_path, executor):
     expected = {
         "local": "WorkerDied: the job's worker process killed by SIGKILL",
         "ray": "WorkerCrashedError: The worker died unexpectedly",
-    }[executor]  # after Ray's retries
+    }[executor]  # Ray does not retry it
     assert f"FAILED: train killed-test victim on smoke/point-reach (seed 0): {expected}" in proc.stderr
     assert "Traceback" not in proc.stderr
     assert len({r[0] for r in returns(tmp_path / "results")}) == 4  # ppo's and tdrt's clean and random cells

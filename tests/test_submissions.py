@@ -194,8 +194,11 @@ def isolated_registries(monkeypatch):
 
     from harness.core import registry
 
-    monkeypatch.setattr(registry, "attack_registry", registry.attack_registry.copy())
-    monkeypatch.setattr(registry, "defense_registry", registry.defense_registry.copy())
+    for kind in ("attack_registry", "defense_registry"):  # without what earlier in-process runs loaded
+        fresh = getattr(registry, kind).copy()
+        for id in [i for i, spec in fresh.items() if spec.entry_point.startswith("_bench_submission_")]:
+            del fresh[id]
+        monkeypatch.setattr(registry, kind, fresh)
     for name in [m for m in sys.modules if m.startswith("_bench_submission_")]:
         monkeypatch.delitem(sys.modules, name)
     yield
