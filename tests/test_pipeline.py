@@ -150,3 +150,14 @@ def test_the_undefended_reference_row_is_added_by_default(bench):
     assert rc == 0 and "ppo" not in out.replace("tdrt", "")
     rc, _, err = bench(*args, "--reference", "pop")
     assert rc == 2 and "Did you mean 'ppo'?" in err
+
+
+def test_a_fresh_clone_costs_evaluations_from_the_published_records(bench):
+    """With nothing in the cache, results or zoo, the published grid's records still measure the
+    evaluations (the tests run from the checkout, where published/ is)."""
+    assert any(Path("published/records").glob("*__*.json"))
+    rc, out, _ = bench("run", "--defense", "ppo", "--attacks", "random", "--scenarios", "metaworld/window-close",
+                       "--dry-run", "--zoo", "none")  # fmt: skip
+    assert rc == 0 and "published/" in out
+    unmeasured = next(line for line in out.splitlines() if "no measurement" in line)
+    assert "train_victim ppo metaworld" in unmeasured and "evaluate random metaworld" not in unmeasured

@@ -102,7 +102,9 @@ def dry_run_estimate(jobs, ctx, config: RunConfig) -> str:
         return "nothing to compute: every job is cached or in the zoo"
     cores = machine_cores()
     workers = 1 if config.executor == "serial" else (config.workers or cores)
-    measured = Measurements.gather(ctx.store_root, zoo.root if zoo is not None else None, config.results)
+    from harness.cli.reports import PUBLISHED_DIR
+
+    measured = Measurements.gather(ctx.store_root, zoo.root if zoo is not None else None, config.results, PUBLISHED_DIR)
     return estimate(todo, measured, min(workers, len(todo)), cores).text()
 
 

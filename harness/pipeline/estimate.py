@@ -83,7 +83,8 @@ class Measurements:
         return (statistics.median(near), False) if near else None
 
     @classmethod
-    def gather(cls, cache: str | Path | None, zoo: str | Path | None, results: str | Path | None) -> "Measurements":
+    def gather(cls, cache: str | Path | None, zoo: str | Path | None, *results: str | Path | None) -> "Measurements":
+        """The measurements of a cache, a zoo and any number of results folders (each may be None)."""
         out = cls()
         for root in (cache,):
             for path in Path(root).glob("*/*/manifest.json") if root and Path(root).is_dir() else ():
@@ -91,11 +92,16 @@ class Measurements:
         zoo_manifest = _read(Path(zoo) / "manifest.json") if zoo and Path(zoo).is_dir() else None
         for entry in (zoo_manifest or {}).get("artifacts", []) if isinstance(zoo_manifest, dict) else []:
             out.add_manifest(entry)
-        records = Path(results) / "records" if results else None
-        for path in records.glob("*.json") if records and records.is_dir() else ():
-            record = _read(path) or {}
-            spec = record.get("config") or {}
-            out.add("evaluate", spec, "", (record.get("provenance") or {}).get("wall_time_s"))
+        seen: set[str] = set()
+        for folder in results:
+            records = Path(folder) / "records" if folder else None
+            for path in records.glob("*.json") if records and records.is_dir() else ():
+                if path.name in seen:  # the same record copied into two folders counts once
+                    continue
+                seen.add(path.name)
+                record = _read(path) or {}
+                spec = record.get("config") or {}
+                out.add("evaluate", spec, "", (record.get("provenance") or {}).get("wall_time_s"))
         return out
 
 
@@ -125,8 +131,8 @@ class Estimate:
     def text(self) -> str:
         lines = [
             f"estimated cost of the {sum(self.counts.values())} job(s) to run ({self.workers} at a time, "
-            f"{self.cores_per_job} core(s) each; from the wall times measured in this cache, the zoo and "
-            "the results):"
+            f"{self.cores_per_job} core(s) each; from the wall times measured in this cache, the zoo, "
+            "the results and published/):"
         ]
         for kind, seconds in sorted(self.per_kind.items(), key=lambda kv: -kv[1]):
             lines.append(f"  {kind:<14} {self.counts[kind]:>4} job(s)  {_cpu(self.cpu_hours(seconds))}")
