@@ -176,9 +176,11 @@ def test_pack_ships_victims_first_and_lists_the_rest_for_zoo_build(bench, tmp_pa
     )
     entries = json.loads((zoo / "manifest.json").read_text())["artifacts"]
     victim = next(e for e in entries if e["job"] == "train_victim")
-    victim_mb = sum((zoo / victim["key"] / n).stat().st_size for n in victim["files"]) / 2**20
-    rc, out, err = bench("zoo", "pack", "--zoo-dir", str(zoo), "--limit-mb", str(victim_mb * 1.01))
+    victim_bytes = sum((zoo / victim["key"] / n).stat().st_size for n in victim["files"])
+    limit_mb = (victim_bytes + (zoo / "manifest.json").stat().st_size) * 1.01 / 2**20  # the manifest counts too
+    rc, out, err = bench("zoo", "pack", "--zoo-dir", str(zoo), "--limit-mb", str(limit_mb))
     assert rc == 0 and "no longer shipped" in out and "fit sa-rl adversary" in out, err
+    assert sum(f.stat().st_size for f in zoo.rglob("*") if f.is_file()) <= limit_mb * 2**20  # the whole folder fits
     rc, out, err = bench("zoo", "list", "--zoo-dir", str(zoo))
     assert "listed, not shipped" in out and "1 listed but not shipped" in err
     assert bench("zoo", "verify", "--zoo-dir", str(zoo))[0] == 0

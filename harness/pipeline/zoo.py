@@ -225,9 +225,12 @@ def entry_bytes(entry: dict[str, Any], root: Path) -> int:
 
 def pack(zoo: "Zoo", limit_bytes: int, default_scenario: str, dry_run: bool = False) -> list[dict[str, Any]]:
     """Ship the shipped entries in :func:`ship_priority` order while they fit in ``limit_bytes``;
-    the others stay listed but lose their files.  Returns the entries unshipped."""
-    used, dropped = 0, []
-    for entry in sorted(zoo.shipped().values(), key=lambda e: ship_priority(e, default_scenario)):
+    the others stay listed but lose their files.  What is not an entry's (the manifest) counts too,
+    so that the whole folder fits.  Returns the entries unshipped."""
+    entries = list(zoo.shipped().values())
+    used = max(0, zoo.size_bytes() - sum(entry_bytes(e, zoo.root) for e in entries))
+    dropped = []
+    for entry in sorted(entries, key=lambda e: ship_priority(e, default_scenario)):
         size = entry_bytes(entry, zoo.root)
         if used + size <= limit_bytes:
             used += size
