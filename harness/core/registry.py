@@ -177,14 +177,13 @@ def attack(
     :param metadata: its paper (:data:`SHOWN_METADATA`), shown on the leaderboard.
     """
 
-    def decorate(cls):
-        entry_point = f"{cls.__module__}:{cls.__qualname__}"
-        held = attack_registry.get(id)
-        if held is None or held.entry_point != entry_point:  # a built-in is declared lazily too (attacks/__init__)
-            register_attack(id, entry_point, description, access, knowledge, version, metadata=metadata)
-        return cls
-
-    return decorate
+    return _registering(
+        attack_registry,
+        id,
+        lambda entry_point: register_attack(
+            id, entry_point, description, access, knowledge, version, metadata=metadata
+        ),
+    )
 
 
 def register_defense(
@@ -210,11 +209,23 @@ def defense(id: str, *, description: str, version: str = "1", metadata: dict | N
     :param metadata: its paper (:data:`SHOWN_METADATA`), shown on the leaderboard.
     """
 
+    return _registering(
+        defense_registry,
+        id,
+        lambda entry_point: register_defense(id, entry_point, description, version, metadata=metadata),
+    )
+
+
+def _registering(registry: Registry, id: str, register: Callable[[str], Any]):
+    """The class decorator behind :func:`attack` and :func:`defense`: ``register(entry_point)``
+    with the class's own entry point, unless ``id`` already names it (a built-in is also declared
+    lazily, in its package's ``__init__``)."""
+
     def decorate(cls):
         entry_point = f"{cls.__module__}:{cls.__qualname__}"
-        held = defense_registry.get(id)
+        held = registry.get(id)
         if held is None or held.entry_point != entry_point:
-            register_defense(id, entry_point, description, version, metadata=metadata)
+            register(entry_point)
         return cls
 
     return decorate
