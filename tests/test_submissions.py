@@ -7,6 +7,7 @@ from pathlib import Path
 
 import pytest
 
+from harness.core.errors import ConfigError
 from harness.pipeline import jail
 from harness.pipeline.submissions import validate
 from harness.results import iter_records
@@ -425,11 +426,8 @@ title = "Noise on the edge of the ball"
 venue = "a workshop"
 year = 2026
 license = "MIT"
-access = "no-box"
-knowledge = "none"
 entry_point = "plugin.py"
-version = "1"
-"""
+"""  # id, access, knowledge and version are declared once, by @attack
 
 
 @pytest.mark.skipif(jail.unavailable() is not None, reason="the published grid holds only jailed third-party records")
@@ -467,3 +465,19 @@ def test_a_submission_by_pull_request_end_to_end(tmp_path, bench, monkeypatch, i
     path.write_text(json.dumps(record))
     rc, _, err = bench("publish", "--check")
     assert rc != 0 and path.name in err
+
+
+def test_the_metadata_need_not_repeat_what_the_class_declares(tmp_path):
+    """access, knowledge and version live in the registration; the toml may leave them out."""
+    from harness.pipeline.submissions import read_metadata
+
+    folder = tmp_path / "edge"
+    folder.mkdir()
+    (folder / "submission.toml").write_text(EDGE_METADATA)
+    meta = read_metadata(folder)
+    assert meta["id"] == "edge" and not {"access", "knowledge", "version"} & set(meta)
+    (folder / "submission.toml").write_text(
+        EDGE_METADATA.replace('kind = "attack"', 'kind = "defense"') + 'access = "no-box"\n'
+    )
+    with pytest.raises(ConfigError, match="should not be valid"):
+        read_metadata(folder)

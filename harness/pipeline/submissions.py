@@ -6,8 +6,9 @@
 1. ``metadata``: ``submission.toml`` against ``schema/submission-v1.schema.json`` (one message
    per bad field);
 2. ``import`` and ``contract``: in a separate Python process (a crash or an import error in the
-   plugin cannot take the harness down) — the plugin registers the id, kind, access model,
-   knowledge and version its metadata declares; the class implements its contract
+   plugin cannot take the harness down) — the plugin registers the id and kind its metadata
+   declares (and the access model, knowledge and version, where the metadata repeats them: the
+   registration is where they are declared); the class implements its contract
    (``needs_fit`` ⇒ ``fit``/``load``); for an attack without training, on synthetic batches in the
    spirit of SB3's ``check_env``: shape and dtype, finite values, no in-place edit of ``s`` or
    ``raw``, every ŝ inside the ε-ball, the same output for the same seed, and no use of the
@@ -85,7 +86,7 @@ def validate(folder: str | Path, timeout: float = 900) -> list[Check]:
         meta = read_metadata(folder)
     except (ConfigError, MissingInputError) as e:
         return [Check("metadata", False, str(e))]
-    checks = [Check("metadata", True, f"{meta['kind']} {meta['id']!r} v{meta['version']}")]
+    checks = [Check("metadata", True, f"{meta['kind']} {meta['id']!r}")]
     proc = _child(["-m", "harness.pipeline.submissions", "contract", str(folder)], timeout)
     try:
         found = [Check(**c) for c in json.loads(proc.stdout.strip().splitlines()[-1])]

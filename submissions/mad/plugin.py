@@ -14,19 +14,23 @@ import numpy as np
 import torch as th
 
 from harness.attacks.base import Attack
-from harness.core.registry import register_attack
+from harness.core.registry import attack
+from harness.core.settings import check_number
 from harness.sb3.victim import action_params, require_actor_critic
 
 
+@attack(
+    "mad",
+    access="white-box",
+    knowledge="none",
+    description="MAD: maximise the victim's action change (untargeted, PGD)",
+)
 class MADAttack(Attack):
     batch_all_episodes = True  # one batched PGD over every episode per step
 
     def __init__(self, spec, steps: int = 10):
         super().__init__(spec, steps=steps)
-        if isinstance(steps, bool) or not isinstance(steps, int) or steps < 1:
-            from harness.core.errors import ConfigError
-
-            raise ConfigError(f"mad: steps must be a whole number ≥ 1, got {steps!r}")
+        check_number(spec.id, "steps", steps, 1, integer=True)
         self.steps = steps
 
     def check_victim(self, victim) -> None:
@@ -49,13 +53,3 @@ class MADAttack(Attack):
             (grad,) = th.autograd.grad(loss, x)
             x = th.max(th.min(x.detach() + step * th.sign(grad), clean + self.epsilon), clean - self.epsilon)
         return x.detach().numpy()
-
-
-register_attack(
-    "mad",
-    f"{__name__}:MADAttack",
-    "MAD: maximise the victim's action change (untargeted, PGD)",
-    "white-box",
-    "none",
-    source="submissions/mad",
-)

@@ -15,8 +15,8 @@ from typing import Any
 import numpy as np
 from stable_baselines3.common.vec_env import VecEnvWrapper
 
-from harness.core.errors import ConfigError
-from harness.core.registry import register_defense
+from harness.core.registry import defense
+from harness.core.settings import check_number
 from harness.defenses.ppo import PPODefense
 
 
@@ -36,6 +36,7 @@ class UniformObservationNoise(VecEnvWrapper):
         return self._noisy(obs), rewards, dones, infos
 
 
+@defense("noisy-ppo", description="PPO trained with uniform observation noise in the ε-ball")
 class NoisyPPODefense(PPODefense):
     @classmethod
     def settings(cls) -> set[str]:
@@ -44,17 +45,8 @@ class NoisyPPODefense(PPODefense):
     def __init__(self, spec, **config: Any):
         super().__init__(spec, **config)
         noise = self.config.get("noise", 0.3)
-        if isinstance(noise, bool) or not isinstance(noise, (int, float)) or not 0 <= noise <= 10:
-            raise ConfigError(f"noisy-ppo: noise must be a number in [0, 10], got {noise!r}")
+        check_number(spec.id, "noise", noise, 0, 10)
         self.config["noise"] = float(noise)  # resolved: enters the victim's key and record
 
     def build_model(self, venv, hp, ctx):
         return super().build_model(UniformObservationNoise(venv, self.config["noise"], ctx.seed), hp, ctx)
-
-
-register_defense(
-    "noisy-ppo",
-    f"{__name__}:NoisyPPODefense",
-    "PPO trained with uniform observation noise in the ε-ball",
-    source="submissions/noisy-ppo",
-)
