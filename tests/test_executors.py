@@ -384,6 +384,30 @@ def test_the_progress_line_counts_jobs_and_estimates_what_is_left():
     assert "left" not in progress_line({"a": "done"}, 1, 0, 5, [5.0], 1).split("elapsed")[1]
 
 
+def test_the_time_left_counts_down_the_expected_seconds_calibrated_by_the_jobs_run(monkeypatch):
+    from harness.pipeline.backends import base
+    from harness.pipeline.backends.base import TimeLeft, progress_line
+
+    now = [0.0]
+    monkeypatch.setattr(base.time, "perf_counter", lambda: now[0])
+    clock = TimeLeft({"a": 100.0, "b": 100.0, "c": 300.0, "d": None})
+    assert clock.seconds(slots=2) == 250.0  # (100 + 100 + 300) / 2; d has no measurement yet
+    clock.started("a"), clock.started("b")
+    now[0] = 40.0
+    assert clock.seconds(slots=2) == 210.0  # a and b have had 40 s each
+    clock.finished("a", 50.0)  # took half its expectation: the rest is expected to, too
+    assert clock.seconds(slots=2) == (max(0, 50 - 40) + 150) / 2
+    clock.finished("b", None)  # found cached after all
+    clock.started("d")
+    clock.finished("d", 30.0)  # no expectation: it does not calibrate, it stands in for the unmeasured
+    assert clock.seconds(slots=1) == 150.0
+    clock.finished("c", 400.0)
+    assert clock.seconds(slots=1) is None
+    status = {"a": "done", "b": "cached"}
+    line = progress_line(status, total=4, running=1, elapsed=60, ran=[50.0], slots=2, left_s=190.0)
+    assert line.endswith("1m00s elapsed, ~3m10s left")
+
+
 def test_auto_runs_side_by_side_only_what_a_worker_can_make_and_is_worth_a_pool(tmp_path, monkeypatch):
     from harness.core import registry
     from harness.core.protocol import Protocol

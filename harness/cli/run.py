@@ -74,7 +74,14 @@ def execute(config: RunConfig) -> int:
         print(describe(jobs, ctx))
         print(dry_run_estimate(jobs, ctx, config))
         return 0
-    result = run(config.request, ctx, executor=config.executor, workers=config.workers, address=config.ray_address)
+    result = run(
+        config.request,
+        ctx,
+        executor=config.executor,
+        workers=config.workers,
+        address=config.ray_address,
+        measured=measurements(ctx, config),
+    )
     df = load_records(config.results)
     print(summary_table(df[df["key"].isin(result.cells)]))
     print(f"records in {Path(config.results) / 'records'}", file=sys.stderr)
@@ -92,20 +99,25 @@ def execute(config: RunConfig) -> int:
 def dry_run_estimate(jobs, ctx, config: RunConfig) -> str:
     """The cost of the jobs a run would compute (not cached, not in the zoo), from stored wall times."""
     from harness.core.cores import machine_cores
-    from harness.pipeline.estimate import Measurements, estimate
-    from harness.pipeline.runners import _zoo, is_done
+    from harness.pipeline.estimate import estimate
+    from harness.pipeline.runners import to_compute
 
-    zoo = _zoo(ctx)
-    entries = zoo.shipped() if zoo is not None else {}
-    todo = [j for j in jobs if not is_done(j, ctx, repair=False) and not (j.kind != "evaluate" and j.key in entries)]
+    todo = to_compute(jobs, ctx)
     if not todo:
         return "nothing to compute: every job is cached or in the zoo"
     cores = machine_cores()
     workers = 1 if config.executor == "serial" else (config.workers or cores)
-    from harness.cli.reports import PUBLISHED_DIR
+    return estimate(todo, measurements(ctx, config), min(workers, len(todo)), cores).text()
 
-    measured = Measurements.gather(ctx.store_root, zoo.root if zoo is not None else None, config.results, PUBLISHED_DIR)
-    return estimate(todo, measured, min(workers, len(todo)), cores).text()
+
+def measurements(ctx, config: RunConfig):
+    """The wall times stored in the run's cache, the zoo, its results and the published records."""
+    from harness.cli.reports import PUBLISHED_DIR
+    from harness.pipeline.estimate import Measurements
+    from harness.pipeline.runners import _zoo
+
+    zoo = _zoo(ctx)
+    return Measurements.gather(ctx.store_root, zoo.root if zoo is not None else None, config.results, PUBLISHED_DIR)
 
 
 def main(args: argparse.Namespace) -> int:

@@ -161,6 +161,17 @@ def _hours(seconds: float) -> str:
     return f"{seconds / 3600:.1f} h" if seconds >= 3600 else f"{seconds / 60:.1f} min"
 
 
+def expected_seconds(jobs: Iterable[Job], measured: Measurements) -> dict[str, float | None]:
+    """Each job's expected wall seconds by its cost class (None: nothing comparable measured), the
+    figures :func:`estimate` sums and the run's progress line counts down."""
+    out: dict[str, float | None] = {}
+    for job in jobs:
+        cls, units = cost_class(job.kind, job.spec, job.label)
+        found = measured.rate(cls)
+        out[job.key] = None if found is None else found[0] * units
+    return out
+
+
 def estimate(jobs: Iterable[Job], measured: Measurements, workers: int, cores: int) -> Estimate:
     """The cost of running ``jobs`` (those not yet done) with ``workers`` jobs at a time on ``cores``."""
     per_kind: dict[str, float] = {}

@@ -21,7 +21,8 @@ from harness.core.io import atomic_write_json, atomic_write_text, content_key
 from harness.pipeline.backends import EXECUTORS, make_backend
 from harness.pipeline.backends.base import Echo, schedule
 from harness.pipeline.plan import RunRequest, plan
-from harness.pipeline.runners import JobContext, is_done
+from harness.pipeline.estimate import Measurements, expected_seconds
+from harness.pipeline.runners import JobContext, _zoo, job_state, to_compute
 from harness.pipeline.jobs import Job
 
 
@@ -46,21 +47,14 @@ class RunResult:
 
 def describe(jobs: list[Job], ctx: JobContext | None = None) -> str:
     """The job graph as text (``bench run --dry-run``)."""
-    from harness.pipeline.runners import _zoo
-
     index = {j.key: i for i, j in enumerate(jobs)}
     zoo = _zoo(ctx) if ctx is not None else None
+    shipped = zoo.shipped() if zoo is not None else {}
+    shown = {"cached": "  [cached]", "zoo": "  [from the zoo]", "to run": "  [to run]"}
     lines = []
     for i, job in enumerate(jobs):
         deps = ", ".join(f"#{index[d] + 1}" for d in job.deps if d in index) or "-"
-        state = ""
-        if ctx is not None:
-            if is_done(job, ctx, repair=False):
-                state = "  [cached]"
-            elif zoo is not None and job.kind != "evaluate" and job.key in zoo.shipped():
-                state = "  [from the zoo]"
-            else:
-                state = "  [to run]"
+        state = shown[job_state(job, ctx, shipped)] if ctx is not None else ""
         lines.append(f"#{i + 1:<3} {job.kind:<14} {job.label}  (key {job.key[:12]}, needs {deps}){state}")
     return "\n".join(lines)
 
@@ -102,7 +96,6 @@ def resolve_auto(jobs: list[Job], ctx: JobContext) -> str:
     passed as Python objects, and for plugins registered by hand in this process (a worker could
     not make them)."""
     from harness.core import registry
-    from harness.pipeline.runners import _zoo, is_done
 
     if machine_cores() < 2 or ctx.victims:
         return "serial"
@@ -117,19 +110,12 @@ def resolve_auto(jobs: list[Job], ctx: JobContext) -> str:
             return "serial"
         if attack and not registry.portable("attack", attack):
             return "serial"
-    zoo = _zoo(ctx)
 
     def budget(job: Job) -> str | None:
         b = job.spec.get("budget")
         return b.get("name") if isinstance(b, dict) else b
 
-    pending = [
-        j
-        for j in jobs
-        if budget(j) != "smoke"
-        and not is_done(j, ctx, repair=False)
-        and not (j.kind != "evaluate" and zoo is not None and j.key in zoo.shipped())
-    ]
+    pending = to_compute([j for j in jobs if budget(j) != "smoke"], ctx)
     return "local" if len(pending) >= 2 else "serial"
 
 
@@ -157,16 +143,26 @@ def run_graph(
     workers: int | None = None,
     address: str | None = None,
     started: Callable[[], None] | None = None,
+    measured: Measurements | None = None,
 ) -> dict[str, str]:
     """Run the job graph on one executor; returns each job's status.  ``started`` is called once
-    the executor is up (a refused address or pool writes nothing before that)."""
+    the executor is up (a refused address or pool writes nothing before that).  ``measured``: the
+    stored wall times the progress line's time left is estimated from (default: those of the
+    run's cache, zoo and results)."""
     backend = make_backend(executor, ctx, workers, address)
     if started is not None:
         started()
     parallel = executor != "serial"
+    expected = None
     if parallel:
         echo(f"{executor} executor: {backend.slots} job(s) at a time")
-    return schedule(jobs, backend, echo, lambda job, outcome: _report(job, outcome, ctx, echo, parallel), parallel)
+        if measured is None:
+            zoo = _zoo(ctx)
+            measured = Measurements.gather(ctx.store_root, zoo.root if zoo is not None else None, ctx.results_dir)
+        expected = expected_seconds(to_compute(jobs, ctx), measured)
+    return schedule(
+        jobs, backend, echo, lambda job, outcome: _report(job, outcome, ctx, echo, parallel), parallel, expected
+    )
 
 
 def save_run(ctx: JobContext, config: dict, jobs: list[Job], executor: str) -> Path:
@@ -189,6 +185,7 @@ def run_jobs(
     workers: int | None = None,
     address: str | None = None,
     started: Callable[[], None] | None = None,
+    measured: Measurements | None = None,
 ) -> RunResult:
     check_executor(executor)
     if ctx.victims and executor not in ("serial", "auto"):
@@ -203,7 +200,7 @@ def run_jobs(
 
     if executor == "auto":
         executor = "local" if workers not in (None, 1) else resolve_auto(jobs, ctx)
-    status = run_graph(jobs, ctx, executor, echo, workers, address, on_start)
+    status = run_graph(jobs, ctx, executor, echo, workers, address, on_start, measured)
     count = {s: sum(v == s for v in status.values()) for s in ("cached", "zoo", "failed", "skipped")}
     ran = len(jobs) - sum(count.values())
     if summary:
@@ -244,8 +241,10 @@ def run(
     echo: Echo = _stderr,
     workers: int | None = None,
     address: str | None = None,
+    measured: Measurements | None = None,
 ) -> RunResult:
-    """Plan, save the run's config beside its results, and execute."""
+    """Plan, save the run's config beside its results, and execute (``measured`` as for
+    :func:`run_graph`)."""
     check_executor(executor)
     jobs = plan(request)
     check_writable(ctx.results_dir, ctx.store_root)
@@ -256,4 +255,4 @@ def run(
         except OSError as e:
             raise (storage_error(e) or e) from None
 
-    return run_jobs(jobs, ctx, executor, echo, workers=workers, address=address, started=started)
+    return run_jobs(jobs, ctx, executor, echo, workers=workers, address=address, started=started, measured=measured)

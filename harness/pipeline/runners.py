@@ -435,6 +435,23 @@ def is_done(job: Job, ctx: JobContext, repair: bool = True) -> bool:
     return ctx.store.has(job.key, repair=repair)
 
 
+def job_state(job: Job, ctx: JobContext, shipped: Any = ()) -> str:
+    """``cached`` (its output exists intact), ``zoo`` (a training the zoo ships, ``shipped`` being
+    the zoo's :meth:`~harness.pipeline.zoo.Zoo.shipped` entries) or ``to run``; checks without repairing."""
+    if is_done(job, ctx, repair=False):
+        return "cached"
+    if job.kind != "evaluate" and job.key in shipped:
+        return "zoo"
+    return "to run"
+
+
+def to_compute(jobs: list[Job], ctx: JobContext) -> list[Job]:
+    """The jobs a run would compute: not cached, not shipped by the zoo."""
+    zoo = _zoo(ctx)
+    shipped = zoo.shipped() if zoo is not None else {}
+    return [j for j in jobs if job_state(j, ctx, shipped) == "to run"]
+
+
 def _zoo(ctx: JobContext):
     from harness.pipeline.zoo import ZOO_DIR, Zoo
 

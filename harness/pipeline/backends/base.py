@@ -10,6 +10,7 @@ the first built.
 from __future__ import annotations
 
 import dataclasses
+import statistics
 import time
 import traceback
 from typing import Any, Callable, Iterable
@@ -104,12 +105,24 @@ class Backend:
 
 
 def schedule(
-    jobs: list[Job], backend: Backend, echo: Echo, report: Callable[[Job, Outcome], None], parallel: bool = True
+    jobs: list[Job],
+    backend: Backend,
+    echo: Echo,
+    report: Callable[[Job, Outcome], None],
+    parallel: bool = True,
+    expected: dict[str, float | None] | None = None,
 ) -> dict[str, str]:
-    """Run ``jobs`` on ``backend`` in dependency order, up to ``backend.slots`` at a time."""
+    """Run ``jobs`` on ``backend`` in dependency order, up to ``backend.slots`` at a time.
+
+    :param expected: the expected wall seconds of each job left to compute (None where nothing
+        comparable was measured; a job absent is expected to be found done), from
+        :func:`harness.pipeline.estimate.expected_seconds`: the progress line's time left is then
+        :class:`TimeLeft`'s, else the mean time of the jobs run so far.
+    """
     index = {j.key: i for i, j in enumerate(jobs, 1)}
     status: dict[str, str] = {}
     start, ran = time.perf_counter(), []
+    clock = TimeLeft(expected) if expected is not None else None
     pending = list(jobs)
     running: dict[Any, Job] = {}
     finished = False
@@ -131,6 +144,8 @@ def schedule(
                 pending.remove(job)
                 echo(f"[{index[job.key]}/{len(jobs)}] {job.label} ..." + (" (started)" if parallel else ""))
                 running[backend.submit(job)] = job
+                if clock is not None:
+                    clock.started(job.key)
             if not running:
                 if pending and not ready:
                     raise RuntimeError("job graph has a cycle: " + ", ".join(j.label for j in pending))
@@ -143,9 +158,14 @@ def schedule(
                 report(job, outcome)
                 if outcome.state == "done":
                     ran.append(outcome.seconds)
+                if clock is not None:
+                    clock.finished(job.key, outcome.seconds if outcome.state == "done" else None)
                 if parallel:
+                    left = clock.seconds(backend.slots) if clock is not None else None
                     echo(
-                        progress_line(status, len(jobs), len(running), time.perf_counter() - start, ran, backend.slots)
+                        progress_line(
+                            status, len(jobs), len(running), time.perf_counter() - start, ran, backend.slots, left
+                        )
                     )
         finished = True
     finally:
@@ -153,13 +173,64 @@ def schedule(
     return status
 
 
+class TimeLeft:
+    """A run's wall time left, counted down from each job's expected seconds (the dry run's
+    figures) and calibrated by the jobs this run has computed: the expected seconds of the jobs not
+    yet finished, times the ratio of measured to expected seconds so far (1 before any), less the
+    time each running job has had, spread over the slots."""
+
+    def __init__(self, expected: dict[str, float | None]):
+        self.expected = dict(expected)
+        self.since: dict[str, float] = {}
+        self.measured = self.predicted = 0.0
+        self.unmeasured: list[float] = []  # seconds of the jobs run that had no expectation
+
+    def started(self, key: str) -> None:
+        self.since[key] = time.perf_counter()
+
+    def finished(self, key: str, seconds: float | None) -> None:
+        """``seconds``: the job's wall time if it was computed (None: cached, failed, skipped)."""
+        self.since.pop(key, None)
+        guess = self.expected.pop(key, None)
+        if seconds is not None:
+            if guess:
+                self.measured, self.predicted = self.measured + seconds, self.predicted + guess
+            else:
+                self.unmeasured.append(seconds)
+
+    def seconds(self, slots: int) -> float | None:
+        """The time left, or None when nothing left has an expectation."""
+        if not self.expected:
+            return None
+        ratio = self.measured / self.predicted if self.predicted else 1.0
+        fallback = statistics.mean(self.unmeasured) if self.unmeasured else None
+        now, total, known = time.perf_counter(), 0.0, False
+        for key, guess in self.expected.items():
+            if guess is None:
+                if fallback is None:
+                    continue
+                guess, scale = fallback, 1.0
+            else:
+                scale = ratio
+            known = True
+            total += max(0.0, guess * scale - (now - self.since[key] if key in self.since else 0.0))
+        return total / max(1, slots) if known else None
+
+
 def progress_line(
-    status: dict[str, str], total: int, running: int, elapsed: float, ran: list[float], slots: int
+    status: dict[str, str],
+    total: int,
+    running: int,
+    elapsed: float,
+    ran: list[float],
+    slots: int,
+    left_s: float | None = None,
 ) -> str:
     """``jobs: 5 of 14 done (3 in earlier runs) · 2 running · 0 failed · 7 left · 3m10s elapsed, ~6m left``
     (one line per event, readable in a log file): "done" counts the planned jobs finished in this run
     or found done from earlier ones (cached, or in the zoo), so a resumed grid shows how far it is.
-    The estimate: the mean time of the jobs run so far, per slot."""
+    The time left: ``left_s`` (:class:`TimeLeft`) if given, else the mean time of the jobs run so
+    far, per slot."""
     finished = sum(v in ("done", "cached", "zoo") for v in status.values())
     earlier = sum(v in ("cached", "zoo") for v in status.values())
     failed = sum(v in ("failed", "skipped") for v in status.values())
@@ -168,6 +239,8 @@ def progress_line(
         f"        jobs: {finished} of {total} done ({earlier} in earlier runs) · {running} running · "
         f"{failed} failed · {left} left · {_duration(elapsed)} elapsed"
     )
-    if ran and (left or running):
+    if left_s is not None and (left or running):
+        line += f", ~{_duration(left_s)} left"
+    elif ran and (left or running):
         line += f", ~{_duration(sum(ran) / len(ran) * (left + running) / max(1, slots))} left"
     return line
