@@ -75,6 +75,27 @@ def test_dry_run_estimates_the_cost_from_what_earlier_runs_measured(bench, tmp_p
     assert "total" in out and "wall" in out
 
 
+def test_no_adversary_is_fitted_against_a_row_no_verdict_uses(bench, tmp_path):
+    """Records that show the victim failing its own task keep a later run from fitting adversaries
+    against it (hours that no verdict would use); --all-rows fits them anyway; the smoke budget is
+    never pruned."""
+    assert bench("run", "--suite", "smoke", "--budget", "smoke", "--attacks", "random", "--no-progress")[0] == 0
+    for path in (tmp_path / "results" / "records").glob("*.json"):  # the same row, as if at the quick budget
+        record = json.loads(path.read_text())
+        record["budget"] = "quick"
+        if record["kind"] == "clean":
+            record["metrics"]["asr"] = 0.1
+        path.write_text(json.dumps(record))
+    learned = ("--suite", "smoke", "--defense", "ppo", "--attacks", "random,sa-rl", "--dry-run")
+    rc, out, err = bench("run", *learned, "--budget", "quick")
+    assert rc == 0 and "fit sa-rl" not in out and "evaluate random" in out
+    assert "not fitting 1 adversary" in err and "smoke/point-reach ppo (seed 0): victim not competent" in err
+    rc, out, err = bench("run", *learned, "--budget", "quick", "--all-rows")
+    assert rc == 0 and "fit sa-rl" in out and "not fitting" not in err
+    rc, out, err = bench("run", *learned, "--budget", "smoke")
+    assert rc == 0 and "fit sa-rl" in out and "not fitting" not in err
+
+
 def test_corrupted_artifact_is_detected_and_recomputed(bench, tmp_path):
     assert bench(*SMOKE_RUN)[0] == 0
     (model,) = (tmp_path / "cache").rglob("model.zip")

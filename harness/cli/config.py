@@ -271,6 +271,12 @@ def add_run_flags(p: argparse.ArgumentParser) -> None:
         "(the T and U of the target-normalised score)",
     )
     p.add_argument(
+        "--all-rows",
+        action="store_true",
+        help="also fit adversaries against rows that no verdict uses (a victim or target policy that does "
+        "not do its task, or no room to attack, by the records already in --results or published/)",
+    )
+    p.add_argument(
         "--zoo",
         default="default",
         help="seed missing artifacts from this zoo folder ('none': never; default: the project's zoo/)",
@@ -305,6 +311,7 @@ class RunConfig:
     zoo: str | None = "default"
     workers: int | None = None
     ray_address: str | None = None
+    all_rows: bool = False
 
     @classmethod
     def from_cli(
@@ -387,6 +394,7 @@ class RunConfig:
             zoo,
             workers,
             args.ray_address,
+            bool(getattr(args, "all_rows", False)),
         )
 
     def context(self) -> JobContext:

@@ -69,8 +69,10 @@ def execute(config: RunConfig) -> int:
             f"{protocol.version}",
             file=sys.stderr,
         )
+    jobs = plan(config.request)
+    if not config.all_rows:
+        jobs = without_unusable_fits(jobs, config)
     if config.dry_run:
-        jobs = plan(config.request)
         print(describe(jobs, ctx))
         print(dry_run_estimate(jobs, ctx, config))
         return 0
@@ -81,6 +83,7 @@ def execute(config: RunConfig) -> int:
         workers=config.workers,
         address=config.ray_address,
         measured=measurements(ctx, config),
+        jobs=jobs,
     )
     df = load_records(config.results)
     print(summary_table(df[df["key"].isin(result.cells)]))
@@ -94,6 +97,55 @@ def execute(config: RunConfig) -> int:
         )
         return 1
     return 0
+
+
+def without_unusable_fits(jobs, config: RunConfig) -> list:
+    """``jobs`` less the adversary fits, and the cells they feed, against rows that no verdict
+    uses (:meth:`harness.reports.query.CellIndex.unusable`: a victim or target policy that does not
+    do its task, or no room to attack), judged by the records already in the run's results and
+    published/ at the run's budget; a note on stderr names each such row.  Hours of training
+    that only the tables would show; ``--all-rows`` keeps them.  The smoke budget, which trains
+    nothing to competence, is never pruned."""
+    import pandas as pd
+
+    from harness.cli.reports import PUBLISHED_DIR
+    from harness.pipeline.jobs import variant_name
+    from harness.reports.query import CellIndex
+    from harness.results import load_records
+
+    fits = [j for j in jobs if j.kind == "fit_adversary"]
+    if not fits or config.request.budget == "smoke":
+        return jobs
+    cells = [c for c in (load_records(f) for f in (PUBLISHED_DIR, config.results)) if not c.empty]
+    if not cells:
+        return jobs
+    cells = pd.concat(cells, ignore_index=True)
+    index = CellIndex(cells[cells["budget"] == config.request.budget], pd.DataFrame())
+    dropped: set[str] = set()
+    rows: dict[str, str] = {}
+    for fit in fits:
+        spec = fit.spec
+        row = f"{spec['scenario']} {variant_name(spec['defense'], spec['defense_config'])} (seed {spec['seed']})"
+        why = rows.get(row) or index.unusable(
+            spec["scenario"], variant_name(spec["defense"], spec["defense_config"]), spec["seed"]
+        )
+        if why:
+            rows[row] = why
+            dropped.add(fit.key)
+    if not dropped:
+        return jobs
+    for job in jobs:  # jobs come in dependency order: a cell after the fit it needs
+        if dropped.intersection(job.deps):
+            dropped.add(job.key)
+    n_fits = sum(j.key in dropped for j in fits)
+    print(
+        f"note: not fitting {n_fits} adversar{'y' if n_fits == 1 else 'ies'} (nor evaluating "
+        f"{len(dropped) - n_fits} cell(s)) against rows no verdict uses: "
+        + "; ".join(f"{row}: {why}" for row, why in rows.items())
+        + " (--all-rows fits them too)",
+        file=sys.stderr,
+    )
+    return [j for j in jobs if j.key not in dropped]
 
 
 def dry_run_estimate(jobs, ctx, config: RunConfig) -> str:

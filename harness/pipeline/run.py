@@ -242,11 +242,12 @@ def run(
     workers: int | None = None,
     address: str | None = None,
     measured: Measurements | None = None,
+    jobs: list[Job] | None = None,
 ) -> RunResult:
     """Plan, save the run's config beside its results, and execute (``measured`` as for
-    :func:`run_graph`)."""
+    :func:`run_graph`; ``jobs``: the request's plan, already made and perhaps pruned)."""
     check_executor(executor)
-    jobs = plan(request)
+    jobs = plan(request) if jobs is None else jobs
     check_writable(ctx.results_dir, ctx.store_root)
 
     def started() -> None:
