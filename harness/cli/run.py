@@ -82,7 +82,7 @@ def execute(config: RunConfig) -> int:
         executor=config.executor,
         workers=config.workers,
         address=config.ray_address,
-        measured=measurements(ctx, config),
+        measured=measurements(ctx),
         jobs=jobs,
     )
     df = load_records(config.results)
@@ -124,11 +124,13 @@ def without_unusable_fits(jobs, config: RunConfig) -> list:
     dropped: set[str] = set()
     rows: dict[str, str] = {}
     for fit in fits:
-        spec = fit.spec
-        row = f"{spec['scenario']} {variant_name(spec['defense'], spec['defense_config'])} (seed {spec['seed']})"
-        why = rows.get(row) or index.unusable(
-            spec["scenario"], variant_name(spec["defense"], spec["defense_config"]), spec["seed"]
+        scenario, variant, seed = (
+            fit.spec["scenario"],
+            variant_name(fit.spec["defense"], fit.spec["defense_config"]),
+            fit.spec["seed"],
         )
+        row = f"{scenario} {variant} (seed {seed})"
+        why = rows.get(row) or index.unusable(scenario, variant, seed)
         if why:
             rows[row] = why
             dropped.add(fit.key)
@@ -159,17 +161,15 @@ def dry_run_estimate(jobs, ctx, config: RunConfig) -> str:
         return "nothing to compute: every job is cached or in the zoo"
     cores = machine_cores()
     workers = 1 if config.executor == "serial" else (config.workers or cores)
-    return estimate(todo, measurements(ctx, config), min(workers, len(todo)), cores).text()
+    return estimate(todo, measurements(ctx), min(workers, len(todo)), cores).text()
 
 
-def measurements(ctx, config: RunConfig):
+def measurements(ctx):
     """The wall times stored in the run's cache, the zoo, its results and the published records."""
     from harness.cli.reports import PUBLISHED_DIR
-    from harness.pipeline.estimate import Measurements
-    from harness.pipeline.runners import _zoo
+    from harness.pipeline.run import stored_measurements
 
-    zoo = _zoo(ctx)
-    return Measurements.gather(ctx.store_root, zoo.root if zoo is not None else None, config.results, PUBLISHED_DIR)
+    return stored_measurements(ctx, PUBLISHED_DIR)
 
 
 def main(args: argparse.Namespace) -> int:

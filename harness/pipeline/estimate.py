@@ -82,6 +82,15 @@ class Measurements:
         near = [r for (kind, _, fam), rates in self.rates.items() if kind == cls[0] and fam == cls[2] for r in rates]
         return (statistics.median(near), False) if near else None
 
+    def expect(self, job: Job) -> tuple[str, float | None, bool]:
+        """(its cost class as text, the job's expected wall seconds or None when nothing comparable
+        was measured, whether the class itself was measured)."""
+        cls, units = cost_class(job.kind, job.spec, job.label)
+        found = self.rate(cls)
+        if found is None:
+            return " ".join(cls), None, False
+        return " ".join(cls), found[0] * units, found[1]
+
     @classmethod
     def gather(cls, cache: str | Path | None, zoo: str | Path | None, *results: str | Path | None) -> "Measurements":
         """The measurements of a cache, a zoo and any number of results folders (each may be None)."""
@@ -164,12 +173,7 @@ def _hours(seconds: float) -> str:
 def expected_seconds(jobs: Iterable[Job], measured: Measurements) -> dict[str, float | None]:
     """Each job's expected wall seconds by its cost class (None: nothing comparable measured), the
     figures :func:`estimate` sums and the run's progress line counts down."""
-    out: dict[str, float | None] = {}
-    for job in jobs:
-        cls, units = cost_class(job.kind, job.spec, job.label)
-        found = measured.rate(cls)
-        out[job.key] = None if found is None else found[0] * units
-    return out
+    return {job.key: measured.expect(job)[1] for job in jobs}
 
 
 def estimate(jobs: Iterable[Job], measured: Measurements, workers: int, cores: int) -> Estimate:
@@ -179,17 +183,14 @@ def estimate(jobs: Iterable[Job], measured: Measurements, workers: int, cores: i
     unmeasured: dict[str, int] = {}
     approximate: dict[str, int] = {}
     for job in jobs:
-        cls, units = cost_class(job.kind, job.spec, job.label)
         counts[job.kind] = counts.get(job.kind, 0) + 1
         per_kind.setdefault(job.kind, 0.0)
-        found = measured.rate(cls)
-        name = " ".join(cls)
-        if found is None:
+        name, seconds, exact = measured.expect(job)
+        if seconds is None:
             unmeasured[name] = unmeasured.get(name, 0) + 1
             continue
-        rate, exact = found
         if not exact:
             approximate[name] = approximate.get(name, 0) + 1
-        per_kind[job.kind] += rate * units
+        per_kind[job.kind] += seconds
     workers = max(1, workers)
     return Estimate(per_kind, counts, unmeasured, approximate, max(1, cores // workers), workers)

@@ -156,13 +156,17 @@ def run_graph(
     expected = None
     if parallel:
         echo(f"{executor} executor: {backend.slots} job(s) at a time")
-        if measured is None:
-            zoo = _zoo(ctx)
-            measured = Measurements.gather(ctx.store_root, zoo.root if zoo is not None else None, ctx.results_dir)
-        expected = expected_seconds(to_compute(jobs, ctx), measured)
+        expected = expected_seconds(to_compute(jobs, ctx), measured or stored_measurements(ctx))
     return schedule(
         jobs, backend, echo, lambda job, outcome: _report(job, outcome, ctx, echo, parallel), parallel, expected
     )
+
+
+def stored_measurements(ctx: JobContext, *results: str | Path) -> Measurements:
+    """The wall times stored in the run's cache, its zoo, its results and any other ``results``
+    folders (the published records)."""
+    zoo = _zoo(ctx)
+    return Measurements.gather(ctx.store_root, zoo.root if zoo is not None else None, ctx.results_dir, *results)
 
 
 def save_run(ctx: JobContext, config: dict, jobs: list[Job], executor: str) -> Path:
