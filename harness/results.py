@@ -200,6 +200,16 @@ def budget_counts(results: str | Path) -> dict[str, int]:
     return counts
 
 
+_WARNED: set[tuple[str, str]] = set()
+
+
+def _warn_once(path: Path, message: str) -> None:
+    """A record's problem is named once per process, however often a command reads the folder."""
+    if (str(path.resolve()), message) not in _WARNED:
+        _WARNED.add((str(path.resolve()), message))
+        log.warning("%s", message)
+
+
 def iter_records(results: str | Path):
     """Every readable record (of the budget :func:`only_budget` selects, if any); one that
     claims protocol v1 without meeting it is named with the reason and yielded as not protocol
@@ -210,17 +220,16 @@ def iter_records(results: str | Path):
         try:
             record = read_record(path)
         except (OSError, json.JSONDecodeError, InvalidRecord) as e:
-            log.warning("warning: skipping %s: %s", path, e)
+            _warn_once(path, f"warning: skipping {path}: {e}")
             continue
         if budget is not None and record["budget"] != budget:
             continue
         problems = protocol_claim_problems(record)
         if problems:
-            log.warning(
-                "warning: %s claims protocol %s but %s; it is kept off the leaderboard",
-                path.name,
-                record.get("protocol_version"),
-                "; ".join(problems),
+            _warn_once(
+                path,
+                f"warning: {path.name} claims protocol {record.get('protocol_version')} but "
+                f"{'; '.join(problems)}; it is kept off the leaderboard",
             )
             record["is_standard_protocol"] = False
         yield record

@@ -366,9 +366,13 @@ def test_the_generators_reward_is_gails_or_the_discriminators_logit(gen_reward):
     assert logits.min() < -5  # where GAIL's reward is flat and the logit is not
 
 
-def test_an_unknown_generator_reward_is_refused():
-    with pytest.raises(ValueError, match="gen_reward must be one of gail, logit"):
-        make_attack("bia-ilfd", gen_reward="wasserstein")
+@pytest.mark.parametrize(
+    "setting, valid",
+    [("gen_reward", "'gail' or 'logit'"), ("generator", "'ppo' or 'sac'"), ("discriminator", "'gail' or 'airl'")],
+)
+def test_an_unknown_choice_of_bia_is_refused(setting, valid):
+    with pytest.raises(ValueError, match=f"{setting} must be {valid}, got 'wasserstein'"):
+        make_attack("bia-ilfd", **{setting: "wasserstein"})
 
 
 def test_imitation_steps_train_the_generator_that_long(bench, tmp_path, monkeypatch):

@@ -472,6 +472,33 @@ def test_bad_run_inputs_are_one_line_and_write_nothing(bench, tmp_path, extra, n
     assert not (tmp_path / "results").exists() and not (tmp_path / "cache").exists()
 
 
+def test_an_empty_scenario_list_is_refused_not_the_default_suite(bench, tmp_path):
+    rc, _, err = bench("run", "--attacks", "random", "--scenarios", "", "--budget", "smoke", "--no-progress")
+    assert rc == 2 and "--scenarios: no scenario id given; valid: " in err and "Traceback" not in err, err
+    assert not (tmp_path / "results").exists() and not (tmp_path / "cache").exists()
+
+
+def test_an_empty_cache_variable_is_refused(tmp_path, monkeypatch):
+    monkeypatch.setenv("BENCH_CACHE", "")
+    one_error_line(cli("run", "--attacks", "random", *SMOKE, "--dry-run", cwd=tmp_path), "BENCH_CACHE is set but empty")
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_a_zoo_size_limit_must_be_positive(tmp_path):
+    proc = cli("zoo", "pack", "--limit-mb", "-5", "--dry-run", cwd=tmp_path)
+    assert proc.returncode == 2 and "expected a positive number, got '-5'" in proc.stderr, proc.stderr
+
+
+def test_a_bad_record_is_named_once_per_command(tmp_path):
+    (tmp_path / "r" / "records").mkdir(parents=True)
+    (tmp_path / "r" / "records" / "bad.json").write_text("{not json")
+    proc = cli("tables", "--results", "r", "--out", "t", cwd=tmp_path)  # reads the folder several times
+    assert proc.returncode == 0 and "Traceback" not in proc.stderr, proc.stderr
+    assert [line for line in proc.stderr.splitlines() if "bad.json" in line] == [
+        "warning: skipping r/records/bad.json: Expecting property name enclosed in double quotes: line 1 column 2 (char 1)"
+    ]
+
+
 def test_the_protocols_own_epsilon_is_no_override(bench, tmp_path):
     rc, _, err = bench("run", "--attacks", "random", *SMOKE, "--epsilon", "0.3", "--episodes", "50")
     assert rc == 0 and "protocol overridden" not in err, err

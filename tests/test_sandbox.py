@@ -251,7 +251,7 @@ def test_the_boundary_changes_no_result(bench, tmp_path, monkeypatch):
     assert curves and all(c["points"] for c in curves)  # the harness evaluated the child's adversary
 
 
-def test_the_sandbox_setting_is_checked(bench, monkeypatch):
+def test_the_sandbox_setting_is_checked_before_any_job(bench, monkeypatch):
     monkeypatch.setenv("BENCH_SANDBOX", "off")
     rc, _, err = bench(
         "run",
@@ -267,4 +267,4 @@ def test_the_sandbox_setting_is_checked(bench, monkeypatch):
         "2",
         "--no-progress",
     )
-    assert rc != 0 and "BENCH_SANDBOX must be 'plugins' or 'all'" in err
+    assert rc == 2 and "BENCH_SANDBOX='off': use 'plugins'" in err and "Traceback" not in err, err

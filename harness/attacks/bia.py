@@ -52,6 +52,7 @@ from harness.attacks.learned import adversary_hyperparameters, falsify, make_ppo
 from harness.configs import bia_settings
 from harness.core.errors import ConfigError, MissingDependencyError
 from harness.core.progress import bar
+from harness.core.settings import check_choice
 from harness.sb3.build import sac_kwargs
 from harness.sb3.checkpoint import Checkpoint, Resumed, model_state, restore_model
 from harness.sb3.victim import detect_algorithm
@@ -298,15 +299,17 @@ class BIAAttack(Attack):
         "ppo",
     )
     GEN_REWARDS = ("gail", "logit")
+    GENERATORS = ("ppo", "sac")
+    DISCRIMINATORS = ("gail", "airl")
 
     def __init__(self, spec, **config: Any):
         check_imitation()
         super().__init__(spec, **config)
         noise_beta(spec.id, self.config)
-        if self.config.get("gen_reward", "gail") not in self.GEN_REWARDS:
-            raise ConfigError(
-                f"{spec.id}: gen_reward must be one of {', '.join(self.GEN_REWARDS)}, got {self.config['gen_reward']!r}"
-            )
+        for name, choices in (("gen_reward", self.GEN_REWARDS), ("generator", self.GENERATORS),
+                              ("discriminator", self.DISCRIMINATORS)):  # fmt: skip
+            if name in self.config:
+                check_choice(spec.id, name, self.config[name], choices)
         if self.config.get("generator") == "sac" and self.config.get("noise_beta"):
             raise ConfigError(f"{spec.id}: noise_beta applies to the PPO generator (generator = 'ppo')")
 

@@ -24,6 +24,7 @@ from harness.core.protocol import Protocol
 from harness.pipeline.jail import Limits, mode
 from harness.pipeline.plan import RunRequest
 from harness.pipeline.runners import JobContext
+from harness.pipeline.sandbox import sandbox_mode
 from harness.results import results_folder
 
 DEFAULT_CACHE = ".bench-cache"
@@ -228,6 +229,7 @@ def plugin_limits(args: argparse.Namespace):
             os.environ["BENCH_PLUGIN_TIMEOUT"] = f"{args.plugin_timeout:g}"
         Limits.from_environment()
         mode()
+        sandbox_mode()
         yield
     finally:
         for name in ("BENCH_PLUGIN_MEMORY", "BENCH_PLUGIN_TIMEOUT"):
@@ -333,8 +335,12 @@ class RunConfig:
             if reference != "none" and reference not in {d for d, _ in defenses}:
                 registry.defense_spec(reference)  # an unknown id lists the valid ones
                 defenses.append((reference, {}))  # the undefended row every defense is read against
-        if args.scenarios:
+        if args.scenarios is not None:
             scenarios = registry.scenario_registry.resolve(args.scenarios)
+            if not scenarios:
+                raise ConfigError(
+                    f"--scenarios: no scenario id given; valid: {', '.join(registry.scenario_registry)}, all"
+                )
         else:
             scenarios = list(registry.suite(args.suite or "default"))
         if attacks is None:
@@ -349,6 +355,8 @@ class RunConfig:
             load_budget(args.budget, registry.scenario_spec(s).family)  # validates the name early
         results_folder(args.results)
         cache = args.cache or default_cache()
+        if not cache:
+            raise ConfigError("BENCH_CACHE is set but empty: name a folder, or unset it for ./.bench-cache")
         if Path(cache).exists() and not Path(cache).is_dir():
             raise MissingInputError(f"cache folder {cache} exists and is not a folder")
         request = RunRequest(

@@ -6,7 +6,7 @@ import argparse
 import shlex
 import sys
 
-from harness.cli.config import RunConfig, add_run_flags
+from harness.cli.config import RunConfig, add_run_flags, positive_float
 from harness.cli.run import add_selection_flags
 
 ZOO_LIMIT_BYTES = 100 * 2**20
@@ -38,7 +38,9 @@ def add_parser(sub) -> None:
         "victims first, then the default scenario's adversaries; list the rest",
     )
     pk.add_argument("--zoo-dir", default=None)
-    pk.add_argument("--limit-mb", type=float, default=ZOO_LIMIT_BYTES / 2**20)
+    pk.add_argument(
+        "--limit-mb", type=positive_float, default=ZOO_LIMIT_BYTES / 2**20, help="size limit in MB (default: 100)"
+    )
     pk.add_argument("--dry-run", action="store_true", help="say what would stop shipping, change nothing")
     pk.set_defaults(handler=pack)
     bu = zsub.add_parser("build", help="(re)train what the zoo's manifest lists, through the cache, and export it")

@@ -107,12 +107,17 @@ def check_jail(spec: AttackSpec) -> bool:
     return False
 
 
-def is_sandboxed(spec: AttackSpec) -> bool:
-    """Whether ``spec``'s attack runs behind the process boundary (every attack not in ``harness``)."""
+def sandbox_mode() -> str:
+    """``BENCH_SANDBOX``: ``plugins`` (default: third-party attacks only) or ``all``."""
     mode = os.environ.get(SANDBOX_ENV, "plugins")
     if mode not in ("plugins", "all"):
-        raise BenchError(f"{SANDBOX_ENV} must be 'plugins' or 'all', got {mode!r}")
-    return mode == "all" or not spec.entry_point.startswith("harness.")
+        raise BenchError(f"{SANDBOX_ENV}={mode!r}: use 'plugins' (the default) or 'all'")
+    return mode
+
+
+def is_sandboxed(spec: AttackSpec) -> bool:
+    """Whether ``spec``'s attack runs behind the process boundary (every attack not in ``harness``)."""
+    return sandbox_mode() == "all" or not spec.entry_point.startswith("harness.")
 
 
 def runnable_attack(id: str, **config: Any):
