@@ -656,6 +656,22 @@ def test_a_defense_not_yet_run_against_every_attack_is_marked_at_least():
     assert by_name["tdrt"]["missing"] == {"metaworld/window-close": ["sa-rl"]} and not by_name["ppo"]["missing"]
 
 
+def test_a_row_no_verdict_uses_misses_no_attack():
+    """Competence before attack: an attack not run against a victim that does not do its task is
+    not "missing" (running it would change no figure), so the row does not keep an "at least"."""
+    from harness.reports.query import CellIndex
+
+    missing = {}
+    for success in (1.0, 0.1):
+        cells, episodes = _synthetic({"random": 950}, clean_success=success)
+        sa_rl = cells[cells["attack"] == "random"].assign(attack="sa-rl", attack_variant="sa-rl", variant="tdrt")
+        sa_rl["key"] = ["s" * 64]  # sa-rl is on the board: tdrt has met it, ppo has not
+        rows = [{"key": "s" * 64, "episode": i, "return": 4500.0} for i in range(50)]
+        index = CellIndex(pd_concat(cells, sa_rl.to_dict("records")), pd_concat(episodes, rows))
+        missing[success] = index.missing_attacks("metaworld/window-close", "ppo")
+    assert missing == {1.0: ["sa-rl"], 0.1: []}
+
+
 def test_attacks_missing_plans_what_a_defense_has_not_met(bench, tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)  # the board is this run's records only: no published/ grid here
     smoke = (

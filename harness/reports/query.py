@@ -183,7 +183,10 @@ class CellIndex:
         return sorted(rows["attack_variant"].dropna().unique()) if len(rows) else []
 
     def missing_attacks(self, scenario: str, variant: str) -> list[str]:
-        """The leaderboard's attacks with no record against this victim on this scenario."""
+        """The leaderboard's attacks with no record against this victim on this scenario; none on
+        a row that no verdict uses (:meth:`unusable`: running them there would change nothing)."""
+        if self.unusable(scenario, variant):
+            return []
         done = (
             set(self.select(scenario, "attack", variant, defaults_only=True)["attack_variant"])
             if len(self.cells)
