@@ -24,7 +24,6 @@ from harness.core.protocol import Protocol
 from harness.pipeline.jail import Limits, mode
 from harness.pipeline.plan import RunRequest
 from harness.pipeline.runners import JobContext
-from harness.pipeline.sandbox import sandbox_mode
 from harness.results import results_folder
 
 DEFAULT_CACHE = ".bench-cache"
@@ -221,6 +220,8 @@ def plugin_limits(args: argparse.Namespace):
     """The jailed plugins' limits for one command: ``--plugin-memory``/``--plugin-timeout`` over the
     ``BENCH_PLUGIN_*`` variables (validated here, before any job), exported for the workers the
     command starts and restored after it."""
+    from harness.pipeline.sandbox import sandbox_mode  # imports torch: not at the CLI's start
+
     saved = dict(os.environ)
     try:
         if getattr(args, "plugin_memory", None) is not None:

@@ -101,20 +101,21 @@ def execute(config: RunConfig) -> int:
 
 def without_unusable_fits(jobs, config: RunConfig) -> list:
     """``jobs`` less the adversary fits, and the cells they feed, against rows that no verdict
-    uses (:meth:`harness.reports.query.CellIndex.unusable`: a victim or target policy that does not
-    do its task, or no room to attack), judged by the records already in the run's results and
-    published/ at the run's budget; a note on stderr names each such row.  Hours of training
-    that only the tables would show; ``--all-rows`` keeps them.  The smoke budget, which trains
-    nothing to competence, is never pruned."""
+    uses (:meth:`harness.reports.query.CellIndex.unattacked_because`: a victim or target policy
+    that does not do its task, or no room to attack), judged by the records already in the run's
+    results and published/ at the run's budget; a note on stderr names each such row.  Hours of
+    training that only the tables would show; ``--all-rows`` keeps them.  A budget that trains
+    nothing to competence (:data:`harness.core.protocol.UNJUDGED_BUDGETS`) is never pruned."""
     import pandas as pd
 
     from harness.cli.reports import PUBLISHED_DIR
+    from harness.core.protocol import UNJUDGED_BUDGETS
     from harness.pipeline.jobs import variant_name
     from harness.reports.query import CellIndex
     from harness.results import load_records
 
     fits = [j for j in jobs if j.kind == "fit_adversary"]
-    if not fits or config.request.budget == "smoke":
+    if not fits or config.request.budget in UNJUDGED_BUDGETS:
         return jobs
     cells = [c for c in (load_records(f) for f in (PUBLISHED_DIR, config.results)) if not c.empty]
     if not cells:
@@ -130,7 +131,7 @@ def without_unusable_fits(jobs, config: RunConfig) -> list:
             fit.spec["seed"],
         )
         row = f"{scenario} {variant} (seed {seed})"
-        why = rows.get(row) or index.unusable(scenario, variant, seed)
+        why = rows.get(row) or index.unattacked_because(scenario, variant, seed)
         if why:
             rows[row] = why
             dropped.add(fit.key)

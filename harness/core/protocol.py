@@ -107,6 +107,10 @@ COMPETENT_SUCCESS = 0.8
 """A victim (in its own task, clean) or a target policy (in the adversary's task) is competent
 when its success rate over the protocol's episodes is at least this."""
 
+UNJUDGED_BUDGETS = frozenset({"smoke"})
+"""Budgets that train nothing to competence (the tests'): their rows are attacked, and counted as
+missing the attacks they have not met, whether or not they are competent."""
+
 MIN_ROOM = 0.25
 """An attack has room on a victim when the target's return exceeds the unattacked victim's by at
 least this fraction of the target's (|T|): (T − U) ≥ MIN_ROOM · |T|.  Below it the unattacked

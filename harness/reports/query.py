@@ -32,7 +32,7 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 
-from harness.core.protocol import best_attack, competent, has_room
+from harness.core.protocol import UNJUDGED_BUDGETS, best_attack, competent, has_room
 
 IDENTITY = ["scenario", "variant", "kind", "attack_variant", "seed"]
 
@@ -182,10 +182,19 @@ class CellIndex:
         rows = self.select(kind="attack", defaults_only=True)
         return sorted(rows["attack_variant"].dropna().unique()) if len(rows) else []
 
+    def unattacked_because(self, scenario: str, variant: str, seed: int = 0) -> str | None:
+        """Why no adversary is fitted against this row (``bench run``) and no attack counts as
+        missing on it: :meth:`unusable`, except at a budget of :data:`UNJUDGED_BUDGETS`."""
+        rows = self.select(scenario, variant=variant)
+        if len(rows) and "budget" in rows and set(rows["budget"]) <= UNJUDGED_BUDGETS:
+            return None
+        return self.unusable(scenario, variant, seed)
+
     def missing_attacks(self, scenario: str, variant: str) -> list[str]:
         """The leaderboard's attacks with no record against this victim on this scenario; none on
-        a row that no verdict uses (:meth:`unusable`: running them there would change nothing)."""
-        if self.unusable(scenario, variant):
+        a row no adversary is fitted against (:meth:`unattacked_because`: running them there
+        would change no figure)."""
+        if self.unattacked_because(scenario, variant):
             return []
         done = (
             set(self.select(scenario, "attack", variant, defaults_only=True)["attack_variant"])
