@@ -1,4 +1,5 @@
 import json
+import shutil
 from pathlib import Path
 
 import pytest
@@ -96,11 +97,32 @@ def test_no_adversary_is_fitted_against_a_row_no_verdict_uses(bench, tmp_path):
     assert rc == 0 and "fit sa-rl" in out and "not fitting" not in err
 
 
+def test_a_training_whose_cells_are_recorded_is_not_repeated(bench, tmp_path):
+    """Records from another machine (or an adversary the zoo does not ship): the run evaluates
+    what is not recorded and trains only what that needs; --artifacts trains the rest too."""
+    learned = ("run", "--suite", "smoke", "--budget", "smoke", "--defense", "ppo", "--reference", "none",
+               "--no-progress")  # fmt: skip
+    assert bench(*learned, "--attacks", "sa-rl")[0] == 0
+    (record,) = [p for p in _records(tmp_path / "results") if read_record(p)["kind"] == "attack"]
+    adversary = read_record(record)["adversary"]["key"]
+    from harness.pipeline.store import ArtifactStore
+
+    shutil.rmtree(ArtifactStore(tmp_path / "cache").path(adversary))  # this cache never had it
+    rc, out, err = bench(*learned, "--attacks", "sa-rl,random", "--dry-run")
+    assert rc == 0 and "fit sa-rl" not in out and "evaluate random against ppo" in out, out
+    assert "not computing 1 job(s) that only cells already recorded need: fit sa-rl adversary" in err, err
+    rc, out, err = bench(*learned, "--attacks", "sa-rl,random")
+    assert rc == 0 and "1 run, 3 reused" in err, err  # random's cell; the victim, clean and sa-rl cells reused
+    assert not ArtifactStore(tmp_path / "cache").has(adversary)
+    rc, _, err = bench(*learned, "--attacks", "sa-rl", "--artifacts")
+    assert rc == 0 and ArtifactStore(tmp_path / "cache").has(adversary) and "not computing" not in err, err
+
+
 def test_corrupted_artifact_is_detected_and_recomputed(bench, tmp_path):
     assert bench(*SMOKE_RUN)[0] == 0
     (model,) = (tmp_path / "cache").rglob("model.zip")
     model.write_bytes(b"garbage")
-    rc, _, err = bench(*SMOKE_RUN)
+    rc, _, err = bench(*SMOKE_RUN, "--artifacts")  # its cells are recorded: only asked for, it is rebuilt
     assert rc == 0 and "1 run, 2 reused" in err
     assert "does not match its hash" in err
     (model,) = (tmp_path / "cache").rglob("model.zip")

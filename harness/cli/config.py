@@ -280,6 +280,12 @@ def add_run_flags(p: argparse.ArgumentParser) -> None:
         "not do its task, or no room to attack, by the records already in --results or published/)",
     )
     p.add_argument(
+        "--artifacts",
+        action="store_true",
+        help="also train the artifacts that only cells already recorded need (by default a victim, "
+        "target or adversary is trained only for a cell still to evaluate; bench zoo build sets this)",
+    )
+    p.add_argument(
         "--zoo",
         default="default",
         help="seed missing artifacts from this zoo folder ('none': never; default: the project's zoo/)",
@@ -315,6 +321,7 @@ class RunConfig:
     workers: int | None = None
     ray_address: str | None = None
     all_rows: bool = False
+    artifacts: bool = False
 
     @classmethod
     def from_cli(
@@ -404,6 +411,7 @@ class RunConfig:
             workers,
             args.ray_address,
             bool(getattr(args, "all_rows", False)),
+            bool(getattr(args, "artifacts", False)),
         )
 
     def context(self) -> JobContext:

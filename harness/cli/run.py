@@ -72,6 +72,8 @@ def execute(config: RunConfig) -> int:
     jobs = plan(config.request)
     if not config.all_rows:
         jobs = without_unusable_fits(jobs, config)
+    if not config.artifacts:
+        jobs = without_idle_jobs(jobs, ctx)
     if config.dry_run:
         print(describe(jobs, ctx))
         print(dry_run_estimate(jobs, ctx, config))
@@ -148,6 +150,24 @@ def without_unusable_fits(jobs, config: RunConfig) -> list:
         + " (--all-rows fits them too)",
         file=sys.stderr,
     )
+    return [j for j in jobs if j.key not in dropped]
+
+
+def without_idle_jobs(jobs, ctx) -> list:
+    """``jobs`` less :func:`harness.pipeline.runners.idle_jobs` (trainings whose cells are already
+    recorded), with a note on stderr naming them; ``--artifacts`` keeps them."""
+    from harness.pipeline.runners import idle_jobs
+
+    idle = idle_jobs(jobs, ctx)
+    if not idle:
+        return jobs
+    print(
+        f"note: not computing {len(idle)} job(s) that only cells already recorded need: "
+        + "; ".join(j.label for j in idle)
+        + " (--artifacts trains them too)",
+        file=sys.stderr,
+    )
+    dropped = {j.key for j in idle}
     return [j for j in jobs if j.key not in dropped]
 
 

@@ -130,7 +130,7 @@ def add(args: argparse.Namespace) -> int:
         if job.kind == "evaluate":
             continue
         if not store.has(job.key):
-            print(f"skipped (not in the cache): {job.label}; run: {command}", file=sys.stderr)
+            print(f"skipped (not in the cache): {job.label}; run: {command} --artifacts", file=sys.stderr)
             continue
         if job.key in zoo.entries():
             try:
@@ -209,7 +209,7 @@ def build(args: argparse.Namespace) -> int:
         print(f"bench zoo build: {command}", file=sys.stderr)
         argv = (
             shlex.split(command)[1:]
-            + ["--cache", cache, "--zoo", "none"]
+            + ["--cache", cache, "--zoo", "none", "--artifacts"]
             + (["--no-progress"] if args.no_progress else [])
         )
         if main(argv) != 0:

@@ -452,6 +452,23 @@ def to_compute(jobs: list[Job], ctx: JobContext) -> list[Job]:
     return [j for j in jobs if job_state(j, ctx, shipped) == "to run"]
 
 
+def idle_jobs(jobs: list[Job], ctx: JobContext) -> list[Job]:
+    """The jobs to compute that nothing left to compute needs: a training whose every dependent is
+    done (cells recorded from an adversary this cache lacks: another machine's, or a zoo that does
+    not ship it) or was left out of the plan (demonstrations for fits not planned).  Evaluations are
+    a run's products and are never idle.  ``jobs`` come in dependency order."""
+    todo = {j.key for j in to_compute(jobs, ctx)}
+    dependents: dict[str, list[str]] = {}
+    for job in jobs:
+        for dep in job.deps:
+            dependents.setdefault(dep, []).append(job.key)
+    needed: set[str] = set()
+    for job in reversed(jobs):
+        if job.key in todo and (job.kind == "evaluate" or needed.intersection(dependents.get(job.key, ()))):
+            needed.add(job.key)
+    return [j for j in jobs if j.key in todo and j.key not in needed]
+
+
 def _zoo(ctx: JobContext):
     from harness.pipeline.zoo import ZOO_DIR, Zoo
 
