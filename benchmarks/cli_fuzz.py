@@ -201,6 +201,7 @@ CASES = [
     ("seeds with spaces", ("run", "--seeds", " 0, 1", *DRY), OK, None, {}),
     ("attacks missing, no records", ("run", "--attacks", "missing", *DRY), REFUSE, None, {}),
     ("paper budget planned", ("run", "--budget", "paper", "--suite", "smoke", "--dry-run"), OK, None, {}),
+    ("every artifact planned", ("run", "--artifacts", "--all-rows", *DRY), OK, None, {}),
 ]
 
 
