@@ -395,14 +395,18 @@ def test_the_time_left_counts_down_the_expected_seconds_calibrated_by_the_jobs_r
     clock.started("a"), clock.started("b")
     now[0] = 40.0
     assert clock.seconds(slots=2) == 210.0  # a and b have had 40 s each
-    clock.finished("a", 50.0)  # took half its expectation: the rest is expected to, too
-    assert clock.seconds(slots=2) == (max(0, 50 - 40) + 150) / 2
+    clock.finished("a", 50.0)  # took half its expectation: the rest is expected to be quicker too
+    ratio = (50 + TimeLeft.PRIOR_S) / (100 + TimeLeft.PRIOR_S)  # damped by the estimate's own weight
+    assert clock.seconds(slots=2) == pytest.approx((100 * ratio - 40 + 300 * ratio) / 2)
     clock.finished("b", None)  # found cached after all
     clock.started("d")
     clock.finished("d", 30.0)  # no expectation: it does not calibrate, it stands in for the unmeasured
-    assert clock.seconds(slots=1) == 150.0
+    assert clock.seconds(slots=1) == pytest.approx(300 * ratio)
     clock.finished("c", 400.0)
     assert clock.seconds(slots=1) is None
+    hours = TimeLeft({"eval": 15.0, **{f"fit{i}": 420.0 for i in range(16)}})
+    hours.started("eval"), hours.finished("eval", 29.0)  # one short job twice as slow as expected
+    assert hours.seconds(slots=2) == pytest.approx(16 * 420 / 2, rel=0.03)  # not twice the hours
     status = {"a": "done", "b": "cached"}
     line = progress_line(status, total=4, running=1, elapsed=60, ran=[50.0], slots=2, left_s=190.0)
     assert line.endswith("1m00s elapsed, ~3m10s left")

@@ -176,8 +176,12 @@ def schedule(
 class TimeLeft:
     """A run's wall time left, counted down from each job's expected seconds (the dry run's
     figures) and calibrated by the jobs this run has computed: the expected seconds of the jobs not
-    yet finished, times the ratio of measured to expected seconds so far (1 before any), less the
-    time each running job has had, spread over the slots."""
+    yet finished, times the ratio of measured to expected seconds so far, less the time each
+    running job has had, spread over the slots.  The ratio counts the estimate itself as
+    :attr:`PRIOR_S` seconds of jobs that took what was expected, so that one short job (a 30-s
+    evaluation twice as slow as expected) does not double hours of trainings left."""
+
+    PRIOR_S = 600.0
 
     def __init__(self, expected: dict[str, float | None]):
         self.expected = dict(expected)
@@ -202,7 +206,7 @@ class TimeLeft:
         """The time left, or None when nothing left has an expectation."""
         if not self.expected:
             return None
-        ratio = self.measured / self.predicted if self.predicted else 1.0
+        ratio = (self.measured + self.PRIOR_S) / (self.predicted + self.PRIOR_S)
         fallback = statistics.mean(self.unmeasured) if self.unmeasured else None
         now, total, known = time.perf_counter(), 0.0, False
         for key, guess in self.expected.items():
