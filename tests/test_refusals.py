@@ -233,7 +233,8 @@ def test_a_dry_run_changes_nothing_on_a_damaged_cache(bench, tmp_path):
     for entry in entries:
         (entry / "manifest.json").write_text("{}")
     before = sorted(p.relative_to(tmp_path) for p in (tmp_path / "cache").rglob("*"))
-    rc, out, err = bench("run", "--defense", "ppo", "--attacks", "random", "--episodes", "2", "--dry-run", *SMOKE)
+    dry = ("run", "--defense", "ppo", "--attacks", "random", "--episodes", "2", "--dry-run", "--artifacts", *SMOKE)
+    rc, out, err = bench(*dry)  # --artifacts: the victim is planned although its cells are recorded
     assert rc == 0 and "[to run]" in out and "a run would recompute it" in err, err
     assert sorted(p.relative_to(tmp_path) for p in (tmp_path / "cache").rglob("*")) == before
 
