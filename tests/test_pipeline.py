@@ -110,7 +110,7 @@ def test_a_training_whose_cells_are_recorded_is_not_repeated(bench, tmp_path):
     shutil.rmtree(ArtifactStore(tmp_path / "cache").path(adversary))  # this cache never had it
     rc, out, err = bench(*learned, "--attacks", "sa-rl,random", "--dry-run")
     assert rc == 0 and "fit sa-rl" not in out and "evaluate random against ppo" in out, out
-    assert "not computing 1 job(s) that only cells already recorded need: fit sa-rl adversary" in err, err
+    assert "not computing 1 job(s) that no cell left to evaluate needs: fit sa-rl adversary" in err, err
     rc, out, err = bench(*learned, "--attacks", "sa-rl,random")
     assert rc == 0 and "1 run, 3 reused" in err, err  # random's cell; the victim, clean and sa-rl cells reused
     assert not ArtifactStore(tmp_path / "cache").has(adversary)

@@ -162,7 +162,7 @@ def without_idle_jobs(jobs, ctx) -> list:
     if not idle:
         return jobs
     print(
-        f"note: not computing {len(idle)} job(s) that only cells already recorded need: "
+        f"note: not computing {len(idle)} job(s) that no cell left to evaluate needs: "
         + "; ".join(j.label for j in idle)
         + " (--artifacts trains them too)",
         file=sys.stderr,
