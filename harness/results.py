@@ -205,8 +205,9 @@ _WARNED: set[tuple[str, str]] = set()
 
 def _warn_once(path: Path, message: str) -> None:
     """A record's problem is named once per process, however often a command reads the folder."""
-    if (str(path.resolve()), message) not in _WARNED:
-        _WARNED.add((str(path.resolve()), message))
+    key = (str(path.resolve()), message)
+    if key not in _WARNED:
+        _WARNED.add(key)
         log.warning("%s", message)
 
 
