@@ -9,6 +9,7 @@ into a pandas DataFrame, one row per cell; :func:`load_episodes` one row per epi
 from __future__ import annotations
 
 import contextlib
+import hashlib
 import json
 import logging
 import math
@@ -89,10 +90,19 @@ def check_metrics(record: dict[str, Any]) -> None:
         )
 
 
+_SCHEMA_VALID: set[bytes] = set()  # digests of file contents this process has validated
+
+
 def read_record(path: str | Path) -> dict[str, Any]:
-    with open(path) as f:
-        record = json.load(f)
-    validate_record(record)
+    """The record in ``path``, checked against the schema and its episodes; contents already
+    validated in this process are not checked against the schema again (a command that renders
+    several pages reads each record several times)."""
+    data = Path(path).read_bytes()
+    record = json.loads(data)
+    digest = hashlib.blake2b(data, digest_size=16).digest()
+    if digest not in _SCHEMA_VALID:
+        validate_record(record)
+        _SCHEMA_VALID.add(digest)
     check_metrics(record)
     return record
 

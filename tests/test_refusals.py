@@ -313,6 +313,16 @@ def test_metrics_that_disagree_with_episodes_are_refused_at_write_time(bench, tm
         write_record(tmp_path / "other", record)
 
 
+def test_a_record_read_before_is_checked_again_once_its_file_changes(bench, tmp_path):
+    _a_record(bench, tmp_path)  # read once: its contents are validated in this process
+    path = next((tmp_path / "results" / "records").glob("*.json"))
+    record = json.loads(path.read_text())
+    record["episodes"][0]["return"] = "high"  # same metrics, a schema violation
+    path.write_text(json.dumps(record))
+    with pytest.raises(InvalidRecord, match="does not match schema"):
+        read_record(path)
+
+
 # --- unwritable folders: one line saying which folder and why -----------------------------------
 
 

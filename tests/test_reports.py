@@ -57,11 +57,37 @@ def test_bootstrap_interval_brackets_the_mean_and_shrinks_with_data():
     assert bootstrap_ci([small, large], seed=1) == bootstrap_ci([small, large], seed=1)
 
 
+def test_a_one_seed_interval_resamples_as_drawing_one_resample_at_a_time():
+    """The vectorised one-seed bootstrap draws the stream a loop over resamples draws, so the
+    committed pages' intervals do not move with it."""
+    from harness.reports.stats import _resampled_means
+
+    episodes = np.random.default_rng(3).normal(1000, 300, 50)
+    rng = np.random.default_rng(0)
+    one_at_a_time = [episodes[rng.integers(50, size=50)].mean() for _ in range(300)]
+    assert np.array_equal(_resampled_means([episodes], np.random.default_rng(0), 300), one_at_a_time)
+
+
 def test_iqm():
     assert iqm(np.array([0, 1, 2, 3, 4, 5, 6, 100.0])) == pytest.approx(np.mean([2, 3, 4, 5]))
     per_scenario = [[np.full(10, v)] for v in (1.0, 2.0, 3.0, 4.0)]
     point, lo, hi = iqm_ci(per_scenario)
     assert point == pytest.approx(2.5) and lo <= point <= hi
+
+
+def test_the_iqm_and_the_probability_of_improvement_are_rliables_to_the_bit():
+    from rliable import metrics
+
+    from harness.reports.stats import _improvement
+
+    rng = np.random.default_rng(0)
+    for runs, tasks in [(50, 6), (7, 3), (2, 1), (101, 2)]:
+        x = np.round(rng.normal(0.3, 0.4, (runs, tasks)), 1)  # rounded: ties within and across
+        y = np.round(rng.normal(0.2, 0.4, (runs, tasks)), 1)
+        y[:, 0] = x[:, 0]  # a scenario where both score alike
+        assert iqm(x) == metrics.aggregate_iqm(x)
+        assert _improvement(x, y) == metrics.probability_of_improvement(x, y)
+        assert _improvement(y, x) == metrics.probability_of_improvement(y, x)
 
 
 def test_latex_escape_of_untrusted_text():

@@ -15,7 +15,6 @@ import contextlib
 import warnings
 
 import numpy as np
-from scipy.stats import trim_mean
 
 N_BOOT = 2000
 
@@ -23,6 +22,9 @@ N_BOOT = 2000
 def _resampled_means(groups: list[np.ndarray], rng: np.random.Generator, n_boot: int) -> np.ndarray:
     """Bootstrap distribution of the pooled mean of ``groups`` (one array per seed)."""
     groups = [np.asarray(g, dtype=float) for g in groups if len(g)]
+    if len(groups) == 1:  # one draw of every resample: the same stream as the loop below, in one call
+        g = groups[0]
+        return g[rng.integers(len(g), size=(n_boot, len(g)))].mean(axis=1)
     out = np.empty(n_boot)
     for b in range(n_boot):
         picks = rng.integers(len(groups), size=len(groups)) if len(groups) > 1 else [0]
@@ -41,8 +43,29 @@ def bootstrap_ci(
 
 
 def iqm(values: np.ndarray) -> float:
-    """The interquartile mean: the mean of the middle 50% of all values."""
-    return float(trim_mean(np.asarray(values, dtype=float).ravel(), 0.25))
+    """The interquartile mean: the mean of the middle 50% of all values (rliable's
+    ``aggregate_iqm``, scipy's 25% ``trim_mean`` over all entries, computed as scipy computes it
+    for finite values without its per-call argument handling: the bootstrap calls it thousands of
+    times)."""
+    a = np.asarray(values, dtype=float).ravel()
+    cut = int(0.25 * a.size)
+    return float(np.mean(np.partition(a, (cut, a.size - cut - 1))[cut : a.size - cut]))
+
+
+def _improvement(scores_x: np.ndarray, scores_y: np.ndarray) -> float:
+    """rliable's ``probability_of_improvement`` of two (runs × scenarios) matrices: per scenario
+    the Mann-Whitney U of X over Y divided by the pairs (ties count half; equal columns 0.5),
+    averaged over scenarios.  U is counted over all pairs (exact half-integers, as scipy's rank
+    sums are), not through ``scipy.stats.mannwhitneyu``'s per-call machinery."""
+    probabilities = []
+    for task in range(scores_x.shape[1]):
+        x, y = scores_x[:, task], scores_y[:, task]
+        if np.array_equal(x, y):
+            probabilities.append(0.5)
+            continue
+        above = np.count_nonzero(x[:, None] > y[None, :]) + 0.5 * np.count_nonzero(x[:, None] == y[None, :])
+        probabilities.append(above / (len(x) * len(y)))
+    return np.mean(probabilities)
 
 
 def score_matrix(per_scenario: list[np.ndarray]) -> np.ndarray:
@@ -71,7 +94,6 @@ def iqm_interval(
 ) -> tuple[float, float, float]:
     """rliable's IQM of a (runs × scenarios) matrix and its stratified-bootstrap interval."""
     from rliable import library as rly
-    from rliable import metrics
 
     scores = np.asarray(scores, dtype=float)
     if scores.ndim != 2 or scores.size == 0:
@@ -83,7 +105,7 @@ def iqm_interval(
         warnings.simplefilter("ignore", FutureWarning)
         points, intervals = rly.get_interval_estimates(
             {"score": scores},
-            lambda x: np.array([metrics.aggregate_iqm(x)]),
+            lambda x: np.array([iqm(x)]),
             reps=reps,
             confidence_interval_size=level,
             random_state=np.random.RandomState(seed),
@@ -109,7 +131,6 @@ def probability_of_improvement(
     averaged over scenarios, so it is free of each scenario's reward scale — with its
     stratified-bootstrap interval.  ``x`` and ``y``: one array of episode scores per scenario."""
     from rliable import library as rly
-    from rliable import metrics
 
     xs, ys = score_matrix(list(x)), score_matrix(list(y))
     n = min(len(xs), len(ys))
@@ -117,7 +138,7 @@ def probability_of_improvement(
         warnings.simplefilter("ignore", FutureWarning)
         points, intervals = rly.get_interval_estimates(
             {"pair": (xs[:n], ys[:n])},
-            metrics.probability_of_improvement,
+            _improvement,
             reps=reps,
             confidence_interval_size=level,
             random_state=np.random.RandomState(seed),
