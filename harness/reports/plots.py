@@ -4,7 +4,7 @@
 - attack reward vs number of demonstrations (``bench sweep demos``);
 - targeted PGD vs ε;
 - the learning curve of every learned adversary (attack reward vs training steps, one panel per
-  scenario and victim; a dashed line: the curve was still rising when training stopped).
+  scenario and victim, four panels a row; a dashed line: the curve was still rising when training stopped).
 Lines are means over episodes; shaded areas ± std / 2, as in the paper's figures.
 """
 
@@ -13,6 +13,8 @@ from __future__ import annotations
 from pathlib import Path
 
 import pandas as pd
+
+CURVE_COLUMNS = 4  # learning-curve panels per row of the figure
 
 
 def _save(fig, out: Path, name: str) -> list[Path]:
@@ -74,8 +76,12 @@ def _plot_curves(curves: pd.DataFrame, out: Path) -> list[Path]:
 
     curves = curves[curves["key"].isin(set(newest(curves.drop_duplicates("key"))["key"]))]  # one curve per cell
     panels = sorted(curves.groupby(["scenario", "variant"]).groups)
-    fig, axes = plt.subplots(1, len(panels), figsize=(4.5 * len(panels), 3.4), squeeze=False)
-    for ax, (scenario, variant) in zip(axes[0], panels):
+    cols = min(CURVE_COLUMNS, len(panels))
+    rows = -(-len(panels) // cols)
+    fig, axes = plt.subplots(rows, cols, figsize=(4.5 * cols, 3.4 * rows), squeeze=False)
+    for ax in axes.flat[len(panels) :]:
+        ax.set_visible(False)
+    for ax, (scenario, variant) in zip(axes.flat, panels):
         pdf = curves[(curves["scenario"] == scenario) & (curves["variant"] == variant)]
         for (attack, seed), c in pdf.groupby(["attack_variant", "seed"]):
             c = c.sort_values("steps")
@@ -96,6 +102,7 @@ def _plot_curves(curves: pd.DataFrame, out: Path) -> list[Path]:
             )
         ax.set_title(f"{scenario}\nvictim {variant}", fontsize="small")
         ax.set_xlabel("adversary training steps")
+        ax.ticklabel_format(axis="x", style="sci", scilimits=(0, 0))  # 1e5 steps, not overlapping digits
         ax.set_ylabel("attack reward (curve episodes)")
         ax.legend(fontsize="x-small")
     return _save(fig, out, "learning_curves")
