@@ -587,6 +587,37 @@ def test_competence_before_attack():
     assert {c.claim: c.verdict for c in claims(competent, reported)}["BIA ≫ random (vs PPO)"] == "holds"
 
 
+def _two_seeds(second_clean_success: float):
+    """:func:`_synthetic` for victim seeds 0 and 1 (seed 1's attack rewards 300 higher)."""
+    import pandas as pd
+
+    strong = {"random": 950, "sa-rl": 4500, "bia-ilfd": 3960}
+    zero = _synthetic(strong, clean_success=1.0)
+    one = _synthetic({a: m + 300 for a, m in strong.items()}, clean_success=second_clean_success)
+    one[0]["seed"], one[0]["key"], one[1]["key"] = 1, "1" + one[0]["key"].str[1:], "1" + one[1]["key"].str[1:]
+    return pd.concat([zero[0], one[0]], ignore_index=True), pd.concat([zero[1], one[1]], ignore_index=True)
+
+
+def test_a_row_of_several_victim_seeds_is_judged_on_each_and_resampled_over_seeds():
+    from harness.reports.query import CellIndex
+    from harness.reports.reproduction import _figure
+    from harness.reports.stats import bootstrap_ci
+
+    one_bad = CellIndex(*_two_seeds(second_clean_success=0.0))
+    assert one_bad.unusable("metaworld/window-close", "ppo") == (
+        "victim not competent (seed 1: success 0.00 in its own task)"
+    )
+    assert one_bad.unusable("metaworld/window-close", "ppo", seed=0) is None
+    index = CellIndex(*_two_seeds(second_clean_success=1.0))
+    assert index.unusable("metaworld/window-close", "ppo") is None
+    rows = index.select("metaworld/window-close", "attack", "ppo", "sa-rl")
+    groups = index.normalised_score_groups(rows)
+    assert len(groups) == 2 and groups[1].mean() > groups[0].mean()
+    figure = _figure(index, "metaworld/window-close", "attack", "ppo", "sa-rl")
+    assert figure.score_ci == bootstrap_ci(groups)  # seeds, then episodes within a seed
+    assert figure.score_ci != bootstrap_ci([np.concatenate(groups)])
+
+
 def test_bench_report_writes_reproduction_md(bench, mw_results, tmp_path):
     rc, out, err = bench("report", "--results", str(mw_results), "--out", str(tmp_path / "R.md"), "--any-protocol")
     assert rc == 0, err

@@ -131,9 +131,9 @@ class CellIndex:
         u, t = float(unattacked["reward_mean"].iloc[0]), float(target["reward_mean"].iloc[0])
         return (u, t) if t != u else None
 
-    def normalised_scores(self, rows: pd.DataFrame) -> np.ndarray | None:
-        """Target-normalised per-episode scores of the selected attack cells (pooled over seeds);
-        None when a cell lacks its references."""
+    def normalised_score_groups(self, rows: pd.DataFrame) -> list[np.ndarray] | None:
+        """Target-normalised per-episode scores of each selected attack cell (one array per record,
+        i.e. per seed, each normalised by its own seed's references); None when a cell lacks them."""
         out = []
         for _, row in rows.iterrows():
             ref = self.reference(row["scenario"], row["variant"], row["seed"])
@@ -141,7 +141,12 @@ class CellIndex:
                 return None
             u, t = ref
             out.append((self._returns[row["key"]] - u) / (t - u))
-        return np.concatenate(out) if out else None
+        return out or None
+
+    def normalised_scores(self, rows: pd.DataFrame) -> np.ndarray | None:
+        """:meth:`normalised_score_groups` pooled over seeds."""
+        groups = self.normalised_score_groups(rows)
+        return np.concatenate(groups) if groups else None
 
     # --- competence ------------------------------------------------------------------
 
@@ -153,10 +158,26 @@ class CellIndex:
             return None
         return float(rows["asr"].iloc[0])
 
-    def unusable(self, scenario: str, variant: str, seed: int = 0) -> str | None:
+    def unusable(self, scenario: str, variant: str, seed: int | None = None) -> str | None:
         """Why this victim's row enters no verdict ("victim not competent", "target not competent",
         "no room to attack", each with its figures), or None when it may be used or when the
-        records that would decide are missing."""
+        records that would decide are missing.  ``seed`` None judges every training seed the row
+        has records of: one seed's victim or target that fails makes the row unusable (its reason
+        names the seed when the row has several)."""
+        if seed is not None:
+            return self._unusable_seed(scenario, variant, seed)
+        rows = self.select(scenario, variant=variant)
+        seeds = sorted({int(s) for s in rows["seed"]}) if len(rows) else [0]
+        for s in seeds:
+            why = self._unusable_seed(scenario, variant, s)
+            if why and len(seeds) > 1:
+                verdict, _, figures = why.partition(" (")
+                return f"{verdict} (seed {s}: {figures}"
+            if why:
+                return why
+        return None
+
+    def _unusable_seed(self, scenario: str, variant: str, seed: int) -> str | None:
         clean = self.select(scenario, "clean", variant)
         clean = clean[clean["seed"] == seed]
         undertrained = len(clean) and "victim_undertrained" in clean and bool(clean["victim_undertrained"].iloc[0])
@@ -182,7 +203,7 @@ class CellIndex:
         rows = self.select(kind="attack", defaults_only=True)
         return sorted(rows["attack_variant"].dropna().unique()) if len(rows) else []
 
-    def unattacked_because(self, scenario: str, variant: str, seed: int = 0) -> str | None:
+    def unattacked_because(self, scenario: str, variant: str, seed: int | None = None) -> str | None:
         """Why no adversary is fitted against this row (``bench run``) and no attack counts as
         missing on it: :meth:`unusable`, except at a budget of :data:`UNJUDGED_BUDGETS`."""
         rows = self.select(scenario, variant=variant)

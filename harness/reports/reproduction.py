@@ -83,9 +83,9 @@ def _figure(
         return fig
     fig.reward, fig.reward_ci = float(np.concatenate(groups).mean()), bootstrap_ci(groups)
     if kind == "attack":
-        scores = index.normalised_scores(rows)
+        scores = index.normalised_score_groups(rows)
         if scores is not None:
-            fig.score, fig.score_ci = float(scores.mean()), bootstrap_ci([scores])
+            fig.score, fig.score_ci = float(np.concatenate(scores).mean()), bootstrap_ci(scores)
         rising = rows["adversary_still_rising"] if "adversary_still_rising" in rows else None
         fig.still_rising = bool((rising == True).any()) if rising is not None else None  # noqa: E712
     return fig
