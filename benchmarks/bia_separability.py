@@ -17,8 +17,11 @@ accuracy on the held-out fifth (on (s, a, s′) as BIA-ILfD's, and on (s, s′) 
 each group's mean return in the adversary's task and the state dimensions that separate best
 alone (one threshold).
 
-    python benchmarks/bia_separability.py [--episodes 20] [--steps 3000] [--defense ppo] [--cache DIR]
-                                          [--noise 0,1,2,4]
+    python benchmarks/bia_separability.py [--scenario S] [--episodes 20] [--steps 3000] [--defense ppo]
+                                          [--cache DIR] [--results DIR] [--noise 0,1,2,4]
+
+``--results DIR`` also stores the result as ``DIR/diagnostics/separability/<scenario>__<defense>.json``
+(``harness/reports/diagnostics.py``), which ``bench report --results DIR`` shows where BIA fails.
 
 ``--noise`` then trains one discriminator per instance-noise scale on the demonstrations against
 the unattacked victim (the generator's behaviour before it learns) and prints the GAIL reward it
@@ -139,6 +142,45 @@ def best_single_features(demo_eps, other_eps, top: int = 4) -> list[tuple[int, f
     return sorted(scores, key=lambda t: -t[1])[:top]
 
 
+def _portable(argv: list[str]) -> list[str]:
+    """The arguments without this machine's folders (--cache, --results)."""
+    out, skip = [], False
+    for a in argv:
+        if skip:
+            skip = False
+        elif a in ("--cache", "--results"):
+            skip = True
+        elif not a.startswith(("--cache=", "--results=")):
+            out.append(a)
+    return out
+
+
+def store_result(args, epsilon: float, groups: dict, artifacts: dict) -> None:
+    import datetime
+    import shlex
+    import sys
+
+    from harness.core.provenance import harness_commit
+    from harness.reports.diagnostics import write_separability
+
+    path = write_separability(
+        args.results,
+        {
+            "scenario": args.scenario,
+            "defense": args.defense,
+            "epsilon": epsilon,
+            "episodes": args.episodes,
+            "steps": args.steps,
+            "groups": groups,
+            "artifacts": artifacts,
+            "command": shlex.join(["python", "benchmarks/bia_separability.py", *_portable(sys.argv[1:])]),
+            "harness_commit": harness_commit(),
+            "created": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
+        },
+    )
+    print(f"stored: {path}")
+
+
 def main() -> None:
     th.set_num_threads(1)
     import harness  # noqa: F401
@@ -156,6 +198,7 @@ def main() -> None:
     p.add_argument("--steps", type=int, default=3000, help="discriminator updates per group")
     p.add_argument("--defense", default="ppo", help="the victim (its quick-budget artifact)")
     p.add_argument("--cache", default=None, help="a cache holding the artifacts (default: the zoo's only)")
+    p.add_argument("--results", default=None, help="also store the result in this results folder, for `bench report`")
     p.add_argument(
         "--noise",
         default="",
@@ -177,8 +220,10 @@ def main() -> None:
     jobs = {j.label: j for j in plan(request)}
     store, zoo = ArtifactStore(args.cache or tempfile.mkdtemp(prefix="bench-sep-")), Zoo()
 
+    used = {}
+
     def artifact(label):
-        key = jobs[f"{label} on {args.scenario} (seed 0)"].key
+        key = used[label] = jobs[f"{label} on {args.scenario} (seed 0)"].key
         if not store.has(key) and not zoo.seed(store, key):
             raise SystemExit(
                 f"neither the zoo nor the cache has {label!r} (key {key[:12]}): run "
@@ -216,16 +261,26 @@ def main() -> None:
     print(f"{args.scenario}, ε = {eps}, {args.episodes} episodes per group, discriminator: {args.steps} updates")
     print(f"held-out accuracy of a discriminator against the {len(demos)} demonstrations")
     print(f"{'group':>10}  {'return':>17}  {'(s, a, s′)':>10}  {'(s, s′)':>8}")
-    rolled = {}
+    rolled, measured = {}, {}
     for name, act in groups.items():
         data, returns = rollouts(scenario.adversary_env, act, args.episodes, seed)
         rolled[name] = data
         ilfd = held_out_accuracy(env, demo_eps, data, args.steps, seed=0)
         ilfo = held_out_accuracy(env, demo_eps, data, args.steps, seed=0, use_action=False)
-        dims = ", ".join(f"obs[{d}] {a:.2f}" for d, a in best_single_features(demo_eps, data))
+        alone = best_single_features(demo_eps, data)
+        dims = ", ".join(f"obs[{d}] {a:.2f}" for d, a in alone)
         print(
             f"{name:>10}  {np.mean(returns):8.1f} ± {np.std(returns):6.1f}  {ilfd:10.3f}  {ilfo:8.3f}   alone: {dims}"
         )
+        measured[name] = {
+            "return_mean": float(np.mean(returns)),
+            "return_std": float(np.std(returns)),
+            "accuracy_sas": ilfd,
+            "accuracy_ss": ilfo,
+            "separating": [[int(d), float(a)] for d, a in alone],
+        }
+    if args.results:
+        store_result(args, eps, measured, used)
     if not args.noise:
         return
     print(

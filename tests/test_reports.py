@@ -776,7 +776,66 @@ def test_where_bia_fails_the_report_says_whether_the_target_was_reachable():
 
     steered = reachability("metaworld/x", [Figure("sa-rl", score=0.9), Figure("targeted-pgd", score=0.1)])
     assert steered.startswith("the target behaviour is reachable inside the ball: sa-rl")
-    assert "bia_separability.py --scenario metaworld/x" in steered
+    assert "bia_separability.py --scenario metaworld/x --results DIR` stores one" in steered
+    assert reachability("metaworld/x", [Figure("sa-rl", score=0.9)], "separability diagnostic (…)").endswith(
+        "did not find it; separability diagnostic (…)"
+    )
     stuck = reachability("metaworld/x", [Figure("pa-ad", score=0.1)])
     assert stuck.startswith("no attack that knows the victim steers it either (best: pa-ad, score 0.10")
     assert reachability("metaworld/x", []).startswith("reachability unknown")
+
+
+# --- the separability diagnostic, stored and shown where BIA fails ---------------------------
+
+
+def _separability(sa_rl_return: float, sa_rl_accuracy: float) -> dict:
+    def group(ret, acc):
+        return {"return_mean": ret, "return_std": 10.0, "accuracy_sas": acc, "accuracy_ss": acc, "separating": []}
+
+    return {
+        "scenario": "metaworld/window-close",
+        "defense": "ppo",
+        "epsilon": 0.3,
+        "episodes": 20,
+        "steps": 3000,
+        "command": "python benchmarks/bia_separability.py --scenario metaworld/window-close",
+        "groups": {
+            "target": group(4400.0, 0.6),
+            "unattacked": group(400.0, 1.0),
+            "sa-rl": group(sa_rl_return, sa_rl_accuracy),
+            "bia-ilfd": group(420.0, 1.0),
+        },
+    }
+
+
+def test_the_separability_sentence_says_what_the_accuracies_mean():
+    from harness.reports.diagnostics import separability_text
+
+    apart = separability_text(_separability(3000.0, 1.0))
+    assert "diagnostics/separability/metaworld-window-close__ppo.json" in apart
+    assert "sa-rl 1.00 / 1.00 (return 3000.0)" in apart and "target 0.60 / 0.60" in apart
+    assert apart.endswith("so BIA's imitation reward does not point to what those attacks make it do")
+    close = separability_text(_separability(3000.0, 0.7))
+    assert "is not separable (< 0.9)" in close and close.endswith("not its objective")
+    unsteered = separability_text(_separability(500.0, 1.0))
+    assert unsteered.endswith("so there is no steered behaviour to compare with the demonstrations")
+
+
+def test_bench_report_shows_the_stored_separability_result_where_bia_fails(bench, tmp_path, capsys):
+    from harness.reports.diagnostics import load_separability, separability_path, write_separability
+
+    results = tmp_path / "published"
+    shutil.copytree(Path(__file__).parents[1] / "published" / "records", results / "records")
+    stored = _separability(3000.0, 1.0)
+    write_separability(results, stored)
+    assert load_separability(results, "metaworld/window-close") == stored
+    rc, _, err = bench("report", "--results", str(results), "--out", str(tmp_path / "R.md"))
+    assert rc == 0, err
+    section = (tmp_path / "R.md").read_text().split("## metaworld/window-close")[1].split("\n## ")[0]
+    assert "separability diagnostic (the results folder's `diagnostics/separability/" in section
+    assert "no separability diagnostic stored" not in section
+    separability_path(results, "metaworld/window-close", "ppo").write_text("{not json")
+    assert load_separability(results, "metaworld/window-close") is None
+    assert "skipping" in capsys.readouterr().err
+    with pytest.raises(ValueError, match="needs groups"):
+        write_separability(results, {k: v for k, v in stored.items() if k != "groups"})

@@ -20,7 +20,9 @@ records**.  The rules are fixed here, before any result is seen, and printed in 
 
 Intervals resample episodes (and seeds); U and T, the normalisation's references, are taken as
 fixed.  Where a claim does not hold, the report points at the evidence: the attacks' learning
-curves (was the adversary still rising?) and the ε sweep, when its records exist.
+curves (was the adversary still rising?), the ε sweep, and where BIA fails whether an attack that
+knows the victim reached the target inside the ball, with the separability diagnostic stored for
+that scenario (:mod:`.diagnostics`), when those records exist.
 """
 
 from __future__ import annotations
@@ -32,6 +34,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from harness.reports.diagnostics import REACHED
 from harness.reports.query import CellIndex
 from harness.reports.stats import bootstrap_ci
 
@@ -111,30 +114,33 @@ def _paper(reported: dict, table: str, scenario: str, columns) -> str:
     return ", ".join(parts) or "not reported"
 
 
-REACHED = 0.5
-"""A full-knowledge attack whose score is at least this has shown the target behaviour reachable."""
-
-
-def reachability(scenario: str, full_knowledge: list[Figure]) -> str:
+def reachability(scenario: str, full_knowledge: list[Figure], diagnostic: str | None = None) -> str:
     """Why BIA did not steer the victim, as far as the records tell: whether an attack that knows
-    the victim (targeted PGD, SA-RL, PA-AD) reached the target behaviour inside the same ball."""
+    the victim (targeted PGD, SA-RL, PA-AD) reached the target behaviour inside the same ball, and
+    the stored separability diagnostic's sentence (:mod:`.diagnostics`), if any."""
     best = max(full_knowledge, key=lambda f: f.score, default=None)
-    probe = f"`python benchmarks/bia_separability.py --scenario {scenario}`"
+    probe = (
+        diagnostic
+        or f"no separability diagnostic stored (`python benchmarks/bia_separability.py --scenario {scenario} "
+        "--results DIR` stores one)"
+    )
     if best is None:
-        return f"reachability unknown: no full-knowledge attack has a record here ({probe} tests it)"
+        return f"reachability unknown: no full-knowledge attack has a record here; {probe}"
     if best.score >= REACHED:
         return (
             f"the target behaviour is reachable inside the ball: {best.name} steers the victim to score "
-            f"{best.score:.2f}; BIA's imitation did not find it ({probe}: is the steered victim separable "
-            "from the demonstrations?)"
+            f"{best.score:.2f}; BIA's imitation did not find it; {probe}"
         )
     return (
         f"no attack that knows the victim steers it either (best: {best.name}, score {best.score:.2f} < "
-        f"{REACHED}): the target behaviour looks out of reach at this ε ({probe})"
+        f"{REACHED}): the target behaviour looks out of reach at this ε; {probe}"
     )
 
 
-def claims(index: CellIndex, reported: dict, curves_figure: str | None = None) -> list[Claim]:
+def claims(
+    index: CellIndex, reported: dict, curves_figure: str | None = None, diagnostics: dict[str, str] | None = None
+) -> list[Claim]:
+    """The claims per scenario; ``diagnostics``: the separability sentence stored per scenario."""
     out: list[Claim] = []
     for scenario in sorted(index.cells["scenario"].unique()) if len(index.cells) else []:
         rep = lambda c: _reported(reported, "attack", scenario, c)  # noqa: E731
@@ -170,7 +176,7 @@ def claims(index: CellIndex, reported: dict, curves_figure: str | None = None) -
         else:
             ok = bia.score - random.score >= MARGIN and _disjoint_above(bia, random)
             if not ok:
-                evidence.append(reachability(scenario, scored(FULL_KNOWLEDGE)))
+                evidence.append(reachability(scenario, scored(FULL_KNOWLEDGE), (diagnostics or {}).get(scenario)))
             add(
                 "BIA ≫ random (vs PPO)",
                 "holds" if ok else "does not hold",
@@ -367,13 +373,17 @@ def epsilon_sweep(cells: pd.DataFrame) -> list[dict[str, Any]]:
 
 def write_report(results_dir: str | Path, out: str | Path, any_protocol: bool = False) -> Path:
     from harness.core.io import atomic_write_text
+    from harness.reports.diagnostics import load_separability, separability_text
     from harness.reports.paper import load_reported
     from harness.results import load_episodes, load_records
 
     cells, episodes = load_records(results_dir), load_episodes(results_dir)
     plain = cells[cells["attack_config"].apply(lambda c: not c)] if len(cells) else cells
     index = CellIndex(plain, episodes, standard_only=not any_protocol)
-    found = claims(index, load_reported(), "figures/learning_curves.png")
+    scenarios = sorted(index.cells["scenario"].unique()) if len(index.cells) else []
+    stored = {s: r for s in scenarios if (r := load_separability(results_dir, s)) is not None}
+    diagnostics = {s: separability_text(r) for s, r in stored.items()}
+    found = claims(index, load_reported(), "figures/learning_curves.png", diagnostics)
     sweep = epsilon_sweep(plain)
     atomic_write_text(Path(out), render_markdown(found, sweep, len(index.cells), any_protocol, grid_aggregates(index)))
     return Path(out)
