@@ -35,6 +35,9 @@ SEPARABLE = 0.9
 """Held-out accuracy from which a discriminator tells a group from the demonstrations."""
 STEERED = ("sa-rl", "pa-ad")
 """The groups whose attacks know the victim: what reaching the target inside the ball looks like."""
+CONTROLS = ("target", "unattacked")
+"""The groups shown first: the target's own new episodes (a discriminator should stay near 0.5) and
+the victim left alone."""
 FIELDS = ("scenario", "defense", "epsilon", "episodes", "steps", "groups", "command")
 
 
@@ -77,9 +80,12 @@ def separability_text(result: dict[str, Any]) -> str:
         return f"{name} {g['accuracy_sas']:.2f} / {g['accuracy_ss']:.2f} (return {g['return_mean']:.1f})"
 
     text = (
-        f"separability diagnostic (the results folder's `{where}`; {result['episodes']} held-out episodes per group, ε = "
+        f"separability diagnostic (the results folder's `{where}`; {result['episodes']} episodes per group, a fifth held out, ε = "
         f"{result['epsilon']}): a fresh discriminator tells the demonstrations from "
-        + ", ".join(acc(n) for n in groups)
+        + ", ".join(
+            acc(n)
+            for n in sorted(groups, key=lambda n: (n not in CONTROLS, CONTROLS.index(n) if n in CONTROLS else 0, n))
+        )
         + " [held-out accuracy on (s, a, s′) / (s, s′)]"
     )
     steered = [n for n in STEERED if n in groups and _reaches(groups, n)]
