@@ -36,6 +36,7 @@ from __future__ import annotations
 import argparse
 import tempfile
 
+import gymnasium as gym
 import numpy as np
 import torch as th
 
@@ -85,7 +86,10 @@ def held_out_accuracy(
         return eps[k:], eps[:k]
 
     def cat(eps):
-        return [th.as_tensor(np.concatenate([e[j] for e in eps])) for j in range(3)]
+        s, a, s_next = (th.as_tensor(np.concatenate([e[j] for e in eps])) for j in range(3))
+        if isinstance(env.action_space, gym.spaces.Discrete):  # as BIA's reward net sees them: one-hot
+            a = th.nn.functional.one_hot(a.long(), int(env.action_space.n)).float()
+        return [s, a, s_next]
 
     (d_train, d_test), (o_train, o_test) = split(demo_eps), split(other_eps)
     d_train, d_test, o_train, o_test = cat(d_train), cat(d_test), cat(o_train), cat(o_test)
