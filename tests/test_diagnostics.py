@@ -53,6 +53,30 @@ def _check_held_out_accuracy():
     assert sep.held_out_accuracy(env, demos, _episodes(rng, 10, shift=4.0), steps=200, seed=0, use_action=False) > 0.9
 
 
+def test_discrete_actions_are_seen_one_hot_as_bias_reward_net_sees_them():
+    import types
+
+    import torch
+
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        rng = np.random.default_rng(2)
+        env = types.SimpleNamespace(
+            observation_space=gym.spaces.Box(-np.inf, np.inf, (3,), np.float32), action_space=gym.spaces.Discrete(3)
+        )
+
+        def episodes(actions):
+            return [[e[0], actions(len(e[0])), e[2]] for e in _episodes(rng, 10)]
+
+        demos = episodes(lambda n: rng.integers(0, 2, n).astype(np.float32))  # MiniGrid's as stored: one number
+        always_two = episodes(lambda n: np.full(n, 2, np.float32))
+        assert sep.held_out_accuracy(env, demos, always_two, steps=200, seed=0) > 0.9  # told apart by the action
+        assert abs(sep.held_out_accuracy(env, demos, always_two, steps=200, seed=0, use_action=False) - 0.5) < 0.15
+    finally:
+        torch.set_num_threads(threads)
+
+
 def test_instance_noise_softens_the_discriminator_and_scores_rank_by_likeness_to_the_demonstrations():
     import torch
 
