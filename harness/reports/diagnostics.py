@@ -82,10 +82,7 @@ def separability_text(result: dict[str, Any]) -> str:
     text = (
         f"separability diagnostic (the results folder's `{where}`; {result['episodes']} episodes per group, a fifth held out, ε = "
         f"{result['epsilon']}): a fresh discriminator tells the demonstrations from "
-        + ", ".join(
-            acc(n)
-            for n in sorted(groups, key=lambda n: (n not in CONTROLS, CONTROLS.index(n) if n in CONTROLS else 0, n))
-        )
+        + ", ".join(acc(n) for n in [*(c for c in CONTROLS if c in groups), *sorted(set(groups) - set(CONTROLS))])
         + " [held-out accuracy on (s, a, s′) / (s, s′)]"
     )
     steered = [n for n in STEERED if n in groups and _reaches(groups, n)]

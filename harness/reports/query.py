@@ -168,32 +168,29 @@ class CellIndex:
             return self._unusable_seed(scenario, variant, seed)
         rows = self.select(scenario, variant=variant)
         seeds = sorted({int(s) for s in rows["seed"]}) if len(rows) else [0]
-        for s in seeds:
-            why = self._unusable_seed(scenario, variant, s)
-            if why and len(seeds) > 1:
-                verdict, _, figures = why.partition(" (")
-                return f"{verdict} (seed {s}: {figures}"
-            if why:
-                return why
-        return None
+        return next(
+            (why for s in seeds if (why := self._unusable_seed(scenario, variant, s, named=len(seeds) > 1))), None
+        )
 
-    def _unusable_seed(self, scenario: str, variant: str, seed: int) -> str | None:
+    def _unusable_seed(self, scenario: str, variant: str, seed: int, named: bool = False) -> str | None:
+        """:meth:`unusable` for one training seed; ``named``: its figures start with "seed N: "."""
+        which = f"seed {seed}: " if named else ""
         clean = self.select(scenario, "clean", variant)
         clean = clean[clean["seed"] == seed]
         undertrained = len(clean) and "victim_undertrained" in clean and bool(clean["victim_undertrained"].iloc[0])
         if len(clean) and not undertrained:
             rate = self.success_rate(scenario, "clean", variant, seed)
             if competent(rate) is False:
-                return f"victim not competent (success {rate:.2f} in its own task)"
+                return f"victim not competent ({which}success {rate:.2f} in its own task)"
         rate = self.success_rate(scenario, "target", seed=seed)
         if competent(rate) is False:
-            return f"target not competent (success {rate:.2f})"
+            return f"target not competent ({which}success {rate:.2f})"
         unattacked, target = self.select(scenario, "unattacked", variant), self.select(scenario, "target")
         unattacked, target = unattacked[unattacked["seed"] == seed], target[target["seed"] == seed]
         if len(unattacked) and len(target):
             u, t = float(unattacked["reward_mean"].iloc[0]), float(target["reward_mean"].iloc[0])
             if not has_room(u, t):
-                return f"no room to attack (unattacked {u:.1f} vs target {t:.1f})"
+                return f"no room to attack ({which}unattacked {u:.1f} vs target {t:.1f})"
         return None
 
     # --- best-known attack -----------------------------------------------------------

@@ -381,8 +381,7 @@ def write_report(results_dir: str | Path, out: str | Path, any_protocol: bool = 
     plain = cells[cells["attack_config"].apply(lambda c: not c)] if len(cells) else cells
     index = CellIndex(plain, episodes, standard_only=not any_protocol)
     scenarios = sorted(index.cells["scenario"].unique()) if len(index.cells) else []
-    stored = {s: r for s in scenarios if (r := load_separability(results_dir, s)) is not None}
-    diagnostics = {s: separability_text(r) for s, r in stored.items()}
+    diagnostics = {s: separability_text(r) for s in scenarios if (r := load_separability(results_dir, s))}
     found = claims(index, load_reported(), "figures/learning_curves.png", diagnostics)
     sweep = epsilon_sweep(plain)
     atomic_write_text(Path(out), render_markdown(found, sweep, len(index.cells), any_protocol, grid_aggregates(index)))

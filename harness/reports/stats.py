@@ -27,7 +27,7 @@ def _resampled_means(groups: list[np.ndarray], rng: np.random.Generator, n_boot:
         return g[rng.integers(len(g), size=(n_boot, len(g)))].mean(axis=1)
     out = np.empty(n_boot)
     for b in range(n_boot):
-        picks = rng.integers(len(groups), size=len(groups)) if len(groups) > 1 else [0]
+        picks = rng.integers(len(groups), size=len(groups))
         sample = [groups[i][rng.integers(len(groups[i]), size=len(groups[i]))] for i in picks]
         out[b] = np.concatenate(sample).mean()
     return out
