@@ -281,9 +281,32 @@ def test_an_adversary_steps_setting_reuses_the_adversary_trained_at_that_budget(
     assert all("adversary_steps=1000000" in j.label for j in cells)  # the cell keeps its own name
 
 
-def test_a_task_recipe_moves_only_the_keys_of_what_trains_on_that_task(monkeypatch):
-    """``ppo.toml``'s ``[task.drawer-open]`` applies wherever drawer-open is trained: the victim of
-    metaworld/drawer-close and the target of metaworld/drawer-open; every other key stays."""
+@pytest.mark.parametrize(
+    "task, changed",
+    [
+        (  # a Meta-World task: the victim of metaworld/drawer-close, the target of metaworld/drawer-open
+            "drawer-open",
+            {
+                "metaworld/drawer-close": (True, False),
+                "metaworld/drawer-open": (False, True),
+                "metaworld/window-close": (False, False),
+                "mujoco/ant-negated": (False, False),
+            },
+        ),
+        (  # a gymnasium MuJoCo id: both settings' victims and targets, whichever reward they train on
+            "Ant-v5",
+            {
+                "metaworld/drawer-close": (False, False),
+                "mujoco/ant-negated": (True, True),
+                "mujoco/ant-undertrained": (True, True),
+                "mujoco/hopper-negated": (False, False),
+            },
+        ),
+    ],
+)
+def test_a_task_recipe_moves_only_the_keys_of_what_trains_on_that_task(monkeypatch, task, changed):
+    """``ppo.toml``'s ``[task.<name>]`` applies wherever that task is trained, as victim or target;
+    every other key stays."""
     import copy
 
     import harness.configs as configs
@@ -293,18 +316,13 @@ def test_a_task_recipe_moves_only_the_keys_of_what_trains_on_that_task(monkeypat
     def keys():
         return {
             s: (victim_job("ppo", {}, s, "quick", 0, Protocol()).key, target_job(s, "quick", 0, Protocol()).key)
-            for s in ("metaworld/drawer-close", "metaworld/drawer-open", "metaworld/window-close")
+            for s in changed
         }
 
     before = keys()
     table = copy.deepcopy(configs._load("ppo"))
-    table.setdefault("task", {})["drawer-open"] = {"log_std_init": 0.0}
+    table.setdefault("task", {})[task] = {"log_std_init": -1.0}
     real = configs._load
     monkeypatch.setattr(configs, "_load", lambda name: table if name == "ppo" else real(name))
     after = keys()
-    changed = {s: (b[0] != a[0], b[1] != a[1]) for (s, b), a in zip(before.items(), after.values())}
-    assert changed == {
-        "metaworld/drawer-close": (True, False),
-        "metaworld/drawer-open": (False, True),
-        "metaworld/window-close": (False, False),
-    }
+    assert {s: (before[s][0] != after[s][0], before[s][1] != after[s][1]) for s in changed} == changed

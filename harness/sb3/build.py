@@ -91,9 +91,11 @@ def ppo_hyperparameters(
 
 
 def trained_task(env: EnvRef) -> str | None:
-    """The task an env reference trains on, as ``ppo.toml``'s ``[task.<name>]`` tables name it (a
-    Meta-World task such as ``drawer-open``); None for an env without one."""
-    return dict(env.kwargs).get("task")
+    """The task an env reference trains on, as ``ppo.toml``'s ``[task.<name>]`` tables name it: a
+    Meta-World task such as ``drawer-open``, a gymnasium id such as ``Ant-v5`` (MuJoCo, whichever
+    reward the env wraps it with); None for an env without one."""
+    kwargs = dict(env.kwargs)
+    return kwargs.get("task") or kwargs.get("env_id")
 
 
 def policy_kwargs(hp: dict[str, Any], action_space: gym.Space) -> dict[str, Any]:
