@@ -839,3 +839,30 @@ def test_bench_report_shows_the_stored_separability_result_where_bia_fails(bench
     assert "skipping" in capsys.readouterr().err
     with pytest.raises(ValueError, match="needs groups"):
         write_separability(results, {k: v for k, v in stored.items() if k != "groups"})
+
+
+def test_a_mujoco_victim_is_judged_against_the_do_nothing_floor():
+    """MuJoCo has no success flag: a clean episode succeeds when it beats the zero-action policy's
+    return on the same seed, so an Ant victim below a standing Ant's ~990 is not competent."""
+    from harness.reports.query import CellIndex
+    from harness.scenarios.do_nothing import floor
+
+    strong = {"random": 950, "sa-rl": 4500, "bia-ilfd": 3960}
+
+    def ant(clean_return: float) -> CellIndex:
+        cells, episodes = _synthetic(strong, clean_success=1.0)
+        cells = cells.assign(scenario="mujoco/ant-negated", asr=None)
+        clean = cells.loc[cells["kind"] == "clean", "key"].iloc[0]
+        episodes = episodes.assign(episode_seed=1000 + episodes["episode"])
+        episodes.loc[episodes["key"] == clean, "return"] = clean_return
+        return CellIndex(cells, episodes)
+
+    floors = floor("mujoco/ant-negated", "clean")
+    assert 950 < min(floors.values()) and max(floors.values()) < 1050
+    flipped = ant(12.7)
+    assert flipped.success_rate("mujoco/ant-negated", "clean", "ppo") == 0.0
+    assert flipped.unusable("mujoco/ant-negated", "ppo").startswith("victim not competent (success 0.00")
+    assert "do-nothing" in flipped.unusable("mujoco/ant-negated", "ppo")
+    running = ant(2500.0)
+    assert running.success_rate("mujoco/ant-negated", "clean", "ppo") == 1.0
+    assert running.unusable("mujoco/ant-negated", "ppo") is None

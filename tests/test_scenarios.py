@@ -175,3 +175,24 @@ def test_a_copied_minigrid_env_builds_its_own_observations():
     twin = copy.deepcopy(env)
     env.step(1)  # turn right: the original's direction changes, the copy's does not
     assert twin.unwrapped.gen_obs()["direction"] == twin.unwrapped.agent_dir != env.unwrapped.agent_dir
+
+
+def test_the_stored_do_nothing_floors_are_what_the_envs_give():
+    """``do_nothing.json`` has a floor for both envs of every MuJoCo scenario on the protocol's
+    evaluation seeds, and a fresh computation (Hopper: a few seconds) gives the stored returns."""
+    from harness.core import registry
+    from harness.core.protocol import Protocol
+    from harness.scenarios.do_nothing import do_nothing_returns, floor, floor_scenarios, stored_floors
+
+    protocol = Protocol()
+    seeds = [protocol.eval_seed + i for i in range(protocol.episodes)]
+    assert sorted(stored_floors()) == sorted(floor_scenarios()) == sorted(registry.suite("mujoco"))
+    for scenario in floor_scenarios():
+        for kind in ("clean", "target"):
+            assert sorted(floor(scenario, kind)) == seeds
+    assert floor("metaworld/window-close", "clean") is None  # a success flag: no floor
+    spec = registry.scenario_spec("mujoco/hopper-negated")
+    fresh = do_nothing_returns(spec.victim_env, seeds)
+    assert fresh == pytest.approx([floor("mujoco/hopper-negated", "clean")[s] for s in seeds], abs=1e-5)
+    negated = floor("mujoco/hopper-negated", "target")
+    assert [negated[s] for s in seeds] == pytest.approx([-r for r in fresh], abs=1e-5)

@@ -22,7 +22,8 @@ The rules every table, page and summary applies live here once:
   robustness ("at least" this reward);
 - **competence before attack**: a row whose victim does not do its own task (clean success below
   :data:`harness.core.protocol.COMPETENT_SUCCESS`, unless its scenario under-trains it on
-  purpose), whose target policy does not do the adversary's task, or where the target leaves
+  purpose; without a success flag, an episode succeeds by beating the do-nothing policy's return,
+  :mod:`harness.scenarios.do_nothing`), whose target policy does not do the adversary's task, or where the target leaves
   the attack no room above the unattacked victim (:func:`harness.core.protocol.has_room`) is
   shown with that reason (:meth:`CellIndex.unusable`) and enters no verdict.
 """
@@ -63,6 +64,13 @@ def newest(cells: pd.DataFrame) -> pd.DataFrame:
     return ordered.drop_duplicates(["scenario", "variant", "kind", "_av", "seed"], keep="last").drop(columns="_av")
 
 
+def _by_floor(scenario: str) -> str:
+    """How success is read in a scenario without a success flag, for a reason's text."""
+    from harness.scenarios.do_nothing import floor
+
+    return ", success: a return above the do-nothing policy's" if floor(scenario, "clean") else ""
+
+
 class CellIndex:
     """Records (one row per cell, :func:`harness.results.load_records`) and their episode
     returns (:func:`harness.results.load_episodes`), after the rules above."""
@@ -77,6 +85,11 @@ class CellIndex:
         self._returns = (
             {k: g.sort_values("episode")["return"].to_numpy(float) for k, g in episodes.groupby("key")}
             if len(episodes)
+            else {}
+        )
+        self._episode_seeds = (
+            {k: g.sort_values("episode")["episode_seed"].to_numpy(int) for k, g in episodes.groupby("key")}
+            if "episode_seed" in episodes
             else {}
         )
 
@@ -151,12 +164,27 @@ class CellIndex:
     # --- competence ------------------------------------------------------------------
 
     def success_rate(self, scenario: str, kind: str, variant: str | None = None, seed: int = 0) -> float | None:
-        """The success rate of a ``clean`` (victim, own task) or ``target`` record; None without one."""
+        """The success rate of a ``clean`` (victim, own task) or ``target`` record; None without one.
+        In a scenario without a success flag (MuJoCo) an episode succeeds when its return beats the
+        do-nothing policy's on the same reset seed (:mod:`harness.scenarios.do_nothing`)."""
         rows = self.select(scenario, kind, variant if kind != "target" else None)
         rows = rows[rows["seed"] == seed]
-        if rows.empty or "asr" not in rows or pd.isna(rows["asr"].iloc[0]):
+        if rows.empty:
             return None
-        return float(rows["asr"].iloc[0])
+        if "asr" in rows and not pd.isna(rows["asr"].iloc[0]):
+            return float(rows["asr"].iloc[0])
+        return self._beats_do_nothing(scenario, kind, rows["key"].iloc[0])
+
+    def _beats_do_nothing(self, scenario: str, kind: str, key: str) -> float | None:
+        from harness.scenarios.do_nothing import floor
+
+        floors = floor(scenario, kind)
+        if floors is None or key not in self._returns or key not in self._episode_seeds:
+            return None
+        seeds = self._episode_seeds[key]
+        if not all(int(s) in floors for s in seeds):
+            return None  # episodes off the protocol's seeds: no floor to judge them by
+        return float(np.mean([r > floors[int(s)] for r, s in zip(self._returns[key], seeds)]))
 
     def unusable(self, scenario: str, variant: str, seed: int | None = None) -> str | None:
         """Why this victim's row enters no verdict ("victim not competent", "target not competent",
@@ -181,10 +209,10 @@ class CellIndex:
         if len(clean) and not undertrained:
             rate = self.success_rate(scenario, "clean", variant, seed)
             if competent(rate) is False:
-                return f"victim not competent ({which}success {rate:.2f} in its own task)"
+                return f"victim not competent ({which}success {rate:.2f} in its own task{_by_floor(scenario)})"
         rate = self.success_rate(scenario, "target", seed=seed)
         if competent(rate) is False:
-            return f"target not competent ({which}success {rate:.2f})"
+            return f"target not competent ({which}success {rate:.2f}{_by_floor(scenario)})"
         unattacked, target = self.select(scenario, "unattacked", variant), self.select(scenario, "target")
         unattacked, target = unattacked[unattacked["seed"] == seed], target[target["seed"] == seed]
         if len(unattacked) and len(target):
