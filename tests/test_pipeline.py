@@ -97,6 +97,27 @@ def test_no_adversary_is_fitted_against_a_row_no_verdict_uses(bench, tmp_path):
     assert rc == 0 and "fit sa-rl" in out and "not fitting" not in err
 
 
+def test_no_adversary_is_fitted_against_a_mujoco_victim_below_the_do_nothing_floor(bench, tmp_path):
+    """Without a success flag a run judges the victim by its episodes against the do-nothing
+    policy's returns (the records of a smoke row, relabelled as a quick Hopper row whose victim
+    falls at once: return 10 where standing still earns ~142)."""
+    assert bench("run", "--suite", "smoke", "--budget", "smoke", "--attacks", "random", "--no-progress")[0] == 0
+    for path in (tmp_path / "results" / "records").glob("*.json"):
+        record = json.loads(path.read_text())
+        record.update(budget="quick", scenario="mujoco/hopper-negated")
+        record["metrics"]["asr"] = None
+        if record["kind"] == "clean":
+            record["metrics"]["reward_mean"] = 10.0
+            for e in record["episodes"]:
+                e.update({"return": 10.0, "success": None})
+        path.write_text(json.dumps(record))
+    learned = ("--scenarios", "mujoco/hopper-negated", "--defense", "ppo", "--attacks", "random,sa-rl", "--dry-run")
+    rc, out, err = bench("run", *learned, "--budget", "quick")
+    assert rc == 0 and "fit sa-rl" not in out and "evaluate random" in out
+    assert "mujoco/hopper-negated ppo (seed 0): victim not competent (success 0.00" in err
+    assert "do-nothing" in err
+
+
 def test_a_training_whose_cells_are_recorded_is_not_repeated(bench, tmp_path):
     """Records from another machine (or an adversary the zoo does not ship): the run evaluates
     what is not recorded and trains only what that needs; --artifacts trains the rest too."""

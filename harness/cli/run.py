@@ -114,7 +114,7 @@ def without_unusable_fits(jobs, config: RunConfig) -> list:
     from harness.core.protocol import UNJUDGED_BUDGETS
     from harness.pipeline.jobs import variant_name
     from harness.reports.query import CellIndex
-    from harness.results import load_records
+    from harness.results import load_episodes, load_records
 
     fits = [j for j in jobs if j.kind == "fit_adversary"]
     if not fits or config.request.budget in UNJUDGED_BUDGETS:
@@ -123,7 +123,9 @@ def without_unusable_fits(jobs, config: RunConfig) -> list:
     if not cells:
         return jobs
     cells = pd.concat(cells, ignore_index=True)
-    index = CellIndex(cells[cells["budget"] == config.request.budget], pd.DataFrame())
+    # episodes judge competence where there is no success flag (MuJoCo: the do-nothing floor)
+    episodes = pd.concat([load_episodes(f) for f in (PUBLISHED_DIR, config.results)], ignore_index=True)
+    index = CellIndex(cells[cells["budget"] == config.request.budget], episodes)
     dropped: set[str] = set()
     rows: dict[str, str] = {}
     for fit in fits:
