@@ -75,3 +75,19 @@ def test_a_changed_record_makes_its_pages_stale_and_a_bad_record_fails_the_check
     assert rc == 1 and attack.name in err and "do not match its episodes" in err
     rc, _, err = _publish(capsys)
     assert rc == 1 and "nothing generated" in err
+
+
+def test_a_row_whose_cells_name_two_victims_fails_the_check(checkout, capsys):
+    """A retrained victim's new cells published beside its predecessor's old ones would read as one
+    row: the check names the row and both victims."""
+    assert _publish(capsys)[0] == 0
+    records = sorted((checkout / "published" / "records").glob("*.json"))
+    attack = next(p for p in records if "__random__" in p.name)
+    record = json.loads(attack.read_text())
+    old_victim = "f" * 64
+    assert record["artifacts"]["victim"] != old_victim
+    record["artifacts"]["victim"] = old_victim
+    attack.write_text(json.dumps(record))
+    rc, _, err = _publish(capsys, "--check")
+    assert rc == 1 and "victim smoke/point-reach ppo (seed 0): its records name 2 different victims" in err
+    assert f"ffffffffffff in {attack.name}" in err

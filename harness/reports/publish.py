@@ -38,24 +38,45 @@ def generate(results: Path, tables: Path, leaderboard: Path) -> list[Path]:
 
 def check_records(results: Path) -> list[str]:
     """Every problem of the committed records: unreadable, not schema v1, metrics that are not
-    their episodes', or a protocol-v1 claim that does not hold (one line each)."""
+    their episodes', a protocol-v1 claim that does not hold, or a row whose records were measured
+    on different victims or target policies (one line each)."""
     import json
 
     from harness.core.errors import InvalidRecord
     from harness.results import RECORDS_DIR, protocol_claim_problems, read_record
 
-    problems = []
+    problems, records = [], {}
     for path in sorted((results / RECORDS_DIR).glob("*.json")):
         try:
             record = read_record(path)
         except (OSError, json.JSONDecodeError, InvalidRecord) as e:
             problems.append(f"{path}: {e}")
             continue
+        records[path] = record
         if not record.get("is_standard_protocol"):
             problems.append(f"{path}: not a protocol-v1 record (the published grid holds only those)")
         for problem in protocol_claim_problems(record):
             problems.append(f"{path}: {problem}")
-    return problems
+    return problems + mixed_artifacts(records)
+
+
+def mixed_artifacts(records: dict[Path, dict]) -> list[str]:
+    """Rows whose cells name more than one trained victim (scenario, victim variant, training seed)
+    or target policy (scenario, training seed): a retrained victim's new cells published beside
+    its predecessor's old ones, which the tables would read as one row."""
+    seen: dict[tuple, dict[str, Path]] = {}
+    for path, r in records.items():
+        artifacts, seed = r.get("artifacts") or {}, r["seeds"]["train"]
+        if artifacts.get("victim") and r["kind"] != "target":
+            seen.setdefault(("victim", r["scenario"], r["variant"], seed), {}).setdefault(artifacts["victim"], path)
+        if artifacts.get("target"):
+            seen.setdefault(("target", r["scenario"], "target", seed), {}).setdefault(artifacts["target"], path)
+    return [
+        f"{what} {scenario} {variant} (seed {seed}): its records name {len(keys)} different {what}s "
+        f"({', '.join(f'{k[:12]} in {p.name}' for k, p in sorted(keys.items()))}); publish one run's"
+        for (what, scenario, variant, seed), keys in sorted(seen.items())
+        if len(keys) > 1
+    ]
 
 
 def _files(root: Path) -> set[Path]:
