@@ -1,14 +1,14 @@
 """Does a PPO recipe learn a task?  The victim's curve in its own task (Meta-World or MuJoCo).
 
-A victim is only a victim if it does its task; ``ppo.toml``'s family recipe does not learn every
-Meta-World task in the quick budget.  This script trains the recipe on one task (the family's,
-then its ``[task.<name>]`` table, then the overrides given here, as the harness does), and every
+A victim is only a victim if it does its task; ``ppo.toml``'s family recipes do not learn every
+task in the quick budget.  This script trains the recipe on one task (the family's, then its
+``[task.<name>]`` table, then the overrides given here, as the harness does), and every
 ``--every`` steps evaluates the deterministic policy on 10 episodes of the task (reset seeds
-100-109), printing the mean return and success rate (MuJoCo, which has no success flag: the mean episode
-length, short where the body falls or flips): the curve that judges a per-task recipe before it
-goes into ``ppo.toml``.  A task is a Meta-World task (``drawer-open``) or a gymnasium MuJoCo id
-(``Ant-v5``), as ``ppo.toml``'s ``[task.<name>]`` tables name them.  Envs step in this process (one core), so two recipes can be
-compared side by side on two cores.
+100-109), printing the mean return and success rate, or, in MuJoCo, which has no success flag,
+the mean episode length (short where the body falls or flips): the curve that judges a per-task
+recipe before it goes into ``ppo.toml``.  A task is a Meta-World task (``drawer-open``) or a
+gymnasium MuJoCo id (``Ant-v5``), as those tables name them.  Envs step in this process (one
+core), so two recipes can be compared side by side on two cores.
 
     python benchmarks/victim_curve.py drawer-open --steps 300000 [--every 50000] [KEY=JSON ...]
     python benchmarks/victim_curve.py drawer-open log_std_init=0.0 ent_coef=0.01
