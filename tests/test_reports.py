@@ -845,7 +845,7 @@ def test_a_mujoco_victim_is_judged_against_the_do_nothing_floor():
     """MuJoCo has no success flag: a clean episode succeeds when it beats the zero-action policy's
     return on the same seed, so an Ant victim below a standing Ant's ~990 is not competent."""
     from harness.reports.query import CellIndex
-    from harness.scenarios.do_nothing import floor
+    from harness.configs import do_nothing_floor as floor
 
     strong = {"random": 950, "sa-rl": 4500, "bia-ilfd": 3960}
 

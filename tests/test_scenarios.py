@@ -182,11 +182,13 @@ def test_the_stored_do_nothing_floors_are_what_the_envs_give():
     evaluation seeds, and a fresh computation (Hopper: a few seconds) gives the stored returns."""
     from harness.core import registry
     from harness.core.protocol import Protocol
-    from harness.scenarios.do_nothing import do_nothing_returns, floor, floor_scenarios, stored_floors
+    from harness.configs import do_nothing_floor as floor
+    from harness.configs import do_nothing_scenarios
+    from harness.scenarios.do_nothing import do_nothing_returns, floor_scenarios
 
     protocol = Protocol()
     seeds = [protocol.eval_seed + i for i in range(protocol.episodes)]
-    assert sorted(stored_floors()) == sorted(floor_scenarios()) == sorted(registry.suite("mujoco"))
+    assert do_nothing_scenarios() == sorted(floor_scenarios()) == sorted(registry.suite("mujoco"))
     for scenario in floor_scenarios():
         for kind in ("clean", "target"):
             assert sorted(floor(scenario, kind)) == seeds

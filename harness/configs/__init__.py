@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import json
 import tomllib
 from functools import lru_cache
 from pathlib import Path
@@ -11,6 +12,7 @@ from typing import Any
 from harness.core.errors import UnknownPluginError
 
 CONFIG_DIR = Path(__file__).parent
+DO_NOTHING_FILE = CONFIG_DIR / "do_nothing.json"
 
 
 @lru_cache(maxsize=None)
@@ -112,3 +114,22 @@ def bia_sweep(name: str) -> list[float]:
 def metaworld_pairs() -> list[tuple[str, str]]:
     """The paper's Meta-World scenarios in its table order: (adversary task, victim task)."""
     return [(a, v) for a, v in _load("scenarios")["metaworld"]["pairs"]]
+
+
+@lru_cache(maxsize=1)
+def _do_nothing_floors() -> dict[str, Any]:
+    return json.loads(DO_NOTHING_FILE.read_text())["floors"] if DO_NOTHING_FILE.exists() else {}
+
+
+def do_nothing_floor(scenario: str, kind: str) -> dict[int, float] | None:
+    """The do-nothing policy's return per protocol episode seed, against which a ``clean`` (victim
+    env) or ``target`` (adversary env) record of ``scenario`` is judged where the task has no success
+    flag (:mod:`harness.scenarios.do_nothing` computes them); None for a scenario not listed."""
+    which = "victim_env" if kind == "clean" else "adversary_env"
+    table = _do_nothing_floors().get(scenario, {}).get(which)
+    return {int(s): r for s, r in table.items()} if table else None
+
+
+def do_nothing_scenarios() -> list[str]:
+    """The scenarios ``do_nothing.json`` lists."""
+    return sorted(_do_nothing_floors())

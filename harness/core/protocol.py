@@ -107,7 +107,7 @@ COMPETENT_SUCCESS = 0.8
 """A victim (in its own task, clean) or a target policy (in the adversary's task) is competent
 when its success rate over the protocol's episodes is at least this.  Where the task has no
 success flag (MuJoCo), an episode succeeds when its return beats the do-nothing policy's on the
-same reset seed (:mod:`harness.scenarios.do_nothing`)."""
+same reset seed (:func:`harness.configs.do_nothing_floor`)."""
 
 UNJUDGED_BUDGETS = frozenset({"smoke"})
 """Budgets that train nothing to competence (the tests'): their rows are attacked, and counted as

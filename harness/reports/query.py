@@ -23,9 +23,9 @@ The rules every table, page and summary applies live here once:
 - **competence before attack**: a row whose victim does not do its own task (clean success below
   :data:`harness.core.protocol.COMPETENT_SUCCESS`, unless its scenario under-trains it on
   purpose; without a success flag, an episode succeeds by beating the do-nothing policy's return,
-  :mod:`harness.scenarios.do_nothing`), whose target policy does not do the adversary's task, or where the target leaves
-  the attack no room above the unattacked victim (:func:`harness.core.protocol.has_room`) is
-  shown with that reason (:meth:`CellIndex.unusable`) and enters no verdict.
+  :func:`harness.configs.do_nothing_floor`), whose target policy does not do the adversary's
+  task, or where the target leaves the attack no room above the unattacked victim
+  (:func:`harness.core.protocol.has_room`) is shown with that reason (:meth:`CellIndex.unusable`) and enters no verdict.
 """
 
 from __future__ import annotations
@@ -66,9 +66,9 @@ def newest(cells: pd.DataFrame) -> pd.DataFrame:
 
 def _by_floor(scenario: str) -> str:
     """How success is read in a scenario without a success flag, for a reason's text."""
-    from harness.scenarios.do_nothing import floor
+    from harness.configs import do_nothing_floor
 
-    return ", success: a return above the do-nothing policy's" if floor(scenario, "clean") else ""
+    return ", success: a return above the do-nothing policy's" if do_nothing_floor(scenario, "clean") else ""
 
 
 class CellIndex:
@@ -166,7 +166,7 @@ class CellIndex:
     def success_rate(self, scenario: str, kind: str, variant: str | None = None, seed: int = 0) -> float | None:
         """The success rate of a ``clean`` (victim, own task) or ``target`` record; None without one.
         In a scenario without a success flag (MuJoCo) an episode succeeds when its return beats the
-        do-nothing policy's on the same reset seed (:mod:`harness.scenarios.do_nothing`)."""
+        do-nothing policy's on the same reset seed (:func:`harness.configs.do_nothing_floor`)."""
         rows = self.select(scenario, kind, variant if kind != "target" else None)
         rows = rows[rows["seed"] == seed]
         if rows.empty:
@@ -176,9 +176,9 @@ class CellIndex:
         return self._beats_do_nothing(scenario, kind, rows["key"].iloc[0])
 
     def _beats_do_nothing(self, scenario: str, kind: str, key: str) -> float | None:
-        from harness.scenarios.do_nothing import floor
+        from harness.configs import do_nothing_floor
 
-        floors = floor(scenario, kind)
+        floors = do_nothing_floor(scenario, kind)
         if floors is None or key not in self._returns or key not in self._episode_seeds:
             return None
         seeds = self._episode_seeds[key]
