@@ -82,16 +82,9 @@ class CellIndex:
         self.cells = newest(cells)
         keys = set(self.cells["key"]) if len(self.cells) else set()
         episodes = episodes[episodes["key"].isin(keys)] if len(episodes) else episodes
-        self._returns = (
-            {k: g.sort_values("episode")["return"].to_numpy(float) for k, g in episodes.groupby("key")}
-            if len(episodes)
-            else {}
-        )
-        self._episode_seeds = (
-            {k: g.sort_values("episode")["episode_seed"].to_numpy(int) for k, g in episodes.groupby("key")}
-            if "episode_seed" in episodes
-            else {}
-        )
+        by_key = {k: g.sort_values("episode") for k, g in episodes.groupby("key")} if len(episodes) else {}
+        self._returns = {k: g["return"].to_numpy(float) for k, g in by_key.items()}
+        self._episode_seeds = {k: g["episode_seed"].to_numpy(int) for k, g in by_key.items() if "episode_seed" in g}
 
     @classmethod
     def load(cls, results_dir, standard_only: bool = True) -> "CellIndex":
