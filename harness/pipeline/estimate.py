@@ -7,8 +7,11 @@ measurements by its *cost class* — job kind, the plugin that does the work (de
 ``target``, ``demos``, or the evaluated cell's kind) and the scenario family — and the class's
 seconds per unit of work (training steps, or episodes) are scaled to the job's size: the median
 over the measurements, so one run on a loaded machine does not decide it.  A class with no
-measurement falls back to the same kind and family under any plugin (marked approximate), else
-it is counted as unmeasured and named.
+measurement is *scaled*: the plugin's rate in another family times what that family change costs
+the plugins measured in both (the median of their ratios; an RGB MiniGrid fit costs its coordinate
+fit times what the CNN costs SA-RL and PA-AD), marked approximate.  Failing that it falls back to
+the same kind and family under any plugin (also approximate), else it is counted as unmeasured and
+named.
 
 The figures are wall seconds on the machine (and at the load) where they were measured; a job
 keeps its share of the cores (:mod:`harness.core.cores`), so CPU time is its wall time × the cores
@@ -29,12 +32,17 @@ from harness.pipeline.jobs import Job
 _ON = re.compile(r" on (\S+)")
 
 
+_GRID = re.compile(r"(\d+x\d+)-rgb$")
+
+
 def family(scenario: str | None) -> str:
-    """The cost family of a scenario id: its suite prefix, RGB MiniGrid apart (a CNN)."""
+    """The cost family of a scenario id: its suite prefix, RGB MiniGrid apart (a CNN) and by grid
+    size (its frames grow with the grid: 16x16's have four times 8x8's pixels)."""
     if not scenario:
         return "?"
     prefix = scenario.split("/")[0]
-    return f"{prefix}-rgb" if scenario.endswith("-rgb") else prefix
+    grid = _GRID.search(scenario)
+    return f"{prefix}-rgb-{grid.group(1)}" if grid else prefix
 
 
 def cost_class(kind: str, spec: dict[str, Any], label: str = "") -> tuple[tuple[str, str, str], float]:
@@ -79,8 +87,30 @@ class Measurements:
         """(median seconds per unit, exact class?) or None when nothing comparable was measured."""
         if cls in self.rates:
             return statistics.median(self.rates[cls]), True
+        scaled = self._scaled(cls)
+        if scaled is not None:
+            return scaled, False
         near = [r for (kind, _, fam), rates in self.rates.items() if kind == cls[0] and fam == cls[2] for r in rates]
         return (statistics.median(near), False) if near else None
+
+    def _scaled(self, cls: tuple[str, str, str]) -> float | None:
+        """The plugin's rate in another family × (another job's rate here / its rate there): the
+        median over every pair of a family and a plugin of the same kind measured in both, else of
+        a job of any kind (the family change costs a victim's training what it costs a target's);
+        None without one."""
+        kind, plugin, fam = cls
+        median = {c: statistics.median(r) for c, r in self.rates.items()}
+        there = {f: r for (k, p, f), r in median.items() if k == kind and p == plugin and f != fam}
+        for same_kind in (True, False):
+            guesses = [
+                rate * median[k, p, fam] / median[k, p, f]
+                for f, rate in there.items()
+                for (k, p, g) in median
+                if g == f and (k, p) != (kind, plugin) and (k == kind) == same_kind and (k, p, fam) in median
+            ]
+            if guesses:
+                return statistics.median(guesses)
+        return None
 
     def expect(self, job: Job) -> tuple[str, float | None, bool]:
         """(its cost class as text, the job's expected wall seconds or None when nothing comparable
@@ -126,7 +156,7 @@ class Estimate:
     per_kind: dict[str, float]  # job kind -> wall seconds of its jobs, one after another
     counts: dict[str, int]
     unmeasured: dict[str, int]  # "kind plugin family" -> jobs with no measurement
-    approximate: dict[str, int]  # likewise, estimated from another plugin of the same kind and family
+    approximate: dict[str, int]  # likewise, estimated from other families or other plugins (above)
     cores_per_job: int
     workers: int
 
@@ -151,7 +181,8 @@ class Estimate:
         )
         if self.approximate:
             lines.append(
-                "  approximate (no measurement of the plugin; another plugin of the same job kind and family): "
+                "  approximate (no measurement of the plugin in its family; scaled from its other families "
+                "by the plugins measured in both, else another plugin's in the family): "
                 + ", ".join(f"{c} ×{n}" for c, n in sorted(self.approximate.items()))
             )
         if self.unmeasured:
