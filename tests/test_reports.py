@@ -818,6 +818,7 @@ def test_the_separability_sentence_says_what_the_accuracies_mean():
     close = separability_text(_separability(3000.0, 0.7))
     assert "is not separable (< 0.9)" in close and close.endswith("not its objective")
     unsteered = separability_text(_separability(500.0, 1.0))
+    assert "halfway to the target's return in these episodes" in unsteered  # not the records' 50
     assert unsteered.endswith("so there is no steered behaviour to compare with the demonstrations")
 
 

@@ -89,7 +89,8 @@ def separability_text(result: dict[str, Any]) -> str:
     if not steered:
         return text + (
             f"; no attack that knows the victim ({', '.join(n for n in STEERED if n in groups)}) brings it "
-            f"halfway to the target's return, so there is no steered behaviour to compare with the demonstrations"
+            f"halfway to the target's return in these episodes, so there is no steered behaviour to compare with "
+            "the demonstrations"
         )
     apart = [n for n in steered if min(groups[n]["accuracy_sas"], groups[n]["accuracy_ss"]) >= SEPARABLE]
     if len(apart) == len(steered):
