@@ -16,7 +16,7 @@ import math
 import re
 from functools import lru_cache
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, Iterable
 
 from harness.core.errors import InvalidRecord, MissingInputError
 from harness.core.io import atomic_write_json
@@ -349,6 +349,27 @@ def load_episodes(results: str | Path) -> pd.DataFrame:
                 }
             )
     return pd.DataFrame(rows)
+
+
+def load_folders(folders: Iterable[str | Path]) -> tuple[pd.DataFrame, pd.DataFrame]:
+    """(:func:`load_records`, :func:`load_episodes`) of several results folders together, the
+    folders without records left out; two empty frames when none has any."""
+    import pandas as pd
+
+    frames = [(load_records(f), load_episodes(f)) for f in folders]
+    frames = [(c, e) for c, e in frames if len(c)]
+    if not frames:
+        return pd.DataFrame(), pd.DataFrame()
+    return _stack([c for c, _ in frames]), _stack([e for _, e in frames])
+
+
+def _stack(frames: list[pd.DataFrame]) -> pd.DataFrame:
+    """The rows of ``frames`` in one frame with every column of any: a column empty (all NA) in one
+    folder, such as MuJoCo's ``asr``, takes no part in deciding the column's dtype."""
+    import pandas as pd
+
+    columns = list(dict.fromkeys(c for f in frames for c in f.columns))
+    return pd.concat([f.dropna(axis=1, how="all") for f in frames], ignore_index=True).reindex(columns=columns)
 
 
 def load_curves(results: str | Path) -> pd.DataFrame:

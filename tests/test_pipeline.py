@@ -97,6 +97,7 @@ def test_no_adversary_is_fitted_against_a_row_no_verdict_uses(bench, tmp_path):
     assert rc == 0 and "fit sa-rl" in out and "not fitting" not in err
 
 
+@pytest.mark.filterwarnings("error::FutureWarning")  # records without an asr beside published/'s with one
 def test_no_adversary_is_fitted_against_a_mujoco_victim_below_the_do_nothing_floor(bench, tmp_path):
     """Without a success flag a run judges the victim by its episodes against the do-nothing
     policy's returns (the records of a smoke row, relabelled as a quick Hopper row whose victim
@@ -116,6 +117,27 @@ def test_no_adversary_is_fitted_against_a_mujoco_victim_below_the_do_nothing_flo
     assert rc == 0 and "fit sa-rl" not in out and "evaluate random" in out
     assert "mujoco/hopper-negated ppo (seed 0): victim not competent (success 0.00" in err
     assert "do-nothing" in err
+
+
+def test_several_results_folders_load_as_one_grid(bench, tmp_path):
+    """Every folder's cells and episodes, a folder without records left out, an all-empty column
+    of one folder (MuJoCo's asr) kept beside the other's values."""
+    from harness.results import load_folders
+
+    assert bench(*SMOKE_RUN)[0] == 0
+    other = tmp_path / "other"
+    shutil.copytree(tmp_path / "results" / "records", other / "records")
+    for path in (other / "records").glob("*.json"):
+        record = json.loads(path.read_text())
+        record.update(scenario="mujoco/hopper-negated")
+        record["metrics"]["asr"] = None
+        path.write_text(json.dumps(record))
+    cells, episodes = load_folders([tmp_path / "results", tmp_path / "nothing-here", other])
+    assert len(cells) == 4 and len(episodes) == 24
+    assert cells.groupby("scenario")["asr"].count().to_dict() == {"mujoco/hopper-negated": 0, "smoke/point-reach": 2}
+    assert list(cells.columns) == list(load_records(other).columns)
+    empty, none = load_folders([tmp_path / "nothing-here"])
+    assert empty.empty and none.empty
 
 
 def test_a_training_whose_cells_are_recorded_is_not_repeated(bench, tmp_path):

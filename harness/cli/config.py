@@ -95,15 +95,12 @@ def missing_attacks(results: list[str], defenses: list[str], scenarios: list[str
     """``--attacks missing``: the attacks on the board (with a record in any of ``results``) that some
     requested defense has not met on some requested scenario (the others' cells are then cached)."""
     from harness.reports.query import CellIndex
-    from harness.results import load_episodes, load_records
+    from harness.results import load_folders
 
-    import pandas as pd
-
-    frames = [(load_records(r), load_episodes(r)) for r in results if (Path(r) / "records").is_dir()]
-    frames = [(c, e) for c, e in frames if len(c)]
-    if not frames:
+    cells, episodes = load_folders(r for r in results if (Path(r) / "records").is_dir())
+    if cells.empty:
         raise MissingInputError(f"--attacks missing: no records in {' or '.join(results)} to compare against")
-    index = CellIndex(pd.concat([c for c, _ in frames]), pd.concat([e for _, e in frames if len(e)]))
+    index = CellIndex(cells, episodes)
     wanted = {a for s in scenarios for d in defenses for a in index.missing_attacks(s, d)}
     known = [a for a in index.attacks() if a in wanted and a in registry.attack_registry]
     print(

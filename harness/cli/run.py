@@ -108,23 +108,20 @@ def without_unusable_fits(jobs, config: RunConfig) -> list:
     results and published/ at the run's budget; a note on stderr names each such row.  Hours of
     training that only the tables would show; ``--all-rows`` keeps them.  A budget that trains
     nothing to competence (:data:`harness.core.protocol.UNJUDGED_BUDGETS`) is never pruned."""
-    import pandas as pd
 
     from harness.cli.reports import PUBLISHED_DIR
     from harness.core.protocol import UNJUDGED_BUDGETS
     from harness.pipeline.jobs import variant_name
     from harness.reports.query import CellIndex
-    from harness.results import load_episodes, load_records
+    from harness.results import load_folders
 
     fits = [j for j in jobs if j.kind == "fit_adversary"]
     if not fits or config.request.budget in UNJUDGED_BUDGETS:
         return jobs
-    cells = [c for c in (load_records(f) for f in (PUBLISHED_DIR, config.results)) if not c.empty]
-    if not cells:
-        return jobs
-    cells = pd.concat(cells, ignore_index=True)
     # episodes judge competence where there is no success flag (MuJoCo: the do-nothing floor)
-    episodes = pd.concat([load_episodes(f) for f in (PUBLISHED_DIR, config.results)], ignore_index=True)
+    cells, episodes = load_folders((PUBLISHED_DIR, config.results))
+    if cells.empty:
+        return jobs
     index = CellIndex(cells[cells["budget"] == config.request.budget], episodes)
     dropped: set[str] = set()
     rows: dict[str, str] = {}
