@@ -36,14 +36,14 @@ demo: venv
 
 # The default test run: the layering contract (import-linter), the submissions, the published
 # grid (its records checked, its pages regenerated and compared), then real envs and real SB3
-# at tiny budgets (a few minutes).
+# at tiny budgets, a test file per core at a time (pytest-xdist; a file's tests share its fixtures).
 test: venv
 	$(BIN)/lint-imports --no-cache
 	$(BIN)/ruff check .
 	$(BIN)/ruff format --check .
 	$(BIN)/bench submission validate submissions/*
 	$(BIN)/bench publish --check
-	$(BIN)/python -m pytest -q
+	$(BIN)/python -m pytest -q -n auto --dist loadfile
 
 # The fast tier: lint and the unit tests that train nothing beyond seconds (under a minute).
 test-fast: venv
