@@ -217,14 +217,25 @@ def test_a_plugin_past_its_limit_fails_its_cell_alone(isolated_registry, bench, 
     assert {r["attack"] for r in iter_records(results) if r.get("attack")} == {"random"}  # the rest of the run
     assert not [m for m in _manifests(cache) if m["meta"].get("attack") == "greedy"]  # nothing cached for it
     if plugin == "ForkBomb":
-        assert not [p for p in os.listdir("/proc") if p.isdigit() and _is_greedy(p)]  # none left behind
+        assert not _left_behind()
 
 
-def _is_greedy(pid: str) -> bool:
-    try:
-        return b"harness.pipeline.jail" in Path(f"/proc/{pid}/cmdline").read_bytes()
-    except OSError:
-        return False
+def _left_behind() -> list[str]:
+    """The jailed processes still alive that this process's jails started: those in a pids cgroup
+    named after it, and any jailed process in no jail's cgroup (where none could be made).  Other
+    tests' jails, running beside this one (pytest-xdist), have cgroups of their own."""
+    ours = f"/bench-jail-{os.getpid()}-".encode()
+    left = []
+    for pid in (p for p in os.listdir("/proc") if p.isdigit()):
+        try:
+            if b"harness.pipeline.jail" not in Path(f"/proc/{pid}/cmdline").read_bytes():
+                continue
+            cgroup = Path(f"/proc/{pid}/cgroup").read_bytes()
+        except OSError:
+            continue
+        if ours in cgroup or b"/bench-jail-" not in cgroup:
+            left.append(pid)
+    return left
 
 
 HARMLESS = """
