@@ -196,3 +196,29 @@ def test_pack_ships_victims_first_and_lists_the_rest_for_zoo_build(bench, tmp_pa
         results=tmp_path / "fresh-results",
     )
     assert rc == 0 and "1 from the zoo" in err, err
+
+
+def test_pack_ships_the_most_non_default_adversaries_that_fit(tmp_path):
+    """Past the victims and the default scenario's adversaries, the smaller artifacts ship first: a
+    large adversary whose label sorts first does not crowd out two small ones."""
+    from harness.pipeline.zoo import Zoo, file_sha256, pack
+
+    zoo = Zoo(tmp_path / "zoo")
+    entries = {}
+    for key, label, job, size in [
+        ("a" * 64, "train ppo victim on metaworld/door-lock (seed 0)", "train_victim", 1000),
+        ("b" * 64, "fit bia-ilfd adversary against ppo on metaworld/window-close (seed 0)", "fit_adversary", 1000),
+        ("c" * 64, "fit bia-ilfd adversary against ppo on minigrid/empty-8x8-rgb (seed 0)", "fit_adversary", 5000),
+        ("d" * 64, "fit pa-ad adversary against ppo on mujoco/hopper-negated (seed 0)", "fit_adversary", 2000),
+        ("e" * 64, "fit sa-rl adversary against tdrt on mujoco/hopper-negated (seed 0)", "fit_adversary", 2000),
+    ]:
+        (zoo.root / key).mkdir(parents=True)
+        (zoo.root / key / "model.zip").write_bytes(b"x" * size)
+        files = {"model.zip": file_sha256(zoo.root / key / "model.zip")}
+        entries[key] = {"key": key, "label": label, "job": job, "files": files, "meta": {"budget": "quick"}}
+    zoo._write(entries)
+    limit = zoo.size_bytes() - 4000 + 100  # room for the 5,000-byte adversary or both 2,000-byte ones
+    dropped = pack(zoo, limit, "metaworld/window-close")
+    assert [e["key"] for e in dropped] == ["c" * 64]
+    assert set(zoo.shipped()) == set(entries) - {"c" * 64} and zoo.size_bytes() <= limit
+    assert not zoo.verify_all()

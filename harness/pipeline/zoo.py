@@ -224,14 +224,21 @@ def entry_bytes(entry: dict[str, Any], root: Path) -> int:
 
 
 def pack(zoo: "Zoo", limit_bytes: int, default_scenario: str, dry_run: bool = False) -> list[dict[str, Any]]:
-    """Ship the shipped entries in :func:`ship_priority` order while they fit in ``limit_bytes``;
-    the others stay listed but lose their files.  What is not an entry's (the manifest) counts too,
-    so that the whole folder fits.  Returns the entries unshipped."""
+    """Ship the shipped entries in :func:`ship_priority` order while they fit in ``limit_bytes``,
+    smallest first within the ranks past the default scenario's (so that as many of them ship as
+    fit); the others stay listed but lose their files.  What is not an entry's (the manifest) counts
+    too, so that the whole folder fits.  Returns the entries unshipped."""
     entries = list(zoo.shipped().values())
-    used = max(0, zoo.size_bytes() - sum(entry_bytes(e, zoo.root) for e in entries))
+    sizes = {e["key"]: entry_bytes(e, zoo.root) for e in entries}
+    used = max(0, zoo.size_bytes() - sum(sizes.values()))
+
+    def order(entry: dict[str, Any]) -> tuple[int, int, str]:
+        rank, label = ship_priority(entry, default_scenario)
+        return rank, sizes[entry["key"]] if rank >= 2 else 0, label
+
     dropped = []
-    for entry in sorted(entries, key=lambda e: ship_priority(e, default_scenario)):
-        size = entry_bytes(entry, zoo.root)
+    for entry in sorted(entries, key=order):
+        size = sizes[entry["key"]]
         if used + size <= limit_bytes:
             used += size
             continue
