@@ -27,6 +27,7 @@ def test_zoo_round_trip_seeds_a_fresh_cache_with_identical_results(bench, tmp_pa
     assert all(
         e["command"].startswith("bench run --defense ppo") and len(e["files"]) >= 2 for e in manifest["artifacts"]
     )
+    assert all(e["seconds"] > 0 for e in manifest["artifacts"])  # its job's wall time, for --dry-run
     rc, out, _ = bench("zoo", "verify", "--zoo-dir", str(zoo))
     assert rc == 0 and "2 artifacts" in out
     # a second run's export keeps what the zoo holds: its files and the command that built it

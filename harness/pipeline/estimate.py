@@ -1,7 +1,7 @@
 """What a planned run will cost, estimated from what earlier runs measured (``bench run --dry-run``).
 
 Every built artifact keeps its job's spec and wall time (the cache's and the zoo's manifests:
-``result.train_wall_time_s`` for trainings, ``built.seconds`` for the rest) and every record its
+``result.train_wall_time_s`` for trainings, ``built.seconds`` — in the zoo ``seconds`` — for the rest) and every record its
 evaluation's wall time (``provenance.wall_time_s``).  A job to run is matched to those
 measurements by its *cost class* — job kind, the plugin that does the work (defense, attack,
 ``target``, ``demos``, or the evaluated cell's kind) and the scenario family — and the class's
@@ -78,7 +78,9 @@ class Measurements:
         meta = manifest.get("meta") or {}
         result = manifest.get("result") or {}
         built = manifest.get("built")
-        seconds = result.get("train_wall_time_s") or (built.get("seconds") if isinstance(built, dict) else None)
+        seconds = result.get("train_wall_time_s") or (
+            built.get("seconds") if isinstance(built, dict) else manifest.get("seconds")  # a zoo entry's
+        )
         kind = manifest.get("job") or meta.get("job")
         if kind:
             self.add(kind, meta, manifest.get("label", ""), seconds)

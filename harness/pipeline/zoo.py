@@ -157,6 +157,7 @@ class Zoo:
             # the commit that trained it (stores older than this field did not record it)
             "harness_commit": built.get("harness_commit"),
             "built": built.get("created"),
+            "seconds": built.get("seconds"),  # its job's wall time, for `--dry-run` and COST.md
             "exported_by_commit": harness_commit(),
             "files": files,
             "meta": meta,
