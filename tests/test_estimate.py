@@ -3,7 +3,7 @@ measurement prices a job that no run of its own class measured."""
 
 import pytest
 
-from harness.pipeline.estimate import Measurements, family
+from harness.pipeline.estimate import Measurements, TimedJob, family, leave_one_out, recorded_jobs
 
 
 def _fit(measured: Measurements, attack: str, scenario: str, seconds: float, steps: int = 1000) -> None:
@@ -50,3 +50,59 @@ def test_with_nothing_to_scale_from_another_plugin_of_the_family_prices_the_job(
     _fit(measured, "pa-ad", "metaworld/window-close", 8.0)
     rate, exact = measured.rate(("fit_adversary", "bia-ilfd", "metaworld"))
     assert not exact and rate == pytest.approx(0.006)
+
+
+def _timed(attack: str, scenario: str, seconds: float | None) -> TimedJob:
+    return TimedJob("fit_adversary", scenario, ("fit_adversary", attack, family(scenario)), 1000.0, seconds)
+
+
+def test_leave_one_out_prices_each_job_from_the_others_alone():
+    """Three SA-RL fits: each is priced at the median of the other two; a BIA fit, the only one of
+    its class, by another plugin of its family; a job with no time still gets its estimate and
+    leaves the others' untouched."""
+    jobs = [
+        _timed("sa-rl", "metaworld/window-close", 100.0),
+        _timed("sa-rl", "metaworld/door-lock", 200.0),
+        _timed("sa-rl", "metaworld/faucet-open", 600.0),
+        _timed("bia-ilfd", "metaworld/window-close", 50.0),
+        _timed("pa-ad", "metaworld/window-close", None),
+    ]
+    (a, b, c, bia, untimed) = leave_one_out(jobs)
+    assert a == (pytest.approx(400.0), True) and b == (pytest.approx(350.0), True) and c == (pytest.approx(150.0), True)
+    assert bia == (pytest.approx(200.0), False)  # the SA-RL fits' median, approximate
+    assert untimed[0] == pytest.approx(150.0) and not untimed[1]  # the median of all four fits
+    assert leave_one_out([_timed("pa-ad", "mujoco/ant-negated", 10.0)]) == [(None, False)]
+
+
+def test_recorded_jobs_count_each_named_artifact_once_timed_by_the_zoo(tmp_path):
+    """Two records naming one victim: two evaluations and one victim training, timed by the zoo's
+    manifest; an artifact the zoo does not list is a job with no time."""
+    import json
+
+    (tmp_path / "records").mkdir()
+    config = {"scenario": "metaworld/window-close", "kind": "attack", "attack": "random", "protocol": {"episodes": 50}}
+    for name, artifacts in (("a", {"victim": "v" * 64}), ("b", {"victim": "v" * 64, "adversary": "x" * 64})):
+        record = {
+            "scenario": "metaworld/window-close",
+            "config": config,
+            "artifacts": artifacts,
+            "provenance": {"wall_time_s": 5.0},
+        }
+        (tmp_path / "records" / f"{name}.json").write_text(json.dumps(record))
+    victim = {
+        "key": "v" * 64,
+        "job": "train_victim",
+        "label": "train ppo victim on metaworld/window-close (seed 0)",
+        "meta": {"defense": "ppo", "scenario": "metaworld/window-close", "budget": {"victim_steps": 1000}},
+        "result": {"train_wall_time_s": 300.0},
+    }
+    (tmp_path / "zoo").mkdir()
+    (tmp_path / "zoo" / "manifest.json").write_text(json.dumps({"artifacts": [victim]}))
+    jobs = recorded_jobs(tmp_path, tmp_path / "zoo")
+    assert sorted((j.kind, j.seconds) for j in jobs) == [
+        ("evaluate", 5.0),
+        ("evaluate", 5.0),
+        ("fit_adversary", None),
+        ("train_victim", 300.0),
+    ]
+    assert next(j for j in jobs if j.kind == "train_victim").units == 1000.0

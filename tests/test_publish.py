@@ -47,8 +47,16 @@ def test_publish_generates_the_pages_and_check_finds_them_fresh(checkout, capsys
     assert (checkout / "leaderboard" / "index.html").is_file()
     assert (checkout / "tables" / "generated" / "REPRODUCTION.md").is_file()
     assert "smoke/point-reach" in (checkout / "tables" / "generated" / "REPRODUCTION.md").read_text()
+    cost = (checkout / "tables" / "generated" / "COST.md").read_text()  # no zoo here: only evaluations timed
+    evaluations = len(list((checkout / "published" / "records").glob("*.json")))
+    assert f"| evaluations (records) | {evaluations} | 0 |" in cost and "| `smoke/point-reach` |" in cost
+    assert "| victims | 1 | 1 |" in cost  # named by the records, not in a zoo: no time stored
     rc, out, err = _publish(capsys, "--check")
     assert rc == 0 and "up to date" in out, err
+    (checkout / "zoo").mkdir()
+    (checkout / "zoo" / "manifest.json").write_text('{"format": 1, "artifacts": []}')
+    rc, _, err = _publish(capsys, "--check")
+    assert rc == 0, err  # an empty zoo times nothing more
 
 
 def test_check_names_a_stale_page_a_missing_one_and_an_extra_one(checkout, capsys):

@@ -189,12 +189,14 @@ def compare(args: argparse.Namespace) -> int:
 def publish(args: argparse.Namespace) -> int:
     import sys
 
-    from harness.reports.publish import LEADERBOARD, TABLES, check_records, generate, stale
+    from harness.pipeline.estimate import recorded_cost
+    from harness.reports.publish import LEADERBOARD, TABLES, ZOO, check_records, generate, stale
 
     results = existing_results(args.results)
     problems = check_records(results)
+    cost = recorded_cost(results, ZOO)
     if args.check:
-        problems += stale(results, TABLES, LEADERBOARD)
+        problems += stale(results, TABLES, LEADERBOARD, cost)
         for line in problems:
             print(f"bench: {line}", file=sys.stderr)
         if problems:
@@ -211,6 +213,6 @@ def publish(args: argparse.Namespace) -> int:
 
     for folder in (TABLES, LEADERBOARD):  # nothing stale survives: both are generated whole
         shutil.rmtree(folder, ignore_errors=True)
-    for path in generate(results, TABLES, LEADERBOARD):
+    for path in generate(results, TABLES, LEADERBOARD, cost):
         print(path)
     return 0

@@ -227,3 +227,72 @@ def estimate(jobs: Iterable[Job], measured: Measurements, workers: int, cores: i
         per_kind[job.kind] += seconds
     workers = max(1, workers)
     return Estimate(per_kind, counts, unmeasured, approximate, max(1, cores // workers), workers)
+
+
+@dataclasses.dataclass(frozen=True)
+class TimedJob:
+    """One job whose output a set of records uses, with the wall seconds it took there."""
+
+    kind: str  # train_victim, train_target, collect_demos, fit_adversary or evaluate
+    scenario: str
+    cls: tuple[str, str, str]
+    units: float
+    seconds: float | None  # None: no time stored for it
+
+
+def recorded_jobs(results: str | Path, zoo: str | Path) -> list[TimedJob]:
+    """Every job the records of ``results`` rest on: each record's evaluation (timed by the
+    record) and, once each, every artifact a record names (victim, target, demonstrations,
+    adversary), timed by the zoo's manifest — an artifact the zoo does not list has no time."""
+    entries = {}
+    manifest = _read(Path(zoo) / "manifest.json")
+    for entry in manifest.get("artifacts", []) if isinstance(manifest, dict) else []:
+        entries[entry.get("key")] = entry
+    jobs, artifacts = [], {}
+    for path in sorted((Path(results) / "records").glob("*.json")):
+        record = _read(path) or {}
+        spec = record.get("config") or {}
+        cls, units = cost_class("evaluate", spec)
+        seconds = (record.get("provenance") or {}).get("wall_time_s")
+        jobs.append(TimedJob("evaluate", str(record.get("scenario")), cls, units, seconds))
+        for role, key in sorted((record.get("artifacts") or {}).items()):
+            artifacts.setdefault(key, (role, str(record.get("scenario"))))
+    kinds = {"victim": "train_victim", "target": "train_target", "demos": "collect_demos"}
+    for key, (role, scenario) in sorted(artifacts.items()):
+        entry = entries.get(key) or {}
+        kind = entry.get("job") or kinds.get(role, "fit_adversary")
+        cls, units = cost_class(kind, entry.get("meta") or {"scenario": scenario}, entry.get("label", ""))
+        result = entry.get("result") or {}
+        jobs.append(TimedJob(kind, scenario, cls, units, result.get("train_wall_time_s") or entry.get("seconds")))
+    return jobs
+
+
+def leave_one_out(jobs: list[TimedJob]) -> list[tuple[float | None, bool]]:
+    """What :meth:`Measurements.expect` would have said of each timed job from the others' times
+    alone ((None, False) when nothing else comparable was timed; the flag: its class measured)."""
+    measured = Measurements()
+    for job in jobs:
+        if job.seconds:
+            measured.rates.setdefault(job.cls, []).append(job.seconds / job.units)
+    out: list[tuple[float | None, bool]] = []
+    for job in jobs:
+        own = job.seconds / job.units if job.seconds else None
+        if own is not None:
+            measured.rates[job.cls].remove(own)
+            if not measured.rates[job.cls]:
+                del measured.rates[job.cls]
+        found = measured.rate(job.cls)
+        out.append((None, False) if found is None else (found[0] * job.units, found[1]))
+        if own is not None:
+            measured.rates.setdefault(job.cls, []).append(own)
+    return out
+
+
+def recorded_cost(results: str | Path, zoo: str | Path) -> list[dict[str, Any]]:
+    """The rows :func:`harness.reports.cost.write_cost` renders: per job the records rest on, its
+    kind, scenario, stored wall seconds and the leave-one-out estimate of them."""
+    jobs = recorded_jobs(results, zoo)
+    return [
+        {"kind": job.kind, "scenario": job.scenario, "seconds": job.seconds, "estimate": guess, "exact": exact}
+        for job, (guess, exact) in zip(jobs, leave_one_out(jobs))
+    ]

@@ -2,7 +2,8 @@
 
 ``published/records/`` holds the records the project ships (protocol v1, the quick budget);
 ``tables/generated/`` (the paper's tables, their figures, ``REPRODUCTION.md``) and
-``leaderboard/`` are generated from them and committed beside them, so a fresh clone shows the
+``leaderboard/`` are generated from them (``COST.md`` from them and the zoo's manifest) and
+committed beside them, so a fresh clone shows the
 results without running anything.  :func:`check` regenerates everything into a temporary folder
 and names every file that differs from what is committed, after checking each record
 (:func:`check_records`): ``make test`` runs it, so a record, a template or a report rule cannot
@@ -20,10 +21,14 @@ PUBLISHED = Path("published")
 """The committed results folder (relative to the checkout's root, where ``bench`` is run)."""
 TABLES = Path("tables/generated")
 LEADERBOARD = Path("leaderboard")
+ZOO = Path("zoo")
+"""The committed zoo, whose manifest times the artifacts the records name (``COST.md``)."""
 
 
-def generate(results: Path, tables: Path, leaderboard: Path) -> list[Path]:
-    """Write the tables, figures, reproduction report and leaderboard of ``results``."""
+def generate(results: Path, tables: Path, leaderboard: Path, cost: list[dict] | None = None) -> list[Path]:
+    """Write the tables, figures, reproduction report and leaderboard of ``results``, and with
+    ``cost`` (:func:`harness.pipeline.estimate.recorded_cost`'s rows) ``COST.md``."""
+    from harness.reports.cost import write_cost
     from harness.reports.leaderboard import write_leaderboard
     from harness.reports.plots import write_plots
     from harness.reports.reproduction import write_report
@@ -33,6 +38,8 @@ def generate(results: Path, tables: Path, leaderboard: Path) -> list[Path]:
     written += write_plots(results, tables / "figures")
     written.append(write_report(results, tables / "REPRODUCTION.md"))
     written.append(write_leaderboard(results, leaderboard))
+    if cost is not None:
+        written.append(write_cost(cost, results, tables / "COST.md"))
     return written
 
 
@@ -83,12 +90,12 @@ def _files(root: Path) -> set[Path]:
     return {p.relative_to(root) for p in root.rglob("*") if p.is_file()} if root.is_dir() else set()
 
 
-def stale(results: Path, tables: Path, leaderboard: Path) -> list[str]:
+def stale(results: Path, tables: Path, leaderboard: Path, cost: list[dict] | None = None) -> list[str]:
     """The generated files that differ from a fresh generation (missing, extra or changed)."""
     out = []
     with tempfile.TemporaryDirectory() as tmp:
         fresh_tables, fresh_board = Path(tmp) / "tables", Path(tmp) / "leaderboard"
-        generate(results, fresh_tables, fresh_board)
+        generate(results, fresh_tables, fresh_board, cost)
         for committed, fresh in ((tables, fresh_tables), (leaderboard, fresh_board)):
             have, want = _files(committed), _files(fresh)
             out += [f"{committed / p}: missing (run `bench publish`)" for p in sorted(want - have)]
