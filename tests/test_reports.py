@@ -613,9 +613,14 @@ def test_a_row_of_several_victim_seeds_is_judged_on_each_and_resampled_over_seed
     rows = index.select("metaworld/window-close", "attack", "ppo", "sa-rl")
     groups = index.normalised_score_groups(rows)
     assert len(groups) == 2 and groups[1].mean() > groups[0].mean()
-    figure = _figure(index, "metaworld/window-close", "attack", "ppo", "sa-rl")
+    figure_args = ("metaworld/window-close", "attack", "ppo", "sa-rl")
+    figure = _figure(index, *figure_args)
     assert figure.score_ci == bootstrap_ci(groups)  # seeds, then episodes within a seed
     assert figure.score_ci != bootstrap_ci([np.concatenate(groups)])
+    (s0, m0), (s1, m1) = figure.per_seed  # each seed's mean reward, listed after the pooled figure
+    assert (s0, s1) == (0, 1) and m1 - m0 == pytest.approx(300, abs=60)
+    assert figure.text().endswith(f"; 2 seeds: s0 {m0:.1f}, s1 {m1:.1f}")
+    assert "seeds" not in _figure(CellIndex(*_synthetic({"sa-rl": 4500}, clean_success=1.0)), *figure_args).text()
 
 
 def test_bench_report_writes_reproduction_md(bench, mw_results, tmp_path):

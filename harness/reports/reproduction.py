@@ -18,7 +18,9 @@ records**.  The rules are fixed here, before any result is seen, and printed in 
 - *TDRT's clean reward ≥ SA-PPO's*: TDRT's clean reward is not significantly below SA-PPO's (its
   interval's upper end reaches SA-PPO's interval).
 
-Intervals resample episodes (and seeds); U and T, the normalisation's references, are taken as
+Intervals resample training seeds, then episodes within a seed (one seed: episodes); a figure
+pooled over several seeds lists each seed's mean reward after it, so a reader sees how much a
+verdict rests on one victim.  U and T, the normalisation's references, are taken per seed as
 fixed.  Where a claim does not hold, the report points at the evidence: the attacks' learning
 curves (was the adversary still rising?), the ε sweep, and where BIA fails whether an attack that
 knows the victim reached the target inside the ball, with the separability diagnostic stored for
@@ -53,6 +55,7 @@ class Figure:
     score_ci: tuple[float, float] | None = None
     reported: float | None = None
     still_rising: bool | None = None
+    per_seed: list[tuple[int, float]] = dataclasses.field(default_factory=list)  # (training seed, mean reward)
 
     def text(self, with_score: bool = True) -> str:
         if self.reward is None:
@@ -62,6 +65,8 @@ class Figure:
             out += f", score {self.score:.2f} [{self.score_ci[0]:.2f}, {self.score_ci[1]:.2f}]"
         if self.still_rising:
             out += " (not converged)"
+        if len(self.per_seed) > 1:
+            out += f"; {len(self.per_seed)} seeds: " + ", ".join(f"s{s} {m:.1f}" for s, m in self.per_seed)
         return out
 
 
@@ -85,6 +90,8 @@ def _figure(
     if not groups:
         return fig
     fig.reward, fig.reward_ci = float(np.concatenate(groups).mean()), bootstrap_ci(groups)
+    if len(groups) == len(rows):
+        fig.per_seed = sorted((int(seed), float(g.mean())) for seed, g in zip(rows["seed"], groups))
     if kind == "attack":
         scores = index.normalised_score_groups(rows)
         if scores is not None:
