@@ -99,3 +99,44 @@ def test_a_row_whose_cells_name_two_victims_fails_the_check(checkout, capsys):
     rc, _, err = _publish(capsys, "--check")
     assert rc == 1 and "victim smoke/point-reach ppo (seed 0): its records name 2 different victims" in err
     assert f"ffffffffffff in {attack.name}" in err
+
+
+def test_add_brings_in_newer_cells_and_drops_those_of_a_retrained_victim(checkout, capsys):
+    """`bench publish --add results`: cells new to the grid are added and a newer record of a
+    published cell replaces it; once a results folder's clean cell names another victim (a
+    retrained one), the published cells of the old victim leave, and the check stays clean."""
+    assert _publish(capsys)[0] == 0
+    run = ["run", "--defense", "ppo", "--attacks", "random,targeted-pgd", "--suite", "smoke", "--budget", "smoke"]
+    run += [
+        "--no-progress",
+        "--cache",
+        str(checkout / "cache"),
+        "--results",
+        str(checkout / "results"),
+        "--zoo",
+        "none",
+    ]
+    assert main(run) == 0
+    published = checkout / "published" / "records"
+    before = {p.name for p in published.glob("*.json")}
+    rc, _, err = _publish(capsys, "--add", "results")
+    assert rc == 0, err
+    after = {p.name for p in published.glob("*.json")}
+    new = {n.split("__")[2] for n in after - before}
+    assert new == {"targeted-pgd", "unattacked", "target"} and before <= after  # a targeted attack needs a target
+    assert "3 cell(s) added, 2 replaced by a newer record, 0 of an older victim or target removed" in err
+    assert _publish(capsys, "--check")[0] == 0  # the pages were regenerated with the new cell
+
+    clean = next((checkout / "results" / "records").glob("*__ppo__clean__*.json"))
+    record = json.loads(clean.read_text())
+    record["artifacts"]["victim"], record["created"] = "e" * 64, "2999-01-01T00:00:00+00:00"
+    clean.write_text(json.dumps(record))
+    rc, _, err = _publish(capsys, "--add", "results")
+    assert rc == 0, err
+    attacks = [p for p in published.glob("*.json") if "__ppo__random__" in p.name or "__ppo__targeted-pgd__" in p.name]
+    assert not attacks and "of an older victim or target removed" in err  # they measured the old victim
+    assert json.loads(next(published.glob("*__ppo__clean__*.json")).read_text())["artifacts"]["victim"] == "e" * 64
+    assert _publish(capsys, "--check")[0] == 0
+
+    rc, _, err = _publish(capsys, "--add", "results", "--check")
+    assert rc == 2 and err.count("\n") == 1 and "--add" in err and "--check" in err

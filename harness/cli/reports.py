@@ -8,7 +8,7 @@ from pathlib import Path
 
 from harness.cli.config import positive_float
 
-from harness.core.errors import MissingInputError
+from harness.core.errors import ConfigError, MissingInputError
 
 
 BUDGET_HELP = (
@@ -54,6 +54,13 @@ def add_parsers(sub) -> None:
         "--check",
         action="store_true",
         help="check the records and that every generated file is what they give; change nothing",
+    )
+    pb.add_argument(
+        "--add",
+        default=None,
+        metavar="RESULTS",
+        help="first bring in the records of a results folder (e.g. results): per cell the newest "
+        "protocol-v1 quick-budget record, on its row's newest victim and target",
     )
     pb.set_defaults(handler=publish)
 
@@ -190,9 +197,21 @@ def publish(args: argparse.Namespace) -> int:
     import sys
 
     from harness.pipeline.estimate import recorded_cost
-    from harness.reports.publish import LEADERBOARD, TABLES, ZOO, check_records, generate, stale
+    from harness.reports.publish import LEADERBOARD, TABLES, ZOO, check_records, generate, merge, stale
 
     results = existing_results(args.results)
+    if args.add is not None:
+        if args.check:
+            raise ConfigError(
+                "bench publish: --add changes the published records and --check changes nothing; give one"
+            )
+        counts = merge(existing_results(args.add), results)
+        print(
+            f"{args.add} -> {results}: {counts['added']} cell(s) added, {counts['replaced']} replaced by a newer "
+            f"record, {counts['dropped']} of an older victim or target removed, {counts['skipped']} record(s) "
+            "not protocol-v1 at the published budget left out",
+            file=sys.stderr,
+        )
     problems = check_records(results)
     cost = recorded_cost(results, ZOO)
     if args.check:

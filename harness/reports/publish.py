@@ -86,6 +86,89 @@ def mixed_artifacts(records: dict[Path, dict]) -> list[str]:
     ]
 
 
+PUBLISHED_BUDGET = "quick"
+"""The training budget of the published grid's records (while it has none)."""
+
+
+def _cell(record: dict) -> tuple:
+    return (
+        record["scenario"],
+        record["variant"],
+        record.get("attack_variant"),
+        record["kind"],
+        record["seeds"]["train"],
+        record.get("epsilon"),
+    )
+
+
+def merge(source: Path, published: Path) -> dict[str, int]:
+    """Bring the records of ``source`` into ``published``: per cell (scenario, victim, attack
+    variant, kind, training seed, ε) the newest protocol-v1 record of either folder at the
+    published records' budget (the one most of them have; :data:`PUBLISHED_BUDGET` without any),
+    and only the cells measured on their row's newest victim (its clean cell's) and the
+    scenario's newest target policy (its target cell's) — so a retrained victim's new cells
+    replace the old ones and never sit beside them.  Returns the counts: ``added`` (new cells),
+    ``replaced`` (a newer record of a published cell), ``dropped`` (published cells of an older
+    victim or target, removed), ``skipped`` (records of ``source`` not eligible or unreadable)."""
+    import json
+    import shutil
+    from collections import Counter
+
+    from harness.core.errors import InvalidRecord
+    from harness.results import RECORDS_DIR, protocol_claim_problems, read_record
+
+    def readable(folder: Path):
+        for path in sorted((folder / RECORDS_DIR).glob("*.json")):
+            try:
+                yield path, read_record(path)
+            except (OSError, json.JSONDecodeError, InvalidRecord):
+                yield path, None
+
+    budgets = Counter(r.get("budget") for _, r in readable(published) if r)
+    budget = budgets.most_common(1)[0][0] if budgets else PUBLISHED_BUDGET
+    counts = {"added": 0, "replaced": 0, "dropped": 0, "skipped": 0}
+    newest: dict[tuple, tuple[Path, dict]] = {}
+    mine: dict[tuple, list[Path]] = {}  # the published records of each cell
+    for folder, is_published in ((published, True), (source, False)):
+        for path, record in readable(folder):
+            if record is None:
+                counts["skipped"] += not is_published
+                continue
+            eligible = record.get("is_standard_protocol") and record.get("budget") == budget
+            if not eligible or protocol_claim_problems(record):
+                counts["skipped"] += not is_published
+                continue
+            cell = _cell(record)
+            if is_published:
+                mine.setdefault(cell, []).append(path)
+            if cell not in newest or (record["created"], path.name) > (
+                newest[cell][1]["created"],
+                newest[cell][0].name,
+            ):
+                newest[cell] = (path, record)
+    victim = {(c[0], c[1], c[4]): r["artifacts"].get("victim") for c, (_, r) in newest.items() if c[3] == "clean"}
+    target = {(c[0], c[4]): r["artifacts"].get("target") for c, (_, r) in newest.items() if c[3] == "target"}
+
+    def current(cell: tuple, record: dict) -> bool:
+        artifacts = record.get("artifacts") or {}
+        v, t = victim.get((cell[0], cell[1], cell[4])), target.get((cell[0], cell[4]))
+        on_victim = cell[3] == "target" or not artifacts.get("victim") or v is None or artifacts["victim"] == v
+        return on_victim and (not artifacts.get("target") or t is None or artifacts["target"] == t)
+
+    (published / RECORDS_DIR).mkdir(parents=True, exist_ok=True)
+    for cell, (path, record) in newest.items():
+        keep = path if current(cell, record) else None
+        old = [p for p in mine.get(cell, []) if p != keep]
+        for p in old:
+            p.unlink()
+        if keep is None:
+            counts["dropped"] += bool(old)
+        elif keep not in mine.get(cell, []):
+            shutil.copy2(keep, published / RECORDS_DIR / keep.name)
+            counts["replaced" if old else "added"] += 1
+    return counts
+
+
 def _files(root: Path) -> set[Path]:
     return {p.relative_to(root) for p in root.rglob("*") if p.is_file()} if root.is_dir() else set()
 
