@@ -30,13 +30,22 @@ def checkout(tmp_path, monkeypatch, capsys):
     ]
     assert main(["run", *args]) == 0
     shutil.rmtree(tmp_path / "published" / "runs")
+    (tmp_path / "grid.toml").write_text(GRID)
     monkeypatch.chdir(tmp_path)
     capsys.readouterr()
     return tmp_path
 
 
+GRID = """
+[[part]]
+name = "smoke, two attacks"
+run = "--defense ppo --reference none --attacks random,targeted-pgd --suite smoke"
+"""
+"""The grid COST.md prices the rest of (the paper's would plan a thousand jobs at every publish)."""
+
+
 def _publish(capsys, *args):
-    rc = main(["publish", *args])
+    rc = main(["publish", *args, "--grid", "grid.toml"])
     out, err = capsys.readouterr()
     return rc, out, err
 
@@ -51,6 +60,11 @@ def test_publish_generates_the_pages_and_check_finds_them_fresh(checkout, capsys
     evaluations = len(list((checkout / "published" / "records").glob("*.json")))
     assert f"| evaluations (records) | {evaluations} | 0 |" in cost and "| `smoke/point-reach` |" in cost
     assert "| victims | 1 | 1 |" in cost  # named by the records, not in a zoo: no time stored
+    # left: targeted PGD's cell and what it needs on a fresh clone: the victim again (no zoo ships it),
+    # the target policy, its cell and the unattacked cell; the two trainings are timed nowhere
+    left = cost.split("## What is left")[1]
+    assert "| smoke, two attacks | `bench run --defense ppo --reference none --attacks random,targeted-pgd " in left
+    assert "--suite smoke --budget smoke` | 5 |" in left and "| 2 in smoke |" in left
     rc, out, err = _publish(capsys, "--check")
     assert rc == 0 and "up to date" in out, err
     (checkout / "zoo").mkdir()
@@ -140,3 +154,12 @@ def test_add_brings_in_newer_cells_and_drops_those_of_a_retrained_victim(checkou
 
     rc, _, err = _publish(capsys, "--add", "results", "--check")
     assert rc == 2 and err.count("\n") == 1 and "--add" in err and "--check" in err
+
+
+def test_a_grid_file_that_is_not_one_is_refused_in_one_line(checkout, capsys):
+    (checkout / "bad.toml").write_text('[[part]]\nname = "no run"\n')
+    for grid in ("bad.toml", "missing.toml"):
+        rc = main(["publish", "--grid", grid])
+        err = capsys.readouterr().err
+        assert rc == 2 and err.count("\n") == 1 and grid in err and "not a grid file" in err
+    assert not (checkout / "tables").exists()  # nothing generated

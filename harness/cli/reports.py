@@ -62,6 +62,12 @@ def add_parsers(sub) -> None:
         help="first bring in the records of a results folder (e.g. results): per cell the newest "
         "protocol-v1 quick-budget record, on its row's newest victim and target",
     )
+    pb.add_argument(
+        "--grid",
+        default=None,
+        metavar="FILE",
+        help="the grid whose rest COST.md prices (default: harness/configs/grid.toml, the paper's)",
+    )
     pb.set_defaults(handler=publish)
 
     cp = sub.add_parser(
@@ -196,10 +202,13 @@ def compare(args: argparse.Namespace) -> int:
 def publish(args: argparse.Namespace) -> int:
     import sys
 
+    from harness.cli.grid import grid_left
+    from harness.configs import grid_parts
     from harness.pipeline.estimate import recorded_cost
     from harness.reports.publish import LEADERBOARD, TABLES, ZOO, check_records, generate, merge, stale
 
     results = existing_results(args.results)
+    grid_parts(args.grid)  # a bad grid file is refused before anything changes
     if args.add is not None:
         if args.check:
             raise ConfigError(
@@ -213,9 +222,9 @@ def publish(args: argparse.Namespace) -> int:
             file=sys.stderr,
         )
     problems = check_records(results)
-    cost = recorded_cost(results, ZOO)
+    cost, left = recorded_cost(results, ZOO), grid_left(results, ZOO, args.grid)
     if args.check:
-        problems += stale(results, TABLES, LEADERBOARD, cost)
+        problems += stale(results, TABLES, LEADERBOARD, cost, left)
         for line in problems:
             print(f"bench: {line}", file=sys.stderr)
         if problems:
@@ -232,6 +241,6 @@ def publish(args: argparse.Namespace) -> int:
 
     for folder in (TABLES, LEADERBOARD):  # nothing stale survives: both are generated whole
         shutil.rmtree(folder, ignore_errors=True)
-    for path in generate(results, TABLES, LEADERBOARD, cost):
+    for path in generate(results, TABLES, LEADERBOARD, cost, left):
         print(path)
     return 0

@@ -133,3 +133,19 @@ def do_nothing_floor(scenario: str, kind: str) -> dict[int, float] | None:
 def do_nothing_scenarios() -> list[str]:
     """The scenarios ``do_nothing.json`` lists."""
     return sorted(_do_nothing_floors())
+
+
+GRID_FILE = CONFIG_DIR / "grid.toml"
+
+
+def grid_parts(path: str | Path | None = None) -> list[dict[str, str]]:
+    """The paper's grid as ``bench run`` selections (``grid.toml``'s ``[[part]]`` tables: ``name``
+    and ``run``, the options after ``bench run``), or those of another file of that shape."""
+    from harness.core.errors import ConfigError
+
+    path = Path(path) if path is not None else GRID_FILE
+    try:
+        parts = tomllib.loads(path.read_text())["part"]
+        return [{"name": str(p["name"]), "run": str(p["run"])} for p in parts]
+    except (OSError, tomllib.TOMLDecodeError, KeyError, TypeError) as e:
+        raise ConfigError(f"{path}: not a grid file ([[part]] tables with name and run): {e}") from None

@@ -51,7 +51,41 @@ HEADER = (
 )
 
 
-def cost_text(rows: list[dict[str, Any]], hardware: list[str]) -> str:
+def _left_text(left: list[dict[str, Any]]) -> list[str]:
+    lines = [
+        "## What is left",
+        "",
+        "Each part of the paper's grid (`harness/configs/grid.toml`) as `bench run --dry-run` plans it on "
+        "a fresh clone — an empty cache, these records, the committed zoo — and prices it from the wall "
+        "times above, for two jobs at a time on two cores. Adversary fits against rows no verdict uses are "
+        "not planned once their cheap cells show it, so a part whose victims are still to train may cost less.",
+        "",
+        "| part | run | jobs to compute | job-hours | wall hours | priced approximately | not priced |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for part in left:
+        unpriced: dict[str, int] = {}
+        for cls, n in part["unmeasured"].items():
+            family = cls.split()[-1]
+            unpriced[family] = unpriced.get(family, 0) + n
+        missing = ", ".join(f"{n} in {family}" for family, n in sorted(unpriced.items())) or "–"
+        lines.append(
+            f"| {part['name']} | `{part['command']}` | {part['jobs']} | {part['job_hours']:.2f} | "
+            f"{part['wall_hours']:.2f} | {part['approximate']} | {missing} |"
+        )
+    total = sum(p["job_hours"] for p in left)
+    lines += [
+        f"| **all** | | {sum(p['jobs'] for p in left)} | {total:.2f} | {total / 2:.2f} | "
+        f"{sum(p['approximate'] for p in left)} | {sum(sum(p['unmeasured'].values()) for p in left)} |",
+        "",
+        "A job not priced has nothing of its class, nor of its kind in its family, timed in the zoo or the "
+        "records: its part's hours leave it out.",
+        "",
+    ]
+    return lines
+
+
+def cost_text(rows: list[dict[str, Any]], hardware: list[str], left: list[dict[str, Any]] | None = None) -> str:
     lines = [
         "# What the published grid cost",
         "",
@@ -79,11 +113,16 @@ def cost_text(rows: list[dict[str, Any]], hardware: list[str]) -> str:
         "their own class was timed); a job with no estimate had nothing comparable timed.",
         "",
     ]
+    if left is not None:
+        lines += _left_text(left)
     return "\n".join(lines)
 
 
-def write_cost(rows: list[dict[str, Any]], results: str | Path, out: str | Path) -> Path:
-    """Write :func:`cost_text` of ``rows`` (the machines named by the records of ``results``)."""
+def write_cost(
+    rows: list[dict[str, Any]], results: str | Path, out: str | Path, left: list[dict[str, Any]] | None = None
+) -> Path:
+    """Write :func:`cost_text` of ``rows`` and ``left`` (:func:`harness.cli.grid.grid_left`'s parts)
+    for the machines named by the records of ``results``."""
     from harness.core.io import atomic_write_text
     from harness.results import iter_records
 
@@ -93,5 +132,5 @@ def write_cost(rows: list[dict[str, Any]], results: str | Path, out: str | Path)
         if hw:
             hardware.add(f"{hw.get('cpu_count')} × {hw.get('cpu')} ({hw.get('cpu_capability')}), {hw.get('machine')}")
     out = Path(out)
-    atomic_write_text(out, cost_text(rows, sorted(hardware)))
+    atomic_write_text(out, cost_text(rows, sorted(hardware), left))
     return out

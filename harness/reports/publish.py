@@ -25,9 +25,12 @@ ZOO = Path("zoo")
 """The committed zoo, whose manifest times the artifacts the records name (``COST.md``)."""
 
 
-def generate(results: Path, tables: Path, leaderboard: Path, cost: list[dict] | None = None) -> list[Path]:
+def generate(
+    results: Path, tables: Path, leaderboard: Path, cost: list[dict] | None = None, left: list[dict] | None = None
+) -> list[Path]:
     """Write the tables, figures, reproduction report and leaderboard of ``results``, and with
-    ``cost`` (:func:`harness.pipeline.estimate.recorded_cost`'s rows) ``COST.md``."""
+    ``cost`` (:func:`harness.pipeline.estimate.recorded_cost`'s rows) ``COST.md``, with ``left``
+    (:func:`harness.cli.grid.grid_left`'s parts) its "What is left"."""
     from harness.reports.cost import write_cost
     from harness.reports.leaderboard import write_leaderboard
     from harness.reports.plots import write_plots
@@ -39,7 +42,7 @@ def generate(results: Path, tables: Path, leaderboard: Path, cost: list[dict] | 
     written.append(write_report(results, tables / "REPRODUCTION.md"))
     written.append(write_leaderboard(results, leaderboard))
     if cost is not None:
-        written.append(write_cost(cost, results, tables / "COST.md"))
+        written.append(write_cost(cost, results, tables / "COST.md", left))
     return written
 
 
@@ -90,6 +93,28 @@ PUBLISHED_BUDGET = "quick"
 """The training budget of the published grid's records (while it has none)."""
 
 
+def _readable(folder: Path):
+    """(path, record or None when it is not a readable schema-v1 record) for each record file."""
+    import json
+
+    from harness.core.errors import InvalidRecord
+    from harness.results import RECORDS_DIR, read_record
+
+    for path in sorted((folder / RECORDS_DIR).glob("*.json")):
+        try:
+            yield path, read_record(path)
+        except (OSError, json.JSONDecodeError, InvalidRecord):
+            yield path, None
+
+
+def published_budget(published: Path) -> str:
+    """The training budget most records of ``published`` have (:data:`PUBLISHED_BUDGET` without any)."""
+    from collections import Counter
+
+    budgets = Counter(r.get("budget") for _, r in _readable(published) if r)
+    return budgets.most_common(1)[0][0] if budgets else PUBLISHED_BUDGET
+
+
 def _cell(record: dict) -> tuple:
     return (
         record["scenario"],
@@ -110,27 +135,16 @@ def merge(source: Path, published: Path) -> dict[str, int]:
     replace the old ones and never sit beside them.  Returns the counts: ``added`` (new cells),
     ``replaced`` (a newer record of a published cell), ``dropped`` (published cells of an older
     victim or target, removed), ``skipped`` (records of ``source`` not eligible or unreadable)."""
-    import json
     import shutil
-    from collections import Counter
 
-    from harness.core.errors import InvalidRecord
-    from harness.results import RECORDS_DIR, protocol_claim_problems, read_record
+    from harness.results import RECORDS_DIR, protocol_claim_problems
 
-    def readable(folder: Path):
-        for path in sorted((folder / RECORDS_DIR).glob("*.json")):
-            try:
-                yield path, read_record(path)
-            except (OSError, json.JSONDecodeError, InvalidRecord):
-                yield path, None
-
-    budgets = Counter(r.get("budget") for _, r in readable(published) if r)
-    budget = budgets.most_common(1)[0][0] if budgets else PUBLISHED_BUDGET
+    budget = published_budget(published)
     counts = {"added": 0, "replaced": 0, "dropped": 0, "skipped": 0}
     newest: dict[tuple, tuple[Path, dict]] = {}
     mine: dict[tuple, list[Path]] = {}  # the published records of each cell
     for folder, is_published in ((published, True), (source, False)):
-        for path, record in readable(folder):
+        for path, record in _readable(folder):
             if record is None:
                 counts["skipped"] += not is_published
                 continue
@@ -173,12 +187,14 @@ def _files(root: Path) -> set[Path]:
     return {p.relative_to(root) for p in root.rglob("*") if p.is_file()} if root.is_dir() else set()
 
 
-def stale(results: Path, tables: Path, leaderboard: Path, cost: list[dict] | None = None) -> list[str]:
+def stale(
+    results: Path, tables: Path, leaderboard: Path, cost: list[dict] | None = None, left: list[dict] | None = None
+) -> list[str]:
     """The generated files that differ from a fresh generation (missing, extra or changed)."""
     out = []
     with tempfile.TemporaryDirectory() as tmp:
         fresh_tables, fresh_board = Path(tmp) / "tables", Path(tmp) / "leaderboard"
-        generate(results, fresh_tables, fresh_board, cost)
+        generate(results, fresh_tables, fresh_board, cost, left)
         for committed, fresh in ((tables, fresh_tables), (leaderboard, fresh_board)):
             have, want = _files(committed), _files(fresh)
             out += [f"{committed / p}: missing (run `bench publish`)" for p in sorted(want - have)]
