@@ -60,7 +60,7 @@ def add_parsers(sub) -> None:
         default=None,
         metavar="RESULTS",
         help="first bring in the records of a results folder (e.g. results): per cell the newest "
-        "protocol-v1 quick-budget record, on its row's newest victim and target",
+        "protocol-v1 record at the published budget, on its row's newest victim and target",
     )
     pb.add_argument(
         "--grid",

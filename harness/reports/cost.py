@@ -57,7 +57,7 @@ def _left_text(left: list[dict[str, Any]]) -> list[str]:
         "",
         "Each part of the paper's grid (`harness/configs/grid.toml`) as `bench run --dry-run` plans it on "
         "a fresh clone — an empty cache, these records, the committed zoo — and prices it from the wall "
-        "times above, for two jobs at a time on two cores. Adversary fits against rows no verdict uses are "
+        "times the zoo and the records store, for two jobs at a time on two cores. Adversary fits against rows no verdict uses are "
         "not planned once their cheap cells show it, so a part whose victims are still to train may cost less.",
         "",
         "| part | run | jobs to compute | job-hours | wall hours | priced approximately | not priced |",
@@ -75,7 +75,7 @@ def _left_text(left: list[dict[str, Any]]) -> list[str]:
         )
     total = sum(p["job_hours"] for p in left)
     lines += [
-        f"| **all** | | {sum(p['jobs'] for p in left)} | {total:.2f} | {total / 2:.2f} | "
+        f"| **all** | | {sum(p['jobs'] for p in left)} | {total:.2f} | {sum(p['wall_hours'] for p in left):.2f} | "
         f"{sum(p['approximate'] for p in left)} | {sum(sum(p['unmeasured'].values()) for p in left)} |",
         "",
         "A job not priced has nothing of its class, nor of its kind in its family, timed in the zoo or the "

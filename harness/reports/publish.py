@@ -1,13 +1,12 @@
 """The published grid: committed records, and the pages generated from them, kept in step.
 
 ``published/records/`` holds the records the project ships (protocol v1, the quick budget);
-``tables/generated/`` (the paper's tables, their figures, ``REPRODUCTION.md``) and
-``leaderboard/`` are generated from them (``COST.md`` from them and the zoo's manifest) and
-committed beside them, so a fresh clone shows the
-results without running anything.  :func:`check` regenerates everything into a temporary folder
-and names every file that differs from what is committed, after checking each record
-(:func:`check_records`): ``make test`` runs it, so a record, a template or a report rule cannot
-change without its pages.  Generation is deterministic: pages show what the records say
+``tables/generated/`` (the paper's tables, their figures, ``REPRODUCTION.md``; ``COST.md`` from
+them and the zoo's manifest) and ``leaderboard/`` are generated from them and committed beside
+them, so a fresh clone shows the results without running anything.  :func:`stale` regenerates
+everything into a temporary folder and names every file that differs from what is committed;
+``bench publish --check`` (in ``make test``) runs it after :func:`check_records`, so a record, a
+template or a report rule cannot change without its pages.  Generation is deterministic: pages show what the records say
 (their commits and dates), never when or where they were generated.
 """
 
