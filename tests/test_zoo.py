@@ -1,6 +1,7 @@
 """The zoo: committed artifacts seeded into the cache by key, checksummed, never used when wrong."""
 
 import json
+import time
 
 from harness.results import iter_records
 
@@ -28,6 +29,15 @@ def test_zoo_round_trip_seeds_a_fresh_cache_with_identical_results(bench, tmp_pa
         e["command"].startswith("bench run --defense ppo") and len(e["files"]) >= 2 for e in manifest["artifacts"]
     )
     assert all(e["seconds"] > 0 for e in manifest["artifacts"])  # its job's wall time, for --dry-run
+    time.sleep(2.1)  # past the zip format's two-second resolution: a second export is dated otherwise
+    again = tmp_path / "zoo-again"  # exported a second time, a model is the same bytes (no zip dates)
+    assert (
+        bench("zoo", "add", *RUN, "--episodes", "3", "--cache", str(tmp_path / "cache"), "--zoo-dir", str(again))[0]
+        == 0
+    )
+    assert {e["key"]: e["files"] for e in json.loads((again / "manifest.json").read_text())["artifacts"]} == {
+        e["key"]: e["files"] for e in manifest["artifacts"]
+    }
     rc, out, _ = bench("zoo", "verify", "--zoo-dir", str(zoo))
     assert rc == 0 and "2 artifacts" in out
     # a second run's export keeps what the zoo holds: its files and the command that built it

@@ -199,6 +199,24 @@ def _save_without_optimizer(src: Path, dst: Path) -> None:
         return
     model.policy.optimizer = type(optimizer)(model.policy.parameters(), **optimizer.defaults)
     model.save(dst)
+    _without_timestamps(dst)
+
+
+ZIP_EPOCH = (1980, 1, 1, 0, 0, 0)
+
+
+def _without_timestamps(path: Path) -> None:
+    """Rewrite a zip with every member dated :data:`ZIP_EPOCH` (SB3 dates three of them with the
+    time of saving), so exporting the same model twice gives the same bytes and the same sha256."""
+    import zipfile
+
+    tmp = path.with_name(path.name + ".tmp")
+    with zipfile.ZipFile(path) as src, zipfile.ZipFile(tmp, "w") as dst:
+        for info in src.infolist():
+            fixed = zipfile.ZipInfo(info.filename, date_time=ZIP_EPOCH)
+            fixed.compress_type, fixed.external_attr = info.compress_type, info.external_attr
+            dst.writestr(fixed, src.read(info))
+    tmp.replace(path)
 
 
 def ship_priority(entry: dict[str, Any], default_scenario: str) -> tuple[int, str]:
