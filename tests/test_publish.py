@@ -67,10 +67,24 @@ def test_publish_generates_the_pages_and_check_finds_them_fresh(checkout, capsys
     assert "--suite smoke --budget smoke` | 5 |" in left and "| 2 in smoke |" in left
     rc, out, err = _publish(capsys, "--check")
     assert rc == 0 and "up to date" in out, err
+
+
+def test_check_fails_on_a_record_whose_artifacts_the_zoo_does_not_list_or_ship(checkout, capsys):
+    """With a zoo beside the records, every artifact a record names must be listed in it, and the
+    victims, targets and demonstrations shipped: the check names the record and the artifact."""
     (checkout / "zoo").mkdir()
     (checkout / "zoo" / "manifest.json").write_text('{"format": 1, "artifacts": []}')
+    assert _publish(capsys)[0] == 0
     rc, _, err = _publish(capsys, "--check")
-    assert rc == 0, err  # an empty zoo times nothing more
+    assert rc == 1 and "its victim" in err and "is not in zoo/manifest.json (bench zoo add)" in err
+    add = ["zoo", "add", "--defense", "ppo", "--attacks", "random", "--suite", "smoke", "--budget", "smoke"]
+    assert main([*add, "--cache", "cache", "--zoo-dir", "zoo"]) == 0
+    assert _publish(capsys)[0] == 0  # COST.md now times the victim from the zoo
+    rc, _, err = _publish(capsys, "--check")
+    assert rc == 0, err
+    assert main(["zoo", "pack", "--zoo-dir", "zoo", "--limit-mb", "0.001"]) == 0  # nothing fits: listed only
+    rc, _, err = _publish(capsys, "--check")
+    assert rc == 1 and "its victim" in err and "is listed but not shipped in zoo" in err
 
 
 def test_check_names_a_stale_page_a_missing_one_and_an_extra_one(checkout, capsys):

@@ -205,7 +205,16 @@ def publish(args: argparse.Namespace) -> int:
     from harness.cli.grid import grid_left
     from harness.configs import grid_parts
     from harness.pipeline.estimate import recorded_cost
-    from harness.reports.publish import LEADERBOARD, TABLES, ZOO, check_records, generate, merge, stale
+    from harness.reports.publish import (
+        LEADERBOARD,
+        TABLES,
+        ZOO,
+        check_records,
+        generate,
+        merge,
+        stale,
+        zoo_problems,
+    )
 
     results = existing_results(args.results)
     grid_parts(args.grid)  # a bad grid file is refused before anything changes
@@ -224,7 +233,7 @@ def publish(args: argparse.Namespace) -> int:
     problems = check_records(results)
     cost, left = recorded_cost(results, ZOO), grid_left(results, ZOO, args.grid)
     if args.check:
-        problems += stale(results, TABLES, LEADERBOARD, cost, left)
+        problems += zoo_problems(results, ZOO) + stale(results, TABLES, LEADERBOARD, cost, left)
         for line in problems:
             print(f"bench: {line}", file=sys.stderr)
         if problems:

@@ -69,6 +69,38 @@ def check_records(results: Path) -> list[str]:
     return problems + mixed_artifacts(records)
 
 
+NEEDED_TO_EVALUATE = ("victim", "target", "demos")
+"""What a submitter needs shipped to evaluate a new attack on the grid without training."""
+
+
+def zoo_problems(results: Path, zoo: Path) -> list[str]:
+    """The artifacts the records of ``results`` name that ``zoo``'s manifest does not list, and
+    the victims, target policies and demonstrations it lists without shipping (one line each,
+    naming a record that uses it); none where there is no zoo."""
+    import json
+
+    try:
+        listed = {e["key"]: e for e in json.loads((zoo / "manifest.json").read_text())["artifacts"]}
+    except FileNotFoundError:
+        return []
+    except (OSError, ValueError, KeyError, TypeError) as e:
+        return [f"{zoo / 'manifest.json'}: not a zoo manifest ({e})"]
+    problems: dict[str, str] = {}
+    for path, record in _readable(results):
+        for role, key in sorted(((record or {}).get("artifacts") or {}).items()):
+            if key in problems:
+                continue
+            entry = listed.get(key)
+            if entry is None:
+                problems[key] = f"{path}: its {role} {key[:12]} is not in {zoo / 'manifest.json'} (bench zoo add)"
+            elif role in NEEDED_TO_EVALUATE and entry.get("shipped") is False:
+                problems[key] = (
+                    f"{path}: its {role} {key[:12]} is listed but not shipped in {zoo} (a submitter needs it to "
+                    "evaluate a new attack without training; bench zoo pack ships it first)"
+                )
+    return list(problems.values())
+
+
 def mixed_artifacts(records: dict[Path, dict]) -> list[str]:
     """Rows whose cells name more than one trained victim (scenario, victim variant, training seed)
     or target policy (scenario, training seed): a retrained victim's new cells published beside
