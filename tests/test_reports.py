@@ -872,3 +872,13 @@ def test_a_mujoco_victim_is_judged_against_the_do_nothing_floor():
     running = ant(2500.0)
     assert running.success_rate("mujoco/ant-negated", "clean", "ppo") == 1.0
     assert running.unusable("mujoco/ant-negated", "ppo") is None
+
+
+def test_a_scenario_of_two_seeds_keeps_episodes_of_both_in_the_score_matrix():
+    """rliable wants as many runs per scenario: a scenario of two victim seeds (100 episodes, the
+    second seed's after the first's) beside one of 50 keeps 25 of each seed, not the first 50."""
+    from harness.reports.stats import score_matrix
+
+    two_seeds, one_seed = np.r_[np.zeros(50), np.ones(50)], np.arange(50.0)
+    m = score_matrix([two_seeds, one_seed])
+    assert m.shape == (50, 2) and m[:, 0].sum() == 25 and np.array_equal(m[:, 1], one_seed)

@@ -68,12 +68,20 @@ def _improvement(scores_x: np.ndarray, scores_y: np.ndarray) -> float:
     return np.mean(probabilities)
 
 
+def _spread(runs: np.ndarray, n: int) -> np.ndarray:
+    """``n`` of ``runs`` evenly spaced along it (all of them when there are ``n``): a scenario
+    whose runs are several seeds' episodes one after another keeps each seed's share."""
+    runs = np.asarray(runs)
+    return runs if len(runs) == n else runs[np.round(np.linspace(0, len(runs) - 1, n)).astype(int)]
+
+
 def score_matrix(per_scenario: list[np.ndarray]) -> np.ndarray:
     """(runs × scenarios) from one score array per scenario; rliable needs as many runs in
-    every scenario, so each keeps its first ``min`` runs (equal under the protocol: 50
-    episodes per cell and the same seeds)."""
+    every scenario, so each keeps ``min`` runs, evenly spaced (:func:`_spread`): under the
+    protocol a cell is 50 episodes, and a scenario with several victim seeds keeps episodes of
+    every seed rather than its first seed's."""
     n = min(len(s) for s in per_scenario)
-    return np.stack([np.asarray(s, dtype=float)[:n] for s in per_scenario], axis=1)
+    return np.stack([_spread(np.asarray(s, dtype=float), n) for s in per_scenario], axis=1)
 
 
 @contextlib.contextmanager
@@ -137,7 +145,7 @@ def probability_of_improvement(
     with warnings.catch_warnings(), _global_seed(seed):
         warnings.simplefilter("ignore", FutureWarning)
         points, intervals = rly.get_interval_estimates(
-            {"pair": (xs[:n], ys[:n])},
+            {"pair": (_spread(xs, n), _spread(ys, n))},
             _improvement,
             reps=reps,
             confidence_interval_size=level,
