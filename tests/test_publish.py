@@ -177,3 +177,14 @@ def test_a_grid_file_that_is_not_one_is_refused_in_one_line(checkout, capsys):
         err = capsys.readouterr().err
         assert rc == 2 and err.count("\n") == 1 and grid in err and "not a grid file" in err
     assert not (checkout / "tables").exists()  # nothing generated
+
+
+def test_a_grid_part_naming_a_plugin_this_checkout_lacks_is_shown_not_planned(checkout, capsys):
+    """The paper's grid names the example submission; a checkout without a plugin a part names
+    still publishes, and the page says which part it could not plan and why."""
+    part = '\n[[part]]\nname = "elsewhere"\nrun = "--defense ppo --attacks not-here"\n'
+    (checkout / "grid2.toml").write_text(GRID + part)
+    assert main(["publish", "--grid", "grid2.toml"]) == 0
+    left = (checkout / "tables" / "generated" / "COST.md").read_text().split("## What is left")[1]
+    assert "| elsewhere | `bench run --defense ppo --attacks not-here --budget smoke` | not planned here: " in left
+    assert "unknown attack 'not-here'" in left and "| smoke, two attacks |" in left

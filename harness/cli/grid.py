@@ -23,11 +23,13 @@ WORKERS = CORES = 2
 
 def grid_left(published: Path, zoo: Path, grid: str | Path | None = None) -> list[dict[str, Any]]:
     """Per part of the grid: its name, the ``bench run`` command that fills it, and what that run
-    would compute (jobs, job-hours, wall hours, the job classes priced approximately or not at all)."""
+    would compute (jobs, job-hours, wall hours, the job classes priced approximately or not at all),
+    or the ``error`` that stops it being planned in this checkout (a plugin it names is missing)."""
     from harness.cli import parser
     from harness.cli.config import RunConfig
     from harness.cli.run import without_idle_jobs, without_unusable_fits
     from harness.configs import grid_parts
+    from harness.core.errors import BenchError
     from harness.pipeline.estimate import Measurements, estimate
     from harness.pipeline.plan import plan
     from harness.pipeline.runners import to_compute
@@ -50,10 +52,14 @@ def grid_left(published: Path, zoo: Path, grid: str | Path | None = None) -> lis
                 "--zoo",
                 str(zoo) if has_zoo else "none",
             ]
-            config = RunConfig.from_cli(parser().parse_args(argv))
-            with contextlib.redirect_stderr(io.StringIO()):  # the pruning's notes are the dry-run's, not the page's
-                jobs = without_idle_jobs(without_unusable_fits(plan(config.request), config), config.context())
-                todo = to_compute(jobs, config.context())
+            try:
+                config = RunConfig.from_cli(parser().parse_args(argv))
+                with contextlib.redirect_stderr(io.StringIO()):  # the pruning's notes are the dry-run's
+                    jobs = without_idle_jobs(without_unusable_fits(plan(config.request), config), config.context())
+                    todo = to_compute(jobs, config.context())
+            except BenchError as e:  # a checkout without a plugin the grid names (the example submission)
+                rows.append({"name": part["name"], "command": "bench run " + " ".join(options), "error": str(e)})
+                continue
             cost = estimate(todo, measured, WORKERS, CORES)
             rows.append(
                 {

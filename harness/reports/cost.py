@@ -63,7 +63,11 @@ def _left_text(left: list[dict[str, Any]]) -> list[str]:
         "| part | run | jobs to compute | job-hours | wall hours | priced approximately | not priced |",
         "|---|---|---|---|---|---|---|",
     ]
+    planned = [p for p in left if "error" not in p]
     for part in left:
+        if "error" in part:
+            lines.append(f"| {part['name']} | `{part['command']}` | not planned here: {part['error']} | | | | |")
+            continue
         unpriced: dict[str, int] = {}
         for cls, n in part["unmeasured"].items():
             family = cls.split()[-1]
@@ -73,10 +77,11 @@ def _left_text(left: list[dict[str, Any]]) -> list[str]:
             f"| {part['name']} | `{part['command']}` | {part['jobs']} | {part['job_hours']:.2f} | "
             f"{part['wall_hours']:.2f} | {part['approximate']} | {missing} |"
         )
-    total = sum(p["job_hours"] for p in left)
+    total = sum(p["job_hours"] for p in planned)
     lines += [
-        f"| **all** | | {sum(p['jobs'] for p in left)} | {total:.2f} | {sum(p['wall_hours'] for p in left):.2f} | "
-        f"{sum(p['approximate'] for p in left)} | {sum(sum(p['unmeasured'].values()) for p in left)} |",
+        f"| **all** | | {sum(p['jobs'] for p in planned)} | {total:.2f} | "
+        f"{sum(p['wall_hours'] for p in planned):.2f} | {sum(p['approximate'] for p in planned)} | "
+        f"{sum(sum(p['unmeasured'].values()) for p in planned)} |",
         "",
         "A job not priced has nothing of its class, nor of its kind in its family, timed in the zoo or the "
         "records: its part's hours leave it out.",
