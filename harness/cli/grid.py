@@ -37,11 +37,11 @@ def grid_left(published: Path, zoo: Path, grid: str | Path | None = None) -> lis
 
     budget = published_budget(published)
     measured = Measurements.gather(None, zoo, published)
+    has_zoo = (Path(zoo) / "manifest.json").is_file()
     rows = []
     with tempfile.TemporaryDirectory() as cache:
         for part in grid_parts(grid):
             options = [*shlex.split(part["run"]), "--budget", budget]
-            has_zoo = (Path(zoo) / "manifest.json").is_file()
             argv = [
                 "run",
                 *options,

@@ -231,9 +231,12 @@ def publish(args: argparse.Namespace) -> int:
             file=sys.stderr,
         )
     problems = check_records(results)
-    cost, left = recorded_cost(results, ZOO), grid_left(results, ZOO, args.grid)
+
+    def costs():  # COST.md's two parts (the grid's plan takes seconds: only once the records pass)
+        return recorded_cost(results, ZOO), grid_left(results, ZOO, args.grid)
+
     if args.check:
-        problems += zoo_problems(results, ZOO) + stale(results, TABLES, LEADERBOARD, cost, left)
+        problems += zoo_problems(results, ZOO) + stale(results, TABLES, LEADERBOARD, *costs())
         for line in problems:
             print(f"bench: {line}", file=sys.stderr)
         if problems:
@@ -250,6 +253,6 @@ def publish(args: argparse.Namespace) -> int:
 
     for folder in (TABLES, LEADERBOARD):  # nothing stale survives: both are generated whole
         shutil.rmtree(folder, ignore_errors=True)
-    for path in generate(results, TABLES, LEADERBOARD, cost, left):
+    for path in generate(results, TABLES, LEADERBOARD, *costs()):
         print(path)
     return 0
