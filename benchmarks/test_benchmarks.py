@@ -5,8 +5,9 @@ minutes of training or evaluation, not microbenchmarks), computes its ratio insi
 run (both sides measured on the same machine at the same time), prints it, and stores the
 figures in the benchmark's ``extra_info``, so ``--benchmark-json`` keeps them beside the
 results.  Sizes come from environment variables so a quick look and a careful measurement
-use the same code: ``BENCH_STEPS`` (training steps, default 20000), ``BENCH_EPISODES``
-(evaluation episodes, default 50), ``BENCH_SCENARIO`` (default metaworld/window-close).
+use the same code: ``BENCH_STEPS`` (training steps, default 20000; a fit-cost fit takes at most
+4096), ``BENCH_EPISODES`` (evaluation episodes, default 50), ``BENCH_SCENARIO`` (default
+metaworld/window-close), ``BENCH_FIT_SCENARIO`` (fit cost's, default minigrid/empty-8x8-coords).
 """
 
 from __future__ import annotations
@@ -14,6 +15,7 @@ from __future__ import annotations
 import os
 
 import adversary_training
+import fit_cost
 import targeted_pgd
 import training_throughput
 import training_time
@@ -50,6 +52,15 @@ def test_adversary_training_bia_vs_sa_rl(benchmark):
     """BIA-ILfD's adversary training time per generator step as a ratio to SA-RL's."""
     result = _run(benchmark, adversary_training, scenario_id=SCENARIO, steps=STEPS)
     assert result["ratio"] > 0
+
+
+def test_fit_cost_training_and_curve(benchmark):
+    """A learned adversary's fit timed apart from its learning curve, projected to the quick budget."""
+    scenario = os.environ.get("BENCH_FIT_SCENARIO", "minigrid/empty-8x8-coords")
+    result = _run(benchmark, fit_cost, scenario_id=scenario, attacks=["sa-rl", "pa-ad"], steps=min(STEPS, 4096))
+    for figures in result["attacks"].values():
+        assert figures["s_per_step"] > 0 and figures["s_per_curve_point"] > 0
+        assert figures["projected_s"] < figures["short_fit_s_per_step"] * figures["adversary_steps"]
 
 
 def test_targeted_pgd_batching(benchmark):
