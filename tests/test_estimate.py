@@ -1,9 +1,11 @@
 """The dry run's cost model (harness/pipeline/estimate.py) on measurements built by hand: which
 measurement prices a job that no run of its own class measured."""
 
+import json
+
 import pytest
 
-from harness.pipeline.estimate import Measurements, TimedJob, family, leave_one_out, recorded_jobs
+from harness.pipeline.estimate import FIT_COST_DIR, Measurements, TimedJob, family, leave_one_out, recorded_jobs
 
 
 def _fit(measured: Measurements, attack: str, scenario: str, seconds: float, steps: int = 1000) -> None:
@@ -106,3 +108,37 @@ def test_recorded_jobs_count_each_named_artifact_once_timed_by_the_zoo(tmp_path)
         ("train_victim", 300.0),
     ]
     assert next(j for j in jobs if j.kind == "train_victim").units == 1000.0
+
+
+def test_a_projection_prices_a_family_nothing_measured_and_scales_its_other_jobs():
+    """benchmarks/fit_cost.py's projections of SA-RL and PA-AD on 16x16 RGB price those fits (marked
+    approximate), scale BIA's 8x8 fit by their ratio to 8x8 (×4 and ×6: ×5), and give way to a
+    measured fit of their class."""
+    measured = Measurements()
+    for attack, small, large in (("sa-rl", 10.0, 40.0), ("pa-ad", 20.0, 120.0)):
+        _fit(measured, attack, "minigrid/empty-8x8-rgb", small)
+        measured.add_projection(attack, "minigrid/empty-16x16-rgb", 1000, large)
+    _fit(measured, "bia-ilfd", "minigrid/empty-8x8-rgb", 6.0)
+    assert measured.rate(("fit_adversary", "pa-ad", "minigrid-rgb-16x16")) == (pytest.approx(0.12), False)
+    rate, exact = measured.rate(("fit_adversary", "bia-ilfd", "minigrid-rgb-16x16"))
+    assert not exact and rate == pytest.approx(0.006 * 5)
+    _fit(measured, "pa-ad", "minigrid/empty-16x16-rgb", 90.0)
+    assert measured.rate(("fit_adversary", "pa-ad", "minigrid-rgb-16x16")) == (pytest.approx(0.09), True)
+
+
+def test_projections_are_read_from_a_results_folder_and_a_broken_one_is_skipped(tmp_path):
+    folder = tmp_path / "published" / FIT_COST_DIR
+    folder.mkdir(parents=True)
+    (folder / "minigrid-empty-16x16-rgb.json").write_text(
+        json.dumps(
+            {
+                "scenario": "minigrid/empty-16x16-rgb",
+                "budget": "quick",
+                "attacks": {"pa-ad": {"adversary_steps": 300000, "projected_s": 18000.0}, "sa-rl": {"oops": 1}},
+            }
+        )
+    )
+    (folder / "broken.json").write_text("{")
+    measured = Measurements.gather(None, None, tmp_path / "published")
+    assert measured.projected == {("fit_adversary", "pa-ad", "minigrid-rgb-16x16"): [pytest.approx(0.06)]}
+    assert measured.rates == {}

@@ -13,6 +13,12 @@ fit times what the CNN costs SA-RL and PA-AD), marked approximate.  Failing that
 the same kind and family under any plugin (also approximate), else it is counted as unmeasured and
 named.
 
+A family too costly to run here can still be priced from a *projection*: ``benchmarks/fit_cost.py``
+times a short fit apart from its learning curve and stores what a whole fit at the budget would take
+(``<results>/diagnostics/fit_cost/*.json``, :data:`FIT_COST_DIR`).  A projection prices its own
+class, and scales the family's other classes as a measurement would, but only where nothing of the
+class was measured, and always marked approximate.
+
 The figures are wall seconds on the machine (and at the load) where they were measured; a job
 keeps its share of the cores (:mod:`harness.core.cores`), so CPU time is its wall time × the cores
 per job, and the run's wall time is the total spread over the jobs that run at a time.
@@ -20,6 +26,7 @@ per job, and the run's wall time is the total spread over the jobs that run at a
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import json
 import re
@@ -33,6 +40,10 @@ _ON = re.compile(r" on (\S+)")
 
 
 _GRID = re.compile(r"(\d+x\d+)-rgb$")
+
+FIT_COST_DIR = Path("diagnostics") / "fit_cost"
+"""Where a results folder keeps ``benchmarks/fit_cost.py``'s projections, one JSON file per
+scenario: ``{"scenario", "budget", "attacks": {attack id: {"adversary_steps", "projected_s", …}}}``."""
 
 
 def family(scenario: str | None) -> str:
@@ -67,12 +78,26 @@ class Measurements:
     """Seconds per unit of work, per cost class, from a cache, a zoo and a results folder."""
 
     rates: dict[tuple[str, str, str], list[float]] = dataclasses.field(default_factory=dict)
+    projected: dict[tuple[str, str, str], list[float]] = dataclasses.field(default_factory=dict)
+    """Rates projected by ``benchmarks/fit_cost.py`` (:data:`FIT_COST_DIR`), not measured whole."""
 
     def add(self, kind: str, spec: dict[str, Any], label: str, seconds: float | None) -> None:
         if not seconds or seconds <= 0:
             return
         cls, units = cost_class(kind, spec, label)
         self.rates.setdefault(cls, []).append(seconds / units)
+
+    def add_projection(self, attack: str, scenario: str, adversary_steps: int, seconds: float) -> None:
+        """A fit of ``attack`` on ``scenario`` projected to take ``seconds`` for ``adversary_steps``."""
+        if seconds and seconds > 0:
+            cls, units = cost_class(
+                "fit_adversary", {"attack": attack, "scenario": scenario, "adversary_steps": adversary_steps}
+            )
+            self.projected.setdefault(cls, []).append(seconds / units)
+
+    def _known(self) -> dict[tuple[str, str, str], list[float]]:
+        """Every class's rates: its measurements, else its projections."""
+        return {**self.projected, **self.rates}
 
     def add_manifest(self, manifest: dict[str, Any]) -> None:
         meta = manifest.get("meta") or {}
@@ -89,10 +114,12 @@ class Measurements:
         """(median seconds per unit, exact class?) or None when nothing comparable was measured."""
         if cls in self.rates:
             return statistics.median(self.rates[cls]), True
+        if cls in self.projected:
+            return statistics.median(self.projected[cls]), False
         scaled = self._scaled(cls)
         if scaled is not None:
             return scaled, False
-        near = [r for (kind, _, fam), rates in self.rates.items() if kind == cls[0] and fam == cls[2] for r in rates]
+        near = [r for (kind, _, fam), rates in self._known().items() if kind == cls[0] and fam == cls[2] for r in rates]
         return (statistics.median(near), False) if near else None
 
     def _scaled(self, cls: tuple[str, str, str]) -> float | None:
@@ -101,7 +128,7 @@ class Measurements:
         a job of any kind (the family change costs a victim's training what it costs a target's);
         None without one."""
         kind, plugin, fam = cls
-        median = {c: statistics.median(r) for c, r in self.rates.items()}
+        median = {c: statistics.median(r) for c, r in self._known().items()}
         there = {f: r for (k, p, f), r in median.items() if k == kind and p == plugin and f != fam}
         for same_kind in (True, False):
             guesses = [
@@ -143,6 +170,15 @@ class Measurements:
                 record = _read(path) or {}
                 spec = record.get("config") or {}
                 out.add("evaluate", spec, "", (record.get("provenance") or {}).get("wall_time_s"))
+            projections = Path(folder) / FIT_COST_DIR if folder else None
+            for path in sorted(projections.glob("*.json")) if projections and projections.is_dir() else ():
+                data = _read(path)
+                attacks = data.get("attacks") if isinstance(data, dict) else None
+                for attack, figures in attacks.items() if isinstance(attacks, dict) else ():
+                    with contextlib.suppress(KeyError, TypeError, ValueError):
+                        out.add_projection(
+                            attack, data["scenario"], int(figures["adversary_steps"]), float(figures["projected_s"])
+                        )
         return out
 
 
@@ -184,8 +220,8 @@ class Estimate:
         if self.approximate:
             lines.append(
                 "  approximate (no measurement of the plugin in its family; scaled from its other families "
-                "by the plugins measured in both, else another plugin's in the family): "
-                + ", ".join(f"{c} ×{n}" for c, n in sorted(self.approximate.items()))
+                "by the plugins measured in both, else another plugin's in the family, or projected by "
+                "benchmarks/fit_cost.py): " + ", ".join(f"{c} ×{n}" for c, n in sorted(self.approximate.items()))
             )
         if self.unmeasured:
             lines.append(

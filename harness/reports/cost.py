@@ -57,7 +57,8 @@ def _left_text(left: list[dict[str, Any]]) -> list[str]:
         "",
         "Each part of the paper's grid (`harness/configs/grid.toml`) as `bench run --dry-run` plans it on "
         "a fresh clone — an empty cache, these records, the committed zoo — and prices it from the wall "
-        "times the zoo and the records store, for two jobs at a time on two cores. Adversary fits against rows no verdict uses are "
+        "times the zoo and the records store (and the fit projections in `published/diagnostics/fit_cost/`), "
+        "for two jobs at a time on two cores. Adversary fits against rows no verdict uses are "
         "not planned once their cheap cells show it, so a part whose victims are still to train may cost less.",
         "",
         "| part | run | jobs to compute | job-hours | wall hours | priced approximately | not priced |",
@@ -83,8 +84,10 @@ def _left_text(left: list[dict[str, Any]]) -> list[str]:
         f"{sum(p['wall_hours'] for p in planned):.2f} | {sum(p['approximate'] for p in planned)} | "
         f"{sum(sum(p['unmeasured'].values()) for p in planned)} |",
         "",
-        "A job not priced has nothing of its class, nor of its kind in its family, timed in the zoo or the "
-        "records: its part's hours leave it out.",
+        "A job priced approximately has no timed job of its own class: it is scaled from another family or "
+        "plugin, or projected by `benchmarks/fit_cost.py` (`published/diagnostics/fit_cost/`). A job not "
+        "priced has nothing of its class, nor of its kind in its family, timed in the zoo or the records: "
+        "its part's hours leave it out.",
         "",
     ]
     return lines
