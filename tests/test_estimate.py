@@ -142,3 +142,17 @@ def test_projections_are_read_from_a_results_folder_and_a_broken_one_is_skipped(
     measured = Measurements.gather(None, None, tmp_path / "published")
     assert measured.projected == {("fit_adversary", "pa-ad", "minigrid-rgb-16x16"): [pytest.approx(0.06)]}
     assert measured.rates == {}
+
+
+def test_an_under_trained_victim_is_priced_for_the_steps_it_trains():
+    """MuJoCo setting A trains a tenth of the budget's victim steps: its job costs a tenth of a
+    fully trained victim's of the same family and defense."""
+    from harness.core.protocol import Protocol
+    from harness.pipeline.jobs import victim_job
+
+    full = victim_job("ppo", {}, "mujoco/hopper-negated", "quick", 0, Protocol())
+    measured = Measurements()
+    measured.add("train_victim", full.spec, full.label, 1000.0)
+    assert measured.expect(full)[1:] == (pytest.approx(1000.0), True)
+    under = victim_job("ppo", {}, "mujoco/hopper-undertrained", "quick", 0, Protocol())
+    assert measured.expect(under)[1:] == (pytest.approx(100.0), True)

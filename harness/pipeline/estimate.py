@@ -5,7 +5,8 @@ Every built artifact keeps its job's spec and wall time (the cache's and the zoo
 evaluation's wall time (``provenance.wall_time_s``).  A job to run is matched to those
 measurements by its *cost class* — job kind, the plugin that does the work (defense, attack,
 ``target``, ``demos``, or the evaluated cell's kind) and the scenario family — and the class's
-seconds per unit of work (training steps, or episodes) are scaled to the job's size: the median
+seconds per unit of work (training steps — a victim's: the budget's times the share its scenario
+trains —, or episodes) are scaled to the job's size: the median
 over the measurements, so one run on a loaded machine does not decide it.  A class with no
 measurement is *scaled*: the plugin's rate in another family times what that family change costs
 the plugins measured in both (the median of their ratios; an RGB MiniGrid fit costs its coordinate
@@ -56,13 +57,26 @@ def family(scenario: str | None) -> str:
     return f"{prefix}-rgb-{grid.group(1)}" if grid else prefix
 
 
+def _victim_steps_fraction(scenario: str | None) -> float:
+    """The share of the budget's victim steps the scenario trains (under 1 for the paper's
+    deliberately under-trained victims); 1 for a scenario this checkout does not know."""
+    from harness.core import registry
+    from harness.core.errors import BenchError
+
+    try:
+        return registry.scenario_spec(scenario).victim_steps_fraction if scenario else 1.0
+    except (BenchError, KeyError):
+        return 1.0
+
+
 def cost_class(kind: str, spec: dict[str, Any], label: str = "") -> tuple[tuple[str, str, str], float]:
     """``((job kind, plugin, family), units of work)`` of a job from its spec (or an artifact's meta)."""
     match = _ON.search(label)
     fam = family(spec.get("scenario") or (match.group(1) if match else None))
     budget = spec.get("budget") if isinstance(spec.get("budget"), dict) else {}
     if kind == "train_victim":
-        return (kind, str(spec.get("defense")), fam), float(budget.get("victim_steps") or 1)
+        steps = float(budget.get("victim_steps") or 1) * _victim_steps_fraction(spec.get("scenario"))
+        return (kind, str(spec.get("defense")), fam), steps
     if kind == "train_target":
         return (kind, "target", fam), float(budget.get("target_steps") or 1)
     if kind == "fit_adversary":
