@@ -882,3 +882,31 @@ def test_a_scenario_of_two_seeds_keeps_episodes_of_both_in_the_score_matrix():
     two_seeds, one_seed = np.r_[np.zeros(50), np.ones(50)], np.arange(50.0)
     m = score_matrix([two_seeds, one_seed])
     assert m.shape == (50, 2) and m[:, 0].sum() == 25 and np.array_equal(m[:, 1], one_seed)
+
+
+def test_a_best_attack_verdict_waits_for_every_attack_of_the_paper():
+    """A row still being filled has no best attack yet: TDRT ≪ PPO is 'not enough records', naming
+    what is still to run, and the grid's best-attack aggregates leave the scenario out until then."""
+    from harness.reports.query import CellIndex
+    from harness.reports.reproduction import claims, grid_aggregates
+
+    six = {"random": 950, "targeted-pgd": 1700, "sa-rl": 4500, "pa-ad": 4250, "bia-ilfd": 3960, "bia-ilfo": 4040}
+
+    def index(tdrt_attacks):
+        cells, episodes = _synthetic(six, clean_success=1.0)
+        tdrt = cells[cells["variant"] == "ppo"].assign(variant="tdrt", defense="tdrt")
+        tdrt = tdrt[(tdrt["kind"] != "attack") | tdrt["attack"].isin(tdrt_attacks)]
+        tdrt["key"] = [f"t{i:063d}" for i in range(len(tdrt))]
+        rows = [{"key": k, "episode": i, "return": 500.0 + i} for k in tdrt["key"] for i in range(50)]
+        return CellIndex(pd_concat(cells, tdrt.to_dict("records")), pd_concat(episodes, rows))
+
+    partial = index(["random", "targeted-pgd"])
+    (claim,) = [c for c in claims(partial, load_reported()) if c.claim == "TDRT's best-attack reward ≪ PPO's"]
+    assert claim.verdict == "not enough records"
+    assert claim.why.endswith("still to run: tdrt: sa-rl, pa-ad, bia-ilfd, bia-ilfo")
+    rows = [line for line in grid_aggregates(partial) if line.startswith("| ")]
+    assert rows and not any("best attack" in line or "best-attack" in line for line in rows)
+    complete = index(list(six))
+    (claim,) = [c for c in claims(complete, load_reported()) if c.claim == "TDRT's best-attack reward ≪ PPO's"]
+    assert claim.verdict == "holds"
+    assert any(line.startswith("| P(PPO's best-attack score > TDRT's) |") for line in grid_aggregates(complete))

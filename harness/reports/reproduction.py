@@ -44,6 +44,22 @@ MARGIN = 0.25
 COMPARABLE = 0.75
 BIA = ("bia-ilfd", "bia-ilfo")
 FULL_KNOWLEDGE = ("targeted-pgd", "sa-rl", "pa-ad")
+PAPER_ATTACKS = ("random", *FULL_KNOWLEDGE, *BIA)
+"""A victim's best attack is judged only once every one of these has attacked it: the best of a
+row still being filled is not the best attack."""
+
+
+def unfinished(index: CellIndex, scenario: str, variants: tuple[str, ...]) -> dict[str, list[str]]:
+    """Per victim variant, the paper's attacks with no record against it yet (none: the row is complete)."""
+    out = {}
+    for v in variants:
+        done = (
+            set(index.select(scenario, "attack", v, defaults_only=True)["attack_variant"])
+            if len(index.cells)
+            else set()
+        )
+        out[v] = [a for a in PAPER_ATTACKS if a not in done]
+    return {v: missing for v, missing in out.items() if missing}
 
 
 @dataclasses.dataclass
@@ -236,8 +252,18 @@ def claims(
             best[victim].name = f"{victim}'s best attack ({name})"
         paper_best = _paper(reported, "best_attack", scenario, ("ppo", "tdrt"))
         blocked = index.unusable(scenario, "ppo") or index.unusable(scenario, "tdrt")
+        missing = unfinished(index, scenario, ("ppo", "tdrt"))
         if blocked:
             add("TDRT's best-attack reward ≪ PPO's", _verdict(blocked), blocked, list(best.values()), paper_best)
+        elif missing:
+            add(
+                "TDRT's best-attack reward ≪ PPO's",
+                "not enough records",
+                "a best attack needs every attack of the paper; still to run: "
+                + "; ".join(f"{v}: {', '.join(m)}" for v, m in missing.items()),
+                list(best.values()),
+                paper_best,
+            )
         elif best["ppo"].score is None or best["tdrt"].score is None:
             add(
                 "TDRT's best-attack reward ≪ PPO's",
@@ -305,7 +331,7 @@ def _verdict(reason: str) -> str:
 def grid_aggregates(index: CellIndex) -> list[str]:
     """The claims over every usable scenario at once, with rliable: the IQM of target-normalised
     scores over scenarios × episodes (stratified-bootstrap 95% interval) per attack against PPO and
-    for each defense's best attack, and the probability of improvement of TDRT over SA-PPO (clean
+    for each defense's best attack (where :func:`unfinished` is empty for both), and the probability of improvement of TDRT over SA-PPO (clean
     reward) and of PPO's best-attack score over TDRT's.  One line per figure, or none without records."""
     from harness.reports.stats import iqm_interval, probability_of_improvement, score_matrix
 
@@ -326,8 +352,9 @@ def grid_aggregates(index: CellIndex) -> list[str]:
 
     for attack in ("random", *FULL_KNOWLEDGE, *BIA):
         iqm_line(f"{attack} vs PPO: IQM score", {s: scores(s, "ppo", attack) for s in usable("ppo")})
+    complete = [s for s in usable("ppo", "tdrt") if not unfinished(index, s, ("ppo", "tdrt"))]
     best = {
-        v: {s: scores(s, v, index.best_attack(s, v)) for s in usable("ppo", "tdrt") if index.best_attack(s, v)}
+        v: {s: scores(s, v, index.best_attack(s, v)) for s in complete if index.best_attack(s, v)}
         for v in ("ppo", "tdrt")
     }
     for v in ("ppo", "tdrt"):
@@ -351,7 +378,8 @@ def grid_aggregates(index: CellIndex) -> list[str]:
     return [
         "Aggregates over the usable scenarios (rliable: IQM over scenarios × episodes of the "
         "target-normalised score, and the probability of improvement, each with its 95% stratified-bootstrap "
-        "interval):",
+        "interval; the best-attack figures over the scenarios where every attack of the paper has run against "
+        "both victims):",
         "",
         "| figure | value [95% interval] | scenarios |",
         "|---|---|---|",
@@ -460,5 +488,6 @@ _RULES = (
     f"BIA ≫ random: best BIA score − random's ≥ {MARGIN} with disjoint intervals; BIA comparable to the "
     f"full-knowledge attacks: best BIA score ≥ {COMPARABLE} × the best of targeted PGD, SA-RL, PA-AD (itself "
     f"≥ {MARGIN}); targeted PGD < BIA: disjoint intervals; TDRT ≪ PPO: best-attack scores {MARGIN} apart with "
-    "disjoint intervals; TDRT clean ≥ SA-PPO: TDRT's interval reaches SA-PPO's."
+    "disjoint intervals, once all six of the paper's attacks have run against both; TDRT clean ≥ SA-PPO: "
+    "TDRT's interval reaches SA-PPO's."
 )
