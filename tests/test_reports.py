@@ -584,7 +584,11 @@ def test_competence_before_attack():
         assert f"**{reason}**" in text and "## Over the grid" in text
     competent = CellIndex(*_synthetic(strong, clean_success=0.9))
     assert competent.unusable("metaworld/window-close", "ppo") is None
-    assert {c.claim: c.verdict for c in claims(competent, reported)}["BIA ≫ random (vs PPO)"] == "holds"
+    verdicts = {c.claim: c.verdict for c in claims(competent, reported)}
+    assert verdicts["BIA ≫ random (vs PPO)"] == "not enough records"  # targeted PGD, PA-AD, BIA-ILfO to run
+    every = {**strong, "targeted-pgd": 1700, "pa-ad": 4250, "bia-ilfo": 4040}
+    complete = CellIndex(*_synthetic(every, clean_success=0.9))
+    assert {c.claim: c.verdict for c in claims(complete, reported)}["BIA ≫ random (vs PPO)"] == "holds"
 
 
 def _two_seeds(second_clean_success: float):
@@ -885,8 +889,9 @@ def test_a_scenario_of_two_seeds_keeps_episodes_of_both_in_the_score_matrix():
 
 
 def test_a_best_attack_verdict_waits_for_every_attack_of_the_paper():
-    """A row still being filled has no best attack yet: TDRT ≪ PPO is 'not enough records', naming
-    what is still to run, and the grid's best-attack aggregates leave the scenario out until then."""
+    """A row still being filled has no best attack yet: TDRT ≪ PPO, and the BIA claims on PPO's row,
+    are 'not enough records', naming what is still to run, and the grid's best-attack aggregates
+    leave the scenario out until then."""
     from harness.reports.query import CellIndex
     from harness.reports.reproduction import claims, grid_aggregates
 
@@ -901,9 +906,17 @@ def test_a_best_attack_verdict_waits_for_every_attack_of_the_paper():
         return CellIndex(pd_concat(cells, tdrt.to_dict("records")), pd_concat(episodes, rows))
 
     partial = index(["random", "targeted-pgd"])
-    (claim,) = [c for c in claims(partial, load_reported()) if c.claim == "TDRT's best-attack reward ≪ PPO's"]
+    found = {c.claim: c for c in claims(partial, load_reported())}
+    claim = found["TDRT's best-attack reward ≪ PPO's"]
     assert claim.verdict == "not enough records"
     assert claim.why.endswith("still to run: tdrt: sa-rl, pa-ad, bia-ilfd, bia-ilfo")
+    assert found["BIA ≫ random (vs PPO)"].verdict == "holds"  # ppo's row is complete
+    only_some = CellIndex(*_synthetic({"random": 950, "bia-ilfd": 1000}, clean_success=1.0))
+    for c in claims(only_some, load_reported()):  # BIA-ILfD's 'does not hold' may change with BIA-ILfO's
+        if c.claim.endswith("(vs PPO)"):
+            assert (
+                c.verdict == "not enough records" and "still to run: ppo: targeted-pgd, sa-rl, pa-ad, bia-ilfo" in c.why
+            )
     rows = [line for line in grid_aggregates(partial) if line.startswith("| ")]
     assert rows and not any("best attack" in line or "best-attack" in line for line in rows)
     complete = index(list(six))

@@ -62,6 +62,12 @@ def unfinished(index: CellIndex, scenario: str, variants: tuple[str, ...]) -> di
     return {v: missing for v, missing in out.items() if missing}
 
 
+def _still_to_run(missing: dict[str, list[str]], what: str) -> str:
+    return f"{what} needs every attack of the paper; still to run: " + "; ".join(
+        f"{v}: {', '.join(m)}" for v, m in missing.items()
+    )
+
+
 @dataclasses.dataclass
 class Figure:
     name: str
@@ -186,9 +192,13 @@ def claims(
 
         random = fig["random"]
         blocked = index.unusable(scenario, "ppo")
+        todo = unfinished(index, scenario, ("ppo",))
         if blocked:
             for claim in BIA_CLAIMS:
                 add(claim, _verdict(blocked), blocked, [f for f in fig.values() if f.reward is not None])
+        elif todo:  # the best BIA and the best full-knowledge attack are not known yet
+            for claim, names in zip(BIA_CLAIMS, ((*BIA, "random"), (*BIA, *FULL_KNOWLEDGE), ("targeted-pgd", *BIA))):
+                add(claim, "not enough records", _still_to_run(todo, "a best BIA"), [fig[a] for a in names])
         elif bia is None or random.score is None:
             add(
                 "BIA ≫ random (vs PPO)",
@@ -207,7 +217,7 @@ def claims(
                 [fig[a] for a in (*BIA, "random")],
             )
         fk = max(scored(FULL_KNOWLEDGE), key=lambda f: f.score, default=None)
-        if blocked:
+        if blocked or todo:
             pass
         elif bia is None or fk is None:
             add(
@@ -229,7 +239,7 @@ def claims(
                 [fig[a] for a in (*BIA, *FULL_KNOWLEDGE)],
             )
         pgd = fig["targeted-pgd"]
-        if blocked:
+        if blocked or todo:
             pass
         elif bia is None or pgd.score is None:
             add(
@@ -259,8 +269,7 @@ def claims(
             add(
                 "TDRT's best-attack reward ≪ PPO's",
                 "not enough records",
-                "a best attack needs every attack of the paper; still to run: "
-                + "; ".join(f"{v}: {', '.join(m)}" for v, m in missing.items()),
+                _still_to_run(missing, "a best attack"),
                 list(best.values()),
                 paper_best,
             )
@@ -488,6 +497,6 @@ _RULES = (
     f"BIA ≫ random: best BIA score − random's ≥ {MARGIN} with disjoint intervals; BIA comparable to the "
     f"full-knowledge attacks: best BIA score ≥ {COMPARABLE} × the best of targeted PGD, SA-RL, PA-AD (itself "
     f"≥ {MARGIN}); targeted PGD < BIA: disjoint intervals; TDRT ≪ PPO: best-attack scores {MARGIN} apart with "
-    "disjoint intervals, once all six of the paper's attacks have run against both; TDRT clean ≥ SA-PPO: "
-    "TDRT's interval reaches SA-PPO's."
+    "disjoint intervals; TDRT clean ≥ SA-PPO: TDRT's interval reaches SA-PPO's. A claim about attacks waits "
+    "until all six of the paper's attacks have run against the victims it compares."
 )
