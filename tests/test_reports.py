@@ -586,9 +586,14 @@ def test_competence_before_attack():
     assert competent.unusable("metaworld/window-close", "ppo") is None
     verdicts = {c.claim: c.verdict for c in claims(competent, reported)}
     assert verdicts["BIA ≫ random (vs PPO)"] == "not enough records"  # targeted PGD, PA-AD, BIA-ILfO to run
+    from harness.reports.tables import Results
+
+    partly = Results(*_synthetic(strong, clean_success=0.9)).best_attack("metaworld/window-close", "ppo")
+    assert partly.note == "sa-rl" and partly.flag == "part."  # the best so far, marked in the tables
     every = {**strong, "targeted-pgd": 1700, "pa-ad": 4250, "bia-ilfo": 4040}
     complete = CellIndex(*_synthetic(every, clean_success=0.9))
     assert {c.claim: c.verdict for c in claims(complete, reported)}["BIA ≫ random (vs PPO)"] == "holds"
+    assert Results(*_synthetic(every, clean_success=0.9)).best_attack("metaworld/window-close", "ppo").flag == ""
 
 
 def _two_seeds(second_clean_success: float):
@@ -909,13 +914,13 @@ def test_a_best_attack_verdict_waits_for_every_attack_of_the_paper():
     found = {c.claim: c for c in claims(partial, load_reported())}
     claim = found["TDRT's best-attack reward ≪ PPO's"]
     assert claim.verdict == "not enough records"
-    assert claim.why.endswith("still to run: tdrt: sa-rl, pa-ad, bia-ilfd, bia-ilfo")
+    assert claim.why.endswith("still to run: tdrt: pa-ad, sa-rl, bia-ilfd, bia-ilfo")
     assert found["BIA ≫ random (vs PPO)"].verdict == "holds"  # ppo's row is complete
     only_some = CellIndex(*_synthetic({"random": 950, "bia-ilfd": 1000}, clean_success=1.0))
     for c in claims(only_some, load_reported()):  # BIA-ILfD's 'does not hold' may change with BIA-ILfO's
         if c.claim.endswith("(vs PPO)"):
             assert (
-                c.verdict == "not enough records" and "still to run: ppo: targeted-pgd, sa-rl, pa-ad, bia-ilfo" in c.why
+                c.verdict == "not enough records" and "still to run: ppo: targeted-pgd, pa-ad, sa-rl, bia-ilfo" in c.why
             )
     rows = [line for line in grid_aggregates(partial) if line.startswith("| ")]
     assert rows and not any("best attack" in line or "best-attack" in line for line in rows)

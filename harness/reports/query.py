@@ -229,6 +229,15 @@ class CellIndex:
             return None
         return self.unusable(scenario, variant, seed)
 
+    def unfinished(self, scenario: str, variant: str) -> list[str]:
+        """The paper's attacks (:data:`.layouts.PAPER_ATTACKS`) with no record against this victim
+        on this scenario: until there are none, its best attack is only the best so far."""
+        from harness.reports.layouts import PAPER_ATTACKS
+
+        rows = self.select(scenario, "attack", variant, defaults_only=True) if len(self.cells) else None
+        done = set(rows["attack_variant"]) if rows is not None else set()
+        return [a for a in PAPER_ATTACKS if a not in done]
+
     def missing_attacks(self, scenario: str, variant: str) -> list[str]:
         """The leaderboard's attacks with no record against this victim on this scenario; none on
         a row no adversary is fitted against (:meth:`unattacked_because`: running them there

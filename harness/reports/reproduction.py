@@ -44,22 +44,12 @@ MARGIN = 0.25
 COMPARABLE = 0.75
 BIA = ("bia-ilfd", "bia-ilfo")
 FULL_KNOWLEDGE = ("targeted-pgd", "sa-rl", "pa-ad")
-PAPER_ATTACKS = ("random", *FULL_KNOWLEDGE, *BIA)
-"""A victim's best attack is judged only once every one of these has attacked it: the best of a
-row still being filled is not the best attack."""
 
 
 def unfinished(index: CellIndex, scenario: str, variants: tuple[str, ...]) -> dict[str, list[str]]:
-    """Per victim variant, the paper's attacks with no record against it yet (none: the row is complete)."""
-    out = {}
-    for v in variants:
-        done = (
-            set(index.select(scenario, "attack", v, defaults_only=True)["attack_variant"])
-            if len(index.cells)
-            else set()
-        )
-        out[v] = [a for a in PAPER_ATTACKS if a not in done]
-    return {v: missing for v, missing in out.items() if missing}
+    """Per victim variant, the paper's attacks still to run against it (:meth:`.query.CellIndex.unfinished`);
+    a claim about attacks waits for them: the best of a row still being filled is not its best attack."""
+    return {v: missing for v in variants if (missing := index.unfinished(scenario, v))}
 
 
 def _still_to_run(missing: dict[str, list[str]], what: str) -> str:

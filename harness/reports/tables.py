@@ -86,6 +86,10 @@ FLAGS = {"victim not competent": "n.c.", "target not competent": "t.n.c.", "no r
 """Short marks of :meth:`.query.CellIndex.unusable`'s reasons, explained in every caption."""
 
 
+PARTIAL = "part."
+"""The mark of a best attack taken over a row still being filled (:meth:`.query.CellIndex.unfinished`)."""
+
+
 def flag(reason: str | None) -> str:
     """The short mark of an unusable row's reason ('' when the row may be used)."""
     return next((short for text, short in FLAGS.items() if reason and reason.startswith(text)), "")
@@ -131,7 +135,7 @@ class Results:
             return Cell()
         cell = self.cell(scenario, "attack", variant, best)
         cell.note = best
-        cell.flag = self.flag(scenario, variant)
+        cell.flag = self.flag(scenario, variant) or (PARTIAL if self.index.unfinished(scenario, variant) else "")
         return cell
 
     def flag(self, scenario: str, variant: str) -> str:
