@@ -26,6 +26,7 @@ that nothing stored measured from the projections under ``published/diagnostics/
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import datetime
 import os
 import sys
@@ -82,7 +83,7 @@ def measure(scenario_id: str, attacks: list[str], steps: int, budget_name: str =
                 raise SystemExit(f"{attack_id} needs {', '.join(attack.needs)}: time it with bench run instead")
             folder = Path(tmp) / attack_id
             folder.mkdir()
-            short = type(budget)(**{**budget.__dict__, "adversary_steps": steps, "curve_points": 0})
+            short = dataclasses.replace(budget, adversary_steps=steps, curve_points=0)
             ctx = FitContext(
                 scenario,
                 protocol,

@@ -65,7 +65,7 @@ def _victim_steps_fraction(scenario: str | None) -> float:
 
     try:
         return registry.scenario_spec(scenario).victim_steps_fraction if scenario else 1.0
-    except (BenchError, KeyError):
+    except BenchError:
         return 1.0
 
 

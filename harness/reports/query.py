@@ -229,13 +229,18 @@ class CellIndex:
             return None
         return self.unusable(scenario, variant, seed)
 
+    def attacked_by(self, scenario: str, variant: str) -> set[str]:
+        """The attacks (default settings) with a record against this victim on this scenario."""
+        if not len(self.cells):
+            return set()
+        return set(self.select(scenario, "attack", variant, defaults_only=True)["attack_variant"])
+
     def unfinished(self, scenario: str, variant: str) -> list[str]:
         """The paper's attacks (:data:`.layouts.PAPER_ATTACKS`) with no record against this victim
         on this scenario: until there are none, its best attack is only the best so far."""
         from harness.reports.layouts import PAPER_ATTACKS
 
-        rows = self.select(scenario, "attack", variant, defaults_only=True) if len(self.cells) else None
-        done = set(rows["attack_variant"]) if rows is not None else set()
+        done = self.attacked_by(scenario, variant)
         return [a for a in PAPER_ATTACKS if a not in done]
 
     def missing_attacks(self, scenario: str, variant: str) -> list[str]:
@@ -244,9 +249,5 @@ class CellIndex:
         would change no figure)."""
         if self.unattacked_because(scenario, variant):
             return []
-        done = (
-            set(self.select(scenario, "attack", variant, defaults_only=True)["attack_variant"])
-            if len(self.cells)
-            else set()
-        )
+        done = self.attacked_by(scenario, variant)
         return [a for a in self.attacks() if a not in done]

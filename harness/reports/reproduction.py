@@ -330,8 +330,8 @@ def _verdict(reason: str) -> str:
 def grid_aggregates(index: CellIndex) -> list[str]:
     """The claims over every usable scenario at once, with rliable: the IQM of target-normalised
     scores over scenarios × episodes (stratified-bootstrap 95% interval) per attack against PPO and
-    for each defense's best attack (where :func:`unfinished` is empty for both), and the probability of improvement of TDRT over SA-PPO (clean
-    reward) and of PPO's best-attack score over TDRT's.  One line per figure, or none without records."""
+    for each defense's best attack (where :func:`unfinished` is empty for both), and the probability
+    of improvement of TDRT over SA-PPO (clean reward) and of PPO's best-attack score over TDRT's.  One line per figure, or none without records."""
     from harness.reports.stats import iqm_interval, probability_of_improvement, score_matrix
 
     scenarios = sorted(index.cells["scenario"].unique()) if len(index.cells) else []
