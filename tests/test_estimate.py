@@ -32,6 +32,30 @@ def test_a_plugin_new_to_a_family_is_scaled_by_what_the_family_costs_the_others(
     assert measured.rate(("fit_adversary", "sa-rl", "minigrid-rgb-8x8")) == (pytest.approx(0.01), True)
 
 
+def _victim(measured: Measurements, defense: str, scenario: str, seconds: float) -> None:
+    spec = {"defense": defense, "scenario": scenario, "budget": {"victim_steps": 1000}}
+    measured.add("train_victim", spec, "", seconds)
+
+
+def test_a_plugin_that_tracks_another_across_families_is_priced_from_it_alone():
+    """SA-PPO's regulariser costs what TDRT's does in every family both ran in, PPO's cost moves
+    differently: the CNN's ×10 for TDRT prices SA-PPO's RGB training, not the median with PPO's ×2."""
+    measured = Measurements()
+    for scenario, ppo, tdrt, sa_ppo in (
+        ("metaworld/window-close", 1.0, 2.0, 2.2),
+        ("mujoco/hopper-negated", 1.0, 3.0, 2.7),
+        ("minigrid/empty-8x8-coords", 0.5, 1.0, 1.0),
+    ):
+        _victim(measured, "ppo", scenario, ppo)
+        _victim(measured, "tdrt", scenario, tdrt)
+        _victim(measured, "sa-ppo", scenario, sa_ppo)
+    _victim(measured, "ppo", "minigrid/empty-8x8-rgb", 1.0)
+    _victim(measured, "tdrt", "minigrid/empty-8x8-rgb", 10.0)
+    tdrt_rgb, _ = measured.rate(("train_victim", "tdrt", "minigrid-rgb-8x8"))
+    rate, exact = measured.rate(("train_victim", "sa-ppo", "minigrid-rgb-8x8"))
+    assert not exact and rate == pytest.approx(tdrt_rgb * 1.0)  # × the median of 1.1, 0.9, 1.0
+
+
 def test_without_a_shared_plugin_of_its_kind_the_scale_comes_from_other_kinds():
     """A target on a new family where only a victim's training was measured on both: the victim's
     ratio prices it; with nothing measured in the family at all the job is unmeasured."""

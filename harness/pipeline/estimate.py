@@ -9,8 +9,9 @@ seconds per unit of work (training steps — a victim's: the budget's times the 
 trains —, or episodes) are scaled to the job's size: the median
 over the measurements, so one run on a loaded machine does not decide it.  A class with no
 measurement is *scaled*: the plugin's rate in another family times what that family change costs
-the plugins measured in both (the median of their ratios; an RGB MiniGrid fit costs its coordinate
-fit times what the CNN costs SA-RL and PA-AD), marked approximate.  Failing that it falls back to
+the plugins measured in both (an RGB MiniGrid fit costs its coordinate fit times what the CNN costs
+SA-RL and PA-AD, the median of their ratios; a plugin that tracks this one across two or more
+families prices it alone), marked approximate.  Failing that it falls back to
 the same kind and family under any plugin (also approximate), else it is counted as unmeasured and
 named.
 
@@ -30,6 +31,7 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import json
+import math
 import re
 import statistics
 from pathlib import Path
@@ -137,20 +139,28 @@ class Measurements:
         return (statistics.median(near), False) if near else None
 
     def _scaled(self, cls: tuple[str, str, str]) -> float | None:
-        """The plugin's rate in another family × (another job's rate here / its rate there): the
-        median over every pair of a family and a plugin of the same kind measured in both, else of
-        a job of any kind (the family change costs a victim's training what it costs a target's);
-        None without one."""
+        """The plugin's rate in another family × (another job's rate here / its rate there), from
+        the jobs of the same kind measured in this family and another where the plugin was, else
+        from jobs of any kind (the family change costs a victim's training what it costs a
+        target's); None without one.  Where some of those jobs share two or more families with the
+        plugin, the one whose cost tracks the plugin's most closely (the narrowest spread of their
+        ratios: SA-PPO's training follows TDRT's, not PPO's, onto a new network) prices it alone,
+        from the median of its ratios; otherwise the median over every pair of a job and a family."""
         kind, plugin, fam = cls
         median = {c: statistics.median(r) for c, r in self._known().items()}
         there = {f: r for (k, p, f), r in median.items() if k == kind and p == plugin and f != fam}
         for same_kind in (True, False):
-            guesses = [
-                rate * median[k, p, fam] / median[k, p, f]
-                for f, rate in there.items()
-                for (k, p, g) in median
-                if g == f and (k, p) != (kind, plugin) and (k == kind) == same_kind and (k, p, fam) in median
-            ]
+            ratios: dict[tuple[str, str], list[float]] = {}
+            for k, p, g in median:
+                if g == fam and (k, p) != (kind, plugin) and (k == kind) == same_kind:
+                    shared = [rate / median[k, p, f] for f, rate in there.items() if (k, p, f) in median]
+                    if shared:
+                        ratios[k, p] = shared
+            spread = {job: math.log(max(r) / min(r)) for job, r in ratios.items() if len(r) >= 2}
+            if spread:
+                tightest = min(spread, key=spread.__getitem__)
+                return median[(*tightest, fam)] * statistics.median(ratios[tightest])
+            guesses = [median[(*job, fam)] * r for job, shared in ratios.items() for r in shared]
             if guesses:
                 return statistics.median(guesses)
         return None
