@@ -688,6 +688,27 @@ def test_the_negated_mujoco_table_shows_the_victims_own_reward_under_the_best_at
     assert best.mean > 0 and best.ci[0] < best.mean < best.ci[1] and best.reported == 820
 
 
+def test_the_family_tables_gain_an_sa_ppo_row_where_the_records_hold_one():
+    """The paper's MiniGrid RGB table has PPO and TDRT-PPO rows; SA-PPO's records add its row on
+    the scenario they cover (marked when its victim does not do its task), and no other."""
+    from harness.reports.tables import Results, build_tables
+
+    cells, episodes = _synthetic({"sa-rl": 0.5}, u=0.1, t=0.98, clean_success=1.0)
+    cells["scenario"] = "minigrid/empty-8x8-rgb"
+    sa_ppo = cells[cells["variant"] == "ppo"].assign(variant="sa-ppo", defense="sa-ppo")
+    sa_ppo.loc[sa_ppo["kind"] == "clean", "asr"] = 0.1
+    sa_ppo["key"] = [f"s{i:063d}" for i in range(len(sa_ppo))]
+    rows = [{"key": k, "episode": i, "return": 0.3} for k in sa_ppo["key"] for i in range(50)]
+    results = Results(pd_concat(cells, sa_ppo.to_dict("records")), pd_concat(episodes, rows))
+    table = next(t for t in build_tables(results, load_reported()) if t.name == "minigrid_rgb")
+    labels = [r.label for r in table.rows]
+    assert ["empty-8x8-rgb", "SA-PPO"] in labels and ["empty-16x16-rgb", "SA-PPO"] not in labels
+    assert ["empty-16x16-rgb", "TDRT-PPO"] in labels  # the paper's rows stay, records or not
+    (row,) = [r for r in table.rows if r.label == ["empty-8x8-rgb", "SA-PPO"]]
+    assert row.flag == "n.c." and row.cells[1].mean == pytest.approx(0.3)
+    assert row.cells[1].reported is None  # the paper has no SA-PPO row here
+
+
 def pd_concat(frame, rows):
     import pandas as pd
 

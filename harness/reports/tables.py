@@ -317,6 +317,11 @@ def table_lambda(results: Results, reported: dict[str, Any]) -> TableModel:
     )
 
 
+FAMILY_DEFENSES = ["ppo", "sa-ppo", "tdrt"]
+"""The rows of the MuJoCo and MiniGrid attack tables: the paper's PPO and TDRT-PPO, and SA-PPO
+wherever the records hold it (the paper reports it in the defense tables only)."""
+
+
 def _family_table(
     results: Results,
     reported: dict[str, Any],
@@ -331,6 +336,8 @@ def _family_table(
     rows = []
     for sid in scenarios:
         for d in defenses:
+            if not any(k[:2] == (sid, d) for k in rep) and results.index.select(sid, "clean", d).empty:
+                continue  # neither the paper nor the records have this defense here
             target = results.cell(sid, "target")
             reported_target = next(
                 (
@@ -351,6 +358,7 @@ def _family_table(
                 Row(
                     [sid.split("/")[1], DEFENSE_TITLES[d]],
                     cells + attack_cells + [_with_reported(avg, rep.get((sid, d, None, "avg")))],
+                    results.flag(sid, d),
                 )
             )
     return TableModel(
@@ -464,7 +472,7 @@ def build_tables(results: Results, reported: dict[str, Any]) -> list[TableModel]
             results,
             reported,
             "mujoco",
-            ["ppo", "tdrt"],
+            FAMILY_DEFENSES,
             columns("mujoco")[1:-1],
             "tab:mujoco",
             "MuJoCo, under-trained victims (setting A)",
@@ -482,7 +490,7 @@ def build_tables(results: Results, reported: dict[str, Any]) -> list[TableModel]
             results,
             reported,
             "minigrid_coords",
-            ["ppo", "tdrt"],
+            FAMILY_DEFENSES,
             columns("minigrid_coords")[1:-1],
             "tab:minigrid_coords",
             "MiniGrid with coordinate states",
@@ -491,7 +499,7 @@ def build_tables(results: Results, reported: dict[str, Any]) -> list[TableModel]
             results,
             reported,
             "minigrid_rgb",
-            ["ppo", "tdrt"],
+            FAMILY_DEFENSES,
             columns("minigrid_rgb")[1:-1],
             "tab:minigrid_rgb",
             "MiniGrid with RGB image states",
