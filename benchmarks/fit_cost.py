@@ -15,6 +15,10 @@ and prints each, and the budget's fit projected from them: adversary steps × th
 MiniGrid victim runs every curve episode to the time limit, so the curve's share is an upper
 bound).
 
+Both run on ``--cores`` cores (default 1), the share of the machine a job gets when the local
+executor runs a job per core: torch's threads and the env worker processes a job may start (a fit
+timed with every core stepping its envs would price a grid job that has one).
+
 With ``--out``, the figures are stored as ``<out>/<scenario>.json`` (with the machine, the harness
 commit and the load average they were measured at); ``--dry-run`` and ``COST.md`` price a family
 that nothing stored measured from the projections under ``published/diagnostics/fit_cost/``
@@ -34,10 +38,13 @@ import tempfile
 import time
 from pathlib import Path
 
+import torch
+
 import harness  # noqa: F401
 from harness.attacks.base import FitContext
 from harness.configs import load_budget
 from harness.core import registry
+from harness.core.cores import set_cores
 from harness.core.io import atomic_write_json
 from harness.core.protocol import Protocol
 from harness.core.provenance import provenance
@@ -58,8 +65,10 @@ def _victim(scenario, protocol: Protocol, budget, folder: Path):
     return defense.load_victim(folder, protocol)
 
 
-def measure(scenario_id: str, attacks: list[str], steps: int, budget_name: str = "quick") -> dict:
-    """Per attack: seconds per training step, seconds per curve point, and the projected fit."""
+def measure(scenario_id: str, attacks: list[str], steps: int, budget_name: str = "quick", cores: int = 1) -> dict:
+    """Per attack: seconds per training step, seconds per curve point, and the projected fit, on
+    ``cores`` cores (torch threads and env worker processes), the share of the machine a grid job
+    gets: one at the local executor's default of a job per core."""
     scenario = scenario_spec(scenario_id)
     protocol = Protocol()
     epsilon = protocol.epsilon_for(scenario.image_obs)
@@ -69,70 +78,81 @@ def measure(scenario_id: str, attacks: list[str], steps: int, budget_name: str =
         "budget": budget_name,
         "attacks": {},
         "load_average": os.getloadavg()[0],
+        "cores_per_job": cores,
     }
-    with tempfile.TemporaryDirectory(prefix="bench-fit-cost-") as tmp:
-        seed_everything(0)
-        victim_dir = Path(tmp) / "victim"
-        victim_dir.mkdir()
-        victim = _victim(scenario, protocol, load_budget(budget_name, scenario.family), victim_dir)
-        for attack_id in attacks:
-            attack = registry.make_attack(attack_id)
-            attack.protocol = protocol
-            budget = attack.adversary_budget(load_budget(budget_name, scenario.family))
-            if attack.needs:
-                raise SystemExit(f"{attack_id} needs {', '.join(attack.needs)}: time it with bench run instead")
-            folder = Path(tmp) / attack_id
-            folder.mkdir()
-            short = dataclasses.replace(budget, adversary_steps=steps, curve_points=0)
-            ctx = FitContext(
-                scenario,
-                protocol,
-                short,
-                make_view(attack.access, victim, epsilon),
-                epsilon,
-                0,
-                folder,
-                show_progress=False,
-                normalize=victim.normalize,
-                wrap_mhat=lambda v: MHatVecEnv.for_scenario(v, scenario, victim.act, victim.normalize, epsilon),
-            )
-            start = time.perf_counter()
-            meta = attack.fit(ctx)
-            per_step = (time.perf_counter() - start) / meta["timesteps"]
-            attack.load(folder, {})
-            attack.reset(budget.curve_episodes, None, epsilon)
-            curve = CurveRecorder(
-                victim,
-                scenario.adversary_env,
-                attack.access,
-                epsilon,
-                budget.curve_episodes,
-                1,
-                protocol.eval_seed + CURVE_SEED_OFFSET,
-                scenario.success,
-                scenario.image_obs,
-                scenario.vec_env == "subproc",
-            )
-            start = time.perf_counter()
-            curve.record(steps, attack.perturb, attack.batch_all_episodes)
-            point = time.perf_counter() - start
-            train_s = per_step * budget.adversary_steps
-            curve_s = point * (budget.curve_points + 1)
-            out["attacks"][attack_id] = {
-                "s_per_step": per_step,
-                "s_per_curve_point": point,
-                "adversary_steps": budget.adversary_steps,
-                "curve_points": budget.curve_points,
-                "curve_episodes": budget.curve_episodes,
-                "projected_s": train_s + curve_s,
-                "curve_share": curve_s / (train_s + curve_s),
-                "short_fit_s_per_step": per_step + curve_s / steps,
-            }
+    threads = torch.get_num_threads()
+    set_cores(cores)  # as the executor sets a job's share (harness.pipeline.backends.base.run_one)
+    try:
+        with tempfile.TemporaryDirectory(prefix="bench-fit-cost-") as tmp:
+            seed_everything(0)
+            torch.set_num_threads(cores)  # after seed_everything, which sets one thread
+            victim_dir = Path(tmp) / "victim"
+            victim_dir.mkdir()
+            victim = _victim(scenario, protocol, load_budget(budget_name, scenario.family), victim_dir)
+            for attack_id in attacks:
+                attack = registry.make_attack(attack_id)
+                attack.protocol = protocol
+                budget = attack.adversary_budget(load_budget(budget_name, scenario.family))
+                if attack.needs:
+                    raise SystemExit(f"{attack_id} needs {', '.join(attack.needs)}: time it with bench run instead")
+                folder = Path(tmp) / attack_id
+                folder.mkdir()
+                short = dataclasses.replace(budget, adversary_steps=steps, curve_points=0)
+                ctx = FitContext(
+                    scenario,
+                    protocol,
+                    short,
+                    make_view(attack.access, victim, epsilon),
+                    epsilon,
+                    0,
+                    folder,
+                    show_progress=False,
+                    normalize=victim.normalize,
+                    wrap_mhat=lambda v: MHatVecEnv.for_scenario(v, scenario, victim.act, victim.normalize, epsilon),
+                )
+                start = time.perf_counter()
+                meta = attack.fit(ctx)
+                per_step = (time.perf_counter() - start) / meta["timesteps"]
+                attack.load(folder, {})
+                attack.reset(budget.curve_episodes, None, epsilon)
+                curve = CurveRecorder(
+                    victim,
+                    scenario.adversary_env,
+                    attack.access,
+                    epsilon,
+                    budget.curve_episodes,
+                    1,
+                    protocol.eval_seed + CURVE_SEED_OFFSET,
+                    scenario.success,
+                    scenario.image_obs,
+                    scenario.vec_env == "subproc",
+                )
+                start = time.perf_counter()
+                curve.record(steps, attack.perturb, attack.batch_all_episodes)
+                point = time.perf_counter() - start
+                train_s = per_step * budget.adversary_steps
+                curve_s = point * (budget.curve_points + 1)
+                out["attacks"][attack_id] = {
+                    "s_per_step": per_step,
+                    "s_per_curve_point": point,
+                    "adversary_steps": budget.adversary_steps,
+                    "curve_points": budget.curve_points,
+                    "curve_episodes": budget.curve_episodes,
+                    "projected_s": train_s + curve_s,
+                    "curve_share": curve_s / (train_s + curve_s),
+                    "short_fit_s_per_step": per_step + curve_s / steps,
+                }
+    finally:
+        torch.set_num_threads(threads)
+        set_cores(None)
     return out
 
 
 def report(m: dict) -> str:
-    lines = [f"{m['scenario']}, {m['steps']}-step fits and one curve point each, one run on this machine:"]
+    lines = [
+        f"{m['scenario']}, {m['steps']}-step fits and one curve point each on {m['cores_per_job']} core(s), "
+        "one run on this machine:"
+    ]
     for attack_id, a in m["attacks"].items():
         lines.append(
             f"  {attack_id:<9} {a['s_per_step'] * 1e3:.1f} ms per step, {a['s_per_curve_point']:.0f} s per curve point "
@@ -152,9 +172,12 @@ def main() -> None:
     )
     p.add_argument("--steps", type=int, default=2048, help="training steps of each timed fit")
     p.add_argument("--budget", default="quick")
+    p.add_argument(
+        "--cores", type=int, default=1, help="cores per job, as the grid runs it (default 1: a job per core)"
+    )
     p.add_argument("--out", type=Path, help="store the figures in OUT/<scenario>.json for --dry-run and COST.md")
     args = p.parse_args()
-    result = measure(args.scenario, args.attacks.split(","), args.steps, args.budget)
+    result = measure(args.scenario, args.attacks.split(","), args.steps, args.budget, args.cores)
     print(report(result))
     if args.out is not None:
         result.update(

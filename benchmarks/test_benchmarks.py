@@ -61,6 +61,7 @@ def test_fit_cost_training_and_curve(benchmark):
     for figures in result["attacks"].values():
         assert figures["s_per_step"] > 0 and figures["s_per_curve_point"] > 0
         assert figures["projected_s"] < figures["short_fit_s_per_step"] * figures["adversary_steps"]
+    assert result["cores_per_job"] == 1  # a grid job's share at the local executor's default
 
 
 def test_targeted_pgd_batching(benchmark):
