@@ -144,8 +144,8 @@ class Measurements:
         from jobs of any kind (the family change costs a victim's training what it costs a
         target's); None without one.  Where some of those jobs share two or more families with the
         plugin, the one whose cost tracks the plugin's most closely (the narrowest spread of their
-        ratios: SA-PPO's training follows TDRT's, not PPO's, onto a new network) prices it alone,
-        from the median of its ratios; otherwise the median over every pair of a job and a family."""
+        ratios) prices it alone, from the median of its ratios; otherwise the median over every
+        pair of a job and a family."""
         kind, plugin, fam = cls
         median = {c: statistics.median(r) for c, r in self._known().items()}
         there = {f: r for (k, p, f), r in median.items() if k == kind and p == plugin and f != fam}
