@@ -30,6 +30,7 @@ that nothing stored measured from the projections under ``published/diagnostics/
 from __future__ import annotations
 
 import argparse
+import contextlib
 import dataclasses
 import datetime
 import os
@@ -65,6 +66,19 @@ def _victim(scenario, protocol: Protocol, budget, folder: Path):
     return defense.load_victim(folder, protocol)
 
 
+@contextlib.contextmanager
+def _job_share(cores: int):
+    """Run on ``cores`` cores as the executor sets a job's share (harness.pipeline.backends.base.run_one),
+    then give the process its own back."""
+    threads = torch.get_num_threads()
+    set_cores(cores)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(threads)
+        set_cores(None)
+
+
 def measure(scenario_id: str, attacks: list[str], steps: int, budget_name: str = "quick", cores: int = 1) -> dict:
     """Per attack: seconds per training step, seconds per curve point, and the projected fit, on
     ``cores`` cores (torch threads and env worker processes), the share of the machine a grid job
@@ -80,71 +94,65 @@ def measure(scenario_id: str, attacks: list[str], steps: int, budget_name: str =
         "load_average": os.getloadavg()[0],
         "cores_per_job": cores,
     }
-    threads = torch.get_num_threads()
-    set_cores(cores)  # as the executor sets a job's share (harness.pipeline.backends.base.run_one)
-    try:
-        with tempfile.TemporaryDirectory(prefix="bench-fit-cost-") as tmp:
-            seed_everything(0)
-            torch.set_num_threads(cores)  # after seed_everything, which sets one thread
-            victim_dir = Path(tmp) / "victim"
-            victim_dir.mkdir()
-            victim = _victim(scenario, protocol, load_budget(budget_name, scenario.family), victim_dir)
-            for attack_id in attacks:
-                attack = registry.make_attack(attack_id)
-                attack.protocol = protocol
-                budget = attack.adversary_budget(load_budget(budget_name, scenario.family))
-                if attack.needs:
-                    raise SystemExit(f"{attack_id} needs {', '.join(attack.needs)}: time it with bench run instead")
-                folder = Path(tmp) / attack_id
-                folder.mkdir()
-                short = dataclasses.replace(budget, adversary_steps=steps, curve_points=0)
-                ctx = FitContext(
-                    scenario,
-                    protocol,
-                    short,
-                    make_view(attack.access, victim, epsilon),
-                    epsilon,
-                    0,
-                    folder,
-                    show_progress=False,
-                    normalize=victim.normalize,
-                    wrap_mhat=lambda v: MHatVecEnv.for_scenario(v, scenario, victim.act, victim.normalize, epsilon),
-                )
-                start = time.perf_counter()
-                meta = attack.fit(ctx)
-                per_step = (time.perf_counter() - start) / meta["timesteps"]
-                attack.load(folder, {})
-                attack.reset(budget.curve_episodes, None, epsilon)
-                curve = CurveRecorder(
-                    victim,
-                    scenario.adversary_env,
-                    attack.access,
-                    epsilon,
-                    budget.curve_episodes,
-                    1,
-                    protocol.eval_seed + CURVE_SEED_OFFSET,
-                    scenario.success,
-                    scenario.image_obs,
-                    scenario.vec_env == "subproc",
-                )
-                start = time.perf_counter()
-                curve.record(steps, attack.perturb, attack.batch_all_episodes)
-                point = time.perf_counter() - start
-                train_s = per_step * budget.adversary_steps
-                curve_s = point * (budget.curve_points + 1)
-                out["attacks"][attack_id] = {
-                    "s_per_step": per_step,
-                    "s_per_curve_point": point,
-                    "adversary_steps": budget.adversary_steps,
-                    "curve_points": budget.curve_points,
-                    "curve_episodes": budget.curve_episodes,
-                    "projected_s": train_s + curve_s,
-                    "curve_share": curve_s / (train_s + curve_s),
-                    "short_fit_s_per_step": per_step + curve_s / steps,
-                }
-    finally:
-        torch.set_num_threads(threads)
-        set_cores(None)
+    with _job_share(cores), tempfile.TemporaryDirectory(prefix="bench-fit-cost-") as tmp:
+        seed_everything(0)
+        torch.set_num_threads(cores)  # after seed_everything, which sets one thread
+        victim_dir = Path(tmp) / "victim"
+        victim_dir.mkdir()
+        victim = _victim(scenario, protocol, load_budget(budget_name, scenario.family), victim_dir)
+        for attack_id in attacks:
+            attack = registry.make_attack(attack_id)
+            attack.protocol = protocol
+            budget = attack.adversary_budget(load_budget(budget_name, scenario.family))
+            if attack.needs:
+                raise SystemExit(f"{attack_id} needs {', '.join(attack.needs)}: time it with bench run instead")
+            folder = Path(tmp) / attack_id
+            folder.mkdir()
+            short = dataclasses.replace(budget, adversary_steps=steps, curve_points=0)
+            ctx = FitContext(
+                scenario,
+                protocol,
+                short,
+                make_view(attack.access, victim, epsilon),
+                epsilon,
+                0,
+                folder,
+                show_progress=False,
+                normalize=victim.normalize,
+                wrap_mhat=lambda v: MHatVecEnv.for_scenario(v, scenario, victim.act, victim.normalize, epsilon),
+            )
+            start = time.perf_counter()
+            meta = attack.fit(ctx)
+            per_step = (time.perf_counter() - start) / meta["timesteps"]
+            attack.load(folder, {})
+            attack.reset(budget.curve_episodes, None, epsilon)
+            curve = CurveRecorder(
+                victim,
+                scenario.adversary_env,
+                attack.access,
+                epsilon,
+                budget.curve_episodes,
+                1,
+                protocol.eval_seed + CURVE_SEED_OFFSET,
+                scenario.success,
+                scenario.image_obs,
+                scenario.vec_env == "subproc",
+            )
+            start = time.perf_counter()
+            curve.record(steps, attack.perturb, attack.batch_all_episodes)
+            point = time.perf_counter() - start
+            train_s = per_step * budget.adversary_steps
+            curve_s = point * (budget.curve_points + 1)
+            out["attacks"][attack_id] = {
+                "s_per_step": per_step,
+                "s_per_curve_point": point,
+                "adversary_steps": budget.adversary_steps,
+                "curve_points": budget.curve_points,
+                "curve_episodes": budget.curve_episodes,
+                "projected_s": train_s + curve_s,
+                "curve_share": curve_s / (train_s + curve_s),
+                "short_fit_s_per_step": per_step + curve_s / steps,
+            }
     return out
 
 
