@@ -2,6 +2,7 @@
 
 import json
 import time
+import zipfile
 
 from harness.results import iter_records
 
@@ -29,6 +30,8 @@ def test_zoo_round_trip_seeds_a_fresh_cache_with_identical_results(bench, tmp_pa
         e["command"].startswith("bench run --defense ppo") and len(e["files"]) >= 2 for e in manifest["artifacts"]
     )
     assert all(e["seconds"] > 0 for e in manifest["artifacts"])  # its job's wall time, for --dry-run
+    models = [zipfile.ZipFile(m) for m in zoo.glob("*/*.zip")]
+    assert models and all(i.compress_type == zipfile.ZIP_DEFLATED for z in models for i in z.infolist())
     time.sleep(2.1)  # past the zip format's two-second resolution: a second export is dated otherwise
     again = tmp_path / "zoo-again"  # exported a second time, a model is the same bytes (no zip dates)
     assert (

@@ -196,26 +196,28 @@ def _save_without_optimizer(src: Path, dst: Path) -> None:
     optimizer = getattr(model.policy, "optimizer", None)
     if optimizer is None or not isinstance(model, OnPolicyAlgorithm):
         shutil.copyfile(src, dst)  # off-policy models keep their several optimisers
-        return
-    model.policy.optimizer = type(optimizer)(model.policy.parameters(), **optimizer.defaults)
-    model.save(dst)
-    _without_timestamps(dst)
+    else:
+        model.policy.optimizer = type(optimizer)(model.policy.parameters(), **optimizer.defaults)
+        model.save(dst)
+    _normalise_zip(dst)
 
 
 ZIP_EPOCH = (1980, 1, 1, 0, 0, 0)
 
 
-def _without_timestamps(path: Path) -> None:
+def _normalise_zip(path: Path) -> None:
     """Rewrite a zip with every member dated :data:`ZIP_EPOCH` (SB3 dates three of them with the
-    time of saving), so exporting the same model twice gives the same bytes and the same sha256."""
+    time of saving), so exporting the same model twice gives the same bytes and the same sha256,
+    and deflated (SB3 stores its members uncompressed; its pickled ``data`` member, which holds the
+    spaces of an image policy, deflates some fifty-fold)."""
     import zipfile
 
     tmp = path.with_name(path.name + ".tmp")
     with zipfile.ZipFile(path) as src, zipfile.ZipFile(tmp, "w") as dst:
         for info in src.infolist():
             fixed = zipfile.ZipInfo(info.filename, date_time=ZIP_EPOCH)
-            fixed.compress_type, fixed.external_attr = info.compress_type, info.external_attr
-            dst.writestr(fixed, src.read(info))
+            fixed.compress_type, fixed.external_attr = zipfile.ZIP_DEFLATED, info.external_attr
+            dst.writestr(fixed, src.read(info), compresslevel=9)
     tmp.replace(path)
 
 
