@@ -3,8 +3,11 @@
 import json
 import time
 import zipfile
+from pathlib import Path
 
 from harness.results import iter_records
+
+ROOT = Path(__file__).resolve().parents[1]
 
 RUN = ("--defense", "ppo", "--attacks", "random,sa-rl", "--suite", "smoke", "--budget", "smoke")
 
@@ -236,3 +239,40 @@ def test_pack_ships_the_most_non_default_adversaries_that_fit(tmp_path):
     assert [e["key"] for e in dropped] == ["c" * 64]
     assert set(zoo.shipped()) == set(entries) - {"c" * 64} and zoo.size_bytes() <= limit
     assert not zoo.verify_all()
+
+
+def test_pack_ships_the_default_jobs_adversaries_before_the_default_scenarios_others(tmp_path):
+    """Among the default scenario's adversaries, those the default job plans ship first, so that a
+    full zoo still runs the README's main job without training: here the seed-1 adversary, whose
+    label sorts first, is the one dropped."""
+    from harness.pipeline.zoo import Zoo, file_sha256, pack
+
+    zoo = Zoo(tmp_path / "zoo")
+    entries = {}
+    for key, label in [
+        ("a" * 64, "fit bia-ilfd adversary against ppo on metaworld/window-close (seed 1)"),
+        ("b" * 64, "fit sa-rl adversary against tdrt on metaworld/window-close (seed 0)"),
+    ]:
+        (zoo.root / key).mkdir(parents=True)
+        (zoo.root / key / "model.zip").write_bytes(b"x" * 1000)
+        files = {"model.zip": file_sha256(zoo.root / key / "model.zip")}
+        entries[key] = {"key": key, "label": label, "job": "fit_adversary", "files": files, "meta": {"budget": "quick"}}
+    zoo._write(entries)
+    limit = zoo.size_bytes() - 1000 + 100  # room for one of the two
+    assert [e["key"] for e in pack(zoo, limit, "metaworld/window-close", dry_run=True)] == ["b" * 64]
+    assert [e["key"] for e in pack(zoo, limit, "metaworld/window-close", default_job={"b" * 64})] == ["a" * 64]
+    assert set(zoo.shipped()) == {"b" * 64}
+
+
+def test_default_job_plans_the_shipped_adversaries_of_the_default_scenario():
+    """The keys the CLI ranks first are real: of the committed zoo's adversaries, the main job
+    plans the default scenario's seed-0 ones against its victim and the reference victim."""
+    from harness.cli.zoo import DEFAULT_JOB, planned_keys
+    from harness.core import registry
+    from harness.pipeline.zoo import Zoo
+
+    keys = planned_keys(DEFAULT_JOB)
+    fits = [e for e in Zoo(ROOT / "zoo").entries().values() if e["job"] == "fit_adversary" and e["key"] in keys]
+    scenario = registry.suite("default")[0]
+    assert all(f" on {scenario} (seed 0)" in e["label"] for e in fits)
+    assert {e["label"].split(" against ")[1].split()[0] for e in fits} == {"tdrt", "ppo"}

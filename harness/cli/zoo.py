@@ -10,6 +10,8 @@ from harness.cli.config import RunConfig, add_run_flags, positive_float
 from harness.cli.run import add_selection_flags
 
 ZOO_LIMIT_BYTES = 100 * 2**20
+# the README's main job (`make demo`): its adversaries ship first among the default scenario's
+DEFAULT_JOB = "bench run --defense tdrt --attacks all --budget quick"
 
 
 def add_parser(sub) -> None:
@@ -159,7 +161,7 @@ def pack(args: argparse.Namespace) -> int:
 
     zoo = _zoo(args)
     default = registry.suite("default")[0]
-    dropped = pack_zoo(zoo, int(args.limit_mb * 2**20), default, dry_run=args.dry_run)
+    dropped = pack_zoo(zoo, int(args.limit_mb * 2**20), default, planned_keys(DEFAULT_JOB), dry_run=args.dry_run)
     for e in dropped:
         print(f"{'would stop shipping' if args.dry_run else 'no longer shipped'} {e['key'][:12]}  {e['label']}")
     print(
@@ -220,7 +222,7 @@ def build(args: argparse.Namespace) -> int:
     from harness.core import registry
     from harness.pipeline.zoo import pack as pack_zoo
 
-    dropped = pack_zoo(zoo, ZOO_LIMIT_BYTES, registry.suite("default")[0])
+    dropped = pack_zoo(zoo, ZOO_LIMIT_BYTES, registry.suite("default")[0], planned_keys(DEFAULT_JOB))
     print(
         f"zoo rebuilt: {len(entries)} artifacts, {len(entries) - len(dropped)} shipped within "
         f"{ZOO_LIMIT_BYTES // 2**20} MB",

@@ -16,6 +16,7 @@ from __future__ import annotations
 import json
 import logging
 import shutil
+from collections.abc import Collection
 from pathlib import Path
 from typing import Any
 
@@ -221,22 +222,23 @@ def _normalise_zip(path: Path) -> None:
     tmp.replace(path)
 
 
-def ship_priority(entry: dict[str, Any], default_scenario: str) -> tuple[int, str]:
+def ship_priority(entry: dict[str, Any], default_scenario: str, default_job: Collection[str] = ()) -> tuple[int, str]:
     """Which artifacts ship first within the zoo's size limit: what a submitter needs to evaluate a
     new attack on the whole grid without training — target policies, demonstrations and every
-    victim at the quick budget (0) — then the default scenario's quick adversaries (1), then the
-    other quick-budget artifacts (2), then the rest (3: the paper budget)."""
+    victim at the quick budget (0) — then the default scenario's quick adversaries: first those of
+    the default job (``default_job``, the keys it plans: 1), then the rest (2); then the other
+    quick-budget artifacts (3), then the rest (4: the paper budget)."""
     budget = (entry.get("meta") or {}).get("budget")
     budget = budget.get("name") if isinstance(budget, dict) else budget
     job, label = entry.get("job"), entry.get("label", "")
     if job == "collect_demos" or (budget == "quick" and job in ("train_target", "train_victim")):
         rank = 0
     elif budget == "quick" and job == "fit_adversary" and f" on {default_scenario} " in label:
-        rank = 1
+        rank = 1 if entry.get("key") in default_job else 2
     elif budget == "quick":
-        rank = 2
-    else:
         rank = 3
+    else:
+        rank = 4
     return rank, label
 
 
@@ -244,7 +246,9 @@ def entry_bytes(entry: dict[str, Any], root: Path) -> int:
     return sum((root / entry["key"] / n).stat().st_size for n in entry["files"] if (root / entry["key"] / n).is_file())
 
 
-def pack(zoo: "Zoo", limit_bytes: int, default_scenario: str, dry_run: bool = False) -> list[dict[str, Any]]:
+def pack(
+    zoo: "Zoo", limit_bytes: int, default_scenario: str, default_job: Collection[str] = (), dry_run: bool = False
+) -> list[dict[str, Any]]:
     """Ship the shipped entries in :func:`ship_priority` order while they fit in ``limit_bytes``,
     smallest first within the ranks past the default scenario's (so that as many of them ship as
     fit); the others stay listed but lose their files.  What is not an entry's (the manifest) counts
@@ -254,8 +258,8 @@ def pack(zoo: "Zoo", limit_bytes: int, default_scenario: str, dry_run: bool = Fa
     used = max(0, zoo.size_bytes() - sum(sizes.values()))
 
     def order(entry: dict[str, Any]) -> tuple[int, int, str]:
-        rank, label = ship_priority(entry, default_scenario)
-        return rank, sizes[entry["key"]] if rank >= 2 else 0, label
+        rank, label = ship_priority(entry, default_scenario, default_job)
+        return rank, sizes[entry["key"]] if rank >= 3 else 0, label
 
     dropped = []
     for entry in sorted(entries, key=order):
