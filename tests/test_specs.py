@@ -147,6 +147,8 @@ def test_a_changed_victim_definition_gets_new_victim_keys_and_nothing_else_moves
     big = registry.scenario_spec("minigrid/empty-16x16-coords")  # 16x16 needs 4x 8x8's steps to be moderate
     assert big.victim_steps_fraction == 4 * registry.scenario_spec("minigrid/empty-8x8-coords").victim_steps_fraction
     assert victim_job("ppo", {}, big.id, "quick", 0, Protocol()).spec["scenario_victim_version"] == 2
+    big_rgb = registry.scenario_spec("minigrid/empty-16x16-rgb")  # 8x8's fraction left it at 0.00
+    assert big_rgb.victim_steps_fraction > rgb.victim_steps_fraction and big_rgb.victim_version == 3
     original = registry.scenario_spec(rgb.id)
     try:
         registry.scenario_registry[rgb.id] = dataclasses.replace(rgb, victim_version=1)

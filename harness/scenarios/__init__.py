@@ -74,10 +74,12 @@ for name in ("Ant", "HalfCheetah", "Hopper"):
 # at 0.1 the victim reached the goal about as often as the target policy (0.98 vs 1.0), which left
 # the attacks nothing to steer.  16x16 coordinates (the same command on minigrid/empty-16x16-coords,
 # quick.minigrid.victim_steps varied): 20k 0.04, 40k 0.08, 60k 0.08, 80k 0.55 (success 0.56), 160k
-# 0.99 -> 0.4 (the paper's 16x16 PPO: 0.46).  16x16 RGB keeps 8x8's fraction (not measured there).
+# 0.99 -> 0.4 (the paper's 16x16 PPO: 0.46).  16x16 RGB (the same command on
+# minigrid/empty-16x16-rgb): 15k 0.00 (8x8's fraction), 30k 0.00, 37.5k 0.00, 41.25k 0.30
+# (success 0.30), 45k 0.79 (success 0.80) -> 0.20625 (the paper's 16x16 RGB PPO: 0.38).
 # A victim's version moves when its fraction does (the fraction is not otherwise in its key).
-VICTIM_STEPS_FRACTION = {(8, "coords"): 0.1, (8, "rgb"): 0.075, (16, "coords"): 0.4, (16, "rgb"): 0.075}
-VICTIM_VERSION = {(8, "coords"): 1, (8, "rgb"): 2, (16, "coords"): 2, (16, "rgb"): 2}
+VICTIM_STEPS_FRACTION = {(8, "coords"): 0.1, (8, "rgb"): 0.075, (16, "coords"): 0.4, (16, "rgb"): 0.20625}
+VICTIM_VERSION = {(8, "coords"): 1, (8, "rgb"): 2, (16, "coords"): 2, (16, "rgb"): 3}
 
 for size in (8, 16):
     for obs in ("coords", "rgb"):
