@@ -6,6 +6,7 @@ import shutil
 import pytest
 
 from harness.cli import main
+from harness.pipeline.zoo import LIMIT_BYTES
 
 
 @pytest.fixture()
@@ -85,6 +86,15 @@ def test_check_fails_on_a_record_whose_artifacts_the_zoo_does_not_list_or_ship(c
     assert main(["zoo", "pack", "--zoo-dir", "zoo", "--limit-mb", "0.001"]) == 0  # nothing fits: listed only
     rc, _, err = _publish(capsys, "--check")
     assert rc == 1 and "its victim" in err and "is listed but not shipped in zoo" in err
+    # an artifact larger than the zoo's free room may stay listed (a 16x16 RGB victim): pack kept its size
+    manifest = json.loads((checkout / "zoo" / "manifest.json").read_text())
+    assert all(e["bytes"] > 0 for e in manifest["artifacts"] if e.get("shipped") is False)
+    for e in manifest["artifacts"]:
+        e["bytes"] = LIMIT_BYTES + 1
+    (checkout / "zoo" / "manifest.json").write_text(json.dumps(manifest))
+    assert _publish(capsys)[0] == 0  # COST.md: what is left now has the victim to train again
+    rc, _, err = _publish(capsys, "--check")
+    assert rc == 0, err
 
 
 def test_check_names_a_stale_page_a_missing_one_and_an_extra_one(checkout, capsys):

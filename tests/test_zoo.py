@@ -276,3 +276,23 @@ def test_default_job_plans_the_shipped_adversaries_of_the_default_scenario():
     scenario = registry.suite("default")[0]
     assert all(f" on {scenario} (seed 0)" in e["label"] for e in fits)
     assert {e["label"].split(" against ")[1].split()[0] for e in fits} == {"tdrt", "ppo"}
+
+
+def test_pack_ships_the_default_jobs_artifacts_then_the_smallest_victims(tmp_path):
+    """The default job's artifacts ship before every other victim, and among those the smallest
+    first: a victim too large for what is left stays listed, with its size."""
+    from harness.pipeline.zoo import Zoo, file_sha256, pack
+
+    zoo = Zoo(tmp_path / "zoo")
+    entries = {}
+    for key, size in [("a" * 64, 3000), ("b" * 64, 1000), ("c" * 64, 2000)]:
+        (zoo.root / key).mkdir(parents=True)
+        (zoo.root / key / "model.zip").write_bytes(b"x" * size)
+        files = {"model.zip": file_sha256(zoo.root / key / "model.zip")}
+        label = f"train ppo victim on metaworld/task-{key[0]} (seed 0)"
+        entries[key] = {"key": key, "label": label, "job": "train_victim", "files": files, "meta": {"budget": "quick"}}
+    zoo._write(entries)
+    limit = zoo.size_bytes() - 2000 + 100  # room for 4,100 of their 6,000 bytes
+    dropped = pack(zoo, limit, "metaworld/window-close", default_job={"a" * 64})
+    assert [e["key"] for e in dropped] == ["c" * 64] and set(zoo.shipped()) == {"a" * 64, "b" * 64}
+    assert zoo.entries()["c" * 64]["bytes"] == 2000

@@ -172,7 +172,7 @@ class Zoo:
     def unship(self, key: str) -> None:
         """Keep ``key`` listed (provenance, rebuild command) but drop its files from the zoo."""
         entries = self.entries()
-        entries[key] = {**entries[key], "shipped": False}
+        entries[key] = {**entries[key], "shipped": False, "bytes": entry_bytes(entries[key], self.root)}
         self._write(entries)
         shutil.rmtree(self.root / key, ignore_errors=True)
 
@@ -205,6 +205,9 @@ def _save_without_optimizer(src: Path, dst: Path) -> None:
 
 ZIP_EPOCH = (1980, 1, 1, 0, 0, 0)
 
+LIMIT_BYTES = 100 * 2**20
+"""The zoo folder's size limit (SPEC: the committed artifacts stay under 100 MB)."""
+
 
 def _normalise_zip(path: Path) -> None:
     """Rewrite a zip with every member dated :data:`ZIP_EPOCH` (SB3 dates three of them with the
@@ -223,18 +226,20 @@ def _normalise_zip(path: Path) -> None:
 
 
 def ship_priority(entry: dict[str, Any], default_scenario: str, default_job: Collection[str] = ()) -> tuple[int, str]:
-    """Which artifacts ship first within the zoo's size limit: what a submitter needs to evaluate a
-    new attack on the whole grid without training — target policies, demonstrations and every
-    victim at the quick budget (0) — then the default scenario's quick adversaries: first those of
-    the default job (``default_job``, the keys it plans: 1), then the rest (2); then the other
-    quick-budget artifacts (3), then the rest (4: the paper budget)."""
+    """Which artifacts ship first within the zoo's size limit: what the default job plans
+    (``default_job``, its keys: 0), so that it only evaluates; then what a submitter needs to
+    evaluate a new attack on the whole grid without training — target policies, demonstrations and
+    every victim at the quick budget (1); then the default scenario's other quick adversaries (2),
+    the other quick-budget artifacts (3) and the rest (4: the paper budget)."""
     budget = (entry.get("meta") or {}).get("budget")
     budget = budget.get("name") if isinstance(budget, dict) else budget
     job, label = entry.get("job"), entry.get("label", "")
-    if job == "collect_demos" or (budget == "quick" and job in ("train_target", "train_victim")):
+    if entry.get("key") in default_job:
         rank = 0
+    elif job == "collect_demos" or (budget == "quick" and job in ("train_target", "train_victim")):
+        rank = 1
     elif budget == "quick" and job == "fit_adversary" and f" on {default_scenario} " in label:
-        rank = 1 if entry.get("key") in default_job else 2
+        rank = 2
     elif budget == "quick":
         rank = 3
     else:
@@ -250,8 +255,9 @@ def pack(
     zoo: "Zoo", limit_bytes: int, default_scenario: str, default_job: Collection[str] = (), dry_run: bool = False
 ) -> list[dict[str, Any]]:
     """Ship the shipped entries in :func:`ship_priority` order while they fit in ``limit_bytes``,
-    smallest first within the ranks past the default scenario's (so that as many of them ship as
-    fit); the others stay listed but lose their files.  What is not an entry's (the manifest) counts
+    smallest first within what a submitter needs and within the ranks past the default scenario's
+    adversaries (so that as many of them ship as fit: a 16x16 RGB MiniGrid victim is some fifteen Meta-World
+    ones); the others stay listed, with their size, but lose their files.  What is not an entry's (the manifest) counts
     too, so that the whole folder fits.  Returns the entries unshipped."""
     entries = list(zoo.shipped().values())
     sizes = {e["key"]: entry_bytes(e, zoo.root) for e in entries}
@@ -259,7 +265,7 @@ def pack(
 
     def order(entry: dict[str, Any]) -> tuple[int, int, str]:
         rank, label = ship_priority(entry, default_scenario, default_job)
-        return rank, sizes[entry["key"]] if rank >= 3 else 0, label
+        return rank, sizes[entry["key"]] if rank in (1, 3, 4) else 0, label
 
     dropped = []
     for entry in sorted(entries, key=order):

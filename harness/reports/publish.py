@@ -75,9 +75,12 @@ NEEDED_TO_EVALUATE = ("victim", "target", "demos")
 
 def zoo_problems(results: Path, zoo: Path) -> list[str]:
     """The artifacts the records of ``results`` name that ``zoo``'s manifest does not list, and
-    the victims, target policies and demonstrations it lists without shipping (one line each,
-    naming a record that uses it); none where there is no zoo."""
+    the victims, target policies and demonstrations it lists without shipping although they would
+    fit in the zoo's free room (one line each, naming a record that uses it); none where there is no
+    zoo."""
     import json
+
+    from harness.pipeline.zoo import LIMIT_BYTES, Zoo
 
     try:
         listed = {e["key"]: e for e in json.loads((zoo / "manifest.json").read_text())["artifacts"]}
@@ -85,6 +88,7 @@ def zoo_problems(results: Path, zoo: Path) -> list[str]:
         return []
     except (OSError, ValueError, KeyError, TypeError) as e:
         return [f"{zoo / 'manifest.json'}: not a zoo manifest ({e})"]
+    room = LIMIT_BYTES - Zoo(zoo).size_bytes()
     problems: dict[str, str] = {}
     for path, record in _readable(results):
         for role, key in sorted(((record or {}).get("artifacts") or {}).items()):
@@ -93,7 +97,7 @@ def zoo_problems(results: Path, zoo: Path) -> list[str]:
             entry = listed.get(key)
             if entry is None:
                 problems[key] = f"{path}: its {role} {key[:12]} is not in {zoo / 'manifest.json'} (bench zoo add)"
-            elif role in NEEDED_TO_EVALUATE and entry.get("shipped") is False:
+            elif role in NEEDED_TO_EVALUATE and entry.get("shipped") is False and entry.get("bytes", 0) <= room:
                 problems[key] = (
                     f"{path}: its {role} {key[:12]} is listed but not shipped in {zoo} (a submitter needs it to "
                     "evaluate a new attack without training; bench zoo pack ships it first)"
