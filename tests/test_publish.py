@@ -6,7 +6,7 @@ import shutil
 import pytest
 
 from harness.cli import main
-from harness.pipeline.zoo import LIMIT_BYTES
+from harness.core.limits import ZOO_LIMIT_BYTES
 
 
 @pytest.fixture()
@@ -90,7 +90,7 @@ def test_check_fails_on_a_record_whose_artifacts_the_zoo_does_not_list_or_ship(c
     manifest = json.loads((checkout / "zoo" / "manifest.json").read_text())
     assert all(e["bytes"] > 0 for e in manifest["artifacts"] if e.get("shipped") is False)
     for e in manifest["artifacts"]:
-        e["bytes"] = LIMIT_BYTES + 1
+        e["bytes"] = ZOO_LIMIT_BYTES + 1
     (checkout / "zoo" / "manifest.json").write_text(json.dumps(manifest))
     assert _publish(capsys)[0] == 0  # COST.md: what is left now has the victim to train again
     rc, _, err = _publish(capsys, "--check")

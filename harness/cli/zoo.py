@@ -8,7 +8,7 @@ import sys
 
 from harness.cli.config import RunConfig, add_run_flags, positive_float
 from harness.cli.run import add_selection_flags
-from harness.pipeline.zoo import LIMIT_BYTES
+from harness.core.limits import ZOO_LIMIT_BYTES
 
 # the README's main job (`make demo`): its adversaries ship first among the default scenario's
 DEFAULT_JOB = "bench run --defense tdrt --attacks all --budget quick"
@@ -41,7 +41,7 @@ def add_parser(sub) -> None:
     )
     pk.add_argument("--zoo-dir", default=None)
     pk.add_argument(
-        "--limit-mb", type=positive_float, default=LIMIT_BYTES / 2**20, help="size limit in MB (default: 100)"
+        "--limit-mb", type=positive_float, default=ZOO_LIMIT_BYTES / 2**20, help="size limit in MB (default: 100)"
     )
     pk.add_argument("--dry-run", action="store_true", help="say what would stop shipping, change nothing")
     pk.set_defaults(handler=pack)
@@ -88,8 +88,10 @@ def verify(args: argparse.Namespace) -> int:
 
     zoo = _zoo(args)
     problems = zoo.verify_all()
-    if zoo.size_bytes() > LIMIT_BYTES:
-        problems.append(f"the zoo holds {zoo.size_bytes() / 2**20:.0f} MB, over its {LIMIT_BYTES // 2**20} MB limit")
+    if zoo.size_bytes() > ZOO_LIMIT_BYTES:
+        problems.append(
+            f"the zoo holds {zoo.size_bytes() / 2**20:.0f} MB, over its {ZOO_LIMIT_BYTES // 2**20} MB limit"
+        )
     if problems:
         raise ZooChecksumError("; ".join(problems))
     print(f"zoo intact: {len(zoo.entries())} artifacts, every file matches its sha256 ({zoo.root})")
@@ -220,10 +222,10 @@ def build(args: argparse.Namespace) -> int:
     from harness.core import registry
     from harness.pipeline.zoo import pack as pack_zoo
 
-    dropped = pack_zoo(zoo, LIMIT_BYTES, registry.suite("default")[0], planned_keys(DEFAULT_JOB))
+    dropped = pack_zoo(zoo, ZOO_LIMIT_BYTES, registry.suite("default")[0], planned_keys(DEFAULT_JOB))
     print(
         f"zoo rebuilt: {len(entries)} artifacts, {len(entries) - len(dropped)} shipped within "
-        f"{LIMIT_BYTES // 2**20} MB",
+        f"{ZOO_LIMIT_BYTES // 2**20} MB",
         file=sys.stderr,
     )
     return 0

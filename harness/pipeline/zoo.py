@@ -205,9 +205,6 @@ def _save_without_optimizer(src: Path, dst: Path) -> None:
 
 ZIP_EPOCH = (1980, 1, 1, 0, 0, 0)
 
-LIMIT_BYTES = 100 * 2**20
-"""The zoo folder's size limit (SPEC: the committed artifacts stay under 100 MB)."""
-
 
 def _normalise_zip(path: Path) -> None:
     """Rewrite a zip with every member dated :data:`ZIP_EPOCH` (SB3 dates three of them with the

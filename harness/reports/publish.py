@@ -80,7 +80,7 @@ def zoo_problems(results: Path, zoo: Path) -> list[str]:
     zoo."""
     import json
 
-    from harness.pipeline.zoo import LIMIT_BYTES, Zoo
+    from harness.core.limits import ZOO_LIMIT_BYTES
 
     try:
         listed = {e["key"]: e for e in json.loads((zoo / "manifest.json").read_text())["artifacts"]}
@@ -88,7 +88,7 @@ def zoo_problems(results: Path, zoo: Path) -> list[str]:
         return []
     except (OSError, ValueError, KeyError, TypeError) as e:
         return [f"{zoo / 'manifest.json'}: not a zoo manifest ({e})"]
-    room = LIMIT_BYTES - Zoo(zoo).size_bytes()
+    room = ZOO_LIMIT_BYTES - sum(f.stat().st_size for f in zoo.rglob("*") if f.is_file())
     problems: dict[str, str] = {}
     for path, record in _readable(results):
         for role, key in sorted(((record or {}).get("artifacts") or {}).items()):
