@@ -5,6 +5,7 @@ import json
 
 import pytest
 
+from harness.core import registry
 from harness.pipeline.estimate import FIT_COST_DIR, Measurements, TimedJob, family, leave_one_out, recorded_jobs
 
 
@@ -66,7 +67,9 @@ def test_without_a_shared_plugin_of_its_kind_the_scale_comes_from_other_kinds():
             "train_victim", {"defense": "ppo", "scenario": scenario, "budget": {"victim_steps": 100}}, "", seconds
         )
     rate, exact = measured.rate(("train_target", "target", "minigrid-rgb-16x16"))
-    assert not exact and rate == pytest.approx(0.5 * 4)
+    # a victim is priced per step it trains: the scenario's fraction of the budget's victim steps
+    small, large = (registry.scenario_spec(f"minigrid/empty-{n}-rgb").victim_steps_fraction for n in ("8x8", "16x16"))
+    assert not exact and rate == pytest.approx(0.5 * (40.0 / large) / (10.0 / small))
     assert measured.rate(("fit_adversary", "pa-ad", "minigrid-rgb-16x16")) is None
 
 
