@@ -10,7 +10,7 @@ from harness.cli.config import RunConfig, add_run_flags, positive_float
 from harness.cli.run import add_selection_flags
 from harness.core.limits import ZOO_LIMIT_BYTES
 
-# the README's main job (`make demo`): its adversaries ship first among the default scenario's
+# the README's main job (`make demo`): what it plans ships first, so that it runs from the zoo
 DEFAULT_JOB = "bench run --defense tdrt --attacks all --budget quick"
 
 

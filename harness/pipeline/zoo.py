@@ -22,6 +22,7 @@ from typing import Any
 
 from harness.core.errors import BenchError
 from harness.core.io import atomic_write_json, file_sha256
+from harness.core.limits import folder_bytes
 from harness.core.provenance import harness_commit
 from harness.pipeline.store import ArtifactStore
 
@@ -184,7 +185,7 @@ class Zoo:
         shutil.rmtree(self.root / key, ignore_errors=True)
 
     def size_bytes(self) -> int:
-        return sum(f.stat().st_size for f in self.root.rglob("*") if f.is_file()) if self.root.is_dir() else 0
+        return folder_bytes(self.root)
 
 
 def _save_without_optimizer(src: Path, dst: Path) -> None:
@@ -253,9 +254,10 @@ def pack(
 ) -> list[dict[str, Any]]:
     """Ship the shipped entries in :func:`ship_priority` order while they fit in ``limit_bytes``,
     smallest first within what a submitter needs and within the ranks past the default scenario's
-    adversaries (so that as many of them ship as fit: a 16x16 RGB MiniGrid victim is some fifteen Meta-World
-    ones); the others stay listed, with their size, but lose their files.  What is not an entry's (the manifest) counts
-    too, so that the whole folder fits.  Returns the entries unshipped."""
+    adversaries (so that as many of them ship as fit: a 16x16 RGB MiniGrid victim weighs some
+    fifteen Meta-World ones); the others stay listed, with their size, but lose their files.  What
+    is not an entry's (the manifest) counts too, so that the whole folder fits.  Returns the
+    entries unshipped."""
     entries = list(zoo.shipped().values())
     sizes = {e["key"]: entry_bytes(e, zoo.root) for e in entries}
     used = max(0, zoo.size_bytes() - sum(sizes.values()))

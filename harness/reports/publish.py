@@ -80,7 +80,7 @@ def zoo_problems(results: Path, zoo: Path) -> list[str]:
     zoo."""
     import json
 
-    from harness.core.limits import ZOO_LIMIT_BYTES
+    from harness.core.limits import ZOO_LIMIT_BYTES, folder_bytes
 
     try:
         listed = {e["key"]: e for e in json.loads((zoo / "manifest.json").read_text())["artifacts"]}
@@ -88,7 +88,7 @@ def zoo_problems(results: Path, zoo: Path) -> list[str]:
         return []
     except (OSError, ValueError, KeyError, TypeError) as e:
         return [f"{zoo / 'manifest.json'}: not a zoo manifest ({e})"]
-    room = ZOO_LIMIT_BYTES - sum(f.stat().st_size for f in zoo.rglob("*") if f.is_file())
+    room = ZOO_LIMIT_BYTES - folder_bytes(zoo)
     problems: dict[str, str] = {}
     for path, record in _readable(results):
         for role, key in sorted(((record or {}).get("artifacts") or {}).items()):
