@@ -57,11 +57,32 @@ def test_a_plugin_that_tracks_another_across_families_is_priced_from_it_alone():
     assert not exact and rate == pytest.approx(tdrt_rgb * 1.0)  # × the median of 1.1, 0.9, 1.0
 
 
+def test_a_sibling_family_prices_a_new_grid_size_alone():
+    """TDRT costs PPO ×2 on coordinates and ×10 on 8x8 RGB: its 16x16 RGB training is PPO's there
+    ×10 (the same frames, larger), not the median over every family TDRT ran in."""
+    measured = Measurements()
+    for scenario, ppo, tdrt in (
+        ("metaworld/window-close", 1.0, 2.0),
+        ("mujoco/hopper-negated", 1.0, 2.0),
+        ("minigrid/empty-8x8-coords", 0.5, 1.0),
+        ("minigrid/empty-8x8-rgb", 1.0, 10.0),
+    ):
+        _victim(measured, "ppo", scenario, ppo)
+        _victim(measured, "tdrt", scenario, tdrt)
+    _victim(measured, "ppo", "minigrid/empty-16x16-rgb", 3.0)
+    ppo_16, _ = measured.rate(("train_victim", "ppo", "minigrid-rgb-16x16"))
+    rate, exact = measured.rate(("train_victim", "tdrt", "minigrid-rgb-16x16"))
+    assert not exact and rate == pytest.approx(ppo_16 * 10)
+
+
 def test_without_a_shared_plugin_of_its_kind_the_scale_comes_from_other_kinds():
     """A target on a new family where only a victim's training was measured on both: the victim's
-    ratio prices it; with nothing measured in the family at all the job is unmeasured."""
+    ratio prices it, not an evaluation's (episodes that run longer when the victim fails); with
+    nothing measured in the family at all the job is unmeasured."""
     measured = Measurements()
     measured.add("train_target", {"scenario": "minigrid/empty-8x8-rgb", "budget": {"target_steps": 100}}, "", 50.0)
+    for scenario, seconds in (("minigrid/empty-8x8-rgb", 10.0), ("minigrid/empty-16x16-rgb", 400.0)):
+        measured.add("evaluate", {"attack": "mad", "scenario": scenario, "protocol": {"episodes": 50}}, "", seconds)
     for scenario, seconds in (("minigrid/empty-8x8-rgb", 10.0), ("minigrid/empty-16x16-rgb", 40.0)):
         measured.add(
             "train_victim", {"defense": "ppo", "scenario": scenario, "budget": {"victim_steps": 100}}, "", seconds

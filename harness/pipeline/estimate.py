@@ -59,6 +59,17 @@ def family(scenario: str | None) -> str:
     return f"{prefix}-rgb-{grid.group(1)}" if grid else prefix
 
 
+def _unit(kind: str) -> str:
+    """What a job kind's work is counted in: training steps, or episodes (whose length follows
+    the behaviour, so an evaluation's family change says little of a training's)."""
+    return "episodes" if kind in ("evaluate", "collect_demos") else "steps"
+
+
+def _stem(fam: str) -> str:
+    """A cost family without its grid size (``minigrid-rgb``); a family without one is its own stem."""
+    return re.sub(r"-\d+x\d+$", "", fam)
+
+
 def _victim_steps_fraction(scenario: str | None) -> float:
     """The share of the budget's victim steps the scenario trains (under 1 for the paper's
     deliberately under-trained victims); 1 for a scenario this checkout does not know."""
@@ -145,14 +156,17 @@ class Measurements:
         target's); None without one.  Where some of those jobs share two or more families with the
         plugin, the one whose cost tracks the plugin's most closely (the narrowest spread of their
         ratios) prices it alone, from the median of its ratios; otherwise the median over every
-        pair of a job and a family."""
+        pair of a job and a family.  The plugin's *sibling* families (the same frames at another
+        grid size) come first, alone, when a job was measured in one of them and here: 8x8 RGB,
+        not the coordinate suites, says what 16x16 RGB costs a regulariser that grows with the CNN."""
         kind, plugin, fam = cls
         median = {c: statistics.median(r) for c, r in self._known().items()}
-        there = {f: r for (k, p, f), r in median.items() if k == kind and p == plugin and f != fam}
-        for same_kind in (True, False):
+        anywhere = {f: r for (k, p, f), r in median.items() if k == kind and p == plugin and f != fam}
+        siblings = {f: r for f, r in anywhere.items() if _stem(f) == _stem(fam)}
+        for there, same_kind in ((siblings, True), (siblings, False), (anywhere, True), (anywhere, False)):
             ratios: dict[tuple[str, str], list[float]] = {}
             for k, p, g in median:
-                if g == fam and (k, p) != (kind, plugin) and (k == kind) == same_kind:
+                if g == fam and (k, p) != (kind, plugin) and (k == kind) == same_kind and _unit(k) == _unit(kind):
                     shared = [rate / median[k, p, f] for f, rate in there.items() if (k, p, f) in median]
                     if shared:
                         ratios[k, p] = shared
