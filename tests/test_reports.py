@@ -197,6 +197,7 @@ def test_bolding_follows_the_papers_rule(mw_results, tmp_path):
 
     results = Results(load_records(mw_results), load_episodes(mw_results), standard_only=False)
     table = table_attack(results, load_reported())
+    table.rows[0].flag = ""  # a smoke-budget victim is not competent: its row would bold nothing
     render_table(table, "reproduced", 0)
     row = table.rows[0].cells
     attack_means = {i: c.mean for i, c in enumerate(row) if i >= 1 and c.mean is not None}
@@ -204,6 +205,25 @@ def test_bolding_follows_the_papers_rule(mw_results, tmp_path):
     assert row[best].bold and not row[0].bold  # the target column is not compared
     render_table(table, "reported", 0)
     assert row[3].bold  # SA-RL is bold in the paper's window-close row
+
+
+def test_a_marked_cell_or_row_is_never_bold():
+    """Best attack per defense (lower is better): a victim that does not do its task, or a best
+    attack over some of the attacks only, does not win the row; a marked row bolds nothing; the
+    paper's values are bolded as the paper does, marks or not."""
+    from harness.reports.tables import PARTIAL, Cell, Row, TableModel, apply_bold
+
+    def row(flag=""):
+        cells = [Cell(mean=100.0, reported=5.0, flag="n.c."), Cell(mean=300.0, reported=9.0), Cell(mean=200.0)]
+        cells[2].flag = PARTIAL
+        return Row(["task"], cells, flag)
+
+    table = TableModel("t", "tab:t", "", ["Task"], [("a", ""), ("b", ""), ("c", "")], [row(), row("t.n.c.")], "lower")
+    apply_bold(table, "both")
+    assert [c.bold for c in table.rows[0].cells] == [False, True, False]
+    assert not any(c.bold for c in table.rows[1].cells)
+    apply_bold(table, "reported")
+    assert [c.bold for c in table.rows[1].cells] == [True, False, False]
 
 
 @pytest.mark.skipif(shutil.which("pdflatex") is None, reason="pdflatex missing: .ci/run installs texlive")

@@ -515,11 +515,16 @@ def build_tables(results: Results, reported: dict[str, Any]) -> list[TableModel]
 
 
 def apply_bold(table: TableModel, mode: str) -> None:
-    """The paper's rule: per row, bold the best value among the compared columns."""
+    """The paper's rule: per row, bold the best value among the compared columns.  Reproduced
+    values compete only where a verdict may use them: a row or cell marked :data:`FLAGS` (its victim
+    or target does not do its task, or there is no room to attack) or :data:`PARTIAL` (a best
+    attack over some of the attacks only) is never bold."""
     if table.better not in ("higher", "lower"):
         return
     for row in table.rows:
         idx = table.bold_columns or tuple(range(len(row.cells)))
+        if mode != "reported":
+            idx = () if row.flag else tuple(i for i in idx if not row.cells[i].flag)
         values = {i: row.cells[i].value(mode) for i in idx if row.cells[i].value(mode) is not None}
         for c in row.cells:
             c.bold = False
