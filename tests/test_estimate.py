@@ -6,7 +6,17 @@ import json
 import pytest
 
 from harness.core import registry
-from harness.pipeline.estimate import FIT_COST_DIR, Measurements, TimedJob, family, leave_one_out, recorded_jobs
+from harness.pipeline.estimate import (
+    FIT_COST_DIR,
+    Measurements,
+    TimedJob,
+    cost_class,
+    expected_seconds,
+    family,
+    leave_one_out,
+    recorded_jobs,
+)
+from harness.pipeline.jobs import Job
 
 
 def _fit(measured: Measurements, attack: str, scenario: str, seconds: float, steps: int = 1000) -> None:
@@ -204,3 +214,21 @@ def test_an_under_trained_victim_is_priced_for_the_steps_it_trains():
     assert measured.expect(full)[1:] == (pytest.approx(1000.0), True)
     under = victim_job("ppo", {}, "mujoco/hopper-undertrained", "quick", 0, Protocol())
     assert measured.expect(under)[1:] == (pytest.approx(100.0), True)
+
+
+def test_an_interrupted_training_is_priced_for_the_steps_it_has_left(tmp_path):
+    """A snapshot in the cache (100 steps in 50 s) prices its own job for the steps it has left at
+    its rate, and its class's other jobs at that rate, as a measurement would."""
+    from harness.sb3.checkpoint import Checkpoint, Resumed
+
+    spec = {"defense": "tdrt", "scenario": "minigrid/empty-8x8-rgb", "budget": {"victim_steps": 10000}}
+    stopped = Job("train_victim", {**spec, "seed": 0}, label="train tdrt victim on minigrid/empty-8x8-rgb (seed 0)")
+    fresh = Job("train_victim", {**spec, "seed": 1}, label="train tdrt victim on minigrid/empty-8x8-rgb (seed 1)")
+    Checkpoint(tmp_path / stopped.key[:2] / f".ckpt-{stopped.key}.pt").write({"steps": 100}, Resumed(), 50.0)
+    measured = Measurements.gather(tmp_path, None)
+    _, units = cost_class("train_victim", spec)
+    assert units > 100
+    expected = expected_seconds([stopped, fresh], measured)
+    assert expected == {stopped.key: pytest.approx(0.5 * (units - 100)), fresh.key: pytest.approx(0.5 * units)}
+    assert measured.expect(fresh)[2]  # measured, not approximate
+    assert Measurements.gather(None, None).expect(stopped)[1] is None  # no cache: no snapshot, nothing measured

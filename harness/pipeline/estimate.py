@@ -21,6 +21,11 @@ times a short fit apart from its learning curve and stores what a whole fit at t
 class, and scales the family's other classes as a measurement would, but only where nothing of the
 class was measured, and always marked approximate.
 
+A training interrupted part-way (its snapshot in the cache, :mod:`harness.sb3.checkpoint`) is
+priced for the steps it has left at the rate it ran so far, and that rate counts as a measurement
+of its class: a long fit stopped at the end of a session prices itself, and its siblings, from
+what it did.
+
 The figures are wall seconds on the machine (and at the load) where they were measured; a job
 keeps its share of the cores (:mod:`harness.core.cores`), so CPU time is its wall time × the cores
 per job, and the run's wall time is the total spread over the jobs that run at a time.
@@ -107,6 +112,33 @@ class Measurements:
     rates: dict[tuple[str, str, str], list[float]] = dataclasses.field(default_factory=dict)
     projected: dict[tuple[str, str, str], list[float]] = dataclasses.field(default_factory=dict)
     """Rates projected by ``benchmarks/fit_cost.py`` (:data:`FIT_COST_DIR`), not measured whole."""
+    cache: Path | None = None
+    """The cache whose training snapshots price the jobs they belong to (None: no snapshots)."""
+    _snapshots: dict[str, tuple[float, float] | None] = dataclasses.field(default_factory=dict, repr=False)
+    _counted: set[str] = dataclasses.field(default_factory=set, repr=False)
+
+    def snapshot(self, key: str) -> tuple[float, float] | None:
+        """(steps done, wall seconds spent) of the interrupted training ``key`` in the cache, or None."""
+        if key not in self._snapshots:
+            self._snapshots[key] = None
+            path = self.cache / key[:2] / f".ckpt-{key}.pt" if self.cache else None
+            if path is not None and path.is_file():
+                from harness.sb3.checkpoint import Checkpoint
+
+                state = Checkpoint(path).load() or {}
+                steps, wall = float(state.get("steps") or 0), float(state.get("wall_time_s") or 0)
+                if steps > 0 and wall > 0:
+                    self._snapshots[key] = steps, wall
+        return self._snapshots[key]
+
+    def count_snapshots(self, jobs: Iterable[Job]) -> None:
+        """Add the rate of each of ``jobs`` that has a snapshot to its class's measurements (once)."""
+        for job in jobs:
+            done = self.snapshot(job.key) if job.key not in self._counted else None
+            if done is not None:
+                self._counted.add(job.key)
+                cls, _ = cost_class(job.kind, job.spec, job.label)
+                self.rates.setdefault(cls, []).append(done[1] / done[0])
 
     def add(self, kind: str, spec: dict[str, Any], label: str, seconds: float | None) -> None:
         if not seconds or seconds <= 0:
@@ -183,6 +215,10 @@ class Measurements:
         """(its cost class as text, the job's expected wall seconds or None when nothing comparable
         was measured, whether the class itself was measured)."""
         cls, units = cost_class(job.kind, job.spec, job.label)
+        done = self.snapshot(job.key)
+        if done is not None:  # the steps it has left, at its own rate so far
+            steps, wall = done
+            return " ".join(cls), wall / steps * max(units - steps, 0.0), True
         found = self.rate(cls)
         if found is None:
             return " ".join(cls), None, False
@@ -191,7 +227,7 @@ class Measurements:
     @classmethod
     def gather(cls, cache: str | Path | None, zoo: str | Path | None, *results: str | Path | None) -> "Measurements":
         """The measurements of a cache, a zoo and any number of results folders (each may be None)."""
-        out = cls()
+        out = cls(cache=Path(cache) if cache else None)
         for root in (cache,):
             for path in Path(root).glob("*/*/manifest.json") if root and Path(root).is_dir() else ():
                 out.add_manifest(_read(path) or {})
@@ -280,6 +316,8 @@ def _hours(seconds: float) -> str:
 def expected_seconds(jobs: Iterable[Job], measured: Measurements) -> dict[str, float | None]:
     """Each job's expected wall seconds by its cost class (None: nothing comparable measured), the
     figures :func:`estimate` sums and the run's progress line counts down."""
+    jobs = list(jobs)
+    measured.count_snapshots(jobs)
     return {job.key: measured.expect(job)[1] for job in jobs}
 
 
@@ -289,6 +327,8 @@ def estimate(jobs: Iterable[Job], measured: Measurements, workers: int, cores: i
     counts: dict[str, int] = {}
     unmeasured: dict[str, int] = {}
     approximate: dict[str, int] = {}
+    jobs = list(jobs)
+    measured.count_snapshots(jobs)
     for job in jobs:
         counts[job.kind] = counts.get(job.kind, 0) + 1
         per_kind.setdefault(job.kind, 0.0)
