@@ -301,3 +301,32 @@ def test_an_interrupted_victim_training_resumes_with_its_own_state(defense, benc
     else:
         history = json.loads((store.path(key) / "worst_case_history.json").read_text())
         assert history[0] == state["algorithm_state"]["history"][0]
+
+
+def test_ctrl_c_keeps_the_snapshot_that_the_dry_run_then_prices(tmp_path):
+    """A user's Ctrl-C in a training (SIGINT to the real command): one line, exit 130, no
+    traceback; the snapshot stays, and the dry run prices the training from it (nothing else of
+    the smoke family is measured in a fresh cache); the same command then resumes from it."""
+    run = [sys.executable, "-m", "harness.cli", "run", "--defense", "ppo", "--reference", "none", "--attacks", ""]
+    run += ["--suite", "smoke", "--budget", "smoke", "--episodes", "2", "--executor", "serial", "--no-progress"]
+    run += ["--cache", str(tmp_path / "cache"), "--results", str(tmp_path / "results")]
+    env = {**os.environ, "BENCH_CHECKPOINT_EVERY_S": "0", "BENCH_PROGRESS": "0"}
+    proc = subprocess.Popen(run, cwd=tmp_path, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 300
+    while not list((tmp_path / "cache").glob("*/.ckpt-*.pt")):
+        assert proc.poll() is None and time.monotonic() < deadline, proc.communicate()
+        time.sleep(0.1)
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 130 and "Traceback" not in err, err
+    (line,) = [x for x in err.splitlines() if x.startswith("bench: interrupted")]
+    assert "snapshot" in line and "re-run the command" in line
+    assert len(list((tmp_path / "cache").glob("*/.ckpt-*.pt"))) == 1
+
+    dry = subprocess.run([*run, "--dry-run"], cwd=tmp_path, env=env, capture_output=True, text=True, timeout=300)
+    assert dry.returncode == 0, dry.stderr
+    priced = next(x for x in dry.stdout.splitlines() if x.strip().startswith("train_victim"))
+    assert "CPU-" in priced and "train_victim ppo smoke" not in dry.stdout
+
+    again = subprocess.run(run, cwd=tmp_path, env=env, capture_output=True, text=True, timeout=300)
+    assert again.returncode == 0 and "resumed from a snapshot at step" in again.stdout + again.stderr

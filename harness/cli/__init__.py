@@ -86,7 +86,11 @@ def main(argv: list[str] | None = None) -> int:
         print(f"bench: error: {e}", file=sys.stderr)
         return EXIT_USAGE
     except KeyboardInterrupt:
-        print("bench: interrupted; finished jobs are cached, re-run the command to resume", file=sys.stderr)
+        print(
+            "bench: interrupted; finished jobs are cached and an unfinished training keeps its last snapshot: "
+            "re-run the command to resume",
+            file=sys.stderr,
+        )
         return 130
     except BrokenPipeError:  # `bench list | head`: the reader has gone; say nothing more
         devnull = os.open(os.devnull, os.O_WRONLY)
