@@ -566,11 +566,13 @@ def test_reproduction_verdicts_follow_their_rules():
             {"random": 950, "targeted-pgd": 1700, "sa-rl": 4500, "pa-ad": 4250, "bia-ilfd": 3960, "bia-ilfo": 4040}
         )
     )
-    verdicts = {c.claim: c.verdict for c in claims(paperlike, reported)}
+    found = claims(paperlike, reported)
+    verdicts = {c.claim: c.verdict for c in found}
     assert verdicts["BIA ≫ random (vs PPO)"] == "holds"
     assert verdicts["BIA comparable to the full-knowledge attacks (vs PPO)"] == "holds"
     assert verdicts["targeted PGD < BIA (vs PPO)"] == "holds"
     assert verdicts["TDRT's best-attack reward ≪ PPO's"] == "not enough records"  # no tdrt victim here
+    assert "tdrt's best attack: no record" in render_markdown(found, [], 0)  # not "best attack (None)"
     ours = CellIndex(
         *_synthetic({"random": 431, "targeted-pgd": 492, "sa-rl": 438, "pa-ad": 2818, "bia-ilfd": 433, "bia-ilfo": 433})
     )

@@ -249,7 +249,7 @@ def claims(
         for victim in ("ppo", "tdrt"):
             name = index.best_attack(scenario, victim)
             best[victim] = _figure(index, scenario, "attack", victim, name) if name else Figure(f"{victim}: none")
-            best[victim].name = f"{victim}'s best attack ({name})"
+            best[victim].name = f"{victim}'s best attack ({name})" if name else f"{victim}'s best attack"
         paper_best = _paper(reported, "best_attack", scenario, ("ppo", "tdrt"))
         blocked = index.unusable(scenario, "ppo") or index.unusable(scenario, "tdrt")
         missing = unfinished(index, scenario, ("ppo", "tdrt"))
