@@ -584,6 +584,23 @@ def test_reproduction_verdicts_follow_their_rules():
     assert "sa-rl 4505" in text and "**does not hold**" in text  # the paper's figure beside ours
 
 
+def test_an_under_trained_victim_must_still_do_its_task_sometimes():
+    """The paper's deliberately under-trained victims are judged against UNDERTRAINED_SUCCESS, not
+    COMPETENT_SUCCESS: 0.3 is usable, 0.04 (2 of 50 episodes) is not competent, and says the floor."""
+    from harness.core.protocol import COMPETENT_SUCCESS, UNDERTRAINED_SUCCESS
+    from harness.reports.query import CellIndex
+
+    def index(success):
+        cells, episodes = _synthetic({"random": 950}, clean_success=success)
+        cells.loc[cells["kind"] == "clean", "victim_undertrained"] = True
+        return CellIndex(cells, episodes)
+
+    assert UNDERTRAINED_SUCCESS < 0.3 < COMPETENT_SUCCESS
+    assert index(0.3).unusable("metaworld/window-close", "ppo") is None
+    why = index(0.04).unusable("metaworld/window-close", "ppo")
+    assert why == "victim not competent (success 0.04 in its own task; an under-trained victim needs 0.10)"
+
+
 def test_competence_before_attack():
     """A victim that does not do its own task, a target that does not do the adversary's, or a target
     the unattacked victim already matches: the row enters no verdict and says why."""

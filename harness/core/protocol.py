@@ -109,6 +109,12 @@ when its success rate over the protocol's episodes is at least this.  Where the 
 success flag (MuJoCo), an episode succeeds when its return beats the do-nothing policy's on the
 same reset seed (:func:`harness.configs.do_nothing_floor`)."""
 
+UNDERTRAINED_SUCCESS = 0.1
+"""The paper's deliberately under-trained victims (MiniGrid, MuJoCo setting A) need not reach
+:data:`COMPETENT_SUCCESS`, but they must still do their task in at least this share of the
+protocol's episodes (5 of 50): below it a victim is not under-trained but untrained, and an
+attack's failure to steer it says nothing of its defense."""
+
 UNJUDGED_BUDGETS = frozenset({"smoke"})
 """Budgets that train nothing to competence (the tests'): their rows are attacked, and counted as
 missing the attacks they have not met, whether or not they are competent."""
@@ -120,11 +126,12 @@ victim already does most of what the target does, and a target-normalised score 
 would divide by noise."""
 
 
-def competent(success_rate: float | None) -> bool | None:
-    """Whether a policy with this success rate does its task (None: the task has no success flag)."""
+def competent(success_rate: float | None, undertrained: bool = False) -> bool | None:
+    """Whether a policy with this success rate does its task (None: the task has no success flag);
+    ``undertrained``: a victim its scenario under-trains on purpose (:data:`UNDERTRAINED_SUCCESS`)."""
     if success_rate is None:
         return None
-    return success_rate >= COMPETENT_SUCCESS
+    return success_rate >= (UNDERTRAINED_SUCCESS if undertrained else COMPETENT_SUCCESS)
 
 
 def has_room(unattacked: float, target: float) -> bool:

@@ -21,7 +21,8 @@ The rules every table, page and summary applies live here once:
   met on a scenario, and until they run its best-attack figure is an upper bound on its
   robustness ("at least" this reward);
 - **competence before attack**: a row whose victim does not do its own task (clean success below
-  :data:`harness.core.protocol.COMPETENT_SUCCESS`, unless its scenario under-trains it on
+  :data:`harness.core.protocol.COMPETENT_SUCCESS`, or below
+  :data:`harness.core.protocol.UNDERTRAINED_SUCCESS` where its scenario under-trains it on
   purpose; without a success flag, an episode succeeds by beating the do-nothing policy's return,
   :func:`harness.configs.do_nothing_floor`), whose target policy does not do the adversary's
   task, or where the target leaves the attack no room above the unattacked victim
@@ -33,7 +34,7 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 
-from harness.core.protocol import UNJUDGED_BUDGETS, best_attack, competent, has_room
+from harness.core.protocol import UNDERTRAINED_SUCCESS, UNJUDGED_BUDGETS, best_attack, competent, has_room
 
 IDENTITY = ["scenario", "variant", "kind", "attack_variant", "seed"]
 
@@ -198,11 +199,14 @@ class CellIndex:
         which = f"seed {seed}: " if named else ""
         clean = self.select(scenario, "clean", variant)
         clean = clean[clean["seed"] == seed]
-        undertrained = len(clean) and "victim_undertrained" in clean and bool(clean["victim_undertrained"].iloc[0])
-        if len(clean) and not undertrained:
+        undertrained = bool(
+            len(clean) and "victim_undertrained" in clean and bool(clean["victim_undertrained"].iloc[0])
+        )
+        if len(clean):
             rate = self.success_rate(scenario, "clean", variant, seed)
-            if competent(rate) is False:
-                return f"victim not competent ({which}success {rate:.2f} in its own task{_by_floor(scenario)})"
+            if competent(rate, undertrained) is False:
+                floor = f"; an under-trained victim needs {UNDERTRAINED_SUCCESS:.2f}" if undertrained else ""
+                return f"victim not competent ({which}success {rate:.2f} in its own task{_by_floor(scenario)}{floor})"
         rate = self.success_rate(scenario, "target", seed=seed)
         if competent(rate) is False:
             return f"target not competent ({which}success {rate:.2f}{_by_floor(scenario)})"
