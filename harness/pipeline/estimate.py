@@ -43,6 +43,7 @@ from pathlib import Path
 from typing import Any, Iterable
 
 from harness.pipeline.jobs import Job
+from harness.pipeline.store import ArtifactStore
 
 _ON = re.compile(r" on (\S+)")
 
@@ -121,7 +122,7 @@ class Measurements:
         """(steps done, wall seconds spent) of the interrupted training ``key`` in the cache, or None."""
         if key not in self._snapshots:
             self._snapshots[key] = None
-            path = self.cache / key[:2] / f".ckpt-{key}.pt" if self.cache else None
+            path = ArtifactStore(self.cache).checkpoint_path(key) if self.cache and self.cache.is_dir() else None
             if path is not None and path.is_file():
                 from harness.sb3.checkpoint import Checkpoint
 
