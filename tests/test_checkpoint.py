@@ -330,3 +330,58 @@ def test_ctrl_c_keeps_the_snapshot_that_the_dry_run_then_prices(tmp_path):
 
     again = subprocess.run(run, cwd=tmp_path, env=env, capture_output=True, text=True, timeout=300)
     assert again.returncode == 0 and "resumed from a snapshot at step" in again.stdout + again.stderr
+
+
+def _descendants(pid: int) -> set[int]:
+    """The live processes below ``pid``, from /proc."""
+    children: dict[int, list[int]] = {}
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+        except OSError:  # it ended while we read
+            continue
+        children.setdefault(int(fields[1]), []).append(int(stat.parent.name))
+    found, todo = set(), [pid]
+    while todo:
+        for child in children.get(todo.pop(), []):
+            found.add(child)
+            todo.append(child)
+    return found
+
+
+def _alive(pid: int) -> bool:
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] != "Z"
+    except OSError:
+        return False
+
+
+def test_sigterm_stops_a_background_run_as_ctrl_c_does(tmp_path):
+    """A run started in the background by a script ignores SIGINT (the shell masks it for `&`
+    jobs), so `kill PID` (SIGTERM) is how a user stops it: one line, exit 143, no traceback, the
+    snapshot kept, and the local executor's workers ended with it, not left training."""
+    run = [sys.executable, "-m", "harness.cli", "run", "--defense", "ppo", "--reference", "none", "--attacks", ""]
+    # the quick budget's 30k smoke steps outlast the pool's grace before it stops its workers
+    run += ["--suite", "smoke", "--budget", "quick", "--episodes", "2", "--executor", "local", "--workers", "1"]
+    run += ["--no-progress", "--cache", str(tmp_path / "cache"), "--results", str(tmp_path / "results")]
+    env = {**os.environ, "BENCH_CHECKPOINT_EVERY_S": "0", "BENCH_PROGRESS": "0"}
+    proc = subprocess.Popen(
+        run, cwd=tmp_path, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_IGN),
+    )
+    deadline = time.monotonic() + 300
+    while not list((tmp_path / "cache").glob("*/.ckpt-*.pt")):
+        assert proc.poll() is None and time.monotonic() < deadline, proc.communicate()
+        time.sleep(0.1)
+    workers = _descendants(proc.pid)
+    assert workers
+    proc.send_signal(signal.SIGTERM)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 128 + signal.SIGTERM and "Traceback" not in err, err
+    (line,) = [x for x in err.splitlines() if x.startswith("bench: terminated")]
+    assert "snapshot" in line and "re-run the command" in line
+    assert len(list((tmp_path / "cache").glob("*/.ckpt-*.pt"))) == 1
+    deadline = time.monotonic() + 10
+    while any(_alive(p) for p in workers) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    assert not [p for p in workers if _alive(p)]

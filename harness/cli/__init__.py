@@ -66,6 +66,7 @@ def main(argv: list[str] | None = None) -> int:
     import harness  # noqa: F401  (registers our plugins)
     from harness.core.errors import BenchError
     from harness.core.registry import load_external_plugins
+    from harness.core.signals import Terminated, stop_on_sigterm
 
     try:
         from harness.core.progress import check_environment
@@ -73,7 +74,7 @@ def main(argv: list[str] | None = None) -> int:
         check_environment()
         from harness.cli.config import plugin_limits
 
-        with plugin_limits(args):
+        with stop_on_sigterm(), plugin_limits(args):
             if args.handler in (run.main, sweep.main) and not args.dry_run:
                 from harness.pipeline.run import likely_local
                 from harness.pipeline.backends.local import start_local_pool_server
@@ -85,13 +86,14 @@ def main(argv: list[str] | None = None) -> int:
     except BenchError as e:
         print(f"bench: error: {e}", file=sys.stderr)
         return EXIT_USAGE
-    except KeyboardInterrupt:
+    except KeyboardInterrupt as e:  # Ctrl-C, or SIGTERM (Terminated)
+        stopped = "terminated" if isinstance(e, Terminated) else "interrupted"
         print(
-            "bench: interrupted; finished jobs are cached and an unfinished training keeps its last snapshot: "
+            f"bench: {stopped}; finished jobs are cached and an unfinished training keeps its last snapshot: "
             "re-run the command to resume",
             file=sys.stderr,
         )
-        return 130
+        return e.exit_code if isinstance(e, Terminated) else 130
     except BrokenPipeError:  # `bench list | head`: the reader has gone; say nothing more
         devnull = os.open(os.devnull, os.O_WRONLY)
         os.dup2(devnull, sys.stdout.fileno())  # so that the interpreter's final flush does not fail too

@@ -20,6 +20,8 @@ import time
 from multiprocessing.connection import wait
 from typing import Any, Callable
 
+from harness.core.signals import stop_on_sigterm
+
 ABORT_GRACE_S = 5.0
 """Seconds an aborting pool lets its running calls end by themselves before it terminates them."""
 
@@ -43,19 +45,21 @@ def death(exitcode: int | None) -> str:
 
 def _serve(conn, initializer: Callable[..., None] | None, initargs: tuple) -> None:
     """A worker: run each ``(function, args)`` received and send back what it returns.  SIGINT —
-    Ctrl-C, which reaches the workers with ``bench``, or an aborting pool's
-    :meth:`WorkerPool.close` — ends it quietly, as an exception does, so that what the job holds
+    Ctrl-C, which reaches the workers with ``bench`` — or SIGTERM — an aborting pool's
+    :meth:`WorkerPool.close`, which a worker of a ``bench`` started in the background, where SIGINT
+    is ignored, still hears — ends it quietly, as an exception does, so that what the job holds
     is released (its env workers; its named semaphores, which a killed process leaves to the
     resource tracker, which warns about them when ``bench`` exits): ``bench`` says what to do."""
     try:
-        if initializer is not None:
-            initializer(*initargs)
-        while True:
-            message = conn.recv()
-            if message is None:
-                return
-            function, args = message
-            conn.send(function(*args))
+        with stop_on_sigterm():
+            if initializer is not None:
+                initializer(*initargs)
+            while True:
+                message = conn.recv()
+                if message is None:
+                    return
+                function, args = message
+                conn.send(function(*args))
     except (EOFError, KeyboardInterrupt):
         return
 
@@ -121,11 +125,12 @@ class WorkerPool:
     def close(self, abort: bool = False, timeout: float = 10) -> None:
         """Wait for the calls still running, then stop every worker, killing one that does not stop
         within ``timeout`` seconds.  ``abort``: give running calls :data:`ABORT_GRACE_S` to end
-        (after Ctrl-C, which reaches the workers too, they are tidying up), then interrupt them
-        (SIGINT), then kill those still running after ``timeout`` seconds."""
+        (after Ctrl-C, which reaches the workers too, they are tidying up), then stop them
+        (SIGTERM, which :func:`_serve` takes as Ctrl-C), then kill those still running after
+        ``timeout`` seconds."""
         if abort:
             self._await_running(ABORT_GRACE_S)
-            self._signal_running(signal.SIGINT)
+            self._signal_running(signal.SIGTERM)
             self._await_running(timeout)
             self._signal_running(signal.SIGKILL)
         self._await_running(None)
