@@ -366,7 +366,12 @@ def test_sigterm_stops_a_background_run_as_ctrl_c_does(tmp_path):
     run += ["--no-progress", "--cache", str(tmp_path / "cache"), "--results", str(tmp_path / "results")]
     env = {**os.environ, "BENCH_CHECKPOINT_EVERY_S": "0", "BENCH_PROGRESS": "0"}
     proc = subprocess.Popen(
-        run, cwd=tmp_path, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        run,
+        cwd=tmp_path,
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
         preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_IGN),
     )
     deadline = time.monotonic() + 300
