@@ -311,7 +311,16 @@ def test_ctrl_c_keeps_the_snapshot_that_the_dry_run_then_prices(tmp_path):
     run += ["--suite", "smoke", "--budget", "smoke", "--episodes", "2", "--executor", "serial", "--no-progress"]
     run += ["--cache", str(tmp_path / "cache"), "--results", str(tmp_path / "results")]
     env = {**os.environ, "BENCH_CHECKPOINT_EVERY_S": "0", "BENCH_PROGRESS": "0"}
-    proc = subprocess.Popen(run, cwd=tmp_path, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    # SIGINT as a terminal delivers it, even where this test runs under a SIGINT-ignoring parent
+    proc = subprocess.Popen(
+        run,
+        cwd=tmp_path,
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
+    )
     deadline = time.monotonic() + 300
     while not list((tmp_path / "cache").glob("*/.ckpt-*.pt")):
         assert proc.poll() is None and time.monotonic() < deadline, proc.communicate()
