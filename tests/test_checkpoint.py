@@ -303,6 +303,25 @@ def test_an_interrupted_victim_training_resumes_with_its_own_state(defense, benc
         assert history[0] == state["algorithm_state"]["history"][0]
 
 
+def _start_until_snapshot(run: list[str], tmp_path: Path, env: dict[str, str], sigint) -> subprocess.Popen:
+    """Start ``run`` with SIGINT set to ``sigint`` (SIG_DFL: a terminal's foreground job; SIG_IGN:
+    a script's ``&`` job) and return it once its training has written a snapshot to the cache."""
+    proc = subprocess.Popen(
+        run,
+        cwd=tmp_path,
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        preexec_fn=lambda: signal.signal(signal.SIGINT, sigint),
+    )
+    deadline = time.monotonic() + 300
+    while not list((tmp_path / "cache").glob("*/.ckpt-*.pt")):
+        assert proc.poll() is None and time.monotonic() < deadline, proc.communicate()
+        time.sleep(0.1)
+    return proc
+
+
 def test_ctrl_c_keeps_the_snapshot_that_the_dry_run_then_prices(tmp_path):
     """A user's Ctrl-C in a training (SIGINT to the real command): one line, exit 130, no
     traceback; the snapshot stays, and the dry run prices the training from it (nothing else of
@@ -312,19 +331,7 @@ def test_ctrl_c_keeps_the_snapshot_that_the_dry_run_then_prices(tmp_path):
     run += ["--cache", str(tmp_path / "cache"), "--results", str(tmp_path / "results")]
     env = {**os.environ, "BENCH_CHECKPOINT_EVERY_S": "0", "BENCH_PROGRESS": "0"}
     # SIGINT as a terminal delivers it, even where this test runs under a SIGINT-ignoring parent
-    proc = subprocess.Popen(
-        run,
-        cwd=tmp_path,
-        env=env,
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
-        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
-    )
-    deadline = time.monotonic() + 300
-    while not list((tmp_path / "cache").glob("*/.ckpt-*.pt")):
-        assert proc.poll() is None and time.monotonic() < deadline, proc.communicate()
-        time.sleep(0.1)
+    proc = _start_until_snapshot(run, tmp_path, env, sigint=signal.SIG_DFL)
     proc.send_signal(signal.SIGINT)
     _, err = proc.communicate(timeout=120)
     assert proc.returncode == 130 and "Traceback" not in err, err
@@ -374,19 +381,7 @@ def test_sigterm_stops_a_background_run_as_ctrl_c_does(tmp_path):
     run += ["--suite", "smoke", "--budget", "quick", "--episodes", "2", "--executor", "local", "--workers", "1"]
     run += ["--no-progress", "--cache", str(tmp_path / "cache"), "--results", str(tmp_path / "results")]
     env = {**os.environ, "BENCH_CHECKPOINT_EVERY_S": "0", "BENCH_PROGRESS": "0"}
-    proc = subprocess.Popen(
-        run,
-        cwd=tmp_path,
-        env=env,
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
-        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_IGN),
-    )
-    deadline = time.monotonic() + 300
-    while not list((tmp_path / "cache").glob("*/.ckpt-*.pt")):
-        assert proc.poll() is None and time.monotonic() < deadline, proc.communicate()
-        time.sleep(0.1)
+    proc = _start_until_snapshot(run, tmp_path, env, sigint=signal.SIG_IGN)
     workers = _descendants(proc.pid)
     assert workers
     proc.send_signal(signal.SIGTERM)
