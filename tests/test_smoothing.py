@@ -93,6 +93,20 @@ def test_gradients_flow_only_through_the_perturbed_branch():
     assert all(p.grad is None for p in params)  # the inner search left no parameter gradients
 
 
+def test_pgd_search_stays_in_the_ball_and_leaves_its_inputs_unchanged():
+    policy = _model().policy
+    obs = _states(128)
+    with th.no_grad():
+        clean = action_params(policy, obs)
+    obs_before, clean_before = obs.clone(), clean.clone()
+    s_hat = pgd_max_kl(policy, obs, clean, 0.3, 10)
+    assert th.equal(obs, obs_before) and th.equal(clean, clean_before)
+    assert (s_hat - obs).abs().max().item() <= 0.3 + 1e-6 and not s_hat.requires_grad
+    with th.no_grad():
+        kl = policy_kl(policy, clean, action_params(policy, s_hat))
+    assert (kl > 0).all()
+
+
 def test_ibp_bound_is_an_upper_bound_on_pgd():
     policy = _model().policy
     obs = _states(128)

@@ -33,16 +33,19 @@ def pgd_max_kl(
     """ŝ ≈ argmax_{‖ŝ − s‖∞ ≤ ε} KL: random corner start, then ``steps`` sign steps of ε/steps.
 
     Gradients are taken with respect to ŝ only (``autograd.grad``), so the search leaves no
-    gradient on the policy's parameters.
+    gradient on the policy's parameters.  ``obs`` and ``clean`` are left unchanged; the step's
+    arithmetic runs in place, as on image batches the temporaries cost as much as the backward.
     """
     step = epsilon / steps
+    low, high = obs - epsilon, obs + epsilon
     x = obs + step * th.sign(th.rand_like(obs) - 0.5)
     for _ in range(steps):
         x = x.detach().requires_grad_(True)
         kl = policy_kl(policy, clean, action_params(policy, x)).sum()
         (grad,) = th.autograd.grad(kl, x)
-        x = x.detach() + step * th.sign(grad + noise * th.randn_like(grad))
-        x = th.max(th.min(x, obs + epsilon), obs - epsilon)
+        with th.no_grad():
+            direction = th.randn_like(grad).mul_(noise).add_(grad).sign_().mul_(step)
+            x = x.detach().add_(direction).clamp_(low, high)
     return x.detach()
 
 
