@@ -198,3 +198,24 @@ def test_a_grid_part_naming_a_plugin_this_checkout_lacks_is_shown_not_planned(ch
     left = (checkout / "tables" / "generated" / "COST.md").read_text().split("## What is left")[1]
     assert "| elsewhere | `bench run --defense ppo --attacks not-here --budget smoke` | not planned here: " in left
     assert "unknown attack 'not-here'" in left and "| smoke, two attacks |" in left
+
+
+def test_a_grid_part_with_all_rows_prices_the_fits_against_rows_no_verdict_uses(checkout):
+    """Records that show the victim failing its own task keep a part's adversary fits off COST.md, as
+    they keep them out of `bench run`; the same part with --all-rows prices them."""
+    from harness.cli.grid import grid_left
+
+    for path in (checkout / "published" / "records").glob("*.json"):  # the same row, as if at the quick budget
+        record = json.loads(path.read_text())
+        record["budget"] = "quick"
+        if record["kind"] == "clean":
+            for episode in record["episodes"]:
+                episode["success"] = False
+            record["metrics"]["asr"] = 0.0
+        path.write_text(json.dumps(record))
+    run = "--defense ppo --reference none --attacks random,sa-rl --suite smoke"
+    parts = f'[[part]]\nname = "pruned"\nrun = "{run}"\n\n[[part]]\nname = "every row"\nrun = "{run} --all-rows"\n'
+    (checkout / "grid3.toml").write_text(parts)
+    pruned, every = grid_left(checkout / "published", checkout / "zoo", checkout / "grid3.toml")
+    assert pruned["command"].endswith("--budget quick") and every["command"].endswith("--all-rows --budget quick")
+    assert pruned["jobs"] >= 1 and every["jobs"] == pruned["jobs"] + 2  # the SA-RL fit and its cell

@@ -3,8 +3,8 @@ still lack, priced by ``--dry-run``'s estimator: ``COST.md``'s "What is left".
 
 Each part is planned as ``bench run <part> --budget <the published records'> --dry-run`` would
 plan it on a fresh clone — an empty cache, the published records as results, the committed zoo —
-with the same pruning (no fits against rows no verdict uses; no training whose cells are all
-recorded), and priced from the wall times the zoo and the records store and the fit projections
+with the same pruning (no fits against rows no verdict uses, unless the part says ``--all-rows``;
+no training whose cells are all recorded), and priced from the wall times the zoo and the records store and the fit projections
 ``published/`` keeps (:data:`harness.pipeline.estimate.FIT_COST_DIR`), for two jobs at a time on
 two cores, so the page is the same on every machine.
 """
@@ -56,7 +56,10 @@ def grid_left(published: Path, zoo: Path, grid: str | Path | None = None) -> lis
             try:
                 config = RunConfig.from_cli(parser().parse_args(argv))
                 with contextlib.redirect_stderr(io.StringIO()):  # the pruning's notes are the dry-run's
-                    jobs = without_idle_jobs(without_unusable_fits(plan(config.request), config), config.context())
+                    jobs = plan(config.request)
+                    if not config.all_rows:
+                        jobs = without_unusable_fits(jobs, config)
+                    jobs = without_idle_jobs(jobs, config.context())
                     todo = to_compute(jobs, config.context())
             except BenchError as e:  # a checkout without a plugin the grid names (the example submission)
                 rows.append({"name": part["name"], "command": "bench run " + " ".join(options), "error": str(e)})

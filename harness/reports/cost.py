@@ -59,7 +59,8 @@ def _left_text(left: list[dict[str, Any]]) -> list[str]:
         "a fresh clone — an empty cache, these records, the committed zoo — and prices it from the wall "
         "times the zoo and the records store (and the fit projections in `published/diagnostics/fit_cost/`), "
         "for two jobs at a time on two cores. Adversary fits against rows no verdict uses are "
-        "not planned once their cheap cells show it, so a part whose victims are still to train may cost less.",
+        "not planned once their cheap cells show it, so a part whose victims are still to train may cost less; "
+        "a part run with `--all-rows` plans them.",
         "",
         "| part | run | jobs to compute | job-hours | wall hours | priced approximately | not priced |",
         "|---|---|---|---|---|---|---|",
