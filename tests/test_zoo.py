@@ -5,6 +5,8 @@ import time
 import zipfile
 from pathlib import Path
 
+import pytest
+
 from harness.results import iter_records
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -296,3 +298,29 @@ def test_pack_ships_the_default_jobs_artifacts_then_the_smallest_victims(tmp_pat
     dropped = pack(zoo, limit, "metaworld/window-close", default_job={"a" * 64})
     assert [e["key"] for e in dropped] == ["c" * 64] and set(zoo.shipped()) == {"a" * 64, "b" * 64}
     assert zoo.entries()["c" * 64]["bytes"] == 2000
+
+
+@pytest.mark.slow
+def test_zoo_build_rebuilds_an_adversary_against_a_row_no_verdict_uses(bench, tmp_path, monkeypatch):
+    """An adversary fitted with --all-rows against a victim that does not do its task is rebuilt by
+    `bench zoo build`, although `bench run` (its rebuild command) no longer plans such fits."""
+    from harness.pipeline.store import ArtifactStore
+    from harness.pipeline.zoo import Zoo
+
+    monkeypatch.chdir(tmp_path)  # the rebuild reads ./results and ./published
+    run = ("--defense", "ppo", "--reference", "none", "--attacks", "sa-rl", "--suite", "smoke", "--budget", "quick")
+    run += ("--attack-set", "adversary_steps=2048")
+    assert bench("run", *run, "--no-progress", "--zoo", "none")[0] == 0
+    assert bench("zoo", "add", *run, "--cache", str(tmp_path / "cache"), "--zoo-dir", "zoo")[0] == 0
+    for path in (tmp_path / "results" / "records").glob("*__clean__*.json"):  # as if the victim failed its task
+        record = json.loads(path.read_text())
+        for episode in record["episodes"]:
+            episode["success"] = False
+        record["metrics"]["asr"] = 0.0
+        path.write_text(json.dumps(record))
+    rc, out, err = bench("run", *run, "--dry-run", "--cache", str(tmp_path / "empty"))
+    assert rc == 0 and "not fitting 1 adversary" in err  # what the rebuild command alone would leave out
+    rc, _, err = bench("zoo", "build", "--zoo-dir", "zoo", "--cache", str(tmp_path / "rebuilt"), "--no-progress")
+    assert rc == 0, err
+    fit = next(e for e in Zoo(tmp_path / "zoo").entries().values() if e["job"] == "fit_adversary")
+    assert ArtifactStore(tmp_path / "rebuilt").has(fit["key"])

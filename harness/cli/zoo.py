@@ -211,7 +211,8 @@ def build(args: argparse.Namespace) -> int:
         print(f"bench zoo build: {command}", file=sys.stderr)
         argv = (
             shlex.split(command)[1:]
-            + ["--cache", cache, "--zoo", "none", "--artifacts"]
+            # every entry was trained once: rebuild it even where the records now show its row unusable
+            + ["--cache", cache, "--zoo", "none", "--artifacts", "--all-rows"]
             + (["--no-progress"] if args.no_progress else [])
         )
         if main(argv) != 0:
