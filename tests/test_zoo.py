@@ -185,6 +185,18 @@ def test_zoo_add_takes_the_runs_selection_and_records_it_in_the_rebuild_command(
     assert rc == 0 and "would remove" not in out
 
 
+def test_zoo_add_names_the_run_that_trains_what_the_cache_lacks(bench, tmp_path):
+    """What `bench zoo add` cannot export it names, with the `bench run` that trains it: the run plans
+    every training the selection names, as zoo add does, whatever the records say of its rows."""
+    rc, _, err = bench("zoo", "add", *RUN, "--cache", str(tmp_path / "empty"), "--zoo-dir", str(tmp_path / "zoo"))
+    assert rc == 0 and not (tmp_path / "zoo" / "manifest.json").exists(), err
+    line = next(x for x in err.splitlines() if "skipped (not in the cache): fit sa-rl adversary" in x)
+    command = line.split("; run: ")[1]
+    assert command.startswith("bench run --defense ppo") and command.endswith(" --artifacts --all-rows")
+    rc, out, _ = bench(*command.split()[1:], "--dry-run")
+    assert rc == 0 and "fit sa-rl adversary against ppo" in out
+
+
 def test_pack_ships_victims_first_and_lists_the_rest_for_zoo_build(bench, tmp_path):
     """Within the size limit the victim ships and the adversary is listed but not shipped: zoo list says
     so, verify passes, and a run seeds the victim from the zoo and trains the adversary."""

@@ -132,7 +132,8 @@ def add(args: argparse.Namespace) -> int:
         if job.kind == "evaluate":
             continue
         if not store.has(job.key):
-            print(f"skipped (not in the cache): {job.label}; run: {command} --artifacts", file=sys.stderr)
+            # what this selection plans, unpruned: every training, against every row
+            print(f"skipped (not in the cache): {job.label}; run: {command} --artifacts --all-rows", file=sys.stderr)
             continue
         if job.key in zoo.entries():
             try:
