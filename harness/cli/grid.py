@@ -4,9 +4,9 @@ still lack, priced by ``--dry-run``'s estimator: ``COST.md``'s "What is left".
 Each part is planned as ``bench run <part> --budget <the published records'> --dry-run`` would
 plan it on a fresh clone — an empty cache, the published records as results, the committed zoo —
 with the same pruning (no fits against rows no verdict uses, unless the part says ``--all-rows``;
-no training whose cells are all recorded), and priced from the wall times the zoo and the records store and the fit projections
-``published/`` keeps (:data:`harness.pipeline.estimate.FIT_COST_DIR`), for two jobs at a time on
-two cores, so the page is the same on every machine.
+no training whose cells are all recorded), and priced from the wall times the zoo and the records
+store and the fit projections ``published/`` keeps (:data:`harness.pipeline.estimate.FIT_COST_DIR`),
+for two jobs at a time on two cores, so the page is the same on every machine.
 """
 
 from __future__ import annotations
