@@ -28,11 +28,10 @@ def grid_left(published: Path, zoo: Path, grid: str | Path | None = None) -> lis
     or the ``error`` that stops it being planned in this checkout (a plugin it names is missing)."""
     from harness.cli import parser
     from harness.cli.config import RunConfig
-    from harness.cli.run import without_idle_jobs, without_unusable_fits
+    from harness.cli.run import planned_jobs
     from harness.configs import grid_parts
     from harness.core.errors import BenchError
     from harness.pipeline.estimate import Measurements, estimate
-    from harness.pipeline.plan import plan
     from harness.pipeline.runners import to_compute
     from harness.reports.publish import published_budget
 
@@ -56,11 +55,7 @@ def grid_left(published: Path, zoo: Path, grid: str | Path | None = None) -> lis
             try:
                 config = RunConfig.from_cli(parser().parse_args(argv))
                 with contextlib.redirect_stderr(io.StringIO()):  # the pruning's notes are the dry-run's
-                    jobs = plan(config.request)
-                    if not config.all_rows:
-                        jobs = without_unusable_fits(jobs, config)
-                    jobs = without_idle_jobs(jobs, config.context())
-                    todo = to_compute(jobs, config.context())
+                    todo = to_compute(planned_jobs(config), config.context())
             except BenchError as e:  # a checkout without a plugin the grid names (the example submission)
                 rows.append({"name": part["name"], "command": "bench run " + " ".join(options), "error": str(e)})
                 continue

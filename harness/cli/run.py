@@ -57,7 +57,6 @@ def add_selection_flags(p, reference: str = "ppo") -> None:
 def execute(config: RunConfig) -> int:
     """Run one validated config (also each point of ``bench sweep``)."""
     from harness.pipeline.run import describe, run
-    from harness.pipeline.plan import plan
     from harness.reports.summary import summary_table
     from harness.results import load_records
 
@@ -69,11 +68,7 @@ def execute(config: RunConfig) -> int:
             f"{protocol.version}",
             file=sys.stderr,
         )
-    jobs = plan(config.request)
-    if not config.all_rows:
-        jobs = without_unusable_fits(jobs, config)
-    if not config.artifacts:
-        jobs = without_idle_jobs(jobs, ctx)
+    jobs = planned_jobs(config)
     if config.dry_run:
         print(describe(jobs, ctx))
         print(dry_run_estimate(jobs, ctx, config))
@@ -99,6 +94,19 @@ def execute(config: RunConfig) -> int:
         )
         return 1
     return 0
+
+
+def planned_jobs(config: RunConfig) -> list:
+    """The job graph ``bench run`` computes for ``config``: its plan less the fits against rows no
+    verdict uses (unless ``--all-rows``) and the trainings no cell left needs (unless ``--artifacts``)."""
+    from harness.pipeline.plan import plan
+
+    jobs = plan(config.request)
+    if not config.all_rows:
+        jobs = without_unusable_fits(jobs, config)
+    if not config.artifacts:
+        jobs = without_idle_jobs(jobs, config.context())
+    return jobs
 
 
 def without_unusable_fits(jobs, config: RunConfig) -> list:
