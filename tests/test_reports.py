@@ -988,3 +988,30 @@ def test_a_best_attack_verdict_waits_for_every_attack_of_the_paper():
     (claim,) = [c for c in claims(complete, load_reported()) if c.claim == "TDRT's best-attack reward ≪ PPO's"]
     assert claim.verdict == "holds"
     assert any(line.startswith("| P(PPO's best-attack score > TDRT's) |") for line in grid_aggregates(complete))
+
+
+def test_a_scenario_page_counts_its_own_records(mw_results, tmp_path):
+    """A scenario page names the records it was built from, its scenario's own, so a record added
+    to another scenario leaves the page byte for byte as it was (a publish rewrites the pages of
+    the rows it changed, and the index)."""
+    from harness.reports.leaderboard import write_leaderboard
+
+    results = tmp_path / "results"
+    shutil.copytree(mw_results, results)
+    n_window_close = len(list((results / "records").glob("*.json")))
+    clean = json.loads(next((results / "records").glob("*__clean__*.json")).read_text())
+
+    def add_elsewhere(n: int) -> None:
+        record = dict(clean, scenario="metaworld/drawer-close", key=f"{n}" * 64)
+        (results / "records" / f"elsewhere-{n}.json").write_text(json.dumps(record))
+
+    add_elsewhere(1)
+    write_leaderboard(results, tmp_path / "before", any_protocol=True)
+    add_elsewhere(2)  # a newer record of the same drawer-close cell
+    write_leaderboard(results, tmp_path / "after", any_protocol=True)
+    page = (tmp_path / "before" / "scenario-metaworld-window-close.html").read_text()
+    assert f"from {n_window_close} records of metaworld/window-close" in page
+    assert page == (tmp_path / "after" / "scenario-metaworld-window-close.html").read_text()
+    elsewhere = (tmp_path / "after" / "scenario-metaworld-drawer-close.html").read_text()
+    assert "from 1 record of metaworld/drawer-close" in elsewhere and "1 record was left out" in elsewhere
+    assert f"from {n_window_close + 1} records (" in (tmp_path / "after" / "index.html").read_text()

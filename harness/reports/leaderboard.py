@@ -262,6 +262,7 @@ def build_model(
     )
 
     scenarios = []
+    records_per_scenario = every_cell["scenario"].value_counts() if total else {}
     for scenario, rows in cells.groupby("scenario"):
         target = rows[rows["kind"] == "target"]
         figures = {
@@ -306,6 +307,8 @@ def build_model(
                 "env_version": rows["env_version"].iloc[0],
                 "family": scenario.split("/")[0],
                 "figures": figures,
+                "n_records": len(rows),
+                "n_excluded": int(records_per_scenario[scenario]) - len(rows),
                 "access": {
                     a: (attacks_meta[a].access.value, attacks_meta[a].knowledge) if attacks_meta.get(a) else ("?", "?")
                     for a in matrix_attacks
@@ -351,7 +354,10 @@ def write_leaderboard(results_dir: str | Path, out: str | Path, any_protocol: bo
     for scenario in model["scenarios"]:
         atomic_write_text(
             out / f"scenario-{scenario['slug']}.html",
-            env.get_template("scenario.html.j2").render(scenario=scenario, **model),
+            # its own counts: a record added to another scenario leaves this page as it was
+            env.get_template("scenario.html.j2").render(
+                scenario=scenario, **{**model, "n_records": scenario["n_records"], "n_excluded": scenario["n_excluded"]}
+            ),
         )
     for asset in ("bench.js", "style.css"):
         shutil.copyfile(TEMPLATES / asset, out / asset)
