@@ -1007,7 +1007,7 @@ def test_a_scenario_page_counts_its_own_records(mw_results, tmp_path):
 
     add_elsewhere(1)
     write_leaderboard(results, tmp_path / "before", any_protocol=True)
-    add_elsewhere(2)  # a newer record of the same drawer-close cell
+    add_elsewhere(2)  # a second record of the same drawer-close cell: the board keeps one
     write_leaderboard(results, tmp_path / "after", any_protocol=True)
     page = (tmp_path / "before" / "scenario-metaworld-window-close.html").read_text()
     assert f"from {n_window_close} records of metaworld/window-close" in page
