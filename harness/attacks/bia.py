@@ -341,14 +341,6 @@ class BIAAttack(Attack):
             venv = ctx.adversary_venv(hp["n_envs"])
             trainer_venv, gen_space_venv = venv, ctx.wrap_mhat(venv)
             wrap = lambda v: self._generator_env(ctx.wrap_mhat(v), hp)  # noqa: E731
-            reward_net = make_reward_net(
-                venv.observation_space,
-                venv.action_space,
-                use_action=True,
-                discriminator=cfg["discriminator"],
-                hidden=cfg["disc_hidden"],
-                discount=hp["gamma"],
-            )
         else:
             from imitation.data.types import Trajectory
 
@@ -365,14 +357,14 @@ class BIAAttack(Attack):
                 )
                 for t in demos
             ]
-            reward_net = make_reward_net(
-                mhat.observation_space,
-                mhat.action_space,
-                use_action=False,
-                discriminator=cfg["discriminator"],
-                hidden=cfg["disc_hidden"],
-                discount=hp["gamma"],
-            )
+        reward_net = make_reward_net(  # on (s, a, s') for BIA-ILfD, (s, s') for BIA-ILfO
+            trainer_venv.observation_space,
+            trainer_venv.action_space,
+            use_action=self.observes_victim_actions,
+            discriminator=cfg["discriminator"],
+            hidden=cfg["disc_hidden"],
+            discount=hp["gamma"],
+        )
         beta = noise_beta(self.spec.id, cfg) if cfg["generator"] == "ppo" else 0.0  # SAC explores on its own
         gen_algo = self._generator(self._generator_env(gen_space_venv, hp), hp, cfg, ctx.seed, beta)
         round_steps = hp["n_envs"] * (

@@ -102,10 +102,9 @@ class AdversaryObservations(VecEnvWrapper):
         return self.perturb(obs), reward, done, infos
 
 
-def adversary_env(ctx: TrainContext, n_envs: int, victim_act, normalize, epsilon: float) -> VecEnv:
-    """The adversary's MDP: M̂ over the victim's task with the current victim inside, its reward the
-    negative victim reward, its Gaussian action tanh-squashed."""
-    mhat = MHatVecEnv.for_scenario(
+def negated_mhat(ctx: TrainContext, n_envs: int, victim_act, normalize, epsilon: float) -> MHatVecEnv:
+    """M̂ over the victim's task with the current victim inside, its reward the negative victim reward."""
+    return MHatVecEnv.for_scenario(
         make_train_venv(ctx.scenario, n_envs, ctx.seed + 1, ctx.env_ref),
         ctx.scenario,
         victim_act,
@@ -113,7 +112,11 @@ def adversary_env(ctx: TrainContext, n_envs: int, victim_act, normalize, epsilon
         epsilon,
         reward_fn=lambda s, a, s2, r: -r,
     )
-    return TanhActions(mhat)
+
+
+def adversary_env(ctx: TrainContext, n_envs: int, victim_act, normalize, epsilon: float) -> VecEnv:
+    """The adversary's MDP: :func:`negated_mhat`, its Gaussian action tanh-squashed."""
+    return TanhActions(negated_mhat(ctx, n_envs, victim_act, normalize, epsilon))
 
 
 class ATLADefense(PPODefense):
@@ -332,14 +335,7 @@ class PAATLADefense(ATLADefense):
     def adversary_env(self, ctx: TrainContext, n_envs: int, victim, victim_act, normalize, epsilon: float) -> VecEnv:
         from harness.engine.directed import DirectorVecEnv
 
-        mhat = MHatVecEnv.for_scenario(
-            make_train_venv(ctx.scenario, n_envs, ctx.seed + 1, ctx.env_ref),
-            ctx.scenario,
-            victim_act,
-            normalize,
-            epsilon,
-            reward_fn=lambda s, a, s2, r: -r,
-        )
+        mhat = negated_mhat(ctx, n_envs, victim_act, normalize, epsilon)
         return DirectorVecEnv(mhat, victim.policy, self.atla_settings()["actor_steps"])
 
     def falsifier(self, adversary, victim):
