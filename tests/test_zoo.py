@@ -199,7 +199,10 @@ def test_zoo_add_names_the_run_that_trains_what_the_cache_lacks(bench, tmp_path)
 
 def test_pack_ships_victims_first_and_lists_the_rest_for_zoo_build(bench, tmp_path):
     """Within the size limit the victim ships and the adversary is listed but not shipped: zoo list says
-    so, verify passes, and a run seeds the victim from the zoo and trains the adversary."""
+    so, verify passes, a run seeds the victim from the zoo and trains the adversary, and a second
+    `zoo add` leaves the manifest as pack left it unless told --reship."""
+    from harness.pipeline.zoo import Zoo
+
     zoo = tmp_path / "zoo"
     assert bench("run", *RUN, "--episodes", "3", "--no-progress", "--zoo", "none")[0] == 0
     assert (
@@ -227,6 +230,15 @@ def test_pack_ships_victims_first_and_lists_the_rest_for_zoo_build(bench, tmp_pa
         results=tmp_path / "fresh-results",
     )
     assert rc == 0 and "1 from the zoo" in err, err
+    # a second `zoo add` keeps the listed-only adversary as pack left it; --reship exports it again
+    add = ("zoo", "add", *RUN, "--episodes", "3", "--cache", str(tmp_path / "cache"), "--zoo-dir", str(zoo))
+    manifest = (zoo / "manifest.json").read_bytes()
+    rc, out, err = bench(*add)
+    assert rc == 0 and "listed, not shipped; --reship" in out and "0 artifacts added" in err, err
+    assert (zoo / "manifest.json").read_bytes() == manifest
+    rc, out, err = bench(*add, "--reship")
+    assert rc == 0 and "1 artifacts added" in err and "added" in out and "fit sa-rl adversary" in out, err
+    assert len(Zoo(zoo).shipped()) == len(entries) and not Zoo(zoo).verify_all()
 
 
 def test_pack_ships_the_most_non_default_adversaries_that_fit(tmp_path):

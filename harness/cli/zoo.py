@@ -26,6 +26,11 @@ def add_parser(sub) -> None:
     ad = zsub.add_parser("add", help="export the artifacts of a run (same options as bench run) from the cache")
     add_selection_flags(ad, reference="none")
     ad.add_argument("--zoo-dir", default=None)
+    ad.add_argument(
+        "--reship",
+        action="store_true",
+        help="export again the artifacts the zoo lists but does not ship (default: keep them listed)",
+    )
     add_run_flags(ad)
     ad.set_defaults(handler=add)
     pr = zsub.add_parser(
@@ -135,7 +140,12 @@ def add(args: argparse.Namespace) -> int:
             # what this selection plans, unpruned: every training, against every row
             print(f"skipped (not in the cache): {job.label}; run: {command} --artifacts --all-rows", file=sys.stderr)
             continue
-        if job.key in zoo.entries():
+        listed = zoo.entries().get(job.key)
+        if listed is not None and not listed.get("shipped", True) and not args.reship:
+            # `bench zoo pack` left it out for its size: exporting it again would only be undone
+            print(f"kept {job.key[:12]}  {job.label} (listed, not shipped; --reship exports it again)")
+            continue
+        if listed is not None:
             try:
                 zoo.verify(job.key)
             except ZooChecksumError:
