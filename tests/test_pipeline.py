@@ -31,6 +31,9 @@ def test_run_writes_valid_records_and_reuses_cache(bench, tmp_path):
     assert hardware["cpu"] and hardware["cpu_capability"] == torch.backends.cpu.get_cpu_capability()
     assert attack["artifacts"]["victim"] == kinds["clean"]["artifacts"]["victim"]
     assert list((tmp_path / "results" / "runs").glob("*.json"))
+    victim = attack["artifacts"]["victim"]  # the machine that timed a build, for the dry run
+    built = json.loads((tmp_path / "cache" / victim[:2] / victim / "manifest.json").read_text())["built"]
+    assert built["seconds"] > 0 and built["hardware"] == hardware
 
     rc, _, err = bench(*SMOKE_RUN)
     assert rc == 0 and err.count("reused from cache") == 3 and "0 run, 3 reused" in err

@@ -24,7 +24,7 @@ from typing import Any, Callable
 
 from harness.core.errors import MissingInputError
 from harness.core.io import atomic_write_json, file_sha256
-from harness.core.provenance import harness_commit
+from harness.core.provenance import hardware, harness_commit
 
 log = logging.getLogger("harness")
 MANIFEST = "manifest.json"
@@ -120,6 +120,7 @@ class ArtifactStore:
                 "harness_commit": harness_commit(),
                 "created": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
                 "seconds": seconds,
+                "hardware": hardware(),  # where ``seconds`` was measured: the dry run's estimates compare CPUs
             }
             atomic_write_json(
                 tmp / MANIFEST, {"key": key, "files": files, "meta": meta, "result": extra, "built": built}

@@ -160,6 +160,7 @@ class Zoo:
             "harness_commit": built.get("harness_commit"),
             "built": built.get("created"),
             "seconds": built.get("seconds"),  # its job's wall time, for `--dry-run` and COST.md
+            "hardware": built.get("hardware"),  # the machine that took ``seconds`` (None: not recorded)
             "exported_by_commit": harness_commit(),
             "files": files,
             "meta": meta,
