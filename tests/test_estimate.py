@@ -232,3 +232,78 @@ def test_an_interrupted_training_is_priced_for_the_steps_it_has_left(tmp_path):
     assert expected == {stopped.key: pytest.approx(0.5 * (units - 100)), fresh.key: pytest.approx(0.5 * units)}
     assert measured.expect(fresh)[2]  # measured, not approximate
     assert Measurements.gather(None, None).expect(stopped)[1] is None  # no cache: no snapshot, nothing measured
+
+
+def test_a_class_timed_on_another_cpu_only_is_scaled_by_the_jobs_timed_on_both():
+    """On an AVX2 machine a PPO victim took 1.6× its AVX512 time and an evaluation 3×: a TDRT
+    victim timed on AVX512 only is priced at its time ×1.6 (trainings scale by trainings), said so
+    in the estimate, not counted approximate; a CPU with no job timed on both is left unscaled."""
+    from harness.pipeline.estimate import estimate
+
+    measured = Measurements(here="AVX2")
+    spec = {"scenario": "metaworld/window-close", "budget": {"victim_steps": 1000}}
+    measured.add("train_victim", {**spec, "defense": "ppo"}, "", 1000.0, "AVX512")
+    measured.add("train_victim", {**spec, "defense": "ppo"}, "", 1600.0, "AVX2")
+    measured.add("train_victim", {**spec, "defense": "tdrt"}, "", 2000.0, "AVX512")
+    episodes = {"scenario": "metaworld/window-close", "kind": "clean", "protocol": {"episodes": 50}}
+    measured.add("evaluate", episodes, "", 10.0, "AVX512")
+    measured.add("evaluate", episodes, "", 30.0, "AVX2")
+    tdrt = ("train_victim", "tdrt", "metaworld")
+    assert measured.elsewhere(tdrt) == ["AVX512"] and measured.elsewhere(("train_victim", "ppo", "metaworld")) == []
+    assert measured.speedup("AVX512", "train_victim") == pytest.approx(1.6)
+    assert measured.speedup("AVX512", "evaluate") == pytest.approx(3.0)
+    alone_eval = Measurements(here="AVX2")  # evaluations timed on both say nothing of a training
+    alone_eval.add("evaluate", episodes, "", 10.0, "AVX512")
+    alone_eval.add("evaluate", episodes, "", 30.0, "AVX2")
+    assert alone_eval.speedup("AVX512", "train_victim") is None
+    assert measured.rate(tdrt) == (pytest.approx(3.2), False)
+    job = Job("train_victim", {**spec, "defense": "tdrt"}, label="train tdrt victim on metaworld/window-close")
+    cost = estimate([job], measured, 1, 1)
+    assert cost.per_kind["train_victim"] == pytest.approx(3200.0) and not cost.approximate
+    assert "this machine: AVX2" in cost.text() and "AVX512, steps ×1.60" in cost.text()
+    alone = Measurements(here="AVX2")
+    alone.add("train_victim", {**spec, "defense": "tdrt"}, "", 2000.0, "AVX512")
+    assert alone.rate(tdrt) == (pytest.approx(2.0), False)
+    assert "unscaled (no job timed on both)" in estimate([job], alone, 1, 1).text()
+    ignoring = Measurements()  # no CPU of its own: every time counts as timed here
+    ignoring.add("train_victim", {**spec, "defense": "tdrt"}, "", 2000.0, "AVX512")
+    assert ignoring.rate(tdrt) == (pytest.approx(2.0), True)
+
+
+def test_an_artifact_without_its_cpu_takes_that_of_the_earliest_record_naming_it(tmp_path):
+    """A zoo entry built before artifacts kept their hardware is timed on the CPU of the first
+    record naming it (the run that built it), not of a later run that reused it; an entry's own
+    ``hardware`` wins."""
+    (tmp_path / "published" / "records").mkdir(parents=True)
+    for name, created, cpu in (
+        ("a", "2026-12-01T00:00:00+00:00", "AVX512"),
+        ("b", "2026-12-02T00:00:00+00:00", "AVX2"),
+    ):
+        record = {
+            "created": created,
+            "config": {"scenario": "metaworld/window-close", "kind": "clean", "protocol": {"episodes": 50}},
+            "artifacts": {"victim": "v" * 64},
+            "provenance": {"wall_time_s": 5.0, "hardware": {"cpu_capability": cpu}},
+        }
+        (tmp_path / "published" / "records" / f"{name}.json").write_text(json.dumps(record))
+    meta = {"scenario": "metaworld/window-close", "budget": {"victim_steps": 1000}}
+    entries = [
+        {"key": "v" * 64, "job": "train_victim", "meta": {**meta, "defense": "ppo"}, "seconds": 1000.0},
+        {"key": "w" * 64, "job": "train_victim", "meta": {**meta, "defense": "tdrt"}, "seconds": 3000.0,
+         "hardware": {"cpu_capability": "AVX2"}},
+    ]  # fmt: skip
+    (tmp_path / "zoo").mkdir()
+    (tmp_path / "zoo" / "manifest.json").write_text(json.dumps({"artifacts": entries}))
+    measured = Measurements.gather(None, tmp_path / "zoo", tmp_path / "published", here="AVX2")
+    assert measured.foreign["AVX512"][("train_victim", "ppo", "metaworld")] == [pytest.approx(1.0)]
+    assert measured.rates[("train_victim", "tdrt", "metaworld")] == [pytest.approx(3.0)]
+    assert measured.rates[("evaluate", "clean", "metaworld")] == [pytest.approx(0.1)]
+
+
+def test_a_time_of_unknown_cpu_prices_jobs_here_but_not_the_speed_ratio():
+    measured = Measurements(here="AVX2")
+    spec = {"scenario": "metaworld/window-close", "budget": {"victim_steps": 1000}, "defense": "ppo"}
+    measured.add("train_victim", spec, "", 1000.0, "AVX512")
+    measured.add("train_victim", spec, "", 1200.0)  # an old artifact: its CPU unknown
+    assert measured.rate(("train_victim", "ppo", "metaworld")) == (pytest.approx(1.2), True)
+    assert measured.speedup("AVX512", "train_victim") is None

@@ -26,6 +26,14 @@ priced for the steps it has left at the rate it ran so far, and that rate counts
 of its class: a long fit stopped at the end of a session prices itself, and its siblings, from
 what it did.
 
+A measurement keeps the CPU it was timed on (its ``cpu_capability``: a record's
+``provenance.hardware``, an artifact's ``built.hardware`` — in the zoo ``hardware`` —, else that
+of the earliest record naming the artifact, which the run that built it wrote).  Measured on
+another CPU than this machine's only, a class is priced from those times scaled by how much faster
+this machine ran the classes of its unit timed on both (the median of their ratios; trainings
+and evaluations apart), and said so: the same victim trains 1.6× slower on an AVX2 core
+than on an AVX512 one.
+
 The figures are wall seconds on the machine (and at the load) where they were measured; a job
 keeps its share of the cores (:mod:`harness.core.cores`), so CPU time is its wall time × the cores
 per job, and the run's wall time is the total spread over the jobs that run at a time.
@@ -113,6 +121,13 @@ class Measurements:
     rates: dict[tuple[str, str, str], list[float]] = dataclasses.field(default_factory=dict)
     projected: dict[tuple[str, str, str], list[float]] = dataclasses.field(default_factory=dict)
     """Rates projected by ``benchmarks/fit_cost.py`` (:data:`FIT_COST_DIR`), not measured whole."""
+    foreign: dict[str, dict[tuple[str, str, str], list[float]]] = dataclasses.field(default_factory=dict)
+    """Rates timed on another CPU than :attr:`here`, by that CPU's capability."""
+    here: str | None = None
+    """This machine's CPU capability (None: every measurement counts as timed here)."""
+    timed_here: dict[tuple[str, str, str], list[float]] = dataclasses.field(default_factory=dict)
+    """The rates known to be timed on :attr:`here` (``rates`` adds those of unknown CPU), the
+    speed ratios' side of this machine."""
     cache: Path | None = None
     """The cache whose training snapshots price the jobs they belong to (None: no snapshots)."""
     _snapshots: dict[str, tuple[float, float] | None] = dataclasses.field(default_factory=dict, repr=False)
@@ -141,11 +156,28 @@ class Measurements:
                 cls, _ = cost_class(job.kind, job.spec, job.label)
                 self.rates.setdefault(cls, []).append(done[1] / done[0])
 
-    def add(self, kind: str, spec: dict[str, Any], label: str, seconds: float | None) -> None:
+    def add(self, kind: str, spec: dict[str, Any], label: str, seconds: float | None, cpu: str | None = None) -> None:
+        """A job that took ``seconds`` on a CPU of capability ``cpu`` (None: not known, counted as here)."""
         if not seconds or seconds <= 0:
             return
         cls, units = cost_class(kind, spec, label)
-        self.rates.setdefault(cls, []).append(seconds / units)
+        rates = self.rates if cpu is None or self.here is None or cpu == self.here else self.foreign.setdefault(cpu, {})
+        rates.setdefault(cls, []).append(seconds / units)
+        if cpu is not None and cpu == self.here:
+            self.timed_here.setdefault(cls, []).append(seconds / units)
+
+    def speedup(self, cpu: str, kind: str) -> float | None:
+        """How many times slower this machine ran what was also timed on ``cpu``: the median over
+        the classes counted in ``kind``'s unit (trainings, or evaluations: a CPU change costs them
+        differently) timed on both (known to be, here) of their ratio; None without one."""
+        there = self.foreign.get(cpu, {})
+        both = [c for c in there if c in self.timed_here and _unit(c[0]) == _unit(kind)]
+        ratios = [statistics.median(self.timed_here[c]) / statistics.median(there[c]) for c in both]
+        return statistics.median(ratios) if ratios else None
+
+    def elsewhere(self, cls: tuple[str, str, str]) -> list[str]:
+        """The CPUs ``cls`` was timed on when this machine never ran it (empty: it did, or nothing did)."""
+        return [] if cls in self.rates else sorted(cpu for cpu, rates in self.foreign.items() if cls in rates)
 
     def add_projection(self, attack: str, scenario: str, adversary_steps: int, seconds: float) -> None:
         """A fit of ``attack`` on ``scenario`` projected to take ``seconds`` for ``adversary_steps``."""
@@ -159,21 +191,29 @@ class Measurements:
         """Every class's rates: its measurements, else its projections."""
         return {**self.projected, **self.rates}
 
-    def add_manifest(self, manifest: dict[str, Any]) -> None:
+    def add_manifest(self, manifest: dict[str, Any], cpu: str | None = None) -> None:
+        """An artifact's manifest (the cache's or a zoo entry); ``cpu``: where it was built, if
+        the manifest does not say."""
         meta = manifest.get("meta") or {}
         result = manifest.get("result") or {}
         built = manifest.get("built")
-        seconds = result.get("train_wall_time_s") or (
-            built.get("seconds") if isinstance(built, dict) else manifest.get("seconds")  # a zoo entry's
-        )
+        built = built if isinstance(built, dict) else {}
+        seconds = result.get("train_wall_time_s") or built.get("seconds") or manifest.get("seconds")  # a zoo entry's
+        hardware = built.get("hardware") or manifest.get("hardware")
+        cpu = (hardware.get("cpu_capability") if isinstance(hardware, dict) else None) or cpu
         kind = manifest.get("job") or meta.get("job")
         if kind:
-            self.add(kind, meta, manifest.get("label", ""), seconds)
+            self.add(kind, meta, manifest.get("label", ""), seconds, cpu)
 
     def rate(self, cls: tuple[str, str, str]) -> tuple[float, bool] | None:
         """(median seconds per unit, exact class?) or None when nothing comparable was measured."""
         if cls in self.rates:
             return statistics.median(self.rates[cls]), True
+        if self.elsewhere(cls):
+            rates = [
+                r * (self.speedup(cpu, cls[0]) or 1.0) for cpu in self.elsewhere(cls) for r in self.foreign[cpu][cls]
+            ]
+            return statistics.median(rates), False
         if cls in self.projected:
             return statistics.median(self.projected[cls]), False
         scaled = self._scaled(cls)
@@ -226,15 +266,13 @@ class Measurements:
         return " ".join(cls), found[0] * units, found[1]
 
     @classmethod
-    def gather(cls, cache: str | Path | None, zoo: str | Path | None, *results: str | Path | None) -> "Measurements":
-        """The measurements of a cache, a zoo and any number of results folders (each may be None)."""
-        out = cls(cache=Path(cache) if cache else None)
-        for root in (cache,):
-            for path in Path(root).glob("*/*/manifest.json") if root and Path(root).is_dir() else ():
-                out.add_manifest(_read(path) or {})
-        zoo_manifest = _read(Path(zoo) / "manifest.json") if zoo and Path(zoo).is_dir() else None
-        for entry in (zoo_manifest or {}).get("artifacts", []) if isinstance(zoo_manifest, dict) else []:
-            out.add_manifest(entry)
+    def gather(
+        cls, cache: str | Path | None, zoo: str | Path | None, *results: str | Path | None, here: str | None = None
+    ) -> "Measurements":
+        """The measurements of a cache, a zoo and any number of results folders (each may be None),
+        compared with the CPU capability ``here`` (None: every measurement counts as timed here)."""
+        out = cls(cache=Path(cache) if cache else None, here=here)
+        built_on: dict[str, tuple[str, str]] = {}  # artifact key -> (earliest record naming it, its CPU)
         seen: set[str] = set()
         for folder in results:
             records = Path(folder) / "records" if folder else None
@@ -244,7 +282,21 @@ class Measurements:
                 seen.add(path.name)
                 record = _read(path) or {}
                 spec = record.get("config") or {}
-                out.add("evaluate", spec, "", (record.get("provenance") or {}).get("wall_time_s"))
+                provenance = record.get("provenance") or {}
+                cpu = (provenance.get("hardware") or {}).get("cpu_capability")
+                out.add("evaluate", spec, "", provenance.get("wall_time_s"), cpu)
+                created = str(record.get("created") or "")
+                for key in (record.get("artifacts") or {}).values() if cpu else ():
+                    if key not in built_on or created < built_on[key][0]:
+                        built_on[key] = created, cpu
+        for root in (cache,):
+            for path in Path(root).glob("*/*/manifest.json") if root and Path(root).is_dir() else ():
+                manifest = _read(path) or {}
+                out.add_manifest(manifest, built_on.get(str(manifest.get("key")), ("", None))[1])
+        zoo_manifest = _read(Path(zoo) / "manifest.json") if zoo and Path(zoo).is_dir() else None
+        for entry in (zoo_manifest or {}).get("artifacts", []) if isinstance(zoo_manifest, dict) else []:
+            out.add_manifest(entry, built_on.get(str(entry.get("key")), ("", None))[1])
+        for folder in results:
             projections = Path(folder) / FIT_COST_DIR if folder else None
             for path in sorted(projections.glob("*.json")) if projections and projections.is_dir() else ():
                 data = _read(path)
@@ -272,6 +324,9 @@ class Estimate:
     approximate: dict[str, int]  # likewise, estimated from other families or other plugins (above)
     cores_per_job: int
     workers: int
+    elsewhere: dict[str, int] = dataclasses.field(default_factory=dict)  # "kind plugin family on CPU" -> jobs
+    here: str | None = None  # this machine's CPU capability
+    speedups: dict[str, float | None] = dataclasses.field(default_factory=dict)  # "CPU, kind" -> its ×
 
     @property
     def wall_s(self) -> float:
@@ -297,6 +352,15 @@ class Estimate:
                 "  approximate (no measurement of the plugin in its family; scaled from its other families "
                 "by the plugins measured in both, else another plugin's in the family, or projected by "
                 "benchmarks/fit_cost.py): " + ", ".join(f"{c} ×{n}" for c, n in sorted(self.approximate.items()))
+            )
+        if self.elsewhere:
+            scales = ", ".join(
+                f"{name} ×{factor:.2f}" if factor else f"{name} unscaled (no job timed on both)"
+                for name, factor in sorted(self.speedups.items())
+            )
+            lines.append(
+                f"  timed on another CPU only (this machine: {self.here}; scaled by how much slower it ran the "
+                f"jobs timed on both — {scales}): " + ", ".join(f"{c} ×{n}" for c, n in sorted(self.elsewhere.items()))
             )
         if self.unmeasured:
             lines.append(
@@ -328,6 +392,8 @@ def estimate(jobs: Iterable[Job], measured: Measurements, workers: int, cores: i
     counts: dict[str, int] = {}
     unmeasured: dict[str, int] = {}
     approximate: dict[str, int] = {}
+    elsewhere: dict[str, int] = {}
+    speedups: dict[str, float | None] = {}
     jobs = list(jobs)
     measured.count_snapshots(jobs)
     for job in jobs:
@@ -337,11 +403,23 @@ def estimate(jobs: Iterable[Job], measured: Measurements, workers: int, cores: i
         if seconds is None:
             unmeasured[name] = unmeasured.get(name, 0) + 1
             continue
-        if not exact:
+        cpus = (
+            measured.elsewhere(cost_class(job.kind, job.spec, job.label)[0])
+            if measured.snapshot(job.key) is None
+            else []
+        )
+        if cpus:
+            where = f"{name} on {'/'.join(cpus)}"
+            elsewhere[where] = elsewhere.get(where, 0) + 1
+            for cpu in cpus:
+                speedups[f"{cpu}, {_unit(job.kind)}"] = measured.speedup(cpu, job.kind)
+        elif not exact:
             approximate[name] = approximate.get(name, 0) + 1
         per_kind[job.kind] += seconds
     workers = max(1, workers)
-    return Estimate(per_kind, counts, unmeasured, approximate, max(1, cores // workers), workers)
+    return Estimate(
+        per_kind, counts, unmeasured, approximate, max(1, cores // workers), workers, elsewhere, measured.here, speedups
+    )
 
 
 @dataclasses.dataclass(frozen=True)

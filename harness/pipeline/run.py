@@ -18,6 +18,7 @@ from typing import Callable
 from harness.core.cores import machine_cores
 from harness.core.errors import StorageError, UnknownPluginError, UnsupportedError, storage_error
 from harness.core.io import atomic_write_json, atomic_write_text, content_key
+from harness.core.provenance import hardware
 from harness.pipeline.backends import EXECUTORS, make_backend
 from harness.pipeline.backends.base import Echo, schedule
 from harness.pipeline.plan import RunRequest, plan
@@ -164,9 +165,12 @@ def run_graph(
 
 def stored_measurements(ctx: JobContext, *results: str | Path) -> Measurements:
     """The wall times stored in the run's cache, its zoo, its results and any other ``results``
-    folders (the published records)."""
+    folders (the published records), compared with this machine's CPU."""
     zoo = _zoo(ctx)
-    return Measurements.gather(ctx.store_root, zoo.root if zoo is not None else None, ctx.results_dir, *results)
+    here = str(hardware()["cpu_capability"])
+    return Measurements.gather(
+        ctx.store_root, zoo.root if zoo is not None else None, ctx.results_dir, *results, here=here
+    )
 
 
 def save_run(ctx: JobContext, config: dict, jobs: list[Job], executor: str) -> Path:
