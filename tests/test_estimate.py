@@ -307,3 +307,14 @@ def test_a_time_of_unknown_cpu_prices_jobs_here_but_not_the_speed_ratio():
     measured.add("train_victim", spec, "", 1200.0)  # an old artifact: its CPU unknown
     assert measured.rate(("train_victim", "ppo", "metaworld")) == (pytest.approx(1.2), True)
     assert measured.speedup("AVX512", "train_victim") is None
+
+
+def test_a_cache_entry_copied_from_the_zoo_is_not_a_measurement():
+    """Its build took milliseconds (the copy) on this machine; the zoo's entry times its job."""
+    measured = Measurements(here="AVX2")
+    meta = {"job": "collect_demos", "scenario": "metaworld/window-close", "episodes": 20}
+    copied = {"meta": {**meta, "from_zoo": {"command": "bench run …"}}, "result": {"episodes": 20}}
+    measured.add_manifest({**copied, "built": {"seconds": 0.001, "hardware": {"cpu_capability": "AVX2"}}})
+    assert measured.rates == {} and measured.foreign == {}
+    measured.add_manifest({"meta": meta, "result": {"episodes": 20}, "built": {"seconds": 6.0}})
+    assert measured.rates == {("collect_demos", "demos", "metaworld"): [pytest.approx(0.3)]}

@@ -193,8 +193,11 @@ class Measurements:
 
     def add_manifest(self, manifest: dict[str, Any], cpu: str | None = None) -> None:
         """An artifact's manifest (the cache's or a zoo entry); ``cpu``: where it was built, if
-        the manifest does not say."""
+        the manifest does not say.  A cache entry copied from the zoo counts for nothing: its
+        build took the copy's milliseconds on this machine, and the zoo's entry holds its job's time."""
         meta = manifest.get("meta") or {}
+        if meta.get("from_zoo"):
+            return
         result = manifest.get("result") or {}
         built = manifest.get("built")
         built = built if isinstance(built, dict) else {}
