@@ -29,10 +29,10 @@ what it did.
 A measurement keeps the CPU it was timed on (its ``cpu_capability``: a record's
 ``provenance.hardware``, an artifact's ``built.hardware`` — in the zoo ``hardware`` —, else that
 of the earliest record naming the artifact, which the run that built it wrote).  Measured on
-another CPU than this machine's only, a class is priced from those times scaled by how much faster
-this machine ran the classes of its unit timed on both (the median of their ratios; trainings
-and evaluations apart), and said so: the same victim trains 1.6× slower on an AVX2 core
-than on an AVX512 one.
+another CPU than this machine's only, a class is priced from those times times the ratio of this
+machine's times to that CPU's over the classes of its unit timed on both (their median; trainings
+and evaluations apart), and said so: the same victim trains 1.5–1.9× slower on an AVX2 core than
+on an AVX512 one.
 
 The figures are wall seconds on the machine (and at the load) where they were measured; a job
 keeps its share of the cores (:mod:`harness.core.cores`), so CPU time is its wall time × the cores
