@@ -212,11 +212,10 @@ class Measurements:
         """(median seconds per unit, exact class?) or None when nothing comparable was measured."""
         if cls in self.rates:
             return statistics.median(self.rates[cls]), True
-        if self.elsewhere(cls):
-            rates = [
-                r * (self.speedup(cpu, cls[0]) or 1.0) for cpu in self.elsewhere(cls) for r in self.foreign[cpu][cls]
-            ]
-            return statistics.median(rates), False
+        cpus = self.elsewhere(cls)
+        if cpus:
+            factors = {cpu: self.speedup(cpu, cls[0]) or 1.0 for cpu in cpus}
+            return statistics.median(r * factors[cpu] for cpu in cpus for r in self.foreign[cpu][cls]), False
         if cls in self.projected:
             return statistics.median(self.projected[cls]), False
         scaled = self._scaled(cls)
